@@ -1,0 +1,1 @@
+"""The Cloud: KFLN, outer PID loops, MPC, controller buffer Bc, and the LQG baselines."""

@@ -1,0 +1,1 @@
+"""Shared floor: airframe, flight model, trim and linearisation, packets, settings, logging."""

@@ -1,0 +1,24 @@
+"""Typed errors: every user mistake becomes one of these, with the offending key and value."""
+
+from __future__ import annotations
+
+
+class CloudwingError(Exception):
+    """Base class; the CLI prints ``str(err)`` on one line and exits non-zero."""
+
+
+class ConfigError(CloudwingError, ValueError):
+    """A scenario, profile or airframe file holds an unknown key or a bad value."""
+
+    def __init__(self, source: str, key: str, message: str) -> None:
+        self.source = source
+        self.key = key
+        super().__init__(f"{source}: '{key}' {message}")
+
+
+class AirframeError(ConfigError):
+    """An airframe file is missing a value or holds a non-physical one."""
+
+
+class TrimError(CloudwingError):
+    """No steady trim exists at the requested flight condition."""

@@ -1,0 +1,1 @@
+"""The roof: CLI, in-process loop, launchers and campaigns wire the other packages together."""

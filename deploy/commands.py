@@ -1,0 +1,3 @@
+"""Argument parsers of the subcommands beyond ``trim``; handlers live in ``deploy.cmd_*``."""
+
+from __future__ import annotations

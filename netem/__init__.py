@@ -1,0 +1,1 @@
+"""Network emulation in user space: loss models, profiles and the loss-injecting relay."""

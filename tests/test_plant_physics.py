@@ -1,0 +1,106 @@
+"""Issue #2: physics invariants of the plant (free fall, pitch kinematics, servo limits)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from common.flight_model import (
+    N_STATES,
+    OMEGA,
+    PHI,
+    PSI,
+    THETA,
+    D,
+    Q,
+    W,
+    derivatives_py,
+    pack_params,
+)
+from uav_node.plant import SERVO0, Plant
+
+
+def inert(af):
+    """The airframe with every aerodynamic coefficient and the motor power zeroed."""
+    zero = {f.name: 0.0 for f in dataclasses.fields(af.aero)}
+    aero = dataclasses.replace(af.aero, **{**zero, "oswald_e_nd": 1.0})
+    prop = dataclasses.replace(af.propulsion, motor_power_poly_w=(0.0,), CT_poly=(0.0,),
+                               CP_poly=(0.0,))
+    return dataclasses.replace(af, aero=aero, propulsion=prop)
+
+
+def test_free_fall_with_no_aero_and_no_thrust(airframe):
+    plant = Plant.build(inert(airframe), Ts_s=0.02, substeps=2)
+    x = np.zeros(SERVO0 + 3)
+    x[D] = -100.0
+    cmd = np.zeros(4)
+    for _ in range(50):  # 1 s
+        x = plant.step(x, cmd)
+    g = airframe.gravity_m_s2
+    assert x[W] == pytest.approx(g * 1.0, rel=1e-12)
+    assert x[D] == pytest.approx(-100.0 + 0.5 * g, rel=1e-12)
+    assert x[THETA] == 0.0 and x[PHI] == 0.0
+
+
+def test_pure_pitch_rate_integrates_to_theta(airframe):
+    plant = Plant.build(inert(airframe), Ts_s=0.02, substeps=1)
+    x = np.zeros(SERVO0 + 3)
+    x[Q] = 0.1
+    x[D] = -100.0
+    for _ in range(50):
+        x = plant.step(x, np.zeros(4))
+    assert x[Q] == pytest.approx(0.1, abs=1e-15)
+    assert x[THETA] == pytest.approx(0.1 * 1.0, rel=1e-12)
+    assert x[PSI] == 0.0
+
+
+def test_servo_step_respects_deflection_and_rate_limits(airframe, trim):
+    plant = Plant.build(airframe, Ts_s=0.02, substeps=4)
+    x = plant.initial_state(trim)
+    act = airframe.actuators
+    cmd = trim.surfaces.copy()
+    cmd[:3] = [1.0, -1.0, 1.0]  # far beyond +-25 deg
+    prev = x[SERVO0:SERVO0 + 3].copy()
+    reached = False
+    for _ in range(40):
+        x = plant.step(x, cmd)
+        pos = x[SERVO0:SERVO0 + 3]
+        assert np.all(np.abs(pos) <= act.position_max_rad + 1e-15), pos
+        assert np.all(np.abs(pos - prev) <= act.rate_limit_rad_s * 0.02 + 1e-12), pos - prev
+        reached |= bool(np.isclose(pos[0], act.position_max_rad))
+        prev = pos.copy()
+    assert reached, "the elevator should reach its stop within 0.8 s"
+    # rate-limited phase: 25 deg from -5.6 deg trim takes > 0.2 s at 150 deg/s
+    assert math.degrees(act.rate_limit_rad_s) == pytest.approx(150.0)
+
+
+def test_servo_first_order_response_small_step(airframe, trim):
+    """A 1 deg step stays out of the rate limit: 63 % after one time constant (19.9 ms)."""
+    plant = Plant.build(airframe, Ts_s=0.02, substeps=20)
+    x = plant.initial_state(trim)
+    cmd = trim.surfaces.copy()
+    e0 = x[SERVO0]
+    cmd[0] = e0 + math.radians(1.0)
+    tau = 1.0 / airframe.actuators.bandwidth_rad_s
+    x = Plant.build(airframe, Ts_s=tau, substeps=50).step(x, cmd)
+    frac = (x[SERVO0] - e0) / math.radians(1.0)
+    assert frac == pytest.approx(1 - math.exp(-1), abs=1e-6)
+
+
+def test_trim_holds_for_a_minute(airframe, trim):
+    plant = Plant.build(airframe, Ts_s=0.02, substeps=2)
+    x = plant.initial_state(trim)
+    x0 = x.copy()
+    for _ in range(3000):
+        x = plant.step(x, trim.surfaces)
+    assert abs(x[D] - x0[D]) < 1e-6
+    assert abs(x[THETA] - x0[THETA]) < 1e-9
+    assert abs(x[OMEGA] - x0[OMEGA]) < 1e-6
+
+
+def test_derivative_is_finite_at_zero_airspeed(airframe):
+    xd = derivatives_py(np.zeros(N_STATES), np.zeros(4), pack_params(airframe))
+    assert np.all(np.isfinite(xd))

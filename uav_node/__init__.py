@@ -1,0 +1,1 @@
+"""UAV front-end: nonlinear plant, actuators, clock-driven sensors, actuator buffer Ba."""
