@@ -1,3 +1,73 @@
 """Argument parsers of the subcommands beyond ``trim``; handlers live in ``deploy.cmd_*``."""
 
 from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Callable
+
+Handler = Callable[[argparse.Namespace], int]
+SubAdder = Callable[[argparse._SubParsersAction], None]
+SUBCOMMANDS: list[SubAdder] = []
+
+
+def register(fn: SubAdder) -> SubAdder:
+    SUBCOMMANDS.append(fn)
+    return fn
+
+
+def _lazy(module: str, func: str = "run") -> Handler:
+    """A handler that imports its module only when the subcommand runs."""
+    def call(args: argparse.Namespace) -> int:
+        return int(getattr(importlib.import_module(module), func)(args) or 0)
+    return call
+
+
+
+
+@register
+def _trim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("trim", help="solve the steady trim and print the linear models",
+                       description="Solve the steady wings-level trim of the airframe, "
+                       "linearise about it and discretise with zero-order hold at Ts.")
+    p.add_argument("--airspeed-mps", type=float, default=17.0, help="true airspeed (default 17)")
+    p.add_argument("--altitude-m", type=float, default=100.0, help="altitude (default 100)")
+    p.add_argument("--gamma-rad", type=float, default=0.0, help="flight-path angle (default 0)")
+    p.add_argument("--ts-s", type=float, default=0.02, help="sample time (default 0.02)")
+    p.add_argument("--altitude-form", choices=("paper", "full"), default="paper",
+                   help="altitude row: the paper's z_dot = -Va*theta (default) or full kinematics")
+    p.add_argument("--airframe", default=None, help="airframe TOML (default: UltraStick-25e)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_lazy("deploy.cmd_trim"))
+
+
+def add_scenario_args(p: argparse.ArgumentParser) -> None:
+    """Flags every flying command shares (they override the scenario file)."""
+    p.add_argument("--scenario", default="paper",
+                   help="packaged scenario name or TOML path (default: paper)")
+    p.add_argument("--controller", choices=("mpc", "lqg-hold", "lqg-zero"), default=None,
+                   help="Cloud controller (default: the scenario's, mpc in paper)")
+    p.add_argument("--loss-rate", type=float, default=None, metavar="P",
+                   help="Bernoulli loss on both the sensor and the actuator channel")
+    p.add_argument("--sensor-loss-rate", type=float, default=None, metavar="P")
+    p.add_argument("--actuator-loss-rate", type=float, default=None, metavar="P")
+    p.add_argument("--ack-loss-rate", type=float, default=None, metavar="P")
+    p.add_argument("--profile", default=None,
+                   help="netem loss profile (packaged name or TOML path); overrides rates")
+    p.add_argument("--seed", type=int, default=None, help="seed of every random decision")
+    p.add_argument("--duration-s", type=float, default=None, help="flight length")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override any scenario key, e.g. --set mpc.Nc=5 (TOML value syntax)")
+
+
+@register
+def _sim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="fly a scenario in one process (fast, for experiments)",
+                       description="Fly a scenario with the in-process loop: the same UAV "
+                       "front-end and Cloud as the distributed nodes, an in-memory network.")
+    add_scenario_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    p.add_argument("--mcap", default=None, metavar="FILE", help="record the flight to MCAP")
+    p.add_argument("--trajectory", default=None, metavar="FILE.npz",
+                   help="save every per-tick signal to a NumPy .npz file")
+    p.set_defaults(handler=_lazy("deploy.cmd_sim"))

@@ -1,0 +1,69 @@
+"""Controller buffer Bc, Algorithm 1 (on-Cloud): tells the KFLN what the actuator applied.
+
+Line by line (1-based index i, buffer length N_B):
+
+    if ACK = 1:  i <- 1;  Bc.u <- P_MPC.u;  Bc.T <- P_MPC.T        (line 3)
+                 u_KF <- Bc.u(i);  i <- i + 1                       (line 4)
+    else if i <= N_B:  u_KF <- Bc.u(i);  i <- i + 1                 (lines 6-7)
+    else:              u_KF <- Bc.u(N_B)                            (line 9)
+
+With truthful ACKs this reproduces Ba tick for tick.  One documented extension, off by
+default: ``sync_late=True`` lets an ACK that names an older packet (taken late, after a
+network delay) load that packet from the last N_B sent, with i set to its age.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+
+class ControllerBuffer:
+    def __init__(self, N_B: int, initial_u: np.ndarray, sync_late: bool = False) -> None:
+        if N_B < 1:
+            raise ValueError(f"buffer length N_B must be >= 1, got {N_B}")
+        self.N_B = N_B
+        self.u = np.tile(np.asarray(initial_u, dtype=float).reshape(1, -1), (N_B, 1))
+        self.T: np.ndarray = np.zeros(N_B, dtype=np.int64)
+        self.tick = -1          # generation tick of the stored packet
+        self.i = 1              # Algorithm 1's index (1-based)
+        self.sync_late = sync_late
+        self._sent: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+    def _load(self, tick: int, u: np.ndarray, T: np.ndarray) -> None:
+        n = min(len(u), self.N_B)
+        self.u = np.empty((self.N_B, u.shape[1]))
+        self.u[:n] = u[:n]
+        self.u[n:] = u[n - 1]          # a shorter sequence is held at its last element
+        self.T = np.asarray(T[:n], dtype=np.int64)
+        self.tick = tick
+
+    def step(self, k: int, sent_u: np.ndarray, sent_T: np.ndarray, acked_tick: int) -> np.ndarray:
+        """u_KF(k), given the packet sent at tick k and the ACK for tick k.
+
+        ``acked_tick`` is the generation tick of the packet the UAV reports having taken
+        at tick k (k: this tick's packet, ACK = 1), or -1 for none / ACK lost (ACK = 0).
+        """
+        if self.sync_late:
+            self._sent[k] = (sent_u, sent_T)
+            while len(self._sent) > self.N_B:
+                self._sent.popitem(last=False)
+        if acked_tick == k:                                   # ACK = 1
+            self._load(k, sent_u, sent_T)
+            self.i = 1
+        elif self.sync_late and 0 <= acked_tick < k and acked_tick in self._sent:
+            u, T = self._sent[acked_tick]
+            self._load(acked_tick, u, T)
+            self.i = k - acked_tick + 1
+        if self.i <= self.N_B:
+            u_kf = self.u[self.i - 1]
+            self.i += 1
+        else:
+            u_kf = self.u[self.N_B - 1]
+        return u_kf
+
+    @property
+    def index(self) -> int:
+        """0-based index of the element returned by the last step (-1 before any ACK)."""
+        return -1 if self.tick < 0 else min(self.i - 2, self.N_B - 1)

@@ -1,0 +1,79 @@
+"""LQG baseline (Schenato et al. 2007, the paper's ref. [5]): KFLN + LQ state feedback.
+
+The LQ regulator tracks the inner-loop reference (theta_ref, or phi_ref with zero
+sideslip) around the steady state that reference implies:
+``u = u_ss(r) - K (x_hat - x_ss(r))``, K from the discrete Riccati equation.  It knows
+no constraints: its commands saturate at the servo.  On a lost packet the actuator
+holds the last input (hold-input) or returns to trim (zero-input); both are played by
+the same buffers as the MPC, with sequences (u) and (u, 0).
+
+Weights: ``Q = C' diag(w) C`` on the tracked outputs and ``R = rho I``; with
+``match="rise_time"`` rho is chosen so that the nominal (loss-free, unconstrained)
+reference step has the same 10-90 % rise time as the MPC's, which is what makes the
+comparison fair: equal nominal speed, so any difference under loss comes from the
+loss strategy and the constraint handling, not from a timid or aggressive tuning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+
+def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    P = solve_discrete_are(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def steady_state_map(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Matrix S with (x_ss, u_ss) = S r: x = A x + B u, C x = r (least squares if not square)."""
+    n, m = B.shape
+    p = C.shape[0]
+    big = np.block([[A - np.eye(n), B], [C, np.zeros((p, m))]])
+    rhs = np.vstack([np.zeros((n, p)), np.eye(p)])
+    return np.linalg.lstsq(big, rhs, rcond=None)[0]
+
+
+class LqTracker:
+    def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, q_out: np.ndarray,
+                 rho: float) -> None:
+        if not rho > 0.0:
+            raise ValueError(f"LQ input weight rho must be > 0, got {rho}")
+        self.A, self.B, self.C = A, B, C
+        self.n, self.m = B.shape
+        self.rho = float(rho)
+        Q = C.T @ np.diag(np.asarray(q_out, dtype=float)) @ C + 1e-9 * np.eye(self.n)
+        self.K = dlqr(A, B, Q, self.rho * np.eye(self.m))
+        S = steady_state_map(A, B, C)
+        self.Sx, self.Su = S[: self.n], S[self.n:]
+
+    def control(self, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
+        x_ss = self.Sx @ r
+        u_ss = self.Su @ r
+        return u_ss - self.K @ (x_hat - x_ss)
+
+
+def rise_time(y: np.ndarray, target: float, Ts: float) -> float:
+    """10-90 % rise time of a step response ``y`` towards ``target``."""
+    y = np.asarray(y) / target
+    i10 = int(np.argmax(y >= 0.1))
+    i90 = int(np.argmax(y >= 0.9))
+    if y[i90] < 0.9:
+        return float("inf")
+    return (i90 - i10) * Ts
+
+
+def match_rho(make: Callable[[float], LqTracker], step_of: Callable[[LqTracker], float],
+              target_rise_s: float, lo: float = 1e-6, hi: float = 1e4) -> float:
+    """Bisection on log(rho) so that the LQ step rise time equals ``target_rise_s``."""
+    a, b = np.log(lo), np.log(hi)
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        t = step_of(make(float(np.exp(mid))))
+        if t > target_rise_s:      # too slow: cheaper input
+            b = mid
+        else:
+            a = mid
+    return float(np.exp(0.5 * (a + b)))

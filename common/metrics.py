@@ -1,0 +1,104 @@
+"""Flight metrics and the written definition of ``stable`` (README, "What stable means").
+
+A flight is stable when, for its whole length, every state is finite, |theta| and |phi|
+stay under ``max_attitude_deg``, the airspeed stays within [min, max] x trim, the
+altitude error stays under ``max_altitude_error_m``, and over the final
+``settle_window_s`` the altitude error stays under ``settle_error_m`` (the oscillation
+has not grown).  A flight stopped early because it left those bounds is unstable.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from common.scenario import StabilitySettings
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of True in a boolean array."""
+    best = cur = 0
+    for f in flags.tolist():
+        cur = cur + 1 if f else 0
+        best = cur if cur > best else best
+    return best
+
+
+def run_lengths(flags: np.ndarray) -> list[int]:
+    """Lengths of every run of True (for the N_cpd distribution of eq. (10))."""
+    out: list[int] = []
+    cur = 0
+    for f in flags.tolist():
+        if f:
+            cur += 1
+        elif cur:
+            out.append(cur)
+            cur = 0
+    if cur:
+        out.append(cur)
+    return out
+
+
+def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
+                        airspeed: np.ndarray, trim_airspeed: float, Ts: float,
+                        planned_ticks: int, s: StabilitySettings) -> str:
+    """Empty string when stable, else the first rule broken."""
+    n = len(h_err)
+    if n < planned_ticks:
+        return f"stopped at tick {n} of {planned_ticks} (left the flight envelope)"
+    for name, arr in (("altitude", h_err), ("theta", theta), ("phi", phi),
+                      ("airspeed", airspeed)):
+        if not np.all(np.isfinite(arr)):
+            return f"non-finite {name}"
+    att = math.radians(s.max_attitude_deg)
+    if np.max(np.abs(theta)) > att:
+        return f"|theta| reached {math.degrees(np.max(np.abs(theta))):.1f} deg"
+    if np.max(np.abs(phi)) > att:
+        return f"|phi| reached {math.degrees(np.max(np.abs(phi))):.1f} deg"
+    lo, hi = s.airspeed_min_factor * trim_airspeed, s.airspeed_max_factor * trim_airspeed
+    if np.min(airspeed) < lo or np.max(airspeed) > hi:
+        return f"airspeed left [{lo:.1f}, {hi:.1f}] m/s"
+    err = np.abs(h_err)
+    if np.max(err) > s.max_altitude_error_m:
+        return f"altitude error reached {np.max(err):.1f} m"
+    w = int(round(s.settle_window_s / Ts))
+    if w > 0 and np.max(err[-w:]) > s.settle_error_m:
+        return f"altitude error {np.max(err[-w:]):.1f} m in the final {s.settle_window_s:g} s"
+    return ""
+
+
+def in_envelope(h_err: float, theta: float, phi: float, airspeed: float,
+                trim_airspeed: float, s: StabilitySettings) -> bool:
+    """Cheap per-tick check used to stop a diverged flight early (with a wide margin)."""
+    if not (math.isfinite(h_err) and math.isfinite(theta) and math.isfinite(airspeed)):
+        return False
+    return (abs(h_err) < 5.0 * s.max_altitude_error_m and abs(theta) < 1.5
+            and abs(phi) < 1.5 and 0.2 * trim_airspeed < airspeed < 3.0 * trim_airspeed)
+
+
+def flight_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
+                   airspeed: np.ndarray, mu: np.ndarray, ack: np.ndarray, trim_airspeed: float,
+                   Ts: float, planned_ticks: int, s: StabilitySettings) -> dict[str, Any]:
+    """The metrics ``cloudwing sim --json`` and ``cloudwing report --json`` print."""
+    n = len(h)
+    err = h - h_ref
+    finite = np.isfinite(err)
+    rmse = float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any() else float("nan")
+    why = stability_violation(err, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s)
+    s_drop = mu == 0
+    a_drop = ack == 0
+    return {
+        "rmse_altitude_m": rmse,
+        "max_abs_altitude_error_m": float(np.max(np.abs(err[finite]))) if finite.any()
+        else float("nan"),
+        "stable": not why,
+        "unstable_reason": why,
+        "sensor_drop_rate": float(np.mean(s_drop)) if n else 0.0,
+        "actuator_drop_rate": float(np.mean(a_drop)) if n else 0.0,
+        "max_consecutive_drops_sensor": longest_run(s_drop),
+        "max_consecutive_drops_actuator": longest_run(a_drop),
+        "ticks": n,
+        "planned_ticks": planned_ticks,
+    }

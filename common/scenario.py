@@ -1,0 +1,263 @@
+"""Scenario settings: everything a flight needs, from a TOML file, with every key checked.
+
+``scenarios/paper.toml`` is the paper's set-up; any key left out takes the default
+documented here, any unknown key or out-of-range value is an error naming it.  Readings
+of the paper that had to be chosen are marked READING and discussed in the README.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from common.errors import ConfigError
+from common.settings import build, load_toml, merge, setting, to_table
+
+CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero")
+
+
+@dataclass(frozen=True)
+class FlightSettings:
+    duration_s: float = setting(60.0, "flight length", min=0.0, min_exclusive=True, max=3600.0)
+    Ts_s: float = setting(0.02, "sample time of sensors, Cloud and actuators", min=0.001,
+                          max=1.0)
+    plant_substeps: int = setting(2, "RK4 steps of the plant per Ts", min=1, max=100)
+    airspeed_mps: float = setting(17.0, "trim airspeed (Table II)", min=5.0, max=40.0)
+    trim_altitude_m: float = setting(100.0, "trim altitude (Table II)", min=0.0, max=5000.0)
+    gamma_rad: float = setting(0.0, "trim flight-path angle", min=-0.3, max=0.3)
+    initial_altitude_offset_m: float = setting(0.0, "plant starts this far above trim", min=-50.0,
+                                               max=50.0)
+    initial_pitch_offset_rad: float = setting(0.0, "plant starts pitched by this", min=-0.3,
+                                              max=0.3)
+    mass_scale: float = setting(1.0, "plant mass factor (the Cloud keeps the nominal model)",
+                                min=0.5, max=1.5)
+    inertia_scale: float = setting(1.0, "plant inertia factor", min=0.5, max=1.5)
+    airframe: str = setting("ultrastick25e", "packaged airframe name or path to a TOML file")
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    altitude_times_s: tuple[float, ...] = setting(
+        [0.0, 10.0, 25.0, 40.0], "times at which the altitude reference steps")
+    altitude_values_m: tuple[float, ...] = setting(
+        [100.0, 110.0, 90.0, 100.0], "altitude reference from each time on (doublet of 10 m)")
+    heading_deg: float | None = setting(None, "heading to hold; none = the trim heading",
+                                        min=-360.0, max=360.0)
+
+    def validate(self, source: str, prefix: str) -> None:
+        t = self.altitude_times_s
+        if len(t) != len(self.altitude_values_m) or not t:
+            raise ConfigError(source, f"{prefix}.altitude_values_m",
+                              f"must have one value per time ({len(t)} times, "
+                              f"{len(self.altitude_values_m)} values)")
+        if any(b <= a for a, b in zip(t, t[1:], strict=False)) or t[0] != 0.0:
+            raise ConfigError(source, f"{prefix}.altitude_times_s",
+                              f"must start at 0 and increase, got {list(t)}")
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    noise: bool = setting(False, "add the airframe file's sensor noise (off in the paper)")
+    noise_values_are: str = setting("variance", "READING: the file's noise numbers are",
+                                    choices=("variance", "std"))
+    attitude_noise: float = setting(5e-7, "attitude noise (not in the file), same meaning",
+                                    min=0.0)
+
+
+@dataclass(frozen=True)
+class KflnSettings:
+    process_noise_lon: tuple[float, ...] = setting(
+        [5e-7, 5e-7, 5e-7, 1e-2], "diag of Q_N, 4x4 on (w, q, theta, z) (NOTES §1)")
+    measurement_noise_lon: tuple[float, ...] = setting(
+        [5e-7, 5e-7, 1e-2], "diag of R_N, 3x3 on (q, theta, h) (NOTES §1)")
+    process_noise_lat: tuple[float, ...] = setting(
+        [5e-7, 5e-7, 5e-7, 5e-7], "diag of the lateral Q_N on (v, p, r, phi); not in the paper")
+    measurement_noise_lat: tuple[float, ...] = setting(
+        [5e-7, 5e-7, 5e-7], "diag of the lateral R_N on (p, r, phi); not in the paper")
+
+    def validate(self, source: str, prefix: str) -> None:
+        for name, n in (("process_noise_lon", 4), ("measurement_noise_lon", 3),
+                        ("process_noise_lat", 4), ("measurement_noise_lat", 3)):
+            v = getattr(self, name)
+            if len(v) != n or min(v) <= 0.0:
+                raise ConfigError(source, f"{prefix}.{name}",
+                                  f"must be {n} positive variances, got {list(v)}")
+
+
+@dataclass(frozen=True)
+class PidSettings:
+    kp: float = setting(0.3, "proportional gain", min=0.0)
+    ki: float = setting(0.001, "integral gain, per second (MATLAB discrete PID)", min=0.0)
+    kd: float = setting(0.0, "derivative gain (on the measurement)", min=0.0)
+    gain_units: str = setting("rad_per_m", "READING: units of the gains (NOTES §6)",
+                              choices=("rad_per_m", "deg_per_m", "rad_per_rad"))
+    output_limit_deg: float | None = setting(20.0, "READING: limit on the reference it outputs; "
+                                             "none = unlimited", min=0.0, min_exclusive=True,
+                                             max=90.0)
+
+    def gain_scale(self) -> float:
+        return math.radians(1.0) if self.gain_units == "deg_per_m" else 1.0
+
+
+@dataclass(frozen=True)
+class OuterLoopSettings:
+    altitude: PidSettings = field(default_factory=PidSettings)
+    heading: PidSettings = field(default_factory=lambda: PidSettings(
+        kp=1.0, ki=0.0, kd=0.0, gain_units="rad_per_rad", output_limit_deg=30.0))
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    Np: int = setting(10, "prediction horizon", min=1, max=200)
+    Nc: int = setting(1, "control horizon (<= Np)", min=1, max=200)
+    qy_theta: float = setting(0.08, "Q_y on theta", min=0.0, min_exclusive=True)
+    r_du_elevator: float = setting(0.1, "R_du on elevator moves", min=0.0, min_exclusive=True)
+    qy_phi: float = setting(0.08, "lateral Q_y on phi (the paper omits lateral settings)",
+                            min=0.0, min_exclusive=True)
+    qy_v: float = setting(0.001, "lateral Q_y on sideslip velocity v (reference 0)", min=0.0)
+    r_du_aileron: float = setting(0.1, "R_du on aileron moves", min=0.0, min_exclusive=True)
+    r_du_rudder: float = setting(0.1, "R_du on rudder moves", min=0.0, min_exclusive=True)
+    u_limit_deg: float = setting(25.0, "deflection constraint +-", min=0.0, min_exclusive=True,
+                                 max=90.0)
+    du_limit_dps: float = setting(150.0, "deflection-rate constraint +- (times Ts per move)",
+                                  min=0.0, min_exclusive=True)
+    du_constraint: bool = setting(True, "impose the rate constraint on moves")
+    disturbance_term: bool = setting(True, "add D of eq. (7)-(8) to the prediction")
+    solver: str = setting("auto", "auto = exact box-QP when Nc = 1, else OSQP",
+                          choices=("auto", "osqp", "closed_form"))
+    osqp_eps: float = setting(1e-6, "OSQP absolute and relative tolerance", min=1e-12,
+                              max=1e-2)
+    buffer_length: int | None = setting(None, "N_B: sequence length sent and buffered; "
+                                        "none = Np (eq. (10))", min=1, max=200)
+
+    def validate(self, source: str, prefix: str) -> None:
+        if self.Nc > self.Np:
+            raise ConfigError(source, f"{prefix}.Nc",
+                              f"= {self.Nc} exceeds the prediction horizon Np = {self.Np}; "
+                              "the control horizon must satisfy Nc <= Np")
+        if self.buffer_length is not None and self.buffer_length > self.Np:
+            raise ConfigError(source, f"{prefix}.buffer_length",
+                              f"= {self.buffer_length} exceeds Np = {self.Np} (eq. (10): "
+                              "N_B <= Np)")
+
+
+@dataclass(frozen=True)
+class LqgSettings:
+    match: str = setting("rise_time", "how rho is chosen: match the MPC's nominal rise time, "
+                         "or the fixed values below", choices=("rise_time", "fixed"))
+    rho_lon: float = setting(1.0, "R of the longitudinal LQ (match = fixed)", min=0.0,
+                             min_exclusive=True)
+    rho_lat: float = setting(1.0, "R of the lateral LQ (match = fixed)", min=0.0,
+                             min_exclusive=True)
+    q_theta: float = setting(1.0, "LQ weight on theta", min=0.0, min_exclusive=True)
+    q_phi: float = setting(1.0, "LQ weight on phi", min=0.0, min_exclusive=True)
+    q_v: float = setting(0.0125, "LQ weight on v (same ratio to phi as the MPC's)", min=0.0)
+    servo_q_h: float = setting(1.0, "servo reading: weight on altitude error", min=0.0,
+                               min_exclusive=True)
+    servo_q_int: float = setting(0.01, "servo reading: weight on its integral", min=0.0)
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    sensor_loss_rate: float = setting(0.0, "Bernoulli loss, sensor -> Cloud", min=0.0, max=1.0)
+    actuator_loss_rate: float = setting(0.0, "Bernoulli loss, Cloud -> actuators", min=0.0,
+                                        max=1.0)
+    ack_loss_rate: float = setting(0.0, "Bernoulli loss of ACKs (lossless in the paper)",
+                                   min=0.0, max=1.0)
+    seed: int = setting(0, "seed of every random decision of the run", min=0)
+    profile: str | None = setting(None, "netem profile (name or TOML path); overrides the rates")
+    bc_sync_late: bool = setting(False, "Bc follows ACKs that name a late packet")
+
+
+@dataclass(frozen=True)
+class StabilitySettings:
+    """The written definition of ``stable`` (the paper gives none; NOTES §7)."""
+    max_altitude_error_m: float = setting(30.0, "|h - h_ref| bound over the whole flight",
+                                          min=0.0, min_exclusive=True)
+    settle_window_s: float = setting(10.0, "final window in which the error must be small",
+                                     min=0.0)
+    settle_error_m: float = setting(5.0, "|h - h_ref| bound in the final window", min=0.0,
+                                    min_exclusive=True)
+    max_attitude_deg: float = setting(45.0, "|theta| and |phi| bound", min=0.0,
+                                      min_exclusive=True, max=90.0)
+    airspeed_min_factor: float = setting(0.5, "airspeed must stay above this x trim", min=0.0)
+    airspeed_max_factor: float = setting(1.6, "and below this x trim", min=1.0)
+
+
+@dataclass(frozen=True)
+class FailsafeSettings:
+    """Onboard safe mode: hold trim attitude and throttle, wings level (issue #4)."""
+    on_buffer_exhausted: bool = setting(True, "enter safe mode when Ba has held its last "
+                                        "element for grace_ticks (off in paper.toml)")
+    on_cloud_lost: bool = setting(True, "enter safe mode once Ba is played out after the "
+                                  "Cloud's liveliness token is gone (distributed runs)")
+    grace_ticks: int = setting(2, "ticks past the end of the buffer before safe mode", min=0)
+    kp_pitch: float = setting(1.0, "elevator per rad of pitch error (sign: nose-up = -)",
+                              min=0.0)
+    kd_pitch: float = setting(0.1, "elevator per rad/s of pitch rate", min=0.0)
+    kp_roll: float = setting(0.5, "aileron per rad of roll error", min=0.0)
+    kd_roll: float = setting(0.05, "aileron per rad/s of roll rate", min=0.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = setting("paper", "scenario name")
+    description: str = setting("", "free text")
+    controller: str = setting("mpc", "which Cloud controller flies", choices=CONTROLLERS)
+    flight: FlightSettings = field(default_factory=FlightSettings)
+    reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    kfln: KflnSettings = field(default_factory=KflnSettings)
+    outer: OuterLoopSettings = field(default_factory=OuterLoopSettings)
+    mpc: MpcSettings = field(default_factory=MpcSettings)
+    lqg: LqgSettings = field(default_factory=LqgSettings)
+    network: NetworkSettings = field(default_factory=NetworkSettings)
+    stability: StabilitySettings = field(default_factory=StabilitySettings)
+    failsafe: FailsafeSettings = field(default_factory=FailsafeSettings)
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.flight.duration_s / self.flight.Ts_s))
+
+    def with_overrides(self, **dotted: Any) -> Scenario:
+        """A copy with ``section__key=value`` overrides, validated like the file."""
+        table = to_table(self)
+        for k, v in dotted.items():
+            node = table
+            parts = k.split("__")
+            for part in parts[:-1]:
+                node = node.setdefault(part, {})
+            node[parts[-1]] = v
+        return build(Scenario, table, f"scenario '{self.name}' (overrides)")
+
+
+def scenario_path(name_or_path: str) -> Path:
+    """A packaged scenario by name (``paper``) or any TOML path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    packaged = Path(str(resources.files("scenarios").joinpath(f"{name_or_path}.toml")))
+    if not packaged.exists():
+        names = sorted(q.stem for q in packaged.parent.glob("*.toml"))
+        raise ConfigError(name_or_path, "<scenario>",
+                          f"is neither a file nor a packaged scenario (packaged: {names})")
+    return packaged
+
+
+def load_scenario(name_or_path: str = "paper", overrides: dict[str, Any] | None = None
+                  ) -> Scenario:
+    p = scenario_path(name_or_path)
+    data = load_toml(p)
+    if overrides:
+        data = merge(data, overrides)
+    return build(Scenario, data, str(p))
+
+
+def scenario_table(s: Scenario) -> dict[str, Any]:
+    return to_table(s)
+
+
+__all__ = ["Scenario", "load_scenario", "scenario_path", "scenario_table", "CONTROLLERS"]

@@ -1,0 +1,42 @@
+"""``cloudwing sim``: one in-process flight, metrics as a table or JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from deploy.inprocess import fly
+from deploy.scenario_args import scenario_from_args
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = scenario_from_args(args)
+    if not args.json:
+        print(f"flying '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
+              f"seed {sc.network.seed} ...", file=sys.stderr)
+    flight = fly(sc)
+    m = flight.metrics
+    if args.trajectory:
+        np.savez_compressed(args.trajectory, **flight.record.trimmed())
+    if args.mcap:
+        from deploy.recording import record_inprocess
+
+        record_inprocess(flight, args.mcap)
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m")
+    print(f"  max |altitude error|     {m['max_abs_altitude_error_m']:.3f} m")
+    print(f"  stable                   {m['stable']}"
+          + (f"  ({m['unstable_reason']})" if m["unstable_reason"] else ""))
+    print(f"  sensor drops             {m['sensor_drop_rate']:.1%} "
+          f"(longest run {m['max_consecutive_drops_sensor']})")
+    print(f"  actuator drops           {m['actuator_drop_rate']:.1%} "
+          f"(longest run {m['max_consecutive_drops_actuator']})")
+    print(f"  ticks                    {m['ticks']} of {m['planned_ticks']}")
+    print(f"  wall time                {m['wall_s']:.3f} s "
+          f"({m['ticks'] * sc.flight.Ts_s / max(m['wall_s'], 1e-9):.0f}x real time)")
+    return 0

@@ -1,0 +1,169 @@
+"""The in-process closed loop: plant -> sensors -> channel -> Cloud -> channel -> Ba -> plant.
+
+``fly`` runs the tick order of NOTES §11 with an in-memory network (:class:`MemoryLink`)
+that applies the same ``netem`` fates the relay applies; the distributed nodes run the
+very same ``UavFrontEnd`` and ``Cloud`` calls in the same order with Zenoh in place of
+the link, so one seed gives one flight either way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cloud_node.cloud import Cloud, design
+from common.airframe import Airframe, load_airframe
+from common.flight_model import PHI, THETA, D
+from common.measurement import Y_PSI, Y_VA
+from common.metrics import flight_metrics, in_envelope
+from common.scenario import Scenario
+from netem.profile import (
+    CHANNEL_NAMES,
+    LOST,
+    ChannelFates,
+    Profile,
+    delay_ticks,
+    load_profile,
+    profile_from_rates,
+)
+from uav_node.frontend import UavFrontEnd
+from uav_node.plant import SERVO0
+
+
+def scenario_profile(sc: Scenario) -> Profile:
+    """The network the scenario asks for: a named profile, or Bernoulli rates per channel."""
+    n = sc.network
+    if n.profile:
+        return load_profile(n.profile)
+    return profile_from_rates(n.sensor_loss_rate, n.actuator_loss_rate, n.ack_loss_rate)
+
+
+class MemoryLink:
+    """Three channels whose packets meet the netem fate of their tick; delays in whole ticks."""
+
+    def __init__(self, profile: Profile, seed: int, Ts: float) -> None:
+        self.Ts = Ts
+        self.fates = {c: ChannelFates(profile.channel(c), seed, c) for c in CHANNEL_NAMES}
+        self.pending: dict[str, dict[int, list[tuple[int, Any]]]] = {
+            c: defaultdict(list) for c in CHANNEL_NAMES}
+        self.counts: dict[str, dict[str, int]] = {
+            c: defaultdict(int) for c in CHANNEL_NAMES}
+
+    def send(self, channel: str, tick: int, payload: Any) -> None:
+        fate = self.fates[channel].decide(tick)
+        if fate is LOST:
+            self.counts[channel]["dropped"] += 1
+            return
+        self.counts[channel][fate.reason] += 1
+        if fate.corrupt:                     # a corrupt packet fails its CRC: counted, unused
+            return
+        at = tick + (delay_ticks(fate.delay_s, self.Ts) if fate.delay_s else 0)
+        box = self.pending[channel][at]
+        box.append((tick, payload))
+        if fate.duplicate:
+            box.append((tick, payload))
+
+    def receive(self, channel: str, tick: int) -> list[tuple[int, Any]]:
+        return self.pending[channel].pop(tick, [])
+
+
+@dataclass
+class FlightRecord:
+    """Per-tick signals of one flight, preallocated (one row per tick)."""
+    ticks: int
+    Ts: float
+    n: int = 0
+
+    SCALARS = ("t_s", "h_m", "h_ref_m", "h_hat_m", "theta_rad", "theta_ref_rad", "phi_rad",
+               "phi_ref_rad", "psi_rad", "airspeed_m_s", "mu", "ack", "ba_tick", "ba_index",
+               "bc_index", "safe_mode", "elevator_cmd_rad", "aileron_cmd_rad",
+               "rudder_cmd_rad", "elevator_rad")
+    VECTORS = (("x_hat_lon", 4), ("x_hat_lat", 4), ("P_lon_diag", 4), ("state", SERVO0 + 3))
+
+    def __post_init__(self) -> None:
+        self.rows = np.full((self.ticks, len(self.SCALARS)), np.nan)
+        self.vectors = {name: np.full((self.ticks, n), np.nan) for name, n in self.VECTORS}
+
+    def add(self, k: int, uav: UavFrontEnd, cloud: Cloud, mu: int, ack: int) -> None:
+        x, tel, u = uav.x, cloud.telemetry, uav.u_a
+        self.rows[k] = (k * self.Ts, -x[D], tel["h_ref_m"], tel["h_hat_m"], x[THETA],
+                        tel["theta_ref_rad"], x[PHI], tel["phi_ref_rad"], uav.y[Y_PSI],
+                        uav.y[Y_VA], mu, ack, uav.ba.tick, uav.ba.index, cloud.bc.index,
+                        uav.safe_mode, u[0], u[1], u[2], x[SERVO0])
+        v = self.vectors
+        v["x_hat_lon"][k] = cloud.s_lon.x
+        v["x_hat_lat"][k] = cloud.s_lat.x
+        v["P_lon_diag"][k] = cloud.s_lon.P.diagonal()
+        v["state"][k] = x
+        self.n = k + 1
+
+    def trimmed(self) -> dict[str, np.ndarray]:
+        out = {name: self.rows[: self.n, i] for i, name in enumerate(self.SCALARS)}
+        out.update({name: arr[: self.n] for name, arr in self.vectors.items()})
+        return out
+
+
+@dataclass
+class Flight:
+    scenario: Scenario
+    seed: int
+    record: FlightRecord
+    metrics: dict[str, Any]
+    link_counts: dict[str, dict[str, int]]
+
+
+def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None
+                ) -> tuple[UavFrontEnd, Cloud]:
+    """The two halves of a flight, exactly as the distributed nodes build them."""
+    af = af or load_airframe(None if sc.flight.airframe == "ultrastick25e" else sc.flight.airframe)
+    cloud = Cloud(af, sc)
+    uav = UavFrontEnd(af, sc, design(af, sc).trim, seed)
+    return uav, cloud
+
+
+def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
+        profile: Profile | None = None, stop_when_diverged: bool = True) -> Flight:
+    """Fly the scenario in process; ``seed`` overrides ``network.seed``."""
+    seed = sc.network.seed if seed is None else seed
+    uav, cloud = build_nodes(sc, seed, af)
+    link = MemoryLink(profile or scenario_profile(sc), seed, sc.flight.Ts_s)
+    ticks = sc.ticks
+    rec = FlightRecord(ticks, sc.flight.Ts_s)
+    trim_va = sc.flight.airspeed_mps
+    stab = sc.stability
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        y = uav.sample(k)
+        link.send("sensor", k, y)
+        y_k = None
+        for t, payload in link.receive("sensor", k):
+            if t == k:                       # a late measurement is a lost one (mu = 0)
+                y_k = payload
+        seq = cloud.on_sensor(k, y_k)
+        link.send("control", k, seq)
+        acked = uav.actuate(k, link.receive("control", k))
+        link.send("ack", k, acked)
+        ack_k = -1
+        for t, payload in link.receive("ack", k):
+            if t == k:
+                ack_k = payload
+        cloud.on_ack(k, ack_k)
+        rec.add(k, uav, cloud, 0 if y_k is None else 1, int(ack_k == k))
+        if stop_when_diverged and not in_envelope(
+                -uav.x[D] - cloud.telemetry["h_ref_m"], uav.x[THETA], uav.x[PHI], y[Y_VA],
+                trim_va, stab):
+            break
+        uav.advance()
+    wall = time.perf_counter() - t0
+    r = rec.trimmed()
+    m = flight_metrics(r["h_m"], r["h_ref_m"], r["theta_rad"], r["phi_rad"], r["airspeed_m_s"],
+                       r["mu"], r["ack"], trim_va, sc.flight.Ts_s, ticks, stab)
+    m["wall_s"] = wall
+    m["controller"] = sc.controller
+    m["seed"] = seed
+    return Flight(scenario=sc, seed=seed, record=rec, metrics=m,
+                  link_counts={c: dict(v) for c, v in link.counts.items()})

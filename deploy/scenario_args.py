@@ -1,0 +1,68 @@
+"""Turn the shared command-line flags into a validated Scenario."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from typing import Any
+
+from common.errors import ConfigError
+from common.scenario import Scenario, load_scenario
+from common.settings import merge
+
+
+def _rate(name: str, v: float | None) -> float | None:
+    if v is not None and not (0.0 <= v <= 1.0):
+        raise ConfigError("command line", name, f"must be a probability in [0, 1], got {v}")
+    return v
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``section.key=value`` pairs (TOML value syntax) as a nested table."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError("--set", item, "must look like section.key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw            # a bare word: take it as a string
+        node = out
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    over: dict[str, Any] = parse_set(getattr(args, "set", []) or [])
+    net: dict[str, Any] = {}
+    lr = _rate("--loss-rate", args.loss_rate)
+    if lr is not None:
+        net["sensor_loss_rate"] = net["actuator_loss_rate"] = lr
+    for flag, key in (("sensor_loss_rate", "sensor_loss_rate"),
+                      ("actuator_loss_rate", "actuator_loss_rate"),
+                      ("ack_loss_rate", "ack_loss_rate")):
+        v = _rate("--" + flag.replace("_", "-"), getattr(args, flag))
+        if v is not None:
+            net[key] = v
+    if args.profile is not None:
+        net["profile"] = args.profile
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ConfigError("command line", "--seed", f"must be >= 0, got {args.seed}")
+        net["seed"] = args.seed
+    if net:
+        over = merge(over, {"network": net})
+    if args.controller is not None:
+        over["controller"] = args.controller
+    if args.duration_s is not None:
+        over = merge(over, {"flight": {"duration_s": args.duration_s}})
+    sc = load_scenario(args.scenario, over)
+    if sc.network.profile:
+        from netem.profile import load_profile
+
+        load_profile(sc.network.profile)  # fail now, with the profile's own error
+    return sc

@@ -1,0 +1,70 @@
+"""Issue #3: bad scenario input is refused with the key named."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from common.errors import ConfigError
+from common.scenario import load_scenario
+
+
+def write(tmp_path, text):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_paper_scenario_loads_with_the_paper_values():
+    s = load_scenario("paper")
+    assert (s.mpc.Np, s.mpc.Nc, s.mpc.qy_theta, s.mpc.r_du_elevator) == (10, 1, 0.08, 0.1)
+    assert s.kfln.process_noise_lon == (5e-7, 5e-7, 5e-7, 1e-2)
+    assert (s.outer.altitude.kp, s.outer.altitude.ki) == (0.3, 0.001)
+    assert s.ticks == 3000
+
+
+def test_unknown_key_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"'mpc\.Npp' is not a known setting"):
+        load_scenario(write(tmp_path, "[mpc]\nNpp = 3\n"))
+
+
+def test_unknown_section_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"'controler' is not a known setting"):
+        load_scenario(write(tmp_path, 'controler = "mpc"\n'))
+
+
+def test_out_of_range_value_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"'network\.sensor_loss_rate' must be <= 1"):
+        load_scenario(write(tmp_path, "[network]\nsensor_loss_rate = 1.5\n"))
+
+
+def test_wrong_type_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"'mpc\.Np' must be an integer"):
+        load_scenario(write(tmp_path, "[mpc]\nNp = 2.5\n"))
+
+
+def test_nc_greater_than_np_is_refused_clearly(tmp_path):
+    with pytest.raises(ConfigError, match=r"Nc.*exceeds the prediction horizon"):
+        load_scenario(write(tmp_path, "[mpc]\nNp = 5\nNc = 6\n"))
+
+
+def test_bad_choice_lists_the_choices(tmp_path):
+    with pytest.raises(ConfigError, match=r"controller.*one of"):
+        load_scenario(write(tmp_path, 'controller = "pid"\n'))
+
+
+def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
+    p = write(tmp_path, "[mpc]\nNc = 20\n")
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--scenario", p],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().count("\n") == 0 and "mpc.Nc" in out.stderr
+
+
+def test_cli_set_override_is_validated():
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--set", "mpc.Np=0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "mpc.Np" in out.stderr and "Traceback" not in out.stderr

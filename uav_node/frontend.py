@@ -1,0 +1,72 @@
+"""The UAV front-end of one aircraft, transport-free: plant, sensors, Ba, actuators, safe mode.
+
+One tick: ``sample(k)`` (clock-driven sensors, y(k)) -> ``actuate(k, packets)`` (Ba takes
+the newest packet, u_a(k) is chosen, the ACK says which packet was taken) ->
+``advance()`` (the plant moves over [k, k+1] with u_a(k)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.airframe import Airframe
+from common.flight_model import THETA, D
+from common.scenario import Scenario
+from common.trim import Trim
+from uav_node.actuator_buffer import ActuatorBuffer
+from uav_node.failsafe import Failsafe
+from uav_node.plant import Plant
+from uav_node.sensors import Sensors, noise_std
+
+SENSOR_SEED_STREAM = 0x5E750  # sensor noise draws from its own stream of the run seed
+
+
+class UavFrontEnd:
+    def __init__(self, af: Airframe, sc: Scenario, trim: Trim, seed: int) -> None:
+        f = sc.flight
+        self.plant = Plant.build(af.scaled(f.mass_scale, f.inertia_scale), f.Ts_s,
+                                 f.plant_substeps)
+        x = self.plant.initial_state(trim)
+        x[D] -= f.initial_altitude_offset_m
+        x[THETA] += f.initial_pitch_offset_rad
+        self.x = x
+        std = None
+        if sc.sensors.noise:
+            std = noise_std(af.sensor_noise, sc.sensors.attitude_noise,
+                            sc.sensors.noise_values_are)
+        self.sensors = Sensors(std, seed=(seed << 20) ^ SENSOR_SEED_STREAM)
+        self.ba = ActuatorBuffer(trim.surfaces)
+        self.failsafe = Failsafe(sc.failsafe, trim.surfaces, trim.theta_rad,
+                                 math.radians(sc.mpc.u_limit_deg))
+        self.fs = sc.failsafe
+        self.safe_mode = False
+        self.cloud_lost = False      # set by the node when the Cloud's liveliness is gone
+        self.y = np.zeros(0)
+        self.u_a = trim.surfaces.copy()
+        self.last_taken_tick = -1
+
+    def sample(self, k: int) -> np.ndarray:
+        self.y = self.sensors.sample(self.x)
+        return self.y
+
+    def actuate(self, k: int, packets: list[tuple[int, np.ndarray]]) -> int:
+        """Offer the packets that arrived this tick to Ba; apply u_a(k); the acked tick."""
+        acked = -1
+        for tick, seq in packets:
+            if self.ba.offer(tick, seq):
+                acked = tick if tick > acked else acked
+        if acked >= 0:
+            self.safe_mode = False
+            self.last_taken_tick = acked
+        u = self.ba.output(k)
+        played_out = self.ba.exhausted(k - self.fs.grace_ticks)
+        if played_out and ((self.fs.on_buffer_exhausted and self.ba.tick >= 0)
+                           or (self.fs.on_cloud_lost and self.cloud_lost)):
+            self.safe_mode = True
+        self.u_a = self.failsafe.command(self.y) if self.safe_mode else u
+        return acked
+
+    def advance(self) -> None:
+        self.x = self.plant.step(self.x, self.u_a)
