@@ -26,6 +26,7 @@ from cloud_node.pid import Pid, PidState
 from common.airframe import Airframe
 from common.linearisation import LinearModel, linearise
 from common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
+from common.reference import AltitudeReference
 from common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
 from common.trim import Trim, solve_trim
 
@@ -167,10 +168,8 @@ class Cloud:
         self._theta0, self._phi0, self._h0 = d.trim.theta_rad, d.trim.phi_rad, d.trim.altitude_m
         self.psi_ref = (d.trim.psi_rad if sc.reference.heading_deg is None
                         else math.radians(sc.reference.heading_deg))
-        self._times = np.asarray(sc.reference.altitude_times_s)
-        self._alts = np.asarray(sc.reference.altitude_values_m)
+        self._href = AltitudeReference(sc)
         self._seq = np.tile(d.u0, (n_b, 1))
-        self._h_ref: list[float] = []
         self._y_lon, self._y_lat = np.zeros(3), np.zeros(3)
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
@@ -179,13 +178,7 @@ class Cloud:
 
     # ---------------------------------------------------------------- references
     def altitude_ref(self, k: int) -> float:
-        """Altitude reference at tick k (a step table, looked up once per tick index)."""
-        if k >= len(self._h_ref):
-            n = max(k + 1, 2 * len(self._h_ref), 64)
-            t = np.arange(n) * self.Ts
-            idx = np.searchsorted(self._times, t, side="right") - 1
-            self._h_ref = self._alts[np.maximum(idx, 0)].tolist()
-        return self._h_ref[k]
+        return self._href(k)
 
     # ---------------------------------------------------------------- one tick
     def on_sensor(self, k: int, y: np.ndarray | None) -> np.ndarray:

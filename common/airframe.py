@@ -238,6 +238,29 @@ def default_airframe_path() -> Path:
     return Path(str(resources.files("common.airframes").joinpath("ultrastick25e.toml")))
 
 
+def airframe_path(name_or_path: str) -> Path:
+    """A packaged airframe by name (``ultrastick25e``) or a TOML path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    packaged = Path(str(resources.files("common.airframes").joinpath(f"{name_or_path}.toml")))
+    if not packaged.exists():
+        raise AirframeError(name_or_path, "flight.airframe",
+                            "is neither a file nor a packaged airframe")
+    return packaged
+
+
+_LOADED: dict[str, Airframe] = {}
+
+
+def load_named_airframe(name_or_path: str) -> Airframe:
+    """Load once per process (campaigns fly thousands of flights on the same file)."""
+    p = str(airframe_path(name_or_path).resolve())
+    if p not in _LOADED:
+        _LOADED[p] = load_airframe(p)
+    return _LOADED[p]
+
+
 def load_airframe(path: Path | str | None = None) -> Airframe:
     """Load and validate an airframe file (the packaged UltraStick-25e by default)."""
     p = Path(path) if path is not None else default_airframe_path()
@@ -283,4 +306,4 @@ def load_airframe(path: Path | str | None = None) -> Airframe:
 
 
 __all__ = ["Airframe", "Aero", "Actuators", "Geometry", "MassProperties", "Propulsion",
-           "SensorNoise", "load_airframe", "default_airframe_path"]
+           "SensorNoise", "load_airframe", "load_named_airframe", "default_airframe_path"]

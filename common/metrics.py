@@ -78,27 +78,37 @@ def in_envelope(h_err: float, theta: float, phi: float, airspeed: float,
             and abs(phi) < 1.5 and 0.2 * trim_airspeed < airspeed < 3.0 * trim_airspeed)
 
 
-def flight_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
-                   airspeed: np.ndarray, mu: np.ndarray, ack: np.ndarray, trim_airspeed: float,
-                   Ts: float, planned_ticks: int, s: StabilitySettings) -> dict[str, Any]:
-    """The metrics ``cloudwing sim --json`` and ``cloudwing report --json`` print."""
-    n = len(h)
+def drop_metrics(prefix: str, arrived: np.ndarray) -> dict[str, Any]:
+    """Drop rate and longest run of drops of one channel (``arrived``: 1 or 0 per tick)."""
+    lost = np.asarray(arrived) == 0
+    return {f"{prefix}_drop_rate": float(np.mean(lost)) if len(lost) else 0.0,
+            f"max_consecutive_drops_{prefix}": longest_run(lost)}
+
+
+def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
+                     airspeed: np.ndarray, trim_airspeed: float, Ts: float, planned_ticks: int,
+                     s: StabilitySettings) -> dict[str, Any]:
+    """Altitude RMSE, the largest error and the stability verdict of one flight."""
     err = h - h_ref
     finite = np.isfinite(err)
-    rmse = float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any() else float("nan")
     why = stability_violation(err, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s)
-    s_drop = mu == 0
-    a_drop = ack == 0
     return {
-        "rmse_altitude_m": rmse,
+        "rmse_altitude_m": float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any()
+        else float("nan"),
         "max_abs_altitude_error_m": float(np.max(np.abs(err[finite]))) if finite.any()
         else float("nan"),
         "stable": not why,
         "unstable_reason": why,
-        "sensor_drop_rate": float(np.mean(s_drop)) if n else 0.0,
-        "actuator_drop_rate": float(np.mean(a_drop)) if n else 0.0,
-        "max_consecutive_drops_sensor": longest_run(s_drop),
-        "max_consecutive_drops_actuator": longest_run(a_drop),
-        "ticks": n,
+        "ticks": len(h),
         "planned_ticks": planned_ticks,
     }
+
+
+def flight_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
+                   airspeed: np.ndarray, mu: np.ndarray, ack: np.ndarray, trim_airspeed: float,
+                   Ts: float, planned_ticks: int, s: StabilitySettings) -> dict[str, Any]:
+    """The metrics ``cloudwing sim --json`` and ``cloudwing report --json`` print."""
+    m = tracking_metrics(h, h_ref, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s)
+    m.update(drop_metrics("sensor", mu))
+    m.update(drop_metrics("actuator", ack))
+    return m

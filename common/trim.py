@@ -100,9 +100,22 @@ def equilibrium_residual(x: np.ndarray, s: np.ndarray, params: np.ndarray) -> np
     return np.concatenate([xd[U:PSI + 1], xd[OMEGA:OMEGA + 1]])
 
 
+_CACHE: dict[tuple, Trim] = {}
+
+
 def solve_trim(af: Airframe, airspeed_m_s: float = 17.0, altitude_m: float = 100.0,
                gamma_rad: float = 0.0, psi_rad: float | None = None) -> Trim:
-    """Solve the trim; raise TrimError with a one-line reason when none exists."""
+    """Solve the trim; raise TrimError with a one-line reason when none exists (cached)."""
+    key = (af.source, af.mass, af.geometry, af.aero, af.propulsion, af.gravity_m_s2,
+           airspeed_m_s, altitude_m, gamma_rad, psi_rad)
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = _CACHE[key] = _solve_trim(af, airspeed_m_s, altitude_m, gamma_rad, psi_rad)
+    return hit
+
+
+def _solve_trim(af: Airframe, airspeed_m_s: float, altitude_m: float, gamma_rad: float,
+                psi_rad: float | None) -> Trim:
     if psi_rad is None:
         psi_rad = af.trim_umn.get("psi_rad", 0.0)
     if not (airspeed_m_s > 0.0 and math.isfinite(airspeed_m_s)):

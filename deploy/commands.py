@@ -71,3 +71,80 @@ def _sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectory", default=None, metavar="FILE.npz",
                    help="save every per-tick signal to a NumPy .npz file")
     p.set_defaults(handler=_lazy("deploy.cmd_sim"))
+
+
+def _node_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime: wall-clock Ts, late = lost (default); lockstep: virtual "
+                   "time, as fast as the processes allow, identical to `cloudwing sim`")
+    p.add_argument("--summary", default=None, metavar="FILE.json",
+                   help="also write the node's end-of-run summary here")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+@register
+def _uav(sub: argparse._SubParsersAction) -> None:
+    from common.transport import add_zenoh_args
+
+    p = sub.add_parser("uav", help="run the UAV front-end node (plant, sensors, Ba)",
+                       description="The UAV front-end as its own process: clock-driven "
+                       "sensors, actuator buffer Ba, plant; talks to the Cloud via the relay.")
+    add_scenario_args(p)
+    _node_common(p)
+    add_zenoh_args(p)
+    p.add_argument("--trajectory", default=None, metavar="FILE.npz",
+                   help="save the plant state of every tick")
+    p.add_argument("--actuation-deadline", type=float, default=0.6, metavar="FRACTION",
+                   help="real time: Ba plays if P(k) has not come this fraction of Ts after "
+                   "the sample (default 0.6)")
+    p.add_argument("--stall-timeout-s", type=float, default=2.0,
+                   help="lockstep: treat a tick's packet as lost after this (faults only)")
+    p.add_argument("--wait-for-peers-s", type=float, default=30.0,
+                   help="wait this long for the relay and Cloud before the first tick")
+    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_uav"))
+
+
+@register
+def _cloud(sub: argparse._SubParsersAction) -> None:
+    from common.transport import add_zenoh_args
+
+    p = sub.add_parser("cloud", help="run the Cloud node (KFLN, PID, MPC, Bc)",
+                       description="The Cloud's control stack as its own process, "
+                       "event-driven by the sensor packets the relay delivers.")
+    add_scenario_args(p)
+    _node_common(p)
+    add_zenoh_args(p)
+    p.add_argument("--max-ticks", type=int, default=None,
+                   help="stop after this many ticks (default: until SIGINT/SIGTERM)")
+    p.add_argument("--stall-timeout-s", type=float, default=2.0)
+    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_cloud"))
+
+
+@register
+def _relay(sub: argparse._SubParsersAction) -> None:
+    from common.transport import DEFAULT_PORT, add_zenoh_args
+
+    p = sub.add_parser("relay", help="run the loss-injecting relay, or change its profile",
+                       description="`cloudwing relay` forwards every packet between UAV and "
+                       "Cloud through a loss profile (and is the Zenoh router by default). "
+                       "`cloudwing relay set --profile F` changes the profile of a running "
+                       "relay; `cloudwing relay status` prints its counters.")
+    p.add_argument("action", nargs="?", choices=("run", "set", "status"), default="run")
+    add_scenario_args(p)
+    _node_common(p)
+    add_zenoh_args(p, default_mode="router", default_listen=f"tcp/127.0.0.1:{DEFAULT_PORT}",
+                   default_connect=None)
+    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_relay"))
+
+
+@register
+def _demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="relay + Cloud + UAV as three processes, flying in real time",
+                       description="Start the relay, the Cloud and the UAV as three real "
+                       "processes on loopback, fly the scenario in real time under a loss "
+                       "profile, print a summary and stop everything.")
+    add_scenario_args(p)
+    p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
+    p.set_defaults(handler=_lazy("deploy.launch", "run_demo"))

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from cloud_node.cloud import Cloud, design
-from common.airframe import Airframe, load_airframe
+from cloud_node.cloud import Cloud
+from common.airframe import Airframe, load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_PSI, Y_VA
 from common.metrics import flight_metrics, in_envelope
@@ -119,9 +119,9 @@ class Flight:
 def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None
                 ) -> tuple[UavFrontEnd, Cloud]:
     """The two halves of a flight, exactly as the distributed nodes build them."""
-    af = af or load_airframe(None if sc.flight.airframe == "ultrastick25e" else sc.flight.airframe)
+    af = af or load_named_airframe(sc.flight.airframe)
     cloud = Cloud(af, sc)
-    uav = UavFrontEnd(af, sc, design(af, sc).trim, seed)
+    uav = UavFrontEnd(af, sc, seed)
     return uav, cloud
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from common.airframe import Airframe
 from common.flight_model import THETA, D
 from common.scenario import Scenario
-from common.trim import Trim
+from common.trim import solve_trim
 from uav_node.actuator_buffer import ActuatorBuffer
 from uav_node.failsafe import Failsafe
 from uav_node.plant import Plant
@@ -24,8 +24,14 @@ SENSOR_SEED_STREAM = 0x5E750  # sensor noise draws from its own stream of the ru
 
 
 class UavFrontEnd:
-    def __init__(self, af: Airframe, sc: Scenario, trim: Trim, seed: int) -> None:
+    """One aircraft.  It starts at the trim of the *nominal* airframe (as the paper's
+    simulation starts from its trim), offset by the scenario's initial perturbations; the
+    plant itself may carry the Monte Carlo mass and inertia factors."""
+
+    def __init__(self, af: Airframe, sc: Scenario, seed: int) -> None:
         f = sc.flight
+        trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
+                          gamma_rad=f.gamma_rad)
         self.plant = Plant.build(af.scaled(f.mass_scale, f.inertia_scale), f.Ts_s,
                                  f.plant_substeps)
         x = self.plant.initial_state(trim)

@@ -1,0 +1,60 @@
+"""Per-channel bookkeeping of which tick's packet has arrived, or will not.
+
+A tick's outcome on a channel is *resolved* by its packet, by a relay notice (lockstep:
+"dropped", "corrupted", "delayed"), or by any packet of a later tick on that channel.
+The caller adds its own deadline (real time) or stall timeout (lockstep).  Pure; no
+clock, no transport.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class TickInbox:
+    def __init__(self) -> None:
+        self.packets: dict[int, Any] = {}
+        self.notices: dict[int, str] = {}
+        self.newest = -1              # newest tick seen (packet or notice)
+        self.stale: list[Any] = []    # packets that came after their tick was consumed
+        self.duplicates = 0
+        self.consumed = -1            # ticks <= this have been taken
+
+    def add_packet(self, tick: int, pkt: Any) -> None:
+        if tick <= self.consumed:
+            self.stale.append(pkt)
+            return
+        if tick in self.packets:
+            self.duplicates += 1
+            return
+        self.packets[tick] = pkt
+        self.newest = max(self.newest, tick)
+
+    def add_notice(self, tick: int, reason: str) -> None:
+        if tick > self.consumed:
+            self.notices[tick] = reason
+            self.newest = max(self.newest, tick)
+
+    def resolved(self, k: int) -> bool:
+        return k in self.packets or k in self.notices or self.newest > k
+
+    def take(self, k: int) -> Any | None:
+        """The packet of tick k (or None); forget everything up to k."""
+        pkt = self.packets.pop(k, None)
+        for t in [t for t in self.packets if t < k]:
+            self.stale.append(self.packets.pop(t))
+        for t in [t for t in self.notices if t <= k]:
+            del self.notices[t]
+        self.consumed = max(self.consumed, k)
+        return pkt
+
+    def take_all(self, k: int) -> list[Any]:
+        """Every packet of tick <= k that has arrived, late ones included (for Ba)."""
+        out = self.stale
+        self.stale = []
+        for t in sorted(t for t in self.packets if t <= k):
+            out.append(self.packets.pop(t))
+        for t in [t for t in self.notices if t <= k]:
+            del self.notices[t]
+        self.consumed = max(self.consumed, k)
+        return out

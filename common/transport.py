@@ -1,0 +1,244 @@
+"""The Zenoh edge shared by the three nodes: key layout, session config, inbox, shutdown.
+
+Key layout (every packet goes through the relay; nobody subscribes to another's tx):
+
+    cloudwing/<uav>/uav/tx/sensors  -> relay -> cloudwing/<uav>/cloud/rx/sensors
+    cloudwing/<uav>/cloud/tx/control -> relay -> cloudwing/<uav>/uav/rx/control
+    cloudwing/<uav>/uav/tx/ack      -> relay -> cloudwing/<uav>/cloud/rx/ack
+    cloudwing/<uav>/alive/{uav,cloud,relay}     liveliness tokens
+    cloudwing/<uav>/relay/control               queryable: set profile, status
+    cloudwing/<uav>/relay/events                profile changes, as JSON
+
+Subscriber callbacks only put ``(tag, arrival_ns, bytes)`` on one queue; each node's
+main thread does all the work, so the pure cores are never called concurrently.
+Sessions are closed in ``finally`` (NOTES §10: a session left open with a callback
+subscriber hangs the process at exit).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common.errors import ConfigError
+
+ROOT = "cloudwing"
+_TX = {"sensor": "uav/tx/sensors", "control": "cloud/tx/control", "ack": "uav/tx/ack"}
+_RX = {"sensor": "cloud/rx/sensors", "control": "uav/rx/control", "ack": "cloud/rx/ack"}
+DEFAULT_PORT = 7447
+
+
+def tx_key(uav_id: str, channel: str) -> str:
+    return f"{ROOT}/{uav_id}/{_TX[channel]}"
+
+
+def rx_key(uav_id: str, channel: str) -> str:
+    return f"{ROOT}/{uav_id}/{_RX[channel]}"
+
+
+def alive_key(uav_id: str, node: str) -> str:
+    return f"{ROOT}/{uav_id}/alive/{node}"
+
+
+def relay_control_key(uav_id: str) -> str:
+    return f"{ROOT}/{uav_id}/relay/control"
+
+
+def relay_events_key(uav_id: str) -> str:
+    return f"{ROOT}/{uav_id}/relay/events"
+
+
+def check_uav_id(uav_id: str) -> str:
+    if not uav_id or any(c in uav_id for c in "/*$?# ") or len(uav_id) > 64:
+        raise ConfigError("command line", "--uav-id",
+                          f"must be a non-empty key chunk without / * $ ? # or spaces, "
+                          f"got {uav_id!r}")
+    return uav_id
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    mode: str = "client"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None
+    scouting: bool = False
+    lease_ms: int = 1000
+
+    def config(self) -> zenoh.Config:
+        if self.mode not in ("peer", "client", "router"):
+            raise ConfigError("command line", "--mode", f"must be peer, client or router, "
+                              f"got {self.mode!r}")
+        if self.config_file:
+            p = Path(self.config_file)
+            if not p.is_file():
+                raise ConfigError(str(p), "<file>", "does not exist")
+            try:
+                conf = zenoh.Config.from_file(str(p))
+            except Exception as exc:  # zenoh raises ZError with the parser's message
+                raise ConfigError(str(p), "<file>",
+                                  f"is not a valid Zenoh config ({exc})") from None
+        else:
+            conf = zenoh.Config()
+        try:
+            conf.insert_json5("mode", json.dumps(self.mode))
+            # multicast scouting stays off unless asked for, by the flag or by the file
+            if self.scouting or conf.get_json("scouting/multicast/enabled") in ("null", "false"):
+                conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
+            conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+            conf.insert_json5("transport/link/tx/keep_alive", "4")
+            if self.listen:
+                conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+            if self.connect:
+                conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        except Exception as exc:
+            raise ConfigError("command line", "--listen/--connect",
+                              f"not accepted by Zenoh ({exc})") from None
+        return conf
+
+
+@dataclass(frozen=True)
+class Arrival:
+    tag: str
+    t_mono_ns: int
+    t_wall_ns: int
+    data: Any
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the main loops poll it and leave through their finally."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+
+    def install(self) -> StopFlag:
+        def handler(signum: int, _frame: Any) -> None:
+            self.event.set()
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        return self
+
+    @property
+    def set(self) -> bool:
+        return self.event.is_set()
+
+
+@dataclass
+class ZenohNode:
+    """One session with its publishers, subscribers, tokens and the inbox they feed."""
+    name: str
+    uav_id: str
+    options: ZenohOptions
+    session: Any = None
+    inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+    alive: dict[str, bool] = field(default_factory=dict)
+    _keep: list[Any] = field(default_factory=list)
+
+    def open(self) -> ZenohNode:
+        try:
+            self.session = zenoh.open(self.options.config())
+        except ConfigError:
+            raise
+        except Exception as exc:
+            raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
+        return self
+
+    def publisher(self, key: str) -> Any:
+        pub = self.session.declare_publisher(key, express=True,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self._keep.append(pub)
+        return pub
+
+    def subscribe(self, key: str, tag: str) -> None:
+        q = self.inbox
+
+        def on_sample(sample: Any) -> None:
+            q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), sample.payload.to_bytes()))
+        self._keep.append(self.session.declare_subscriber(key, on_sample))
+
+    def queryable(self, key: str, tag: str) -> None:
+        q = self.inbox
+
+        def on_query(query: Any) -> None:
+            q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), query))
+        self._keep.append(self.session.declare_queryable(key, on_query))
+
+    def declare_alive(self) -> None:
+        self._keep.append(self.session.liveliness().declare_token(
+            alive_key(self.uav_id, self.name)))
+
+    def watch_alive(self, nodes: tuple[str, ...],
+                    on_change: Callable[[str, bool], None] | None = None) -> None:
+        """Track the liveliness tokens of other nodes in ``self.alive``."""
+        for n in nodes:
+            self.alive[n] = False
+
+        def on_sample(sample: Any) -> None:
+            node = str(sample.key_expr).rsplit("/", 1)[-1]
+            if node in self.alive:
+                up = sample.kind == zenoh.SampleKind.PUT
+                self.alive[node] = up
+                self.inbox.put(Arrival("alive", time.monotonic_ns(), time.time_ns(), (node, up)))
+                if on_change is not None:
+                    on_change(node, up)
+        self._keep.append(self.session.liveliness().declare_subscriber(
+            f"{ROOT}/{self.uav_id}/alive/*", on_sample, history=True))
+
+    def get(self, timeout_s: float) -> Arrival | None:
+        try:
+            return self.inbox.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        if self.session is not None:
+            for obj in reversed(self._keep):
+                try:
+                    obj.undeclare()
+                except Exception:  # already gone with a dead link: nothing left to undeclare
+                    pass
+            self._keep.clear()
+            self.session.close()
+            self.session = None
+
+
+def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,
+                   default_connect: str | None = f"tcp/127.0.0.1:{DEFAULT_PORT}") -> None:
+    g = p.add_argument_group("Zenoh")
+    g.add_argument("--uav-id", default="uav1", help="UAV this node serves (default uav1)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=default_mode,
+                   help=f"Zenoh session mode (default {default_mode})")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)"
+                   + (f"; default {default_listen}" if default_listen else ""))
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to connect to (repeatable)"
+                   + (f"; default {default_connect}" if default_connect else ""))
+    g.add_argument("--zenoh-config", default=None, metavar="FILE.json5",
+                   help="a Zenoh config file; the flags above override its values")
+    g.add_argument("--scouting", action="store_true",
+                   help="enable multicast scouting (off by default)")
+    g.add_argument("--lease-ms", type=int, default=1000,
+                   help="transport lease: a dead link is noticed after about this (default 1000)")
+    p.set_defaults(_default_listen=default_listen, _default_connect=default_connect)
+
+
+def zenoh_options(args: Any) -> ZenohOptions:
+    listen = args.listen if args.listen is not None else (
+        [args._default_listen] if args._default_listen and not args.zenoh_config else [])
+    connect = args.connect if args.connect is not None else (
+        [args._default_connect] if args._default_connect and not args.zenoh_config else [])
+    if args.lease_ms < 100:
+        raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {args.lease_ms}")
+    return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
+                        config_file=args.zenoh_config, scouting=args.scouting,
+                        lease_ms=args.lease_ms)

@@ -1,0 +1,202 @@
+"""Process launch: relay, Cloud and UAV as real OS processes; ``cloudwing demo``.
+
+Every node is started as a user would start it (``python -m deploy.cli <node> ...``) and
+stopped with SIGINT, so the demo and the integration tests exercise the real commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+from common.errors import CloudwingError
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(host: str, port: int, timeout_s: float = 15.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=0.2):
+            return
+        time.sleep(0.05)
+    raise CloudwingError(f"nothing is listening on {host}:{port} after {timeout_s:g} s")
+
+
+@dataclass
+class Node:
+    name: str
+    proc: subprocess.Popen
+    summary: Path
+    log: Path | None
+    _fh: TextIO | None = None
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL: the node closes its session on the first."""
+        if self.proc.poll() is None:
+            for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
+                              (signal.SIGKILL, 3.0)):
+                with contextlib.suppress(ProcessLookupError):
+                    self.proc.send_signal(sig)
+                try:
+                    self.proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        return int(self.proc.returncode if self.proc.returncode is not None else -9)
+
+    def result(self) -> dict[str, Any] | None:
+        try:
+            return json.loads(self.summary.read_text())
+        except (OSError, ValueError):
+            return None
+
+
+def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = None,
+          log: bool = True, netns: str | None = None, env: dict[str, str] | None = None) -> Node:
+    """Start ``cloudwing <command> argv...`` (optionally inside a network namespace);
+    ``name`` (default: the command) names its summary and log files in ``run_dir``."""
+    name = name or command
+    run_dir.mkdir(parents=True, exist_ok=True)
+    summary = run_dir / f"{name}.summary.json"
+    cmd = [sys.executable, "-m", "deploy.cli", command, *argv, "--summary", str(summary)]
+    if netns:
+        cmd = ["ip", "netns", "exec", netns, *cmd]
+    fh = (run_dir / f"{name}.log").open("w") if log else None
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh if fh else None,
+                            env={**os.environ, **(env or {})}, start_new_session=True)
+    return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
+
+
+@dataclass
+class Stack:
+    """Relay + Cloud + UAV processes of one flight."""
+    run_dir: Path
+    relay: Node | None = None
+    cloud: Node | None = None
+    uav: Node | None = None
+    extra: list[Node] = field(default_factory=list)
+
+    def stop(self) -> None:
+        for n in (self.uav, self.cloud, *self.extra, self.relay):
+            if n is not None:
+                n.stop()
+
+
+def scenario_argv(args: argparse.Namespace) -> list[str]:
+    """The scenario flags of a parsed command line, to pass on to the nodes."""
+    out = ["--scenario", args.scenario]
+    for flag in ("controller", "loss_rate", "sensor_loss_rate", "actuator_loss_rate",
+                 "ack_loss_rate", "profile", "seed", "duration_s"):
+        v = getattr(args, flag, None)
+        if v is not None:
+            out += ["--" + flag.replace("_", "-"), str(v)]
+    for item in getattr(args, "set", []) or []:
+        out += ["--set", item]
+    return out
+
+
+def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
+                uav_extra: list[str] | None = None, cloud_extra: list[str] | None = None,
+                relay_extra: list[str] | None = None, start_uav: bool = True,
+                uav_log: bool = True) -> Stack:
+    """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process."""
+    ep = f"tcp/127.0.0.1:{port}"
+    st = Stack(run_dir)
+    try:
+        st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,
+                                   *(relay_extra or [])], run_dir)
+        wait_port("127.0.0.1", port)
+        st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep,
+                                   *(cloud_extra or [])], run_dir)
+        if start_uav:
+            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep,
+                                   *(uav_extra or [])], run_dir, log=uav_log)
+    except BaseException:
+        st.stop()
+        raise
+    return st
+
+
+def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
+    return "n/a" if v is None else f"{v:{spec}}{unit}"
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from deploy.scenario_args import scenario_from_args
+
+    if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
+                                              "actuator_loss_rate", "profile")):
+        args.loss_rate = 0.3                       # the demo's default network
+    sc = scenario_from_args(args)                  # refuse bad input before starting anything
+    run_dir = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
+        "%Y%m%d-%H%M%S")
+    port = args.port or free_port()
+    print(f"cloudwing demo: relay, Cloud and UAV as three processes on 127.0.0.1:{port}, "
+          f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
+          f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
+    st = start_stack(scenario_argv(args), args.timing, port, run_dir, uav_log=False)
+    try:
+        assert st.uav is not None
+        rc = st.uav.proc.wait()
+    except KeyboardInterrupt:
+        print("interrupted: stopping the three processes", file=sys.stderr)
+        rc = 130
+    finally:
+        time.sleep(0.3)
+        st.stop()
+    uav, cloud, relay = (n.result() if n else None for n in (st.uav, st.cloud, st.relay))
+    if uav is None:
+        raise CloudwingError(f"the UAV node failed (exit {rc}); see {run_dir}/")
+    print_flight_summary(uav, cloud, relay)
+    return 0 if rc == 0 else rc
+
+
+def _network_name(sc: Any) -> str:
+    from deploy.inprocess import scenario_profile
+
+    return scenario_profile(sc).name
+
+
+def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
+                         relay: dict[str, Any] | None) -> None:
+    print("\nflight summary")
+    print(f"  altitude RMSE                 {_fmt(uav.get('rmse_altitude_m'), '.2f', ' m')}")
+    print(f"  stable                        {uav.get('stable')} {uav.get('unstable_reason', '')}")
+    if cloud:
+        print(f"  sensor drops (at the Cloud)   {_fmt(cloud.get('sensor_drop_rate'), '.1%')}, "
+              f"longest run {cloud.get('max_consecutive_drops_sensor')}")
+    print(f"  control drops (at the UAV)    {_fmt(uav.get('actuator_drop_rate'), '.1%')}, "
+          f"longest run {uav.get('max_consecutive_drops_actuator')}")
+    print(f"  UAV deadline misses           {uav.get('deadline_misses')} of {uav.get('ticks')} "
+          f"ticks ({_fmt(uav.get('deadline_miss_rate'), '.2%')}), overruns "
+          f"{uav.get('overruns')}")
+    if cloud:
+        print(f"  Cloud sensor deadline misses  {cloud.get('sensor_deadline_misses')}")
+    print(f"  sensor->actuator latency      p50 "
+          f"{_fmt(uav.get('latency_sensor_to_actuator_us_p50'), '.0f', ' us')}, p99 "
+          f"{_fmt(uav.get('latency_sensor_to_actuator_us_p99'), '.0f', ' us')}")
+    if cloud and cloud.get("cloud_step_us_p50") is not None:
+        print(f"  Cloud step                    p50 {cloud['cloud_step_us_p50']:.0f} us, "
+              f"p99 {cloud['cloud_step_us_p99']:.0f} us")
+    if relay:
+        for ch, c in relay.get("counts", {}).items():
+            print(f"  relay {ch:<8}                {dict(c)}")

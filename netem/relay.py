@@ -1,0 +1,144 @@
+"""``cloudwing relay``: forwards tx -> rx per channel through a loss profile (user-space netem).
+
+Runs as a Zenoh router by default (no zenohd binary is needed; a real zenohd can route
+instead, with the relay as a client).  The profile can be replaced while flying through
+the queryable ``cloudwing/<uav>/relay/control`` (``cloudwing relay set --profile F``);
+each change is printed and published on ``cloudwing/<uav>/relay/events``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from common.errors import ConfigError
+from common.packets import DecodeError, RelayControl, RelayReply, decode, encode
+from common.transport import (
+    StopFlag,
+    ZenohNode,
+    ZenohOptions,
+    relay_control_key,
+    relay_events_key,
+    rx_key,
+    tx_key,
+)
+from netem.profile import CHANNEL_NAMES, Profile, profile_from_text
+from netem.relay_core import Decision, RelayCore
+
+
+@dataclass(frozen=True)
+class RelayNodeSettings:
+    uav_id: str = "uav1"
+    timing: str = "realtime"
+    quiet: bool = False
+
+
+def _say(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(f"[relay] {msg}", file=sys.stderr, flush=True)
+
+
+def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
+        stop: StopFlag | None = None, on_decision: Any = None) -> dict[str, Any]:
+    stop = stop or StopFlag()
+    core = RelayCore(profile, seed, Ts_s, s.timing == "lockstep", s.uav_id)
+    node = ZenohNode("relay", s.uav_id, zopts).open()
+    heap: list[tuple[int, int, str, bytes]] = []
+    seq = 0
+    changes: list[dict[str, Any]] = []
+    try:
+        pubs = {c: node.publisher(rx_key(s.uav_id, c)) for c in CHANNEL_NAMES}
+        events = node.publisher(relay_events_key(s.uav_id))
+        for c in CHANNEL_NAMES:
+            node.subscribe(tx_key(s.uav_id, c), c)
+        node.queryable(relay_control_key(s.uav_id), "control_query")
+        node.declare_alive()
+        _say(s.quiet, f"{s.uav_id}: {s.timing}, profile '{profile.name}', seed {seed}")
+        while not stop.set:
+            now = time.monotonic_ns()
+            while heap and heap[0][0] <= now:
+                _, _, ch, data = heapq.heappop(heap)
+                pubs[ch].put(data)
+            timeout = 0.1 if not heap else max(0.0, (heap[0][0] - now) / 1e9)
+            item = node.get(min(timeout, 0.1))
+            if item is None:
+                continue
+            if item.tag == "control_query":
+                reply = _control(core, item.data, s, changes)
+                if reply.ok and reply.message.startswith("profile"):
+                    events.put(json.dumps(changes[-1]).encode())
+                try:
+                    item.data.reply(relay_control_key(s.uav_id), encode(reply))
+                finally:
+                    item.data.drop()
+                continue
+            emits, decisions = core.process(item.tag, item.data, item.t_mono_ns)
+            if on_decision is not None:
+                for d in decisions:
+                    on_decision(item, d)
+            for e in emits:
+                if e.due_ns > item.t_mono_ns:
+                    seq += 1
+                    heapq.heappush(heap, (e.due_ns, seq, e.channel, e.data))
+                else:
+                    pubs[e.channel].put(e.data)
+    finally:
+        node.close()
+    return {"node": "relay", "uav_id": s.uav_id, "timing": s.timing,
+            "counts": {c: dict(v) for c, v in core.counts.items()},
+            "profile": core.profile.name, "profile_changes": changes}
+
+
+def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
+             changes: list[dict[str, Any]]) -> RelayReply:
+    def reply(ok: bool, msg: str) -> RelayReply:
+        return RelayReply(s.uav_id, 0, time.time_ns(), ok, msg, core.profile.name)
+    payload = query.payload
+    if payload is None:
+        return reply(True, "status: " + json.dumps({c: dict(v) for c, v in core.counts.items()}))
+    try:
+        req = decode(payload.to_bytes())
+    except DecodeError as exc:
+        return reply(False, f"undecodable request ({exc})")
+    if not isinstance(req, RelayControl):
+        return reply(False, "not a relay control request")
+    if req.command == "status":
+        return reply(True, "status: " + json.dumps({c: dict(v) for c, v in core.counts.items()}))
+    if req.command != "set_profile":
+        return reply(False, f"unknown command {req.command!r} (set_profile, status)")
+    try:
+        profile = profile_from_text(req.profile_toml, "profile sent to the relay")
+    except ConfigError as exc:
+        return reply(False, str(exc))
+    old = core.profile.name
+    core.set_profile(profile)
+    change = {"t_ns": time.time_ns(), "from": old, "to": profile.name,
+              "profile": profile.to_table()}
+    changes.append(change)
+    _say(s.quiet, f"profile changed while flying: '{old}' -> '{profile.name}'")
+    return reply(True, f"profile '{profile.name}' in force")
+
+
+def send_control(zopts: ZenohOptions, uav_id: str, command: str, profile_toml: str = "",
+                 timeout_s: float = 5.0) -> RelayReply:
+    """Client side of ``cloudwing relay set|status``."""
+    node = ZenohNode("relayctl", uav_id, zopts).open()
+    try:
+        req = encode(RelayControl(uav_id, 0, time.time_ns(), command, profile_toml))
+        replies = node.session.get(relay_control_key(uav_id), payload=req, timeout=timeout_s)
+        for r in replies:
+            if r.ok is not None:
+                msg = decode(r.ok.payload.to_bytes())
+                if isinstance(msg, RelayReply):
+                    return msg
+        raise ConfigError("relay", uav_id, f"did not answer within {timeout_s:g} s (is a relay "
+                          f"for this UAV running and reachable?)")
+    finally:
+        node.close()
+
+
+__all__ = ["run", "send_control", "RelayNodeSettings", "Decision"]

@@ -1,0 +1,120 @@
+"""The relay's decisions, transport-free: one packet in, what to emit and when.
+
+Each packet's fate comes from :class:`netem.profile.ChannelFates` for (seed, channel,
+tick), exactly as in the in-process link.  Real time: delays are wall-clock (``due_ns``);
+jitter reorders.  Lockstep: delays count in whole ticks, a delayed packet is released
+just before the same channel's packet of its release tick, and every "not now"
+(dropped, corrupted, delayed) is made explicit to the receiver with a RelayNotice, so
+nobody waits on a packet that will never come.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+from common.packets import DecodeError, RelayNotice, decode, encode
+from netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
+from netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
+
+
+@dataclass(frozen=True)
+class Emit:
+    channel: str
+    data: bytes
+    due_ns: int = 0          # real time: not before this monotonic time (0 = now)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One relay decision, for the log: which packet, what happened, why."""
+    channel: str
+    tick: int
+    outcome: str             # delivered, dropped, corrupted, delayed, duplicated, undecodable
+    delay_s: float = 0.0
+    release_tick: int = -1
+
+
+@dataclass
+class RelayCore:
+    profile: Profile
+    seed: int
+    Ts_s: float
+    lockstep: bool
+    uav_id: str
+    fates: dict[str, ChannelFates] = field(init=False)
+    held: dict[str, dict[int, list[bytes]]] = field(init=False)
+    counts: dict[str, dict[str, int]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.set_profile(self.profile)
+        self.held = {c: defaultdict(list) for c in CHANNEL_NAMES}
+        self.counts = {c: defaultdict(int) for c in CHANNEL_NAMES}
+
+    def set_profile(self, profile: Profile) -> None:
+        """Swap the profile (while flying); Gilbert-Elliott chains restart from good."""
+        self.profile = profile
+        self.fates = {c: ChannelFates(profile.channel(c), self.seed, c) for c in CHANNEL_NAMES}
+
+    def _notice(self, channel: str, tick: int, t_ns: int, reason: str) -> Emit:
+        return Emit(channel, encode(RelayNotice(self.uav_id, tick, t_ns, channel, reason)))
+
+    def _corrupt(self, data: bytes, channel: str, tick: int) -> bytes:
+        b = bytearray(data)
+        i = int(uniform(self.seed, CHANNELS[channel], tick, S_CORRUPT_BYTE) * len(b))
+        b[i] ^= 0xFF                           # one flipped byte: CRC32 always catches it
+        return bytes(b)
+
+    def process(self, channel: str, data: bytes, now_ns: int
+                ) -> tuple[list[Emit], list[Decision]]:
+        """What to emit for a packet that arrived on ``channel``'s tx key."""
+        try:
+            msg = decode(data)
+            tick, t_ns = msg.tick, msg.t_ns
+        except DecodeError:
+            self.counts[channel]["undecodable"] += 1
+            return [Emit(channel, data)], [Decision(channel, -1, "undecodable")]
+        emits: list[Emit] = []
+        decisions: list[Decision] = []
+        if self.lockstep:
+            held = self.held[channel]
+            for t in sorted(t for t in held if t <= tick):
+                for d in held.pop(t):
+                    emits.append(Emit(channel, d))
+                    decisions.append(Decision(channel, tick, "released", release_tick=t))
+        fate = self.fates[channel].decide(tick)
+        c = self.counts[channel]
+        if fate.lost:
+            c["dropped"] += 1
+            decisions.append(Decision(channel, tick, "dropped"))
+            if self.lockstep:
+                emits.append(self._notice(channel, tick, t_ns, "dropped"))
+            return emits, decisions
+        if fate.corrupt:
+            c["corrupted"] += 1
+            decisions.append(Decision(channel, tick, "corrupted"))
+            emits.append(Emit(channel, self._corrupt(data, channel, tick)))
+            if self.lockstep:
+                emits.append(self._notice(channel, tick, t_ns, "corrupted"))
+            return emits, decisions
+        copies = 2 if fate.duplicate else 1
+        if fate.duplicate:
+            c["duplicated"] += 1
+        if self.lockstep:
+            d_ticks = delay_ticks(fate.delay_s, self.Ts_s) if fate.delay_s else 0
+            if d_ticks > 0:
+                c["delayed"] += 1
+                self.held[channel][tick + d_ticks].extend([data] * copies)
+                emits.append(self._notice(channel, tick, t_ns, "delayed"))
+                decisions.append(Decision(channel, tick, "delayed", fate.delay_s,
+                                          tick + d_ticks))
+                return emits, decisions
+            c["delivered"] += 1
+            emits.extend(Emit(channel, data) for _ in range(copies))
+            decisions.append(Decision(channel, tick, fate.reason, fate.delay_s))
+            return emits, decisions
+        due = now_ns + int(fate.delay_s * 1e9) if fate.delay_s else 0
+        c["delayed" if fate.delay_s else "delivered"] += 1
+        emits.extend(Emit(channel, data, due) for _ in range(copies))
+        decisions.append(Decision(channel, tick, fate.reason, fate.delay_s))
+        return emits, decisions
