@@ -19,7 +19,16 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 from scipy.linalg import solve_discrete_are
+
+from common.smallmat import matvec
+
+
+@njit(cache=True)
+def _lq_control(K: np.ndarray, Sx: np.ndarray, Su: np.ndarray, x_hat: np.ndarray,
+                r: np.ndarray) -> np.ndarray:
+    return matvec(Su, r) - matvec(K, x_hat - matvec(Sx, r))
 
 
 def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -47,12 +56,11 @@ class LqTracker:
         Q = C.T @ np.diag(np.asarray(q_out, dtype=float)) @ C + 1e-9 * np.eye(self.n)
         self.K = dlqr(A, B, Q, self.rho * np.eye(self.m))
         S = steady_state_map(A, B, C)
-        self.Sx, self.Su = S[: self.n], S[self.n:]
+        self.Sx, self.Su = np.ascontiguousarray(S[: self.n]), np.ascontiguousarray(S[self.n:])
 
     def control(self, x_hat: np.ndarray, r: np.ndarray) -> np.ndarray:
-        x_ss = self.Sx @ r
-        u_ss = self.Su @ r
-        return u_ss - self.K @ (x_hat - x_ss)
+        """u = u_ss(r) - K (x_hat - x_ss(r)), in loops (see common.smallmat)."""
+        return _lq_control(self.K, self.Sx, self.Su, x_hat, r)
 
 
 def rise_time(y: np.ndarray, target: float, Ts: float) -> float:

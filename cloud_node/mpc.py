@@ -22,6 +22,8 @@ import osqp
 import scipy.sparse as sp
 from numba import njit
 
+from common.smallmat import matvec, solve
+
 Solver = Literal["auto", "osqp", "closed_form"]
 
 
@@ -68,7 +70,7 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.n
     conditions hold; a strictly convex QP has exactly one KKT point.
     """
     n = g.shape[0]
-    z = np.linalg.solve(H, -g)
+    z = solve(H, -g)
     ok = True
     for i in range(n):
         if z[i] < lb[i] or z[i] > ub[i]:
@@ -110,7 +112,7 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.n
                 rhs[a] = acc
                 for b in range(nf):
                     Hf[a, b] = H[ia, idx[b]]
-            zf = np.linalg.solve(Hf, rhs)
+            zf = solve(Hf, rhs)
             for a in range(nf):
                 zc[idx[a]] = zf[a]
         feasible = True
@@ -119,7 +121,7 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.n
                 feasible = False
         if not feasible:
             continue
-        grad = H @ zc + g
+        grad = matvec(H, zc) + g
         kkt = True
         for i in range(n):
             if state[i] == 1 and grad[i] < -1e-12 * (1.0 + abs(g[i])):
@@ -152,12 +154,18 @@ def _solve_box(Hqp: np.ndarray, g: np.ndarray, u_prev: np.ndarray, u_min: np.nda
 
 
 @njit(cache=True)
+def _gradient(Kx: np.ndarray, Ku: np.ndarray, Kr: np.ndarray, x: np.ndarray,
+              u_prev: np.ndarray, y_ref: np.ndarray, d: np.ndarray) -> np.ndarray:
+    return matvec(Kx, x) + matvec(Ku, u_prev) + matvec(Kr, d - y_ref)
+
+
+@njit(cache=True)
 def _closed_form_step(Kx: np.ndarray, Ku: np.ndarray, Kr: np.ndarray, Hqp: np.ndarray,
                       x: np.ndarray, u_prev: np.ndarray, y_ref: np.ndarray, d: np.ndarray,
                       u_min: np.ndarray, u_max: np.ndarray, du_max: np.ndarray, has_du: bool,
                       Np: int) -> np.ndarray:
     """Gradient, exact box-QP move and the held sequence (Np, m) in one compiled call."""
-    g = Kx @ x + Ku @ u_prev + Kr @ (d - y_ref)
+    g = matvec(Kx, x) + matvec(Ku, u_prev) + matvec(Kr, d - y_ref)
     z = _solve_box(Hqp, g, u_prev, u_min, u_max, du_max, has_du)
     m = u_prev.shape[0]
     seq = np.empty((Np, m))
@@ -260,7 +268,7 @@ class Mpc:
     def gradient(self, x_hat: np.ndarray, u_prev: np.ndarray, y_ref: np.ndarray,
                  d: np.ndarray) -> np.ndarray:
         """g of the cost dU'Hqp dU + 2 dU'g for this estimate, input and reference."""
-        return self.Kx @ x_hat + self.Ku @ u_prev + self.Kr @ (d - y_ref)
+        return _gradient(self.Kx, self.Ku, self.Kr, x_hat, u_prev, y_ref, d)
 
     def solve(self, x_hat: np.ndarray, u_prev: np.ndarray, y_ref: np.ndarray,
               d: np.ndarray) -> MpcResult:

@@ -142,8 +142,9 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
                 item = node.get(0.2)
                 if item is not None:
                     pump(item)
-                if sensors.packets and not box["reset"]:
-                    k = min(sensors.packets)
+                seen = [*sensors.packets, *sensors.notices]   # a lockstep notice counts too
+                if seen and not box["reset"]:
+                    k = min(seen)
                     cloud = fresh if fresh is not None else Cloud(af, sc)
                     fresh = None
                     _say(s.quiet, f"flying from tick {k}")

@@ -153,8 +153,10 @@ class ZenohNode:
         return self
 
     def publisher(self, key: str) -> Any:
+        # express: no batching delay; DROP: a put never blocks the control loop (a packet
+        # that cannot leave now is a lost packet, which is what the buffers are for)
         pub = self.session.declare_publisher(key, express=True,
-                                             congestion_control=zenoh.CongestionControl.BLOCK)
+                                             congestion_control=zenoh.CongestionControl.DROP)
         self._keep.append(pub)
         return pub
 

@@ -34,6 +34,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CloudwingError as exc:
         print(f"cloudwing {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:          # a file the user named cannot be read or written
+        print(f"cloudwing {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"cloudwing {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -66,10 +66,10 @@ def run_relay(args: argparse.Namespace) -> int:
         if args.action == "set":
             if not args.profile:
                 raise ConfigError("command line", "--profile", "is required for `relay set`")
-            text = Path(profile_path(args.profile)).read_text()
-            from netem.profile import profile_from_text
+            from netem.profile import load_profile
 
-            profile_from_text(text, args.profile)       # refuse a bad file before sending
+            load_profile(args.profile)                  # refuse a bad file before sending
+            text = Path(profile_path(args.profile)).read_text()
             reply = send_control(zenoh_options(args), uav_id, "set_profile", text)
         else:
             reply = send_control(zenoh_options(args), uav_id, "status")

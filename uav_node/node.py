@@ -97,7 +97,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
     rec = UavRecord(ticks)
     control = TickInbox()
     errors: dict[str, int] = {}
-    counts = {"control_received": 0, "control_on_time": 0, "deadline_misses": 0,
+    counts: dict[str, Any] = {"control_received": 0, "control_on_time": 0, "deadline_misses": 0,
               "stalls": 0, "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
     node = ZenohNode("uav", s.uav_id, zopts).open()
     try:
@@ -118,6 +118,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
             node.get(0.05)
         time.sleep(0.3)   # let the routes of the peers' subscribers settle (NOTES §10)
         was_lost = False
+        pacing = False
         t0 = time.monotonic_ns()
         send_mono: dict[int, int] = {}
 
@@ -140,6 +141,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                 errors["unexpected"] = errors.get("unexpected", 0) + 1
 
         next_progress = s.progress_every_s
+        t_start = time.perf_counter()
         for k in range(ticks):
             if stop.set:
                 break
@@ -148,15 +150,16 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
             if uav.cloud_lost != was_lost:
                 _say(s.quiet, f"tick {k}: Cloud {'gone' if uav.cloud_lost else 'back'}")
                 was_lost = uav.cloud_lost
+            if lockstep and not peers_up and not pacing:
+                t0 = time.monotonic_ns() - k * Ts_ns   # nobody to wait on: the clock drives
+            pacing = lockstep and not peers_up
             t_k = t0 + k * Ts_ns
-            if not lockstep or not peers_up:       # the clock drives (lockstep: nobody to wait on)
+            if not lockstep or pacing:
                 now = time.monotonic_ns()
                 if now < t_k:
                     time.sleep((t_k - now) / 1e9)
-                elif now - t_k > 2_000_000:
+                elif now - t_k > 2_000_000 and not lockstep:
                     counts["overruns"] += 1
-                if lockstep:
-                    t0 = time.monotonic_ns() - k * Ts_ns
             y = uav.sample(k)
             t_ns = k * Ts_ns if lockstep else time.time_ns()
             pub_s.put(encode(SensorPacket(s.uav_id, k, t_ns, tuple(y.tolist()), uav.ba.tick,
@@ -207,6 +210,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                 _say(s.quiet, f"t = {n * Ts:5.1f} s  h = {-uav.x[D]:6.1f} m (ref {href(k):.0f})  "
                      f"control on time {counts['control_on_time'] / max(n, 1):.0%}"
                      + ("  SAFE MODE" if uav.safe_mode else ""))
+        counts["wall_s"] = time.perf_counter() - t_start
     finally:
         node.close()
     summary = summarise(sc, rec, counts, errors, s)
@@ -217,7 +221,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
     return summary
 
 
-def summarise(sc: Scenario, rec: UavRecord, counts: dict[str, int], errors: dict[str, int],
+def summarise(sc: Scenario, rec: UavRecord, counts: dict[str, Any], errors: dict[str, int],
               s: UavNodeSettings) -> dict[str, Any]:
     n = rec.n
     x = rec.state[:n]

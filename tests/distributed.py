@@ -1,0 +1,79 @@
+"""Helpers of the integration tests: real processes, real Zenoh sessions, bounded in time."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deploy.launch import Stack, free_port, start_stack
+
+FLIGHT_TIMEOUT_S = 180.0
+
+
+def fly_distributed(sc_argv: list[str], timing: str, run_dir: Path, *,
+                    uav_extra: list[str] | None = None, cloud_extra: list[str] | None = None,
+                    relay_extra: list[str] | None = None) -> dict[str, Any]:
+    """Relay + Cloud + UAV on loopback; waits for the UAV, stops the rest with SIGINT."""
+    port = free_port()
+    traj = run_dir / "uav.npz"
+    st = start_stack(sc_argv, timing, port, run_dir,
+                     uav_extra=["--trajectory", str(traj), *(uav_extra or [])],
+                     cloud_extra=cloud_extra, relay_extra=relay_extra)
+    try:
+        assert st.uav is not None
+        rc = st.uav.proc.wait(FLIGHT_TIMEOUT_S)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    return collect(st, rc, traj)
+
+
+def collect(st: Stack, rc: int, traj: Path) -> dict[str, Any]:
+    out: dict[str, Any] = {"rc": rc, "run_dir": st.run_dir}
+    for name in ("uav", "cloud", "relay"):
+        node = getattr(st, name)
+        out[name] = node.result() if node else None
+        log = st.run_dir / f"{name}.log"
+        out[f"{name}_log"] = log.read_text() if log.exists() else ""
+    out["traj"] = dict(np.load(traj)) if traj.exists() else None
+    return out
+
+
+def explain(res: dict[str, Any]) -> str:
+    return "\n".join(f"--- {n}.log ---\n{res.get(n + '_log', '')[-3000:]}"
+                     for n in ("uav", "cloud", "relay"))
+
+
+def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None
+              ) -> subprocess.CompletedProcess:
+    import sys
+
+    cmd = [sys.executable, "-m", "deploy.cli", *args]
+    if netns:
+        cmd = ["ip", "netns", "exec", netns, *cmd]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def can_make_netns() -> str:
+    """Empty string when network namespaces can be made here, else why not."""
+    if os.geteuid() != 0:
+        return "needs root to create network namespaces"
+    if shutil.which("ip") is None:
+        return "iproute2 ('ip') is not installed"
+    probe = f"cwprobe{os.getpid()}"
+    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        return f"'ip netns add' failed: {r.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return ""
+
+
+def read_json(p: Path) -> Any:
+    return json.loads(p.read_text())

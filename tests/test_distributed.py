@@ -1,0 +1,214 @@
+"""Issue #4: UAV, Cloud and relay as real OS processes over real Zenoh sessions."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from common.packets import ControlPacket, SensorPacket, encode
+from common.scenario import load_scenario
+from common.transport import ZenohNode, ZenohOptions, rx_key
+from deploy.inprocess import fly
+from deploy.launch import free_port, spawn, start_stack
+from netem.profile import ChannelFates, load_profile
+from tests.distributed import cloudwing, collect, explain, fly_distributed
+
+pytestmark = pytest.mark.zenoh
+
+
+def longest_zero_run(a: np.ndarray) -> tuple[int, int]:
+    best, best_start, cur, cur_start = 0, 0, 0, 0
+    for i, v in enumerate(a.tolist()):
+        if v == 0:
+            if cur == 0:
+                cur_start = i
+            cur += 1
+            if cur > best:
+                best, best_start = cur, cur_start
+        else:
+            cur = 0
+    return best_start, best
+
+
+def sim_states(profile: str | None, seed: int, duration: float, **over) -> np.ndarray:
+    net = {"network__profile": profile} if profile else {}
+    sc = load_scenario("paper").with_overrides(flight__duration_s=duration, **net, **over)
+    return fly(sc, seed=seed, stop_when_diverged=False).record.trimmed()["state"]
+
+
+@pytest.mark.parametrize("profile", ["bernoulli30", "ge_bursty", "wifi_jitter"])
+def test_lockstep_over_zenoh_is_identical_to_the_in_process_flight(tmp_path, profile):
+    argv = ["--profile", profile, "--seed", "3", "--duration-s", "20"]
+    res = fly_distributed(argv, "lockstep", tmp_path)
+    assert res["rc"] == 0, explain(res)
+    ref = sim_states(profile, 3, 20.0)
+    got = res["traj"]["state"]
+    assert got.shape == ref.shape == (1000, 16)
+    diff = float(np.max(np.abs(got - ref)))
+    assert diff == 0.0, f"max |lockstep - sim| = {diff}"
+    assert res["uav"]["stalls"] == 0 and res["cloud"]["stalls"] == 0
+
+
+def test_relay_makes_exactly_the_models_decisions(tmp_path):
+    res = fly_distributed(["--profile", "bernoulli30", "--seed", "5", "--duration-s", "10"],
+                          "lockstep", tmp_path)
+    assert res["rc"] == 0, explain(res)
+    fates = ChannelFates(load_profile("bernoulli30").control, 5, "control")
+    expected = np.array([0 if fates.decide(k).lost else 1 for k in range(500)])
+    np.testing.assert_array_equal(res["traj"]["ack"], expected)
+    counts = res["relay"]["counts"]
+    assert counts["control"]["dropped"] == int((expected == 0).sum())
+    s_fates = ChannelFates(load_profile("bernoulli30").sensor, 5, "sensor")
+    s_lost = sum(s_fates.decide(k).lost for k in range(500))
+    assert counts["sensor"]["dropped"] == s_lost
+    assert res["cloud"]["sensor_received"] == 500 - s_lost
+
+
+def test_realtime_flight_at_zero_loss_meets_its_deadlines(tmp_path):
+    res = fly_distributed(["--loss-rate", "0", "--duration-s", "10"], "realtime", tmp_path)
+    assert res["rc"] == 0, explain(res)
+    u = res["uav"]
+    assert u["ticks"] == 500
+    assert u["deadline_miss_rate"] < 0.02, u
+    assert u["latency_sensor_to_actuator_us_p50"] is not None
+    assert res["cloud"]["ticks"] >= 490
+
+
+def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
+    """Garbage on both rx keys during a lockstep flight: counted, trajectory still exact."""
+    port = free_port()
+    traj = tmp_path / "uav.npz"
+    argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "60"]
+    st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
+    bad = [b"", b"\x00\x01", b"not msgpack at all" * 3,
+           encode(ControlPacket("uav1", 7, 0, (0,), ((float("nan"), 0.0, 0.0, 0.5),))),
+           encode(SensorPacket("uav1", 7, 0, (float("inf"),) * 11))]
+    bad.append(bad[3][:-1] + bytes([bad[3][-1] ^ 1]))          # bad CRC
+    bad.append(b"\xff" * 70000)                                 # oversized
+    inj = ZenohNode("injector", "uav1", ZenohOptions(mode="client",
+                                                     connect=(f"tcp/127.0.0.1:{port}",))).open()
+    try:
+        inj.watch_alive(("uav",))
+        end = time.monotonic() + 30
+        while not inj.alive["uav"] and time.monotonic() < end:
+            inj.get(0.05)
+        assert inj.alive["uav"], "the UAV never came up"
+        pub_u = inj.publisher(rx_key("uav1", "control"))
+        pub_c = inj.publisher(rx_key("uav1", "sensor"))
+        while not (pub_u.matching_status.matching and pub_c.matching_status.matching):
+            assert time.monotonic() < end, "the nodes' subscribers never matched"
+            time.sleep(0.01)
+        for _ in range(3):
+            for b in bad:
+                pub_u.put(b)
+                pub_c.put(b)
+        time.sleep(0.5)
+    finally:
+        inj.close()
+    try:
+        assert st.uav is not None
+        rc = st.uav.proc.wait(180)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    res = collect(st, rc, traj)
+    assert rc == 0, explain(res)
+    for node in ("uav", "cloud"):
+        errs = res[node]["decode_errors"]
+        assert sum(errs.values()) == 3 * len(bad), (node, errs)
+        assert errs == {"too_short": 6, "bad_crc": 6, "non_finite": 6, "too_large": 3}, errs
+    ref = sim_states("bernoulli30", 2, 60.0)
+    assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
+
+
+def test_profile_changes_while_flying(tmp_path):
+    port = free_port()
+    st = start_stack(["--profile", "lossless", "--duration-s", "8"], "realtime", port, tmp_path)
+    try:
+        time.sleep(4.0)
+        ep = f"tcp/127.0.0.1:{port}"
+        bad = cloudwing("relay", "set", "--profile", str(tmp_path / "missing.toml"),
+                        "--connect", ep)
+        assert bad.returncode == 2 and "Traceback" not in bad.stderr
+        ok = cloudwing("relay", "set", "--profile", "bernoulli30", "--connect", ep)
+        assert ok.returncode == 0, ok.stderr
+        assert "bernoulli30" in ok.stdout
+        status = cloudwing("relay", "status", "--connect", ep)
+        assert status.returncode == 0 and "delivered" in status.stdout
+        assert st.uav is not None
+        st.uav.proc.wait(60)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    relay = st.relay.result() if st.relay else None
+    assert relay is not None
+    assert [c["to"] for c in relay["profile_changes"]] == ["bernoulli30"]
+    assert relay["counts"]["control"].get("dropped", 0) > 20      # only after the change
+    assert "profile changed while flying" in (tmp_path / "relay.log").read_text()
+
+
+@pytest.mark.parametrize("timing", ["realtime", "lockstep"])
+def test_flight_survives_a_relay_restart(tmp_path, timing):
+    port = free_port()
+    traj = tmp_path / "uav.npz"
+    dur = "16" if timing == "realtime" else "400"
+    st = start_stack(["--loss-rate", "0", "--duration-s", dur], timing, port, tmp_path,
+                     uav_extra=["--trajectory", str(traj)])
+    try:
+        time.sleep(5.0)
+        assert st.relay is not None
+        st.relay.stop()
+        time.sleep(2.0)
+        st.relay = spawn("relay", ["--loss-rate", "0", "--timing", timing, "--listen",
+                                   f"tcp/127.0.0.1:{port}"], tmp_path, name="relay2")
+        assert st.uav is not None
+        if timing == "lockstep":
+            time.sleep(8.0)
+            st.uav.stop()            # SIGINT: the UAV ends its flight cleanly, trajectory saved
+        rc = st.uav.proc.wait(120)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    res = collect(st, rc, traj)
+    assert rc == 0, explain(res)
+    ack = res["traj"]["ack"]
+    start, length = longest_zero_run(ack)
+    assert length > 10, "the outage should have cost control packets"
+    after = ack[start + length:]
+    assert len(after) > 100 and after.mean() > 0.95, "control must resume after the restart"
+    if timing == "realtime":
+        assert len(ack) == 800
+
+
+def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
+    port = free_port()
+    traj = tmp_path / "uav.npz"
+    argv = ["--loss-rate", "0", "--duration-s", "18", "--set", "failsafe.on_buffer_exhausted=true"]
+    st = start_stack(argv, "realtime", port, tmp_path, uav_extra=["--trajectory", str(traj)])
+    try:
+        time.sleep(5.0)
+        assert st.cloud is not None
+        st.cloud.proc.kill()                               # no goodbye: SIGKILL
+        st.cloud.proc.wait(5)
+        time.sleep(3.0)
+        st.extra.append(spawn("cloud", [*argv, "--timing", "realtime", "--connect",
+                                        f"tcp/127.0.0.1:{port}"], tmp_path, name="cloud2"))
+        assert st.uav is not None
+        rc = st.uav.proc.wait(60)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    res = collect(st, rc, traj)
+    assert rc == 0, explain(res)
+    t = res["traj"]
+    ack, safe, ba_tick = t["ack"], t["safe_mode"].astype(bool), t["ba_tick"]
+    first_safe = int(np.argmax(safe))
+    assert safe.any(), "the UAV never entered safe mode"
+    last_packet = int(ba_tick[first_safe])
+    n_b = load_scenario("paper").mpc.Np
+    assert first_safe - last_packet <= n_b + 2, (first_safe, last_packet)
+    assert first_safe - last_packet >= n_b, "safe mode only once Ba has played out"
+    assert ack[-100:].all() and not safe[-100:].any(), "a new Cloud must take over"
+    assert np.all(np.isfinite(t["state"]))
