@@ -196,6 +196,11 @@ class Cloud:
             self.s_lat = self.kf_lat.correct(self.s_lat, y_lat, 1)
             self.psi_hat = float(y[Y_PSI])
         x_lon, x_lat = self.s_lon.x, self.s_lat.x
+        # the a-posteriori estimate of tick k, kept for the recorder (on_ack moves on)
+        self.s_lon_post, self.s_lat_post = x_lon, x_lat
+        self.P_lon_post_diag = self.s_lon.P.diagonal()
+        self.P_lat_post_diag = self.s_lat.P.diagonal()
+        self.psi_hat_post = self.psi_hat
         h_hat = self._h0 - x_lon[3]
         h_ref = self.altitude_ref(k)
         self.ps_h, theta_ref = self.pid_h.step(self.ps_h, h_ref - h_hat, h_hat)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cloud_node import telemetry
 from cloud_node.cloud import Cloud
 from common.airframe import load_named_airframe
 from common.measurement import N_MEASUREMENTS
@@ -30,6 +31,7 @@ from common.packets import (
     decode,
     encode,
 )
+from common.recorder import Recorder
 from common.scenario import Scenario
 from common.tick_inbox import TickInbox
 from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
@@ -52,7 +54,7 @@ def _say(quiet: bool, msg: str) -> None:
 
 
 def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
-        stop: StopFlag | None = None) -> dict[str, Any]:
+        stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
     stop = stop or StopFlag()
     af = load_named_airframe(sc.flight.airframe)
     Ts_ns = int(round(sc.flight.Ts_s * 1e9))
@@ -66,8 +68,12 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
     step_us: list[float] = []
     base = [None]  # monotonic ns of tick 0's expected arrival (min over arrivals)
     node = ZenohNode("cloud", s.uav_id, zopts).open()
+    t_log = [0]
 
     def pump(item: Any) -> None:
+        if rec is not None and item.tag in ("sensor", "ack"):
+            rec.write("/cloud/rx/sensors" if item.tag == "sensor" else "/cloud/rx/ack",
+                      t_log[0] if lockstep else item.t_wall_ns, item.data)
         if item.tag == "alive":
             node_name, up = item.data
             if node_name == "uav":
@@ -157,6 +163,7 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
                 if item is not None:
                     pump(item)
                 continue
+            t_log[0] = k * Ts_ns
             pkt = sensors.take(k)
             counts["late_sensor"] += len(sensors.stale)
             sensors.stale.clear()
@@ -165,10 +172,17 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
             t1 = time.perf_counter()
             mu_log.append(0 if pkt is None else 1)
             behind = sensors.newest > k + 1        # catching up after an outage: do not send
+            t_ns = k * Ts_ns if lockstep else time.time_ns()
             if node.alive["uav"] and not behind:
-                t_ns = k * Ts_ns if lockstep else time.time_ns()
-                pub.put(encode(ControlPacket.from_array(s.uav_id, k, t_ns, Ts_ns, seq)))
+                raw = encode(ControlPacket.from_array(s.uav_id, k, t_ns, Ts_ns, seq))
+                pub.put(raw)
                 counts["published"] += 1
+                if rec is not None:
+                    rec.write("/cloud/tx/control", t_ns, raw)
+            if rec is not None:
+                rec.write("/cloud/estimate", t_ns, telemetry.estimate(k, cloud))
+                rec.write("/cloud/references", t_ns, telemetry.references(k, cloud))
+                rec.write("/cloud/mpc", t_ns, telemetry.mpc(k, cloud, seq, (t1 - t0) * 1e6))
             if behind or not node.alive["uav"]:
                 ack = acks.take(k)
             else:
@@ -176,8 +190,11 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
                 ack = acks.take(k)
             acks.stale.clear()
             t2 = time.perf_counter()
-            cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
+            acked_tick = ack.acked_tick if ack is not None else -1
+            cloud.on_ack(k, acked_tick)
             step_us.append((t1 - t0 + time.perf_counter() - t2) * 1e6)
+            if rec is not None:
+                rec.write("/cloud/bc", t_ns, telemetry.bc(k, cloud, acked_tick))
             k += 1
             ticks_done += 1
     finally:

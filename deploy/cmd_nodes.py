@@ -10,6 +10,7 @@ from typing import Any
 from common.errors import ConfigError
 from common.transport import StopFlag, check_uav_id, zenoh_options
 from deploy.inprocess import scenario_profile
+from deploy.rundir import recorder_for
 from deploy.scenario_args import scenario_from_args
 
 
@@ -36,10 +37,14 @@ def run_uav(args: argparse.Namespace) -> int:
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, trajectory=args.trajectory,
                         quiet=args.quiet)
+    rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
-        summary = run(sc, sc.network.seed, zenoh_options(args), s, StopFlag().install())
+        summary = run(sc, sc.network.seed, zenoh_options(args), s, StopFlag().install(), rec)
     except TimeoutError as exc:
         raise ConfigError("uav", "peers", str(exc)) from None
+    finally:
+        if rec is not None:
+            rec.close()
     return _finish(args, summary)
 
 
@@ -50,7 +55,13 @@ def run_cloud(args: argparse.Namespace) -> int:
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
                           quiet=args.quiet)
-    return _finish(args, run(sc, zenoh_options(args), s, StopFlag().install()))
+    rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
+    try:
+        summary = run(sc, zenoh_options(args), s, StopFlag().install(), rec)
+    finally:
+        if rec is not None:
+            rec.close()
+    return _finish(args, summary)
 
 
 def run_relay(args: argparse.Namespace) -> int:
@@ -77,6 +88,12 @@ def run_relay(args: argparse.Namespace) -> int:
         return 0 if reply.ok else 2
     sc = scenario_from_args(args)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
-    summary = run(scenario_profile(sc), sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s,
-                  StopFlag().install())
+    profile = scenario_profile(sc)
+    rec = recorder_for(args, "relay", sc, profile, args.timing, uav_id)
+    try:
+        summary = run(profile, sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s,
+                      StopFlag().install(), rec)
+    finally:
+        if rec is not None:
+            rec.close()
     return _finish(args, summary)

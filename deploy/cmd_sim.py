@@ -17,14 +17,24 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"flying '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
               f"seed {sc.network.seed} ...", file=sys.stderr)
-    flight = fly(sc)
+    rec = None
+    if args.mcap:
+        from common.channels import register
+        from common.recorder import Recorder
+        from deploy.inprocess import scenario_profile
+        from deploy.rundir import run_metadata
+
+        rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
+            sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1"))
+        register(rec, "all", "uav1")
+    try:
+        flight = fly(sc, recorder=rec)
+    finally:
+        if rec is not None:
+            rec.close()
     m = flight.metrics
     if args.trajectory:
         np.savez_compressed(args.trajectory, **flight.record.trimmed())
-    if args.mcap:
-        from deploy.recording import record_inprocess
-
-        record_inprocess(flight, args.mcap)
     if args.json:
         print(json.dumps(m))
         return 0

@@ -80,6 +80,12 @@ def _node_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--summary", default=None, metavar="FILE.json",
                    help="also write the node's end-of-run summary here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    g = p.add_argument_group("recording")
+    g.add_argument("--out", default=None, metavar="DIR",
+                   help="run directory for <node>.mcap, scenario.json, profile.json "
+                   "(default runs/<timestamp>)")
+    g.add_argument("--mcap", default=None, metavar="FILE", help="record to this file instead")
+    g.add_argument("--no-record", action="store_true", help="do not record")
 
 
 @register
@@ -148,3 +154,39 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.set_defaults(handler=_lazy("deploy.launch", "run_demo"))
+
+
+@register
+def _report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="metrics and plots of a recorded flight",
+                       description="Merge the MCAP files of a run (or read one file) and "
+                       "compute RMSE, drop rates, consecutive drops (N_cpd, eq. 10) and the "
+                       "buffer length they imply, deadline misses and latencies; write PNG "
+                       "plots.")
+    p.add_argument("target", metavar="RUN_OR_FILE", help="run directory or .mcap file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="plot directory (default: <run>/report)")
+    p.add_argument("--no-plots", action="store_true")
+    p.set_defaults(handler=_lazy("deploy.report"))
+
+
+@register
+def _replay(sub: argparse._SubParsersAction) -> None:
+    from common.transport import add_zenoh_args
+
+    p = sub.add_parser("replay", help="republish a recorded flight on Zenoh, or re-run its Cloud",
+                       description="Republish the recorded packets with their original "
+                       "timing (scaled by --speed); or, with --rerun-cloud, feed the recorded "
+                       "sensor packets and ACKs to a fresh Cloud and compare its control "
+                       "sequences with the recorded ones (exit 1 when they differ).")
+    p.add_argument("target", metavar="RUN_OR_FILE", help="run directory or .mcap file")
+    p.add_argument("--speed", type=float, default=1.0, help="time scale (default 1)")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="packet channels to replay (default: what the nodes and relay sent)")
+    p.add_argument("--rerun-cloud", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="with --rerun-cloud: change the controller, e.g. --set mpc.qy_theta=0.1")
+    p.add_argument("--json", action="store_true")
+    add_zenoh_args(p)
+    p.set_defaults(uav_id=None)
+    p.set_defaults(handler=_lazy("deploy.replay"))

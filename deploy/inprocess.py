@@ -20,6 +20,9 @@ from common.airframe import Airframe, load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_PSI, Y_VA
 from common.metrics import flight_metrics, in_envelope
+from common.packets import AckPacket, ControlPacket, SensorPacket, encode
+from common.recorder import Recorder
+from common.reference import AltitudeReference
 from common.scenario import Scenario
 from netem.profile import (
     CHANNEL_NAMES,
@@ -52,16 +55,23 @@ class MemoryLink:
             c: defaultdict(list) for c in CHANNEL_NAMES}
         self.counts: dict[str, dict[str, int]] = {
             c: defaultdict(int) for c in CHANNEL_NAMES}
+        self.last_fate: dict[str, Any] = {}
+        self.last_outcome: dict[str, str] = {}
 
     def send(self, channel: str, tick: int, payload: Any) -> None:
         fate = self.fates[channel].decide(tick)
+        self.last_fate[channel] = fate
         if fate is LOST:
             self.counts[channel]["dropped"] += 1
+            self.last_outcome[channel] = "dropped"
             return
-        self.counts[channel][fate.reason] += 1
+        d = delay_ticks(fate.delay_s, self.Ts) if fate.delay_s else 0
+        outcome = "delayed" if d else fate.reason.replace("+delayed", "")
+        self.last_outcome[channel] = outcome
+        self.counts[channel][outcome.split("+")[0]] += 1
         if fate.corrupt:                     # a corrupt packet fails its CRC: counted, unused
             return
-        at = tick + (delay_ticks(fate.delay_s, self.Ts) if fate.delay_s else 0)
+        at = tick + d
         box = self.pending[channel][at]
         box.append((tick, payload))
         if fate.duplicate:
@@ -107,6 +117,80 @@ class FlightRecord:
         return out
 
 
+class _Tap:
+    """Writes what the three nodes would record, from inside the in-process loop."""
+
+    def __init__(self, rec: Recorder, sc: Scenario, uav: UavFrontEnd, cloud: Cloud,
+                 link: MemoryLink, uav_id: str = "uav1") -> None:
+        from cloud_node import telemetry as ct
+        from uav_node import telemetry as ut
+
+        self.rec, self.uav, self.cloud, self.link, self.id = rec, uav, cloud, link, uav_id
+        self.ut, self.ct = ut, ct
+        self.Ts = sc.flight.Ts_s
+        self.Ts_ns = int(round(self.Ts * 1e9))
+        self.href = AltitudeReference(sc)
+        self._sent: dict[str, int] = {}
+
+    def _relay(self, channel: str, k: int, raw: bytes, rx_topic: str) -> None:
+        """Relay in/out and decision, from the link's last fate for this channel."""
+        t = k * self.Ts_ns
+        counts = self.link.counts[channel]
+        total = sum(counts.values())
+        before = self._sent.get(channel, 0)
+        self._sent[channel] = total
+        fate = self.link.last_fate[channel]
+        self.rec.write(f"/relay/in/{channel}", t, raw)
+        self.rec.write("/relay/decisions", t, {"tick": k, "channel": channel,
+                                               "outcome": self.link.last_outcome[channel],
+                                               "delay_s": fate.delay_s, "release_tick": -1})
+        if total > before and not fate.lost and not fate.corrupt and fate.delay_s == 0.0:
+            for _ in range(2 if fate.duplicate else 1):
+                self.rec.write(f"/relay/out/{channel}", t, raw)
+                self.rec.write(rx_topic, t, raw)
+
+    def sensor(self, k: int, y: np.ndarray) -> None:
+        u = self.uav
+        raw = encode(SensorPacket(self.id, k, k * self.Ts_ns, tuple(y.tolist()), u.ba.tick,
+                                  u.ba.index, u.safe_mode))
+        self._pending = ("sensor", k, raw)
+        self.rec.write("/uav/tx/sensors", k * self.Ts_ns, raw)
+
+    def control(self, k: int, seq: np.ndarray, solve_us: float) -> None:
+        t = k * self.Ts_ns
+        self._flush_pending()
+        c = self.cloud
+        self.rec.write("/cloud/estimate", t, self.ct.estimate(k, c))
+        self.rec.write("/cloud/references", t, self.ct.references(k, c))
+        self.rec.write("/cloud/mpc", t, self.ct.mpc(k, c, seq, solve_us))
+        raw = encode(ControlPacket.from_array(self.id, k, t, self.Ts_ns, seq))
+        self.rec.write("/cloud/tx/control", t, raw)
+        self._pending = ("control", k, raw)
+
+    def ack(self, k: int, y: np.ndarray, acked: int, arrived: list) -> None:
+        self._flush_pending()
+        t = k * self.Ts_ns
+        u = self.uav
+        raw = encode(AckPacket(self.id, k, t, acked, u.ba.tick, u.ba.index, u.safe_mode))
+        self.rec.write("/uav/tx/ack", t, raw)
+        self.rec.write("/uav/truth", t, self.ut.truth(k, self.Ts, u, self.href(k)))
+        self.rec.write("/uav/sensors", t, self.ut.sensors(k, y))
+        on_time = any(tick == k for tick, _ in arrived)
+        self.rec.write("/uav/actuators", t, self.ut.actuators(k, u, acked, on_time,
+                                                               float("nan")))
+        self._pending = ("ack", k, raw)
+
+    def bc(self, k: int, acked_tick: int) -> None:
+        self._flush_pending()
+        self.rec.write("/cloud/bc", k * self.Ts_ns, self.ct.bc(k, self.cloud, acked_tick))
+
+    def _flush_pending(self) -> None:
+        ch, k, raw = self._pending
+        rx = {"sensor": "/cloud/rx/sensors", "control": "/uav/rx/control",
+              "ack": "/cloud/rx/ack"}[ch]
+        self._relay(ch, k, raw, rx)
+
+
 @dataclass
 class Flight:
     scenario: Scenario
@@ -126,11 +210,16 @@ def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None
 
 
 def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
-        profile: Profile | None = None, stop_when_diverged: bool = True) -> Flight:
-    """Fly the scenario in process; ``seed`` overrides ``network.seed``."""
+        profile: Profile | None = None, stop_when_diverged: bool = True,
+        recorder: Recorder | None = None) -> Flight:
+    """Fly the scenario in process; ``seed`` overrides ``network.seed``.
+
+    With a ``recorder`` every channel of the three nodes is written, packets encoded as
+    the nodes would send them (a lockstep run records the same bytes)."""
     seed = sc.network.seed if seed is None else seed
     uav, cloud = build_nodes(sc, seed, af)
     link = MemoryLink(profile or scenario_profile(sc), seed, sc.flight.Ts_s)
+    tap = _Tap(recorder, sc, uav, cloud, link) if recorder is not None else None
     ticks = sc.ticks
     rec = FlightRecord(ticks, sc.flight.Ts_s)
     trim_va = sc.flight.airspeed_mps
@@ -138,20 +227,30 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
     t0 = time.perf_counter()
     for k in range(ticks):
         y = uav.sample(k)
+        if tap:
+            tap.sensor(k, y)
         link.send("sensor", k, y)
         y_k = None
         for t, payload in link.receive("sensor", k):
             if t == k:                       # a late measurement is a lost one (mu = 0)
                 y_k = payload
+        t_solve = time.perf_counter()
         seq = cloud.on_sensor(k, y_k)
+        if tap:
+            tap.control(k, seq, (time.perf_counter() - t_solve) * 1e6)
         link.send("control", k, seq)
-        acked = uav.actuate(k, link.receive("control", k))
+        arrived = link.receive("control", k)
+        acked = uav.actuate(k, arrived)
+        if tap:
+            tap.ack(k, y, acked, arrived)
         link.send("ack", k, acked)
         ack_k = -1
         for t, payload in link.receive("ack", k):
             if t == k:
                 ack_k = payload
         cloud.on_ack(k, ack_k)
+        if tap:
+            tap.bc(k, ack_k)
         rec.add(k, uav, cloud, 0 if y_k is None else 1, int(ack_k == k))
         if stop_when_diverged and not in_envelope(
                 -uav.x[D] - cloud.telemetry["h_ref_m"], uav.x[THETA], uav.x[PHI], y[Y_VA],

@@ -121,14 +121,15 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process."""
     ep = f"tcp/127.0.0.1:{port}"
     st = Stack(run_dir)
+    out = ["--out", str(run_dir)]
     try:
-        st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,
+        st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep, *out,
                                    *(relay_extra or [])], run_dir)
         wait_port("127.0.0.1", port)
-        st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep,
+        st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep, *out,
                                    *(cloud_extra or [])], run_dir)
         if start_uav:
-            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep,
+            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep, *out,
                                    *(uav_extra or [])], run_dir, log=uav_log)
     except BaseException:
         st.stop()
@@ -167,6 +168,15 @@ def run_demo(args: argparse.Namespace) -> int:
     if uav is None:
         raise CloudwingError(f"the UAV node failed (exit {rc}); see {run_dir}/")
     print_flight_summary(uav, cloud, relay)
+    from deploy.flightlog import load
+    from deploy.report import plots
+
+    files = plots(load(run_dir), run_dir / "report")
+    print(f"\nrecorded to {run_dir}/ (uav.mcap, cloud.mcap, relay.mcap, scenario.json, "
+          f"profile.json); plots:")
+    for f in files:
+        print(f"  {f}")
+    print(f"more: cloudwing report {run_dir}   |   cloudwing replay --rerun-cloud {run_dir}")
     return 0 if rc == 0 else rc
 
 

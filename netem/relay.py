@@ -17,6 +17,7 @@ from typing import Any
 
 from common.errors import ConfigError
 from common.packets import DecodeError, RelayControl, RelayReply, decode, encode
+from common.recorder import Recorder
 from common.transport import (
     StopFlag,
     ZenohNode,
@@ -43,9 +44,10 @@ def _say(quiet: bool, msg: str) -> None:
 
 
 def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
-        stop: StopFlag | None = None, on_decision: Any = None) -> dict[str, Any]:
+        stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
     stop = stop or StopFlag()
     core = RelayCore(profile, seed, Ts_s, s.timing == "lockstep", s.uav_id)
+    Ts_ns = int(round(Ts_s * 1e9))
     node = ZenohNode("relay", s.uav_id, zopts).open()
     heap: list[tuple[int, int, str, bytes]] = []
     seq = 0
@@ -63,6 +65,8 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
             while heap and heap[0][0] <= now:
                 _, _, ch, data = heapq.heappop(heap)
                 pubs[ch].put(data)
+                if rec is not None:
+                    rec.write(f"/relay/out/{ch}", time.time_ns(), data)
             timeout = 0.1 if not heap else max(0.0, (heap[0][0] - now) / 1e9)
             item = node.get(min(timeout, 0.1))
             if item is None:
@@ -71,21 +75,29 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
                 reply = _control(core, item.data, s, changes)
                 if reply.ok and reply.message.startswith("profile"):
                     events.put(json.dumps(changes[-1]).encode())
+                    if rec is not None:
+                        rec.write("/relay/profile", changes[-1]["t_ns"], changes[-1])
                 try:
                     item.data.reply(relay_control_key(s.uav_id), encode(reply))
                 finally:
                     item.data.drop()
                 continue
             emits, decisions = core.process(item.tag, item.data, item.t_mono_ns)
-            if on_decision is not None:
+            t_log = item.t_wall_ns
+            if rec is not None:
+                if core.lockstep and decisions and decisions[-1].tick >= 0:
+                    t_log = decisions[-1].tick * Ts_ns
+                rec.write(f"/relay/in/{item.tag}", t_log, item.data)
                 for d in decisions:
-                    on_decision(item, d)
+                    rec.write("/relay/decisions", t_log, d.as_dict())
             for e in emits:
                 if e.due_ns > item.t_mono_ns:
                     seq += 1
                     heapq.heappush(heap, (e.due_ns, seq, e.channel, e.data))
                 else:
                     pubs[e.channel].put(e.data)
+                    if rec is not None:
+                        rec.write(f"/relay/out/{e.channel}", t_log, e.data)
     finally:
         node.close()
     return {"node": "relay", "uav_id": s.uav_id, "timing": s.timing,

@@ -34,6 +34,10 @@ class Decision:
     delay_s: float = 0.0
     release_tick: int = -1
 
+    def as_dict(self) -> dict[str, object]:
+        return {"tick": self.tick, "channel": self.channel, "outcome": self.outcome,
+                "delay_s": self.delay_s, "release_tick": self.release_tick}
+
 
 @dataclass
 class RelayCore:

@@ -33,10 +33,12 @@ from common.packets import (
     decode,
     encode,
 )
+from common.recorder import Recorder
 from common.reference import AltitudeReference
 from common.scenario import Scenario
 from common.tick_inbox import TickInbox
 from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from uav_node import telemetry
 from uav_node.frontend import UavFrontEnd
 from uav_node.plant import N_PLANT
 
@@ -80,7 +82,7 @@ def _say(quiet: bool, msg: str) -> None:
 
 
 def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
-        stop: StopFlag | None = None) -> dict[str, Any]:
+        stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
     """Fly the scenario as the UAV process; returns the summary it also prints."""
     stop = stop or StopFlag()
     af = load_named_airframe(sc.flight.airframe)
@@ -94,7 +96,7 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
     Ts_ns = int(round(Ts * 1e9))
     lockstep = s.timing == "lockstep"
     ticks = sc.ticks
-    rec = UavRecord(ticks)
+    hist = UavRecord(ticks)
     control = TickInbox()
     errors: dict[str, int] = {}
     counts: dict[str, Any] = {"control_received": 0, "control_on_time": 0, "deadline_misses": 0,
@@ -122,9 +124,13 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
         t0 = time.monotonic_ns()
         send_mono: dict[int, int] = {}
 
+        t_log = [0]        # log time of the tick being flown (virtual in lockstep)
+
         def pump(item: Any) -> None:
             if item.tag == "alive":
                 return
+            if rec is not None:
+                rec.write("/uav/rx/control", t_log[0] if lockstep else item.t_wall_ns, item.data)
             try:
                 msg = decode(item.data)
             except DecodeError as exc:
@@ -161,9 +167,12 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                 elif now - t_k > 2_000_000 and not lockstep:
                     counts["overruns"] += 1
             y = uav.sample(k)
-            t_ns = k * Ts_ns if lockstep else time.time_ns()
-            pub_s.put(encode(SensorPacket(s.uav_id, k, t_ns, tuple(y.tolist()), uav.ba.tick,
-                                          uav.ba.index, uav.safe_mode)))
+            t_ns = t_log[0] = k * Ts_ns if lockstep else time.time_ns()
+            raw = encode(SensorPacket(s.uav_id, k, t_ns, tuple(y.tolist()), uav.ba.tick,
+                                      uav.ba.index, uav.safe_mode))
+            pub_s.put(raw)
+            if rec is not None:
+                rec.write("/uav/tx/sensors", t_ns, raw)
             send_mono[k] = time.monotonic_ns()
             # the control outcome of tick k
             if lockstep:
@@ -195,10 +204,18 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                     latency = (t_arr - send_mono[k]) / 1e3
             acked = uav.actuate(k, offers)
             t_ns = k * Ts_ns if lockstep else time.time_ns()
-            pub_a.put(encode(AckPacket(s.uav_id, k, t_ns, acked, uav.ba.tick, uav.ba.index,
-                                       uav.safe_mode)))
+            raw = encode(AckPacket(s.uav_id, k, t_ns, acked, uav.ba.tick, uav.ba.index,
+                                   uav.safe_mode))
+            pub_a.put(raw)
+            if rec is not None:
+                t_rec = k * Ts_ns if lockstep else t_ns
+                rec.write("/uav/tx/ack", t_rec, raw)
+                rec.write("/uav/truth", t_rec, telemetry.truth(k, Ts, uav, href(k)))
+                rec.write("/uav/sensors", t_rec, telemetry.sensors(k, y))
+                rec.write("/uav/actuators", t_rec, telemetry.actuators(
+                    k, uav, acked, latency == latency, latency))
             counts["safe_mode_ticks"] += int(uav.safe_mode)
-            rec.add(k, uav, href(k), int(acked == k), latency)
+            hist.add(k, uav, href(k), int(acked == k), latency)
             send_mono.pop(k - 5, None)
             uav.advance()
             if not np.all(np.isfinite(uav.x)):
@@ -206,18 +223,18 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                 break
             if (k + 1) * Ts >= next_progress:
                 next_progress += s.progress_every_s
-                n = rec.n
+                n = hist.n
                 _say(s.quiet, f"t = {n * Ts:5.1f} s  h = {-uav.x[D]:6.1f} m (ref {href(k):.0f})  "
                      f"control on time {counts['control_on_time'] / max(n, 1):.0%}"
                      + ("  SAFE MODE" if uav.safe_mode else ""))
         counts["wall_s"] = time.perf_counter() - t_start
     finally:
         node.close()
-    summary = summarise(sc, rec, counts, errors, s)
+    summary = summarise(sc, hist, counts, errors, s)
     if s.trajectory:
-        n = rec.n
-        np.savez_compressed(s.trajectory, state=rec.state[:n], u_a=rec.u_a[:n],
-                            **{k: v[:n] for k, v in rec.cols.items()})
+        n = hist.n
+        np.savez_compressed(s.trajectory, state=hist.state[:n], u_a=hist.u_a[:n],
+                            **{k: v[:n] for k, v in hist.cols.items()})
     return summary
 
 

@@ -1,0 +1,161 @@
+"""Every MCAP channel cloudwing records, with its JSON Schema: the one place they are defined.
+
+``docs/channels.md`` is generated from this module (``python -m common.channels``) and a
+test keeps it in step.  Raw channels carry packets exactly as bytes on the wire
+(message encoding ``msgpack``, CRC32 appended, see ``common/packets.py``); their
+``zenoh_key`` metadata says which key they travelled on (``<uav>`` = the UAV id).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+# topic -> (recorded by, zenoh key pattern, what it carries)
+RAW: dict[str, tuple[str, str, str]] = {
+    "/uav/tx/sensors": ("uav", "cloudwing/<uav>/uav/tx/sensors",
+                        "sensor packets y(k) as the UAV sent them"),
+    "/uav/tx/ack": ("uav", "cloudwing/<uav>/uav/tx/ack", "ACKs as the UAV sent them"),
+    "/uav/rx/control": ("uav", "cloudwing/<uav>/uav/rx/control",
+                        "everything the UAV received on its control key (packets, "
+                        "lockstep notices, corrupted or foreign bytes)"),
+    "/cloud/rx/sensors": ("cloud", "cloudwing/<uav>/cloud/rx/sensors",
+                          "everything the Cloud received on its sensor key"),
+    "/cloud/rx/ack": ("cloud", "cloudwing/<uav>/cloud/rx/ack",
+                      "everything the Cloud received on its ACK key"),
+    "/cloud/tx/control": ("cloud", "cloudwing/<uav>/cloud/tx/control",
+                          "control packets P(k) (whole sequences) as the Cloud sent them"),
+    **{f"/relay/in/{c}": ("relay", f"cloudwing/<uav>/{src}", f"{c} bytes the relay took in")
+       for c, src in (("sensor", "uav/tx/sensors"), ("control", "cloud/tx/control"),
+                      ("ack", "uav/tx/ack"))},
+    **{f"/relay/out/{c}": ("relay", f"cloudwing/<uav>/{dst}",
+                           f"{c} bytes the relay put out (copies, notices, corrupted bytes)")
+       for c, dst in (("sensor", "cloud/rx/sensors"), ("control", "uav/rx/control"),
+                      ("ack", "cloud/rx/ack"))},
+}
+
+
+def _num(desc: str = "") -> dict[str, Any]:
+    return {"type": ["number", "null"], "description": desc}
+
+
+def _int(desc: str = "") -> dict[str, Any]:
+    return {"type": "integer", "description": desc}
+
+
+def _obj(props: dict[str, Any], desc: str = "") -> dict[str, Any]:
+    return {"type": "object", "description": desc, "properties": props,
+            "required": sorted(props), "additionalProperties": False}
+
+
+def _vec(names: tuple[str, ...], desc: str = "") -> dict[str, Any]:
+    return _obj({n: _num() for n in names}, desc)
+
+
+STATE = ("u_m_s", "v_m_s", "w_m_s", "p_rad_s", "q_rad_s", "r_rad_s", "phi_rad", "theta_rad",
+         "psi_rad", "north_m", "east_m", "down_m", "omega_prop_rad_s", "elevator_rad",
+         "aileron_rad", "rudder_rad")
+INPUTS = ("elevator_rad", "aileron_rad", "rudder_rad", "throttle_nd")
+LON = ("w_m_s", "q_rad_s", "theta_rad", "z_down_m")
+LAT = ("v_m_s", "p_rad_s", "r_rad_s", "phi_rad")
+MEAS = ("p_rad_s", "q_rad_s", "r_rad_s", "phi_rad", "theta_rad", "psi_rad", "h_m",
+        "airspeed_m_s", "alpha_rad", "beta_rad", "v_m_s")
+
+# topic -> (recorded by, JSON Schema)
+SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
+    "/uav/truth": ("uav", _obj({
+        "tick": _int(), "t_s": _num("flight time"),
+        "state": _vec(STATE, "plant truth: 6-DOF state, propeller speed, servo positions"),
+        "h_m": _num("true altitude"), "h_ref_m": _num("altitude reference"),
+        "airspeed_m_s": _num("airspeed as the sensors measure it")},
+        "plant truth each tick")),
+    "/uav/sensors": ("uav", _obj({"tick": _int(), "y": _vec(MEAS)},
+                                 "sensor outputs y(k) as sampled")),
+    "/uav/actuators": ("uav", _obj({
+        "tick": _int(), "u_a": _vec(INPUTS, "command applied over [k, k+1]"),
+        "ba_tick": _int("generation tick of the packet Ba plays (-1: none yet)"),
+        "ba_index": _int("element of it applied (-1: initial input)"),
+        "acked_tick": _int("packet taken this tick (-1: none); = tick means ACK = 1"),
+        "ack": _int("1 when this tick's own packet was taken"),
+        "on_time": _int("1 when P(k) arrived before the actuation deadline"),
+        "latency_us": _num("sensor send -> P(k) arrival on the UAV clock"),
+        "safe_mode": {"type": "boolean"}}, "actuator buffer Ba and what it applied")),
+    "/cloud/estimate": ("cloud", _obj({
+        "tick": _int(), "mu": _int("1 when y(k) arrived in time (eq. (12))"),
+        "x_lon": _vec(LON, "KFLN a-posteriori estimate, deviation from trim"),
+        "x_lat": _vec(LAT, "lateral KFLN estimate, deviation from trim"),
+        "P_lon_diag": {"type": "array", "items": {"type": "number"}, "minItems": 4,
+                       "maxItems": 4},
+        "P_lat_diag": {"type": "array", "items": {"type": "number"}, "minItems": 4,
+                       "maxItems": 4},
+        "h_hat_m": _num("estimated altitude"), "psi_hat_rad": _num("estimated heading")},
+        "KFLN estimate after the correction of tick k")),
+    "/cloud/references": ("cloud", _obj({
+        "tick": _int(), "h_ref_m": _num(), "theta_ref_rad": _num("outer PID output"),
+        "phi_ref_rad": _num("outer PID output")}, "references of the outer and inner loops")),
+    "/cloud/mpc": ("cloud", _obj({
+        "tick": _int(), "controller": {"type": "string"},
+        "sequence": {"type": "array", "items": {"type": "array", "items": {"type": "number"},
+                                                 "minItems": 4, "maxItems": 4},
+                     "description": "the input sequence sent (rows elevator, aileron, "
+                     "rudder, throttle)"},
+        "status": {"type": "string", "description": "solver status"},
+        "solve_us": _num("time of on_sensor (KFLN correction, PIDs, MPC/LQ)")},
+        "the control sequence P(k) and how it was solved")),
+    "/cloud/bc": ("cloud", _obj({
+        "tick": _int(), "acked_tick": _int("what the ACK of tick k reported (-1: none)"),
+        "ack": _int("ACK of Algorithm 1"), "bc_tick": _int("packet Bc holds"),
+        "bc_index": _int("element given to the KFLN"),
+        "u_kf": _vec(INPUTS, "u_KF(k), the input the KFLN predicts with")},
+        "controller buffer Bc (Algorithm 1)")),
+    "/relay/decisions": ("relay", _obj({
+        "tick": _int(), "channel": {"type": "string", "enum": ["sensor", "control", "ack"]},
+        "outcome": {"type": "string", "description": "delivered, dropped, corrupted, delayed, "
+                    "released, delivered+duplicated, undecodable ..."},
+        "delay_s": _num(), "release_tick": _int("lockstep: tick a delayed packet is released")},
+        "every relay decision with its reason")),
+    "/relay/profile": ("relay", _obj({
+        "t_ns": _int(), "from": {"type": "string"}, "to": {"type": "string"},
+        "profile": {"type": "object"}}, "a loss-profile change while flying")),
+}
+
+
+def markdown() -> str:
+    lines = ["# MCAP channels", "",
+             "Generated from `common/channels.py` (`python -m common.channels > "
+             "docs/channels.md`). Every node writes `<node>.mcap` in the run directory; "
+             "`cloudwing sim --mcap FILE` writes all of them into one file. Log time: integer "
+             "nanoseconds (k·Ts in lockstep and in-process runs, wall clock in real time).",
+             "", "## Packets as bytes on the wire (message encoding `msgpack`)", "",
+             "| topic | node | Zenoh key | carries |", "|---|---|---|---|"]
+    for t, (node, key, what) in RAW.items():
+        lines.append(f"| `{t}` | {node} | `{key}` | {what} |")
+    lines += ["", "## Signals (message encoding `json`, schema encoding `jsonschema`)", ""]
+    for t, (node, schema) in SIGNALS.items():
+        lines.append(f"### `{t}` ({node})")
+        lines.append("")
+        lines.append(schema.get("description", ""))
+        lines.append("")
+        lines.append("| field | description |")
+        lines.append("|---|---|")
+        for f, sub in schema["properties"].items():
+            desc = sub.get("description", "")
+            if sub.get("type") == "object" and "properties" in sub:
+                desc = (desc + ": " if desc else "") + ", ".join(sub["properties"])
+            lines.append(f"| `{f}` | {desc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def register(rec: Any, node: str, uav_id: str) -> None:
+    """Declare the channels of ``node`` ("uav", "cloud", "relay" or "all") on a Recorder."""
+    for t, (owner, key, _) in RAW.items():
+        if node in (owner, "all"):
+            rec.raw(t, key.replace("<uav>", uav_id))
+    for t, (owner, schema) in SIGNALS.items():
+        if node in (owner, "all"):
+            rec.signal(t, schema)
+
+
+if __name__ == "__main__":
+    sys.stdout.write(markdown() + "\n")

@@ -1,0 +1,110 @@
+"""A recorded flight read back: the files of a run merged into one per-tick timeline.
+
+Shared by ``cloudwing report`` and ``cloudwing replay``.  Accepts a run directory (all
+``*.mcap`` in it) or one MCAP file (a node's, or the all-in-one file of ``cloudwing sim
+--mcap``).  A file cut short by a killed process is read up to its last complete chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.errors import CloudwingError
+from common.recorder import RecordingError, iter_file, read_metadata
+from common.scenario import Scenario
+from common.settings import build
+
+
+@dataclass
+class FlightLog:
+    files: list[Path]
+    scenario: Scenario
+    profile: dict[str, Any]
+    run: dict[str, str]
+    raw: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    signals: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    keys: dict[str, str] = field(default_factory=dict)
+    truncated: list[str] = field(default_factory=list)
+
+    def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
+        return {m["tick"]: m for m in self.signals.get(topic, [])}
+
+    def series(self, topic: str, path: str, ticks: np.ndarray) -> np.ndarray:
+        """One field (``a.b`` for nested) of a signal channel per tick; NaN where absent."""
+        table = self.by_tick(topic)
+        out = np.full(len(ticks), np.nan)
+        parts = path.split(".")
+        for i, k in enumerate(ticks.tolist()):
+            m = table.get(k)
+            if m is None:
+                continue
+            v: Any = m
+            for p in parts:
+                v = v.get(p) if isinstance(v, dict) else None
+            if isinstance(v, bool):
+                v = float(v)
+            out[i] = np.nan if v is None else v
+        return out
+
+
+def mcap_files(target: str | Path) -> list[Path]:
+    p = Path(target)
+    if p.is_dir():
+        files = sorted(p.glob("*.mcap"))
+        if not files:
+            raise CloudwingError(f"{p}: no .mcap files in this run directory")
+        return files
+    if not p.exists():
+        raise CloudwingError(f"{p}: no such file or directory")
+    return [p]
+
+
+def load(target: str | Path) -> FlightLog:
+    files = mcap_files(target)
+    raw: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    signals: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    keys: dict[str, str] = {}
+    meta: dict[str, dict[str, str]] = {}
+    truncated: list[str] = []
+    for f in files:
+        n = 0
+        try:
+            for topic, enc, t_ns, data, chmeta in iter_file(f):
+                n += 1
+                if enc == "json":
+                    signals[topic].append(json.loads(data))
+                else:
+                    raw[topic].append((t_ns, data))
+                    if "zenoh_key" in chmeta:
+                        keys[topic] = chmeta["zenoh_key"]
+        except RecordingError as exc:
+            raise CloudwingError(str(exc)) from None
+        for k, v in read_metadata(f).items():
+            meta.setdefault(k, v)
+        if _is_truncated(f):
+            truncated.append(f.name)
+            print(f"warning: {f} was cut short (a killed writer?); read {n} messages up to "
+                  "its last complete chunk", file=sys.stderr)
+    if "scenario" not in meta:
+        raise CloudwingError(f"{files[0]}: not a cloudwing recording (no scenario metadata)")
+    sc = build(Scenario, json.loads(meta["scenario"]["json"]), f"{files[0]} (scenario)")
+    profile = json.loads(meta.get("profile", {}).get("json", "{}"))
+    return FlightLog(files=files, scenario=sc, profile=profile, run=meta.get("run", {}),
+                     raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated)
+
+
+def _is_truncated(f: Path) -> bool:
+    from mcap.reader import make_reader
+
+    try:
+        with f.open("rb") as fh:
+            return make_reader(fh).get_summary() is None
+    except Exception:
+        return True

@@ -1,0 +1,140 @@
+"""``cloudwing replay``: put a recorded flight back on Zenoh, or re-run its Cloud.
+
+Republishing: every recorded packet channel goes to the Zenoh key it travelled on, with
+its recorded timing scaled by ``--speed`` (lockstep recordings carry virtual time k*Ts,
+so they replay at real-time pace), so a live tool or a new Cloud can subscribe as if the
+flight were happening.
+
+``--rerun-cloud``: the recorded sensor packets, in the recorded mu pattern, and the
+recorded ACKs are fed to a fresh Cloud in process (optionally with ``--set`` changes);
+its control sequences are compared with the recorded ones, tick by tick.  An unchanged
+controller reproduces them exactly: a regression tool for controller changes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from cloud_node.cloud import Cloud
+from common.airframe import load_named_airframe
+from common.errors import CloudwingError
+from common.packets import DecodeError, SensorPacket, decode
+from common.settings import merge
+from deploy.flightlog import FlightLog, load
+
+SENT = ("/uav/tx/sensors", "/uav/tx/ack", "/cloud/tx/control", "/relay/out/sensor",
+        "/relay/out/control", "/relay/out/ack")
+
+
+def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    sc = log.scenario
+    if overrides:
+        from common.scenario import Scenario, scenario_table
+        from common.settings import build
+
+        sc = build(Scenario, merge(scenario_table(sc), overrides), "--set")
+    est = log.by_tick("/cloud/estimate")
+    mpc = log.by_tick("/cloud/mpc")
+    bc = log.by_tick("/cloud/bc")
+    if not est or not mpc:
+        raise CloudwingError(f"{log.files[0]}: no Cloud channels recorded (/cloud/estimate, "
+                             "/cloud/mpc); give the run directory or the Cloud's file")
+    packets: dict[int, SensorPacket] = {}
+    for _, data in log.raw.get("/cloud/rx/sensors", []):
+        try:
+            msg = decode(data)
+        except DecodeError:
+            continue
+        if isinstance(msg, SensorPacket):
+            packets.setdefault(msg.tick, msg)
+    cloud = Cloud(load_named_airframe(sc.flight.airframe), sc)
+    ticks = sorted(mpc)
+    diffs: list[dict[str, Any]] = []
+    worst = 0.0
+    for k in ticks:
+        mu = est.get(k, {}).get("mu", 0)
+        pkt = packets.get(k) if mu else None
+        if mu and pkt is None:
+            raise CloudwingError(f"tick {k}: mu = 1 recorded but its sensor packet is missing")
+        seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None)
+        rec = np.array(mpc[k]["sequence"])
+        d = float(np.max(np.abs(seq - rec))) if seq.shape == rec.shape else float("inf")
+        if d > 0.0:
+            diffs.append({"tick": k, "max_abs_diff": d})
+        worst = max(worst, d)
+        cloud.on_ack(k, bc.get(k, {}).get("acked_tick", -1))
+    return {"ticks": len(ticks), "first_tick": ticks[0], "last_tick": ticks[-1],
+            "identical": not diffs, "differing_ticks": len(diffs),
+            "first_differing_tick": diffs[0]["tick"] if diffs else None,
+            "max_abs_diff": worst, "differences": diffs}
+
+
+def republish(log: FlightLog, args: argparse.Namespace) -> int:
+    from common.transport import ZenohNode, zenoh_options
+
+    topics = args.topics or [t for t in SENT if t in log.raw]
+    unknown = [t for t in topics if t not in log.raw]
+    if unknown:
+        raise CloudwingError(f"not in the recording: {unknown} (recorded packet channels: "
+                             f"{sorted(log.raw)})")
+    if not args.speed > 0:
+        raise CloudwingError(f"--speed must be > 0, got {args.speed}")
+    events = sorted((t_ns, topic, data) for topic in topics for t_ns, data in log.raw[topic])
+    if not events:
+        raise CloudwingError("nothing to replay")
+    node = ZenohNode("replay", args.uav_id or log.run.get("uav_id", "uav1"),
+                     zenoh_options(args)).open()
+    try:
+        pubs = {}
+        for topic in topics:
+            key = log.keys[topic]
+            if args.uav_id:
+                parts = key.split("/")
+                parts[1] = args.uav_id
+                key = "/".join(parts)
+            pubs[topic] = node.publisher(key)
+        time.sleep(0.5)            # let subscribers match before the first packet
+        t0_rec, t0 = events[0][0], time.monotonic()
+        span = (events[-1][0] - t0_rec) / 1e9 / args.speed
+        print(f"replaying {len(events)} packets on {len(topics)} keys over {span:.1f} s "
+              f"(x{args.speed:g})", file=sys.stderr)
+        for i, (t_ns, topic, data) in enumerate(events):
+            due = t0 + (t_ns - t0_rec) / 1e9 / args.speed
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            pubs[topic].put(data)
+            if i % 2000 == 0 and i:
+                print(f"  {i} / {len(events)}", file=sys.stderr)
+    finally:
+        node.close()
+    print(json.dumps({"replayed": len(events), "topics": topics}))
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    log = load(args.target)
+    if args.rerun_cloud:
+        from deploy.scenario_args import parse_set
+
+        res = rerun_cloud(log, parse_set(args.set) if args.set else None)
+        if args.json:
+            print(json.dumps(res))
+        else:
+            print(f"re-ran the Cloud over ticks {res['first_tick']}..{res['last_tick']} "
+                  f"({res['ticks']} ticks)")
+            if res["identical"]:
+                print("  identical: every control sequence equals the recorded one")
+            else:
+                print(f"  {res['differing_ticks']} ticks differ; first at tick "
+                      f"{res['first_differing_tick']}; max |diff| {res['max_abs_diff']:.3e}")
+                for d in res["differences"][:20]:
+                    print(f"    tick {d['tick']:6d}  max |diff| {d['max_abs_diff']:.3e}")
+        return 0 if res["identical"] else 1
+    return republish(log, args)

@@ -1,0 +1,222 @@
+"""``cloudwing report``: metrics and plots of a recorded flight.
+
+The metrics are computed exactly as ``cloudwing sim`` computes them (``common.metrics``),
+so a lockstep run's report equals the in-process flight's ``--json`` (tested).  Beyond
+them: the distribution of consecutive drops per channel (N_cpd of eq. (10)) with the
+buffer length it implies, packet counts per hop, deadline misses and latencies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.metrics import flight_metrics, run_lengths, tracking_metrics
+from common.packets import DecodeError, SensorPacket, decode
+from deploy.flightlog import FlightLog, load
+
+
+def ticks_of(log: FlightLog) -> np.ndarray:
+    for topic in ("/uav/truth", "/cloud/estimate"):
+        t = sorted(log.by_tick(topic))
+        if t:
+            return np.array(t)
+    return np.zeros(0, dtype=int)
+
+
+def _count_decoded(items: list[tuple[int, bytes]], cls: type) -> int:
+    n = 0
+    for _, data in items:
+        try:
+            n += isinstance(decode(data), cls)
+        except DecodeError:
+            pass
+    return n
+
+
+def compute(log: FlightLog) -> dict[str, Any]:
+    sc = log.scenario
+    ticks = ticks_of(log)
+    if len(ticks) == 0:
+        from common.errors import CloudwingError
+
+        raise CloudwingError(f"{log.files[0]}: no per-tick signals recorded")
+    T = "/uav/truth"
+    h = log.series(T, "h_m", ticks)
+    h_ref = log.series(T, "h_ref_m", ticks)
+    if np.all(np.isnan(h_ref)):
+        h_ref = log.series("/cloud/references", "h_ref_m", ticks)
+    theta = log.series(T, "state.theta_rad", ticks)
+    phi = log.series(T, "state.phi_rad", ticks)
+    va = log.series(T, "airspeed_m_s", ticks)
+    mu = log.series("/cloud/estimate", "mu", ticks)
+    ack = log.series("/uav/actuators", "ack", ticks)
+    args = (sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability)
+    if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
+        m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args) \
+            if not np.all(np.isnan(h)) else {}
+    else:
+        m = flight_metrics(h, h_ref, theta, phi, va, mu, ack, *args)
+    out: dict[str, Any] = dict(m)
+    n_b = sc.mpc.buffer_length or sc.mpc.Np if sc.controller == "mpc" else (
+        1 if sc.controller == "lqg-hold" else 2)
+    ncpd: dict[str, Any] = {}
+    for name, arr in (("sensor", mu), ("actuator", ack)):
+        if np.all(np.isnan(arr)):
+            continue
+        runs = run_lengths(arr == 0)
+        ncpd[name] = {"histogram": {str(k): v for k, v in sorted(Counter(runs).items())},
+                      "max": max(runs) if runs else 0}
+    worst = ncpd.get("actuator", {}).get("max", 0)
+    out["consecutive_drops"] = ncpd
+    out["buffer_length_in_use"] = n_b
+    out["buffer_length_implied"] = worst      # eq. (10): N_B = N_cpd <= Np
+    out["buffer_covers_worst_run"] = bool(worst <= n_b)
+    on_time = log.series("/uav/actuators", "on_time", ticks)
+    if not np.all(np.isnan(on_time)):
+        late = set(ticks[on_time == 0].tolist())
+        out["control_not_on_time"] = len(late)
+        decided = [d for d in log.signals.get("/relay/decisions", [])
+                   if d["channel"] == "control"]
+        if decided:   # a deadline miss: the relay delivered it, it still came too late
+            lost = {d["tick"] for d in decided if d["outcome"] in ("dropped", "corrupted")}
+            out["uav_deadline_misses"] = len(late - lost)
+    lat = log.series("/uav/actuators", "latency_us", ticks)
+    lat = lat[np.isfinite(lat)]
+    if len(lat):
+        out["latency_sensor_to_actuator_us_p50"] = float(np.percentile(lat, 50))
+        out["latency_sensor_to_actuator_us_p99"] = float(np.percentile(lat, 99))
+    solve = log.series("/cloud/mpc", "solve_us", ticks)
+    solve = solve[np.isfinite(solve)]
+    if len(solve):
+        out["cloud_on_sensor_us_p50"] = float(np.percentile(solve, 50))
+        out["cloud_on_sensor_us_p99"] = float(np.percentile(solve, 99))
+    relay: dict[str, Counter] = {}
+    for d in log.signals.get("/relay/decisions", []):
+        relay.setdefault(d["channel"], Counter())[d["outcome"]] += 1
+    out["relay_decisions"] = {c: dict(v) for c, v in relay.items()}
+    out["packets"] = {
+        "uav_sent_sensor": len(log.raw.get("/uav/tx/sensors", [])),
+        "cloud_received_sensor": _count_decoded(log.raw.get("/cloud/rx/sensors", []),
+                                                SensorPacket),
+        "cloud_sent_control": len(log.raw.get("/cloud/tx/control", [])),
+        "uav_received_control_bytes": len(log.raw.get("/uav/rx/control", [])),
+    }
+    out["truncated_files"] = log.truncated
+    out["scenario"] = sc.name
+    out["controller"] = sc.controller
+    out["seed"] = int(log.run.get("seed", sc.network.seed))
+    out["timing"] = log.run.get("timing", "")
+    return out
+
+
+def plots(log: FlightLog, out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ticks = ticks_of(log)
+    t = ticks * log.scenario.flight.Ts_s
+    T = "/uav/truth"
+    lim = log.scenario.mpc.u_limit_deg
+    files = []
+
+    def save(fig: Any, name: str) -> None:
+        p = out_dir / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        files.append(p)
+
+    title = f"{log.scenario.name}, {log.scenario.controller}, seed {log.run.get('seed', '?')}"
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, log.series(T, "h_ref_m", ticks), "k--", lw=1, label="h_ref")
+    ax.plot(t, log.series(T, "h_m", ticks), label="h")
+    ax.set(xlabel="time [s]", ylabel="altitude [m]", title=f"Altitude: {title}")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, "altitude.png")
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, np.degrees(log.series("/cloud/references", "theta_ref_rad", ticks)), "k--",
+            lw=1, label="theta_ref")
+    ax.plot(t, np.degrees(log.series(T, "state.theta_rad", ticks)), label="theta")
+    ax.set(xlabel="time [s]", ylabel="pitch [deg]", title="Pitch and its reference")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, "pitch.png")
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(t, np.degrees(log.series("/uav/actuators", "u_a.elevator_rad", ticks)), lw=0.8,
+            label="commanded (Ba output)")
+    ax.plot(t, np.degrees(log.series(T, "state.elevator_rad", ticks)), lw=1,
+            label="servo position")
+    for s in (-lim, lim):
+        ax.axhline(s, color="r", ls=":", lw=1)
+    ax.set(xlabel="time [s]", ylabel="elevator [deg]", title=f"Elevator (limits +-{lim:g} deg)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, "elevator.png")
+
+    fig, ax = plt.subplots(figsize=(9, 2.8))
+    for row, (topic, field) in enumerate((("/cloud/estimate", "mu"),
+                                          ("/uav/actuators", "ack"))):
+        v = log.series(topic, field, ticks)
+        lost = t[v == 0]
+        ax.vlines(lost, row + 0.6, row + 1.4, lw=0.6)
+    ax.set_yticks([1, 2], ["sensor", "control"])
+    ax.set(xlabel="time [s]", title="Dropped packets per channel", ylim=(0.4, 2.6))
+    save(fig, "drops.png")
+
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    ax.step(t, log.series("/uav/actuators", "ba_index", ticks), where="post", label="Ba index")
+    ax.step(t, log.series("/cloud/bc", "bc_index", ticks), where="post", ls="--",
+            label="Bc index")
+    ax.set(xlabel="time [s]", ylabel="buffer element", title="Buffer index (0 = fresh packet)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, "buffer.png")
+    return files
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
+
+
+def run(args: argparse.Namespace) -> int:
+    log = load(args.target)
+    m = compute(log)
+    src = Path(args.target)
+    out_dir = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "report"
+    if not args.no_plots:
+        m["plots"] = [str(p) for p in plots(log, out_dir)]
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    print(f"report of {args.target} ({', '.join(f.name for f in log.files)})")
+    for k in ("scenario", "controller", "seed", "timing", "rmse_altitude_m",
+              "max_abs_altitude_error_m", "stable", "unstable_reason", "sensor_drop_rate",
+              "actuator_drop_rate", "max_consecutive_drops_sensor",
+              "max_consecutive_drops_actuator", "buffer_length_in_use",
+              "buffer_length_implied", "control_not_on_time", "uav_deadline_misses",
+              "latency_sensor_to_actuator_us_p50", "latency_sensor_to_actuator_us_p99",
+              "cloud_on_sensor_us_p50", "ticks"):
+        if k in m:
+            print(f"  {k:<36} {_fmt(m[k])}")
+    for name, d in m["consecutive_drops"].items():
+        print(f"  consecutive {name} drops (length: count) {d['histogram']}")
+    print(f"  packets {m['packets']}")
+    print(f"  relay decisions {m['relay_decisions']}")
+    if "plots" in m:
+        print(f"  plots in {out_dir}/: {', '.join(Path(p).name for p in m['plots'])}")
+    return 0

@@ -1,0 +1,60 @@
+"""Run directories: every file of one flight in one place, self-describing.
+
+``runs/<YYYYmmdd-HHMMSS>/`` by default (``--out DIR`` to choose) holds ``uav.mcap``,
+``cloud.mcap``, ``relay.mcap``, each node's ``<node>.summary.json`` and log, and the
+``scenario.json`` and ``profile.json`` the flight actually used (also inside every MCAP
+file as metadata, so a single file is self-describing too).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from common.recorder import Recorder
+from common.scenario import Scenario, scenario_table
+from netem.profile import Profile
+
+
+def default_run_dir() -> Path:
+    return Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def run_metadata(sc: Scenario, profile: Profile, node: str, timing: str, seed: int,
+                 uav_id: str) -> dict[str, dict[str, str]]:
+    return {"scenario": {"json": json.dumps(scenario_table(sc))},
+            "profile": {"json": json.dumps(profile.to_table())},
+            "run": {"node": node, "timing": timing, "seed": str(seed), "uav_id": uav_id,
+                    "started_ns": str(time.time_ns())}}
+
+
+def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name, table in (("scenario.json", scenario_table(sc)), ("profile.json",
+                                                                profile.to_table())):
+        p = run_dir / name
+        if not p.exists():
+            p.write_text(json.dumps(table, indent=2) + "\n")
+
+
+def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: str,
+                 uav_id: str) -> Recorder | None:
+    """The node's recorder from ``--out``/``--mcap``/``--no-record``."""
+    if getattr(args, "no_record", False):
+        return None
+    if getattr(args, "mcap", None):
+        path = Path(args.mcap)
+        run_dir = path.parent
+    else:
+        run_dir = Path(args.out) if getattr(args, "out", None) else default_run_dir()
+        path = run_dir / f"{node}.mcap"
+    write_run_files(run_dir, sc, profile)
+    from common.channels import register
+
+    rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
+                                                     sc.network.seed, uav_id))
+    register(rec, node, uav_id)
+    return rec

@@ -1,0 +1,206 @@
+"""Issue #5: MCAP on every hop, read back by the mcap library; replay; report."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from common.channels import RAW, SIGNALS
+from common.packets import SensorPacket, decode
+from common.recorder import channel_schemas, iter_file
+from common.transport import ZenohNode, ZenohOptions, rx_key
+from deploy.launch import free_port, spawn, start_stack, wait_port
+from tests.distributed import cloudwing, collect, explain, fly_distributed
+
+ARGV = ["--profile", "bernoulli30", "--seed", "6", "--duration-s", "5"]
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    res = fly_distributed(ARGV, "lockstep", d)
+    assert res["rc"] == 0, explain(res)
+    return d
+
+
+@pytest.fixture(scope="module")
+def sim_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("sim") / "flight.mcap"
+    out = cloudwing("sim", "--profile", "bernoulli30", "--seed", "6", "--duration-s", "30",
+                    "--mcap", str(p), "--json")
+    assert out.returncode == 0, out.stderr
+    return p
+
+
+def messages(path: Path) -> dict[str, list[bytes]]:
+    """Read with the mcap library's own reader, through its index."""
+    out: dict[str, list[bytes]] = {}
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_summary() is not None, f"{path} has no summary"
+        for _schema, channel, msg in reader.iter_messages():
+            out.setdefault(channel.topic, []).append(msg.data)
+    return out
+
+
+def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
+    uav, cloud, relay = (messages(lockstep_run / f"{n}.mcap") for n in ("uav", "cloud", "relay"))
+    decisions = [json.loads(d) for d in relay["/relay/decisions"]]
+    s = [d["outcome"] for d in decisions if d["channel"] == "sensor"]
+    sent = len(uav["/uav/tx/sensors"])
+    assert sent == 250
+    assert sent == s.count("delivered") + s.count("dropped")
+    received = [decode(b) for b in cloud["/cloud/rx/sensors"]]
+    n_packets = sum(isinstance(m, SensorPacket) for m in received)
+    assert n_packets == s.count("delivered")
+    assert len(relay["/relay/in/sensor"]) == sent
+    c = [d["outcome"] for d in decisions if d["channel"] == "control"]
+    assert len(cloud["/cloud/tx/control"]) == c.count("delivered") + c.count("dropped")
+    for topic, (owner, _, _) in RAW.items():
+        rec = {"uav": uav, "cloud": cloud, "relay": relay}[owner]
+        assert topic in rec, f"{topic} missing from {owner}.mcap"
+    for topic, (owner, _) in SIGNALS.items():
+        if topic != "/relay/profile":
+            assert topic in {"uav": uav, "cloud": cloud, "relay": relay}[owner], topic
+    assert json.loads((lockstep_run / "scenario.json").read_text())["name"] == "paper"
+    assert json.loads((lockstep_run / "profile.json").read_text())["name"] == "bernoulli30"
+
+
+def test_json_channels_validate_against_their_own_schemas(lockstep_run, sim_file):
+    for f in [*(lockstep_run / f"{n}.mcap" for n in ("uav", "cloud", "relay")), sim_file]:
+        schemas = channel_schemas(f)
+        assert schemas
+        for s in schemas.values():
+            jsonschema.Draft202012Validator.check_schema(s)
+        validators = {t: jsonschema.Draft202012Validator(s) for t, s in schemas.items()}
+        n = 0
+        for topic, enc, _, data, _ in iter_file(f):
+            if enc == "json":
+                validators[topic].validate(json.loads(data))
+                n += 1
+        assert n > 0
+
+
+def test_report_of_a_lockstep_run_equals_sim(lockstep_run):
+    rep = cloudwing("report", str(lockstep_run), "--json", "--no-plots")
+    assert rep.returncode == 0, rep.stderr
+    r = json.loads(rep.stdout)
+    sim = json.loads(cloudwing("sim", *ARGV, "--json").stdout)
+    for k in ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",
+              "actuator_drop_rate", "max_consecutive_drops_sensor",
+              "max_consecutive_drops_actuator", "ticks", "planned_ticks"):
+        assert r[k] == sim[k], (k, r[k], sim[k])
+
+
+def test_report_writes_the_plots(lockstep_run, tmp_path):
+    rep = cloudwing("report", str(lockstep_run), "--out", str(tmp_path))
+    assert rep.returncode == 0, rep.stderr
+    for name in ("altitude", "pitch", "elevator", "drops", "buffer"):
+        p = tmp_path / f"{name}.png"
+        assert p.stat().st_size > 5000 and p.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_rerun_cloud_is_identical_then_reports_a_weight_change(lockstep_run, sim_file):
+    for target in (lockstep_run, sim_file):
+        same = cloudwing("replay", "--rerun-cloud", str(target), "--json")
+        assert same.returncode == 0, same.stderr
+        res = json.loads(same.stdout)
+        assert res["identical"] and res["max_abs_diff"] == 0.0 and res["ticks"] > 200
+    changed = cloudwing("replay", "--rerun-cloud", str(sim_file), "--set", "mpc.qy_theta=0.2",
+                        "--json")
+    assert changed.returncode == 1
+    res = json.loads(changed.stdout)
+    assert not res["identical"] and res["first_differing_tick"] >= 500   # the doublet at 10 s
+    assert res["differences"][0]["tick"] == res["first_differing_tick"]
+
+
+def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
+    port = free_port()
+    relay = spawn("relay", ["--loss-rate", "0", "--listen", f"tcp/127.0.0.1:{port}",
+                            "--no-record"], tmp_path)
+    sub = None
+    try:
+        wait_port("127.0.0.1", port)
+        sub = ZenohNode("test", "uav1", ZenohOptions(
+            connect=(f"tcp/127.0.0.1:{port}",))).open()
+        sub.subscribe(rx_key("uav1", "sensor"), "s")
+        time.sleep(0.5)
+        out = cloudwing("replay", str(sim_file), "--topics", "/uav/tx/sensors", "--speed",
+                        "100", "--connect", f"tcp/127.0.0.1:{port}", timeout=120)
+        assert out.returncode == 0, out.stderr
+        time.sleep(1.0)
+        got = []
+        while (item := sub.get(0.0)) is not None:
+            got.append(decode(item.data).tick)
+    finally:
+        if sub is not None:
+            sub.close()
+        relay.stop()
+    assert got == list(range(1500)), f"{len(got)} packets"
+
+
+def test_sigkill_leaves_a_readable_file(tmp_path):
+    port = free_port()
+    st = start_stack(["--loss-rate", "0", "--duration-s", "30"], "realtime", port, tmp_path)
+    try:
+        time.sleep(6.0)
+        assert st.uav is not None
+        st.uav.proc.kill()
+        st.uav.proc.wait(5)
+        killed_at = time.monotonic()
+    finally:
+        st.stop()
+    res = collect(st, -9, tmp_path / "none.npz")
+    ticks = [json.loads(d)["tick"] for t, enc, _, d, _ in iter_file(tmp_path / "uav.mcap")
+             if t == "/uav/truth"]
+    assert ticks == list(range(len(ticks))), "messages up to the last chunk, in order"
+    # the recorder closes a chunk at least every second: at most ~2 s can be missing
+    assert len(ticks) >= 150, (len(ticks), explain(res))
+    assert killed_at > 0
+    assert "recording to" in res["uav_log"]
+    rep = cloudwing("report", str(tmp_path / "uav.mcap"), "--json", "--no-plots")
+    assert rep.returncode == 0 and "cut short" in rep.stderr
+    assert json.loads(rep.stdout)["ticks"] == len(ticks)
+
+
+@pytest.mark.parametrize("what", ["empty", "not_mcap", "truncated"])
+@pytest.mark.parametrize("cmd", ["report", "replay"])
+def test_bad_files_give_a_one_line_error(tmp_path, sim_file, what, cmd):
+    p = tmp_path / "bad.mcap"
+    if what == "empty":
+        p.write_bytes(b"")
+    elif what == "not_mcap":
+        p.write_text("hello, this is not a recording\n")
+    else:
+        p.write_bytes(sim_file.read_bytes()[:300])
+    args = [cmd, str(p)] + (["--rerun-cloud"] if cmd == "replay" else [])
+    out = cloudwing(*args)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_missing_target_is_an_error():
+    out = subprocess.run([sys.executable, "-m", "deploy.cli", "report", "/nonexistent/run"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "no such file" in out.stderr
+
+
+def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
+    from common.recorder import Recorder
+
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    rec.signal("/x", {"type": "object"})
+    for k in range(20000):
+        rec.write("/x", k, {"tick": k, "v": np.float64(k) / 3, "nan": float("nan")})
+    rec.close()
+    assert rec.written == 20000 and rec.error is None
+    assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
