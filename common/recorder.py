@@ -1,112 +1,153 @@
 """MCAP flight recorder: every packet as bytes on the wire, every signal as JSON.
 
-Writing happens on a background thread fed by a queue, so the control loop only
-enqueues; the file is zstd-compressed per chunk and a chunk is closed (and the stream
-flushed) at least every ``flush_every_s``, so a process killed with SIGKILL leaves a file
-readable up to its last closed chunk.  Raw packet channels use message encoding
-``msgpack`` (the bytes exactly as sent or received, CRC included); signal channels use
-``json`` with a ``jsonschema`` schema, which Foxglove and other MCAP viewers plot.
-Log times are integer nanoseconds (virtual time k*Ts in lockstep and in-process runs,
-wall-clock time in real time); every JSON message carries its ``tick``.
+The control loop never writes the file.  ``Recorder.write`` serialises a message
+(orjson for the JSON channels: NaN becomes null, numpy arrays are lists) and appends a
+small frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
+writer *process* (``python -m common.recorder``) that owns the MCAP file.  So encoding,
+chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
+and past 16 MiB are dropped and counted), and a node killed with SIGKILL leaves a
+complete file: the writer sees the pipe close and finishes it.  The writer itself closes
+a chunk and flushes at least every ``flush_every_s``, so even a killed writer leaves a
+file readable up to its last chunk.
+
+Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
+received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
+Foxglove and other MCAP viewers plot.  Log times are integer nanoseconds (virtual time
+k*Ts in lockstep and in-process runs, wall-clock time in real time); every JSON message
+carries its ``tick``.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
-import math
-import queue
+import os
+import select
+import struct
+import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-import numpy as np
+import orjson
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from common.errors import CloudwingError
 
 PROFILE_KEY = "cloudwing"
-
-
-def _default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def _clean(o: Any) -> Any:
-    """NaN/inf are not JSON: they become null."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    return o
+_MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
+_CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
+K_RAW, K_JSON, K_MSG, K_META = 1, 2, 3, 4
+FLUSH_BYTES = 64 * 1024
+FLUSH_EVERY_S = 0.2
+MAX_PENDING = 16 * 1024 * 1024
+_ORJ = orjson.OPT_SERIALIZE_NUMPY
 
 
 class Recorder:
-    """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` enqueues."""
+    """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records."""
 
-    def __init__(self, output: str | Path | IO[bytes], node: str, *,
+    def __init__(self, output: str | Path, node: str, *,
                  metadata: dict[str, dict[str, str]] | None = None,
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
                  announce: bool = True) -> None:
         self.node = node
-        self.path = None if hasattr(output, "write") else Path(output)  # type: ignore[arg-type]
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh: IO[bytes] = self.path.open("wb")
-        else:
-            self._fh = output  # type: ignore[assignment]
-        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
-        for name, data in (metadata or {}).items():
-            self._writer.add_metadata(name, data)
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._channels: dict[str, int] = {}
-        self._next = 0
-        self._flush_every = flush_every_s
+        self.path = Path(output)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        r, w = os.pipe()
+        try:
+            fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 1 << 20)   # 1 MiB of slack (Linux)
+        except OSError:
+            pass
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "common.recorder", str(self.path), node,
+             str(flush_every_s), str(chunk_size)], stdin=r, close_fds=True)
+        os.close(r)
+        os.set_blocking(w, False)
+        self._w = w
+        self._buf = bytearray()
+        self._last = time.monotonic()
+        self._ids: dict[str, int] = {}
         self.written = 0
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name=f"mcap-{node}", daemon=True)
-        self._thread.start()
-        if announce and self.path is not None:
+        self.dropped = 0
+        self.error: str | None = None
+        for name, data in (metadata or {}).items():
+            self._ctl(K_META, {"name": name, "data": data})
+        if announce:
             print(f"[{node}] recording to {self.path}", file=sys.stderr, flush=True)
 
-    # ------------------------------------------------------------------ channels
+    def _ctl(self, kind: int, body: dict[str, Any]) -> None:
+        data = orjson.dumps(body)
+        self._buf += _CTL.pack(kind, len(data))
+        self._buf += data
+
     def raw(self, topic: str, zenoh_key: str = "") -> str:
         """A channel of packets as bytes on the wire (msgpack message encoding)."""
-        self._q.put(("raw", topic, zenoh_key))
-        self._channels[topic] = self._next
-        self._next += 1
+        self._ids[topic] = len(self._ids) + 1
+        self._ctl(K_RAW, {"id": self._ids[topic], "topic": topic, "key": zenoh_key})
         return topic
 
     def signal(self, topic: str, schema: dict[str, Any]) -> str:
         """A JSON channel with its JSON Schema."""
-        self._q.put(("json", topic, schema))
-        self._channels[topic] = self._next
-        self._next += 1
+        self._ids[topic] = len(self._ids) + 1
+        self._ctl(K_JSON, {"id": self._ids[topic], "topic": topic, "schema": schema})
         return topic
 
     def has(self, topic: str) -> bool:
-        return topic in self._channels
+        return topic in self._ids
 
-    # ------------------------------------------------------------------ messages
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        """Enqueue one message; never blocks, never raises in the caller's loop."""
-        self._q.put(("msg", topic, int(log_time_ns), data))
+        """Record one message; never blocks, never raises in the caller's loop."""
+        if not isinstance(data, bytes | bytearray):
+            data = orjson.dumps(data, option=_ORJ)
+        buf = self._buf
+        buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns, len(data))
+        buf += data
+        self.written += 1
+        if len(buf) >= FLUSH_BYTES or time.monotonic() - self._last >= FLUSH_EVERY_S:
+            self._flush(block=False)
+
+    def _flush(self, block: bool) -> None:
+        self._last = time.monotonic()
+        view = memoryview(self._buf)
+        sent = 0
+        while sent < len(view):
+            try:
+                sent += os.write(self._w, view[sent:])
+            except BlockingIOError:
+                if not block:
+                    break
+                time.sleep(0.001)
+            except OSError as exc:
+                if exc.errno == errno.EPIPE:
+                    self.error = "the writer process is gone"
+                    self._buf.clear()
+                    return
+                raise
+        view.release()
+        del self._buf[:sent]
+        if len(self._buf) > MAX_PENDING:      # the writer cannot keep up: drop, say so later
+            self.dropped += 1
+            self._buf.clear()
 
     def close(self) -> None:
-        self._q.put(("stop",))
-        self._thread.join(timeout=30)
-        if self.path is not None:
-            self._fh.close()
+        try:
+            self._flush(block=True)
+        finally:
+            os.close(self._w)
+            try:
+                self._proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+        if self._proc.returncode != 0 and self.error is None:
+            self.error = f"writer exited with {self._proc.returncode}"
+        if self.dropped or self.error:
+            print(f"[{self.node}] recorder: {self.error or ''} "
+                  f"{self.dropped} buffer overflows", file=sys.stderr, flush=True)
 
     def __enter__(self) -> Recorder:
         return self
@@ -114,46 +155,80 @@ class Recorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # ------------------------------------------------------------------ writer thread
-    def _run(self) -> None:
-        w = self._writer
-        ids: dict[str, int] = {}
-        last_flush = time.monotonic()
+
+def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) -> int:
+    """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the node closes the pipe; then we finish
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        os.nice(19)           # the control loops come first; the file can wait a little
+    except OSError:
+        pass
+    unpack_msg = struct.Struct("<HqI").unpack_from
+    unpack_len = struct.Struct("<I").unpack_from
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
+        add = w.add_message
+        ids: dict[int, int] = {}
+        last = time.monotonic()
         seq = 0
-        try:
-            while True:
-                try:
-                    item = self._q.get(timeout=self._flush_every)
-                except queue.Empty:
-                    item = None
-                if item is not None:
-                    kind = item[0]
-                    if kind == "stop":
-                        break
-                    if kind == "raw":
-                        ids[item[1]] = w.register_channel(item[1], "msgpack", 0,
-                                                          {"zenoh_key": item[2]})
-                    elif kind == "json":
-                        sid = w.register_schema(item[1], "jsonschema",
-                                                json.dumps(item[2]).encode())
-                        ids[item[1]] = w.register_channel(item[1], "json", sid)
-                    else:
-                        _, topic, t_ns, data = item
-                        if not isinstance(data, bytes | bytearray):
-                            data = json.dumps(_clean(data), default=_default,
-                                              allow_nan=False).encode()
-                        seq += 1
-                        w.add_message(ids[topic], log_time=t_ns, data=bytes(data),
-                                      publish_time=time.time_ns(), sequence=seq)
-                        self.written += 1
-                now = time.monotonic()
-                if now - last_flush >= self._flush_every:
+        buf = b""
+        dirty = False
+        while True:
+            ready, _, _ = select.select([0], [], [], flush_every_s)
+            if not ready:                         # quiet: close the open chunk now
+                if dirty:
                     w.flush()
-                    last_flush = now
-            w.finish()
-        except BaseException as exc:   # keep the flight going; report at the end
-            self.error = exc
-            print(f"[{self.node}] recorder stopped: {exc}", file=sys.stderr, flush=True)
+                    dirty = False
+                    last = time.monotonic()
+                continue
+            chunk = os.read(0, 1 << 20)           # whatever the node has sent, in one go
+            if not chunk:
+                break
+            dirty = True
+            buf = buf + chunk if buf else chunk
+            pos, n = 0, len(buf)
+            while pos < n:
+                kind = buf[pos]
+                if kind == K_MSG:
+                    if pos + _MSG.size > n:
+                        break
+                    cid, t_ns, ln = unpack_msg(buf, pos + 1)
+                    end = pos + _MSG.size + ln
+                    if end > n:
+                        break
+                    seq += 1
+                    add(ids[cid], log_time=t_ns, data=buf[pos + _MSG.size:end],
+                        publish_time=t_ns, sequence=seq)
+                    pos = end
+                    continue
+                if pos + _CTL.size > n:
+                    break
+                end = pos + _CTL.size + unpack_len(buf, pos + 1)[0]
+                if end > n:
+                    break
+                b = json.loads(buf[pos + _CTL.size:end])
+                if kind == K_RAW:
+                    ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0,
+                                                      {"zenoh_key": b["key"]})
+                elif kind == K_JSON:
+                    sid = w.register_schema(b["topic"], "jsonschema",
+                                            json.dumps(b["schema"]).encode())
+                    ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
+                elif kind == K_META:
+                    w.add_metadata(b["name"], b["data"])
+                pos = end
+            buf = buf[pos:]
+            now = time.monotonic()
+            if now - last >= flush_every_s:
+                w.flush()
+                dirty = False
+                last = now
+        w.finish()
+    return 0
 
 
 # ---------------------------------------------------------------------- reading
@@ -228,3 +303,7 @@ def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
         if ch.message_encoding == "json":
             out[ch.topic] = json.loads(summary.schemas[ch.schema_id].data)
     return out
+
+
+if __name__ == "__main__":
+    sys.exit(_writer_main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])))

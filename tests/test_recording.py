@@ -167,8 +167,35 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     assert killed_at > 0
     assert "recording to" in res["uav_log"]
     rep = cloudwing("report", str(tmp_path / "uav.mcap"), "--json", "--no-plots")
-    assert rep.returncode == 0 and "cut short" in rep.stderr
+    assert rep.returncode == 0, rep.stderr
     assert json.loads(rep.stdout)["ticks"] == len(ticks)
+
+
+def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
+    """SIGKILL the writer process itself: no footer, no summary, still readable."""
+    import os
+    import signal
+
+    from common.recorder import Recorder
+
+    rec = Recorder(tmp_path / "k.mcap", "t", flush_every_s=0.2, announce=False)
+    rec.signal("/x", {"type": "object"})
+    k = 0
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:
+        rec.write("/x", k, {"tick": k})
+        k += 1
+        time.sleep(0.001)
+    rec._flush(block=True)
+    time.sleep(0.6)                       # > flush_every_s: everything sent is in a chunk
+    os.kill(rec._proc.pid, signal.SIGKILL)
+    rec._proc.wait(5)
+    rec.close()
+    got = [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")]
+    from deploy.flightlog import _is_truncated
+
+    assert _is_truncated(tmp_path / "k.mcap")            # really cut short: no summary
+    assert got == list(range(k)), (len(got), k)
 
 
 @pytest.mark.parametrize("what", ["empty", "not_mcap", "truncated"])
