@@ -20,7 +20,7 @@ import numpy as np
 
 from cloud_node.controller_buffer import ControllerBuffer
 from cloud_node.kfln import Kfln, KflnState
-from cloud_node.lqg import LqTracker, match_rho, rise_time
+from cloud_node.lqg import LqServo, LqTracker, match_rho, rise_time
 from cloud_node.mpc import Mpc
 from cloud_node.pid import Pid, PidState
 from common.airframe import Airframe
@@ -120,6 +120,51 @@ def _lq_rho(d_key: tuple, axis: str, m: MpcSettings, lq: LqgSettings) -> float:
     return match_rho(lambda rho: LqTracker(A, B, C, q, rho), lq_rise, t_mpc)
 
 
+def _cascade_rise(d: CloudDesign, sc: Scenario, step_m: float, steps: int = 1500) -> float:
+    """Nominal altitude-step rise time of PID -> MPC on the linear model, perfect state."""
+    alt = sc.outer.altitude
+    lim = None if alt.output_limit_deg is None else math.radians(alt.output_limit_deg)
+    pid = Pid(alt.kp * alt.gain_scale(), alt.ki * alt.gain_scale(), alt.kd * alt.gain_scale(),
+              d.lon.Ts_s, lim)
+    ps = PidState()
+    mpc = _lon_mpc(d, sc.mpc)
+    A, B = d.lon.A, d.lon.B
+    x, u = np.zeros(4), np.zeros(1)
+    h = np.empty(steps)
+    for k in range(steps):
+        ps, theta_ref = pid.step(ps, step_m + x[3], -x[3])
+        u = mpc.solve(x[:3], u, np.array([theta_ref]), np.zeros(1)).u_seq[0]
+        x = A @ x + B @ u
+        h[k] = -x[3]
+    return rise_time(h, step_m, d.lon.Ts_s)
+
+
+def _servo_rise(servo: LqServo, A: np.ndarray, B: np.ndarray, Ts: float, step_m: float,
+                steps: int = 1500) -> float:
+    x, xi = np.zeros(A.shape[0]), 0.0
+    h = np.empty(steps)
+    for k in range(steps):
+        u = servo.control(x, xi, step_m)
+        xi = servo.integrate(xi, x, step_m)
+        x = A @ x + B @ u
+        h[k] = -x[3]
+    return rise_time(h, step_m, Ts)
+
+
+@lru_cache(maxsize=64)
+def _servo_rho(d_key: tuple, sc: Scenario) -> float:
+    """rho giving the altitude servo the MPC cascade's nominal altitude rise time."""
+    d = _DESIGNS[d_key]
+    lq = sc.lqg
+    target = _cascade_rise(d, sc, lq.servo_match_step_m)
+    A, B = d.lon.A, d.lon.B
+    C_h = np.array([[0.0, 0.0, 0.0, -1.0]])
+    return match_rho(lambda rho: LqServo(A, B, C_h, d.lon.Ts_s, lq.servo_q_h, lq.servo_q_int,
+                                         rho),
+                     lambda sv: _servo_rise(sv, A, B, d.lon.Ts_s, lq.servo_match_step_m),
+                     target)
+
+
 class Cloud:
     """KFLN + PID + MPC/LQ + Bc for one UAV.  ``controller``: mpc, lqg-hold, lqg-zero."""
 
@@ -157,7 +202,13 @@ class Cloud:
                                     np.array([lq.q_theta]), rho_lon)
             self.lq_lat = LqTracker(d.lat.A, d.lat.B, C_LAT_TRACK,
                                     np.array([lq.q_phi, lq.q_v]), rho_lat)
-            n_b = 1 if self.kind == "lqg-hold" else 2
+            n_b = 1 if self.kind.endswith("-hold") else 2
+            self.servo: LqServo | None = None
+            self.xi = 0.0
+            if self.kind.startswith("lqg-servo"):
+                rho = lq.rho_lon if lq.match == "fixed" else _servo_rho(d_key, sc)
+                self.servo = LqServo(d.lon.A, d.lon.B, np.array([[0.0, 0.0, 0.0, -1.0]]),
+                                     self.Ts, lq.servo_q_h, lq.servo_q_int, rho)
         self.N_B = n_b
         self.u_limit = math.radians(m.u_limit_deg)
         self.bc = ControllerBuffer(n_b, d.u0, sync_late=sc.network.bc_sync_late)
@@ -223,7 +274,12 @@ class Cloud:
             status = res_lon.status
         else:
             lim = self.u_limit
-            u_lon = self.lq_lon.control(x_lon[:3], r_lon)
+            if self.servo is not None:        # altitude directly; the PID's theta_ref unused
+                h_ref_dev = h_ref - self._h0
+                u_lon = self.servo.control(x_lon, self.xi, h_ref_dev)
+                self.xi = self.servo.integrate(self.xi, x_lon, h_ref_dev)
+            else:
+                u_lon = self.lq_lon.control(x_lon[:3], r_lon)
             u_lat = self.lq_lat.control(x_lat, r_lat)
             seq[0, 0] = d.u0[0] + u_lon[0]
             seq[0, 1:3] = d.u0[1:3] + u_lat

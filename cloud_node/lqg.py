@@ -63,6 +63,44 @@ class LqTracker:
         return _lq_control(self.K, self.Sx, self.Su, x_hat, r)
 
 
+class LqServo:
+    """The servo reading of the baseline: LQ on the KFLN estimate tracking altitude directly.
+
+    Augmented state (x, xi) with xi(k+1) = xi(k) + Ts (h_ref - h): integral action on the
+    altitude error, no outer PID and no theta_ref limit, so a large altitude error asks
+    for whatever pitch the LQ wants and its commands saturate only at the servo.
+    ``u = u_ss(h_ref) - Kx (x_hat - x_ss(h_ref)) - Ki xi``.
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, C_h: np.ndarray, Ts: float,
+                 q_h: float, q_int: float, rho: float) -> None:
+        if not rho > 0.0:
+            raise ValueError(f"LQ input weight rho must be > 0, got {rho}")
+        n, m = B.shape
+        self.n, self.m, self.Ts, self.rho = n, m, Ts, float(rho)
+        Aa = np.zeros((n + 1, n + 1))
+        Aa[:n, :n] = A
+        Aa[n, :n] = -Ts * C_h.ravel()
+        Aa[n, n] = 1.0
+        Ba = np.vstack([B, np.zeros((1, m))])
+        Q = np.zeros((n + 1, n + 1))
+        Q[:n, :n] = q_h * C_h.T @ C_h + 1e-9 * np.eye(n)
+        Q[n, n] = q_int
+        K = dlqr(Aa, Ba, Q, self.rho * np.eye(m))
+        self.Kx = np.ascontiguousarray(K[:, :n])
+        self.Ki = np.ascontiguousarray(K[:, n:])
+        S = steady_state_map(A, B, C_h)
+        self.Sx, self.Su = np.ascontiguousarray(S[:n]), np.ascontiguousarray(S[n:])
+        self.C_h = np.ascontiguousarray(C_h.reshape(1, n))
+
+    def control(self, x_hat: np.ndarray, xi: float, h_ref: float) -> np.ndarray:
+        r = np.array([h_ref])
+        return _lq_control(self.Kx, self.Sx, self.Su, x_hat, r) - self.Ki[:, 0] * xi
+
+    def integrate(self, xi: float, x_hat: np.ndarray, h_ref: float) -> float:
+        return xi + self.Ts * (h_ref - float(matvec(self.C_h, x_hat)[0]))
+
+
 def rise_time(y: np.ndarray, target: float, Ts: float) -> float:
     """10-90 % rise time of a step response ``y`` towards ``target``."""
     y = np.asarray(y) / target

@@ -16,7 +16,7 @@ from typing import Any
 from common.errors import ConfigError
 from common.settings import build, load_toml, merge, setting, to_table
 
-CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero")
+CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero", "lqg-servo-hold", "lqg-servo-zero")
 
 
 @dataclass(frozen=True)
@@ -158,6 +158,9 @@ class LqgSettings:
     servo_q_h: float = setting(1.0, "servo reading: weight on altitude error", min=0.0,
                                min_exclusive=True)
     servo_q_int: float = setting(0.01, "servo reading: weight on its integral", min=0.0)
+    servo_match_step_m: float = setting(10.0, "servo reading: altitude step whose nominal rise "
+                                        "time is matched to the MPC cascade's (the doublet's "
+                                        "own 10 m step)", min=0.01, max=50.0)
 
 
 @dataclass(frozen=True)
@@ -181,7 +184,7 @@ class StabilitySettings:
                                      min=0.0)
     settle_error_m: float = setting(5.0, "|h - h_ref| bound in the final window", min=0.0,
                                     min_exclusive=True)
-    max_attitude_deg: float = setting(45.0, "|theta| and |phi| bound", min=0.0,
+    max_attitude_deg: float = setting(60.0, "|theta| and |phi| bound", min=0.0,
                                       min_exclusive=True, max=90.0)
     airspeed_min_factor: float = setting(0.5, "airspeed must stay above this x trim", min=0.0)
     airspeed_max_factor: float = setting(1.6, "and below this x trim", min=1.0)

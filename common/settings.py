@@ -26,8 +26,10 @@ def setting(default: Any, doc: str, *, min: float | None = None, max: float | No
     """A dataclass field with its documentation and allowed range."""
     meta = {"doc": doc, "min": min, "max": max, "choices": choices,
             "min_exclusive": min_exclusive}
-    if isinstance(default, list | dict):
-        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
+    if isinstance(default, list):     # tuple fields: frozen settings stay hashable
+        default = tuple(default)
+    if isinstance(default, dict):
+        return dataclasses.field(default_factory=lambda: dict(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 

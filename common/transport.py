@@ -152,11 +152,11 @@ class ZenohNode:
             raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
         return self
 
-    def publisher(self, key: str) -> Any:
+    def publisher(self, key: str, block: bool = False) -> Any:
         # express: no batching delay; DROP: a put never blocks the control loop (a packet
         # that cannot leave now is a lost packet, which is what the buffers are for)
-        pub = self.session.declare_publisher(key, express=True,
-                                             congestion_control=zenoh.CongestionControl.DROP)
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, express=True, congestion_control=cc)
         self._keep.append(pub)
         return pub
 

@@ -6,6 +6,8 @@ import argparse
 import importlib
 from collections.abc import Callable
 
+from common.scenario import CONTROLLERS
+
 Handler = Callable[[argparse.Namespace], int]
 SubAdder = Callable[[argparse._SubParsersAction], None]
 SUBCOMMANDS: list[SubAdder] = []
@@ -45,7 +47,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """Flags every flying command shares (they override the scenario file)."""
     p.add_argument("--scenario", default="paper",
                    help="packaged scenario name or TOML path (default: paper)")
-    p.add_argument("--controller", choices=("mpc", "lqg-hold", "lqg-zero"), default=None,
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
                    help="Cloud controller (default: the scenario's, mpc in paper)")
     p.add_argument("--loss-rate", type=float, default=None, metavar="P",
                    help="Bernoulli loss on both the sensor and the actuator channel")

@@ -95,8 +95,8 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
         while not inj.alive["uav"] and time.monotonic() < end:
             inj.get(0.05)
         assert inj.alive["uav"], "the UAV never came up"
-        pub_u = inj.publisher(rx_key("uav1", "control"))
-        pub_c = inj.publisher(rx_key("uav1", "sensor"))
+        pub_u = inj.publisher(rx_key("uav1", "control"), block=True)   # count them all
+        pub_c = inj.publisher(rx_key("uav1", "sensor"), block=True)
         while not (pub_u.matching_status.matching and pub_c.matching_status.matching):
             assert time.monotonic() < end, "the nodes' subscribers never matched"
             time.sleep(0.01)
@@ -104,6 +104,7 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
             for b in bad:
                 pub_u.put(b)
                 pub_c.put(b)
+                time.sleep(0.005)
         time.sleep(0.5)
     finally:
         inj.close()
