@@ -28,6 +28,7 @@ from common.linearisation import LinearModel, linearise
 from common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
 from common.reference import AltitudeReference
 from common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
+from common.smallmat import matvec
 from common.trim import Trim, solve_trim
 
 # inputs carried by a control packet, absolute: elevator, aileron, rudder [rad], throttle
@@ -226,16 +227,51 @@ class Cloud:
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
         self._T = np.arange(n_b, dtype=np.int64)
         self.telemetry: dict[str, object] = {}
+        self.sync_from_sensor = sc.network.bc_sync_from_sensor
+        self._sent: dict[int, np.ndarray] = {}     # sequences sent, for the resync
+        self.resyncs = 0
 
     # ---------------------------------------------------------------- references
     def altitude_ref(self, k: int) -> float:
         return self._href(k)
 
     # ---------------------------------------------------------------- one tick
-    def on_sensor(self, k: int, y: np.ndarray | None) -> np.ndarray:
-        """Correct with y(k) if it arrived (mu = 1), then compute P(k): (N_B, 4) absolute."""
+    def _resync(self, k: int, ba_tick: int, ba_index: int) -> None:
+        """What Ba applied at k-1, as the sensor packet reports it: fix u_KF and the prior.
+
+        The prediction to k used u_KF(k-1); if Ba applied something else (an ACK was lost),
+        the linear model says the prior is off by B (u_applied - u_KF): add it, and put Bc
+        in step with Ba.  Only with ``network.bc_sync_from_sensor``.
+        """
+        if ba_tick < 0:
+            u_applied = self.d.u0
+        elif ba_tick in self._sent:
+            seq = self._sent[ba_tick]
+            u_applied = seq[min(ba_index, len(seq) - 1)]
+        else:
+            return
+        du = u_applied - self.u_kf
+        if not np.any(du):
+            return
+        self.resyncs += 1
+        self.s_lon = KflnState(self.s_lon.x + matvec(self.kf_lon.B, du[0:1]), self.s_lon.P)
+        self.s_lat = KflnState(self.s_lat.x + matvec(self.kf_lat.B, du[1:3]), self.s_lat.P)
+        self.u_kf = u_applied.copy()
+        if ba_tick >= 0:
+            seq = self._sent[ba_tick]
+            self.bc._load(ba_tick, seq, np.arange(ba_tick, ba_tick + len(seq)))
+            self.bc.i = (k - 1 - ba_tick) + 2
+
+    def on_sensor(self, k: int, y: np.ndarray | None,
+                  ba_report: tuple[int, int] | None = None) -> np.ndarray:
+        """Correct with y(k) if it arrived (mu = 1), then compute P(k): (N_B, 4) absolute.
+
+        ``ba_report``: (packet tick, element) Ba applied at k-1, carried by the sensor packet.
+        """
         d = self.d
         mu = 0 if y is None else 1
+        if ba_report is not None and self.sync_from_sensor:
+            self._resync(k, *ba_report)
         if y is not None:
             y_lon, y_lat = self._y_lon, self._y_lat
             y_lon[0], y_lon[1], y_lon[2] = y[Y_Q], y[Y_THETA] - self._theta0, y[Y_H] - self._h0
@@ -286,6 +322,9 @@ class Cloud:
             np.clip(seq[0, :3], -lim, lim, out=seq[0, :3])   # saturation at the servo
             if self.N_B > 1:                                 # zero-input: back to trim
                 seq[1:, :3] = d.u0[:3]
+        if self.sync_from_sensor:
+            self._sent[k] = seq
+            self._sent.pop(k - self.N_B - 4, None)
         self.telemetry = {"tick": k, "mu": mu, "h_ref_m": h_ref, "h_hat_m": h_hat,
                           "theta_ref_rad": self._theta0 + theta_ref,
                           "phi_ref_rad": self._phi0 + phi_ref, "solver_status": status}

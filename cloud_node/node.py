@@ -168,7 +168,8 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
             counts["late_sensor"] += len(sensors.stale)
             sensors.stale.clear()
             t0 = time.perf_counter()
-            seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None)
+            seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None,
+                                  (pkt.ba_tick, pkt.ba_index) if pkt is not None else None)
             t1 = time.perf_counter()
             mu_log.append(0 if pkt is None else 1)
             behind = sensors.newest > k + 1        # catching up after an outage: do not send

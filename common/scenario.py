@@ -173,6 +173,8 @@ class NetworkSettings:
     seed: int = setting(0, "seed of every random decision of the run", min=0)
     profile: str | None = setting(None, "netem profile (name or TOML path); overrides the rates")
     bc_sync_late: bool = setting(False, "Bc follows ACKs that name a late packet")
+    bc_sync_from_sensor: bool = setting(False, "Bc re-synchronises from the (packet, index) "
+                                        "Ba reports in each sensor packet (survives ACK loss)")
 
 
 @dataclass(frozen=True)

@@ -192,3 +192,30 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     add_zenoh_args(p)
     p.set_defaults(uav_id=None)
     p.set_defaults(handler=_lazy("deploy.replay"))
+
+
+@register
+def _campaign(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("campaign", help="the paper's figures and more, as flight campaigns",
+                       description="Run a campaign of flights in parallel (resumable) and write "
+                       "CSV/JSON of every flight, PNG figures and a Markdown summary into "
+                       "OUT/NAME/. `all` runs every campaign and regenerates docs/results.md.")
+    p.add_argument("name", choices=("fig2", "fig3", "fig4", "sensitivity", "beyond", "all"))
+    p.add_argument("--rates", default=None,
+                   help="dropout rates: start:stop:step (inclusive) or a comma list")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per point (fig2: 20)")
+    p.add_argument("--runs", type=int, default=None, help="fig4: Monte Carlo runs per rate")
+    p.add_argument("--seed", type=int, default=None, help="fig3: the seed flown")
+    p.add_argument("--controllers", nargs="+", default=None, metavar="C",
+                   help=f"controllers (choices: {', '.join(CONTROLLERS)})")
+    p.add_argument("--duration-s", type=float, default=None, help="flight length (default 60)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: all cores)")
+    p.add_argument("--dask", default=None, metavar="tcp://HOST:8786",
+                   help="run on this Dask distributed scheduler instead")
+    p.add_argument("--over-zenoh", action="store_true",
+                   help="fly each flight as three real processes in lockstep (slow; small "
+                   "campaigns)")
+    p.add_argument("--out", default="campaigns", help="output root (default campaigns/)")
+    p.add_argument("--results-dir", default="docs", help="all: where results.md goes")
+    p.set_defaults(handler=_lazy("deploy.campaigns"))

@@ -229,13 +229,13 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
         y = uav.sample(k)
         if tap:
             tap.sensor(k, y)
-        link.send("sensor", k, y)
-        y_k = None
+        link.send("sensor", k, (y, (uav.ba.tick, uav.ba.index)))
+        y_k, report = None, None
         for t, payload in link.receive("sensor", k):
             if t == k:                       # a late measurement is a lost one (mu = 0)
-                y_k = payload
+                y_k, report = payload
         t_solve = time.perf_counter()
-        seq = cloud.on_sensor(k, y_k)
+        seq = cloud.on_sensor(k, y_k, report)
         if tap:
             tap.control(k, seq, (time.perf_counter() - t_solve) * 1e6)
         link.send("control", k, seq)

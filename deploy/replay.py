@@ -62,7 +62,8 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
         pkt = packets.get(k) if mu else None
         if mu and pkt is None:
             raise CloudwingError(f"tick {k}: mu = 1 recorded but its sensor packet is missing")
-        seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None)
+        seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None,
+                              (pkt.ba_tick, pkt.ba_index) if pkt is not None else None)
         rec = np.array(mpc[k]["sequence"])
         d = float(np.max(np.abs(seq - rec))) if seq.shape == rec.shape else float("inf")
         if d > 0.0:
