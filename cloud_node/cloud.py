@@ -121,14 +121,14 @@ def _lq_rho(d_key: tuple, axis: str, m: MpcSettings, lq: LqgSettings) -> float:
     return match_rho(lambda rho: LqTracker(A, B, C, q, rho), lq_rise, t_mpc)
 
 
-def _cascade_rise(d: CloudDesign, sc: Scenario, step_m: float, steps: int = 1500) -> float:
+def _cascade_rise(d: CloudDesign, alt: PidSettings, m: MpcSettings, step_m: float,
+                  steps: int = 1500) -> float:
     """Nominal altitude-step rise time of PID -> MPC on the linear model, perfect state."""
-    alt = sc.outer.altitude
     lim = None if alt.output_limit_deg is None else math.radians(alt.output_limit_deg)
     pid = Pid(alt.kp * alt.gain_scale(), alt.ki * alt.gain_scale(), alt.kd * alt.gain_scale(),
               d.lon.Ts_s, lim)
     ps = PidState()
-    mpc = _lon_mpc(d, sc.mpc)
+    mpc = _lon_mpc(d, m)
     A, B = d.lon.A, d.lon.B
     x, u = np.zeros(4), np.zeros(1)
     h = np.empty(steps)
@@ -153,11 +153,11 @@ def _servo_rise(servo: LqServo, A: np.ndarray, B: np.ndarray, Ts: float, step_m:
 
 
 @lru_cache(maxsize=64)
-def _servo_rho(d_key: tuple, sc: Scenario) -> float:
-    """rho giving the altitude servo the MPC cascade's nominal altitude rise time."""
+def _servo_rho(d_key: tuple, alt: PidSettings, m: MpcSettings, lq: LqgSettings) -> float:
+    """rho giving the altitude servo the MPC cascade's nominal altitude rise time (cached:
+    the key is only what the design depends on, not the flight's seed or network)."""
     d = _DESIGNS[d_key]
-    lq = sc.lqg
-    target = _cascade_rise(d, sc, lq.servo_match_step_m)
+    target = _cascade_rise(d, alt, m, lq.servo_match_step_m)
     A, B = d.lon.A, d.lon.B
     C_h = np.array([[0.0, 0.0, 0.0, -1.0]])
     return match_rho(lambda rho: LqServo(A, B, C_h, d.lon.Ts_s, lq.servo_q_h, lq.servo_q_int,
@@ -207,7 +207,8 @@ class Cloud:
             self.servo: LqServo | None = None
             self.xi = 0.0
             if self.kind.startswith("lqg-servo"):
-                rho = lq.rho_lon if lq.match == "fixed" else _servo_rho(d_key, sc)
+                rho = lq.rho_lon if lq.match == "fixed" else _servo_rho(
+                    d_key, sc.outer.altitude, sc.mpc, lq)
                 self.servo = LqServo(d.lon.A, d.lon.B, np.array([[0.0, 0.0, 0.0, -1.0]]),
                                      self.Ts, lq.servo_q_h, lq.servo_q_int, rho)
         self.N_B = n_b

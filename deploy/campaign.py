@@ -319,15 +319,31 @@ def by_rate(rows: list[dict[str, Any]], group: str,
 THRESHOLD_FRACTION = 0.10
 
 
-def threshold(table: list[dict[str, Any]], frac: float = THRESHOLD_FRACTION) -> dict[str, Any]:
-    """First rate with >= frac of the seeds unstable; its 95 % interval is from the first
-    rate whose Clopper-Pearson upper bound reaches frac to the first whose lower bound does."""
-    def first(pred: Callable[[dict[str, Any]], bool]) -> float | None:
-        return next((row["rate"] for row in table if pred(row)), None)
-    return {"threshold": first(lambda r: r["unstable_fraction"] >= frac),
-            "ci_low": first(lambda r: r["ci_high"] >= frac),
-            "ci_high": first(lambda r: r["ci_low"] >= frac),
-            "definition": f"first dropout rate at which >= {frac:.0%} of the seeds are unstable"}
+def threshold(table: list[dict[str, Any]], frac: float = THRESHOLD_FRACTION,
+              boot: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """First rate with >= frac of the seeds unstable, and a 95 % bootstrap interval.
+
+    The interval resamples the seeds of every rate (binomially, which for stable/unstable
+    outcomes is the same as resampling seeds with replacement) and takes the 2.5 and 97.5
+    percentiles of the resampled thresholds; "none" (no rate reaches frac) sorts last.
+    """
+    rates = [row["rate"] for row in table]
+    first = next((row["rate"] for row in table if row["unstable_fraction"] >= frac), None)
+    if not table:
+        return {"threshold": None, "ci_low": None, "ci_high": None, "definition": ""}
+    rng = np.random.default_rng(seed)
+    n = np.array([row["n"] for row in table])
+    p = np.array([row["unstable_fraction"] for row in table])
+    sims = rng.binomial(n[None, :], p[None, :], size=(boot, len(table))) / n[None, :]
+    hit = sims >= frac
+    idx = np.where(hit.any(axis=1), hit.argmax(axis=1), len(table))   # len = none in range
+    lo, hi = np.percentile(idx, [2.5, 97.5], method="nearest").astype(int)
+
+    def rate_at(i: int) -> float | None:
+        return rates[i] if i < len(rates) else None
+    return {"threshold": first, "ci_low": rate_at(lo), "ci_high": rate_at(hi),
+            "definition": f"first dropout rate at which >= {frac:.0%} of the seeds are "
+                          "unstable; 95 % interval by bootstrap over the seeds"}
 
 
 def parse_rates(text: str) -> list[float]:

@@ -124,8 +124,8 @@ def fig2(args: argparse.Namespace, runner: Runner, out: Path) -> dict[str, Any]:
     md = ["# Fig. 2: stability threshold against dropout rate", "",
           f"Bernoulli loss at the same rate on the sensor and the control channel; "
           f"{args.seeds} seeds per point; {args.duration_s or 60:g} s flights. Threshold: "
-          f"{th[ctrls[0]]['definition']}; interval: first rate whose 95 % Clopper-Pearson "
-          "upper bound reaches 10 % .. first whose lower bound does.", "",
+          f"{th[ctrls[0]]['definition']}. Error bars in the figure: 95 % Clopper-Pearson "
+          "intervals of each unstable fraction.", "",
           "| controller | reading | threshold | 95 % interval |", "|---|---|---|---|"]
     for c in ctrls:
         t = th[c]

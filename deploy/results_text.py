@@ -54,8 +54,8 @@ def results_markdown(root: Path, results: dict[str, Any], walls: dict[str, float
              "Definitions used throughout: a flight is *stable* as README.md defines it "
              "(finite; |theta|, |phi| < 60 deg; airspeed 0.5-1.6 x trim; |h - h_ref| < 30 m; "
              "< 5 m over the final 10 s). A controller's *threshold* is the first dropout "
-             "rate at which >= 10 % of the seeds are unstable, with a 95 % interval from "
-             "Clopper-Pearson bounds on each rate's unstable fraction.", ""]
+             "rate at which >= 10 % of the seeds are unstable, with a 95 % interval by "
+             "bootstrap over the seeds.", ""]
     if f2:
         lines += ["## Fig. 2: stability threshold", "",
                   f"{f2['seeds']} seeds per rate, rates {f2['rates'][0]:.2f}..{f2['rates'][-1]:.2f}"
@@ -141,9 +141,11 @@ def discussion(results: dict[str, Any]) -> list[str]:
             + ". " + ("The integrated scheme outlasts the LQG behind the outer loop, as the "
                       "paper says." if later(mpc, hold) else
                       "The integrated scheme does *not* outlast the LQG behind the outer loop "
-                      "here: with the same PID and the same theta_ref limit in front of both, "
-                      "the inner LQ never asks for much elevator, and hold-input is what the "
-                      "MPC's buffer plays anyway when N_c = 1 (NOTES §4)."))
+                      "here. Two things the paper leaves open plausibly explain it (not "
+                      "measured separately here): the same PID and theta_ref limit sit in "
+                      "front of both, so neither inner loop is asked for much, and with N_c = 1 "
+                      "the MPC's buffer plays hold-input, the very strategy the baseline uses "
+                      "(NOTES §4). The `beyond` table shows what changes with N_c > 1."))
         if servo is not None or "lqg-servo-hold" in th:
             out.append(
                 "- **The servo reading.** Tracking altitude directly, with no theta_ref limit, "
@@ -159,13 +161,95 @@ def discussion(results: dict[str, Any]) -> list[str]:
         out.append("- **Monte Carlo.** Unstable runs of " + str(f4["runs"]) + ": "
                    + ", ".join(f"{k:.0%} {v}" + (f" (paper {paper[k]})" if k in paper else "")
                                for k, v in counts.items())
-                   + ". " + ("The counts grow with the dropout rate as the paper's do."
+                   + ". " + ("The counts grow with the dropout rate as the paper's do"
                              if list(counts.values()) == sorted(counts.values()) else
-                             "The counts do not grow monotonically with the rate here."))
-    out.append("- **What the paper leaves open decides the result.** The sensitivity table "
-               "shows how the theta_ref limit, the PID units, the rate constraint and the D "
-               "term move the thresholds; the paper states none of them precisely, so a "
-               "reproduction has to pick, and the pick matters as much as the controller.")
-    out.append("- **N_c.** With N_c = 1 every buffered sequence is constant (hold-input); "
-               "the `beyond` table shows what a sequence that varies (N_c > 1) changes.")
+                             "The counts do not grow monotonically with the rate here")
+                   + (", but stay below the paper's at every rate it reports."
+                      if all(counts.get(k, 0) <= v for k, v in paper.items()) else "."))
+    out += _sensitivity_lines(results.get("sensitivity"))
+    out += _beyond_lines(results.get("beyond"))
+    return out
+
+
+def _at(table: list[dict[str, Any]], rate: float) -> dict[str, Any] | None:
+    return next((r for r in table if abs(r["rate"] - rate) < 1e-9), None)
+
+
+def _count(tables: dict[str, Any], group: str, rate: float) -> str:
+    r = _at(tables.get(group, []), rate)
+    return "-" if r is None else f"{r['unstable']}/{r['n']}"
+
+
+def _sensitivity_lines(s: dict[str, Any] | None) -> list[str]:
+    if not s:
+        return []
+    t = s["tables"]
+    top = max(s["rates"])
+    out = []
+    if "mpc theta_ref unlimited" in t:
+        z = _count(t, "mpc theta_ref unlimited", 0.0)
+        zl = _count(t, "lqg-hold theta_ref unlimited", 0.0)
+        out.append(f"- **The theta_ref limit is not optional.** Without it both the MPC "
+                   f"({z} unstable at 0 % loss) and the LQG behind the PID ({zl}) fail with no "
+                   "loss at all (NOTES §6): K_P = 0.3 rad/m asks for 3 rad of pitch on a 10 m "
+                   "error. Every comparison here is therefore between readings that keep it.")
+    if "mpc gains deg/m" in t:
+        r0 = _at(t["mpc gains deg/m"], 0.0)
+        out.append("- **PID gains read as deg/m** make every controller slow (median RMSE "
+                   f"{r0['rmse_median_stable_m']:.2f} m at 0 % loss for the MPC) and none "
+                   f"fails up to {top:.0%}: the outer loop asks for so little that loss "
+                   "hardly matters.")
+    if "mpc no du constraint" in t:
+        out.append(f"- **The rate constraint on moves** (3 deg per tick): at {top:.0%}, "
+                   f"{_count(t, 'mpc theta_ref +-20.0', top)} unstable with it, "
+                   f"{_count(t, 'mpc no du constraint', top)} without. With N_c = 1 the "
+                   "constraint holds a whole buffered sequence back; the servo's own rate "
+                   "limit (150 deg/s) is the same number, so it buys nothing here.")
+    if "mpc no D term" in t:
+        out.append(f"- **The D term of eq. (8)**: at {top:.0%}, "
+                   f"{_count(t, 'mpc theta_ref +-20.0', top)} unstable with it, "
+                   f"{_count(t, 'mpc no D term', top)} without.")
+    return out
+
+
+def _beyond_lines(b: dict[str, Any] | None) -> list[str]:
+    if not b:
+        return []
+    t = b["tables"]
+    top = max(b["rates"])
+    out = []
+    ncs = [g for g in t if g.startswith("mpc Nc=")]
+    if ncs:
+        out.append(f"- **N_c is where the predictive sequence pays.** Unstable seeds at "
+                   f"{top:.0%}: " + ", ".join(f"{g.split()[-1]}: {_count(t, g, top)}"
+                                               for g in ncs)
+                   + ". With N_c = 1 the buffer can only hold; a sequence that actually "
+                   "varies carries the flight through long gaps, which is the paper's idea "
+                   "working as it says, once the control horizon lets it.")
+    if "mpc actuator loss only" in t:
+        out.append(f"- **It is the control channel that matters.** At {top:.0%} on one "
+                   f"channel only: MPC sensor-only {_count(t, 'mpc sensor loss only', top)}, "
+                   f"actuator-only {_count(t, 'mpc actuator loss only', top)}; LQG-hold "
+                   f"sensor-only {_count(t, 'lqg-hold sensor loss only', top)}, actuator-only "
+                   f"{_count(t, 'lqg-hold actuator loss only', top)}. The KFLN rides out "
+                   "missing measurements (NOTES §8: the critical arrival rate is ~7e-4).")
+    ge = [g for g in t if " GE burst " in g]
+    if ge:
+        parts = []
+        for ctrl in ("mpc", "lqg-hold"):
+            for loss in (0.3, 0.45):
+                cells = [f"burst {g.split()[3]}: {_count(t, g, loss)}" for g in ge
+                         if g.startswith(ctrl + " ") and g.endswith(f"{loss:.2f}")]
+                if cells:
+                    parts.append(f"{ctrl} at {loss:.0%} mean loss: " + ", ".join(cells))
+        out.append("- **Bursts at the same mean loss** (Gilbert-Elliott, 10 seeds): "
+                   + "; ".join(parts) + ". Long bursts are what breaks the loop, more than "
+                   "the mean rate.")
+    acks = [g for g in t if "ack loss" in g]
+    if acks:
+        out.append("- **ACK loss** (the paper assumes none) desynchronises Bc from Ba, so the "
+                   "KFLN predicts with the wrong input. Unstable at 65 %: "
+                   + ", ".join(f"{g.replace('mpc ', '')}: {_count(t, g, 0.65)}" for g in acks)
+                   + ". Letting each sensor packet say which packet and element Ba applied, "
+                   "and correcting the prior by B (u_applied - u_KF), recovers most of it.")
     return out

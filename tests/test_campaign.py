@@ -1,0 +1,144 @@
+"""Issue #6: campaigns end to end, equal to single flights, resumable, same on Dask."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deploy.campaign import (
+    FlightSpec,
+    Runner,
+    clopper_pearson,
+    load_rows,
+    monte_carlo_draws,
+    parse_rates,
+    threshold,
+)
+from tests.distributed import cloudwing
+
+METRICS = ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",
+           "actuator_drop_rate", "max_consecutive_drops_sensor",
+           "max_consecutive_drops_actuator", "ticks")
+ARGS = ["--rates", "0.2,0.5", "--seeds", "2", "--duration-s", "12", "--controllers", "mpc",
+        "lqg-hold", "--workers", "2"]
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("camp")
+    r = cloudwing("campaign", "fig2", *ARGS, "--out", str(out), timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "ETA" in r.stderr                       # progress is shown
+    return out / "fig2"
+
+
+def test_reduced_campaign_writes_its_files(campaign):
+    for name in ("flights.jsonl", "flights.csv", "summary.json", "summary.md", "fig2.png"):
+        assert (campaign / name).stat().st_size > 100, name
+    rows = list(load_rows(campaign / "flights.jsonl").values())
+    assert len(rows) == 2 * 2 * 2
+    summary = json.loads((campaign / "summary.json").read_text())
+    assert set(summary["thresholds"]) == {"mpc", "lqg-hold"}
+    csv_lines = (campaign / "flights.csv").read_text().strip().splitlines()
+    assert len(csv_lines) == 1 + len(rows)
+
+
+def test_campaign_numbers_equal_single_sim_runs(campaign):
+    rows = list(load_rows(campaign / "flights.jsonl").values())
+    for row in rows[::3]:
+        out = cloudwing("sim", "--json", "--controller", row["controller"], "--seed",
+                        str(row["seed"]), "--sensor-loss-rate", str(row["sensor_loss"]),
+                        "--actuator-loss-rate", str(row["actuator_loss"]), "--duration-s", "12")
+        assert out.returncode == 0, out.stderr
+        sim = json.loads(out.stdout)
+        for k in METRICS:
+            assert row[k] == sim[k], (row["key"], k, row[k], sim[k])
+
+
+def test_resume_recomputes_nothing(campaign, tmp_path):
+    store = campaign / "flights.jsonl"
+    before = store.read_bytes()
+    again = cloudwing("campaign", "fig2", *ARGS, "--out", str(campaign.parent), timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert store.read_bytes() == before, "a finished campaign must not fly anything again"
+    # interrupted: half the lines and a torn last line
+    out = tmp_path / "fig2"
+    out.mkdir()
+    lines = before.decode().splitlines()
+    (out / "flights.jsonl").write_text("\n".join(lines[:4]) + "\n" + lines[4][:40])
+    r = cloudwing("campaign", "fig2", *ARGS, "--out", str(tmp_path), timeout=600)
+    assert r.returncode == 0, r.stderr
+    new = (out / "flights.jsonl").read_text().splitlines()
+    assert new[:4] == lines[:4], "rows already there are kept as they were"
+    assert len(load_rows(out / "flights.jsonl")) == len(lines)
+    assert len([x for x in new if x.strip()]) == len(lines) + 1   # 4 kept + torn + 4 new
+    old = {json.loads(x)["key"]: json.loads(x) for x in lines}
+    for k, row in load_rows(out / "flights.jsonl").items():
+        assert all(row[m] == old[k][m] for m in METRICS)
+
+
+def test_dask_local_cluster_equals_the_local_executor(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    specs = [FlightSpec("t", c, c, r, r, s, duration_s=6.0)
+             for c in ("mpc", "lqg-zero") for r in (0.3, 0.6) for s in (0, 1)]
+    local = Runner(workers=1).execute("local", specs, tmp_path / "local.jsonl")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        remote = Runner(dask=cluster.scheduler_address).execute("dask", specs,
+                                                                  tmp_path / "dask.jsonl")
+    assert [r["key"] for r in local] == [r["key"] for r in remote]
+    for a, b in zip(local, remote, strict=True):
+        for k in METRICS:
+            assert a[k] == b[k], (a["key"], k)
+
+
+def test_monte_carlo_draws_are_seeded_and_in_range():
+    a, b = monte_carlo_draws(3, 100.0, 0.055), monte_carlo_draws(3, 100.0, 0.055)
+    assert a == b and a != monte_carlo_draws(4, 100.0, 0.055)
+    many = [monte_carlo_draws(s, 100.0, 0.055) for s in range(400)]
+    for key, lim in (("flight.mass_scale", 0.15), ("flight.inertia_scale", 0.15)):
+        v = np.array([m[key] for m in many])
+        assert np.all(np.abs(v - 1.0) <= lim) and np.ptp(v) > 1.5 * lim
+    h = np.array([m["flight.initial_altitude_offset_m"] for m in many])
+    assert np.all(np.abs(h) <= 5.0) and np.ptp(h) > 8.0
+
+
+def test_threshold_and_interval():
+    table = [{"rate": r, "n": 20, "unstable_fraction": k / 20}
+             for r, k in ((0.1, 0), (0.2, 1), (0.3, 4), (0.4, 12), (0.5, 20))]
+    t = threshold(table)
+    assert t["threshold"] == 0.3
+    assert t["ci_low"] == 0.2 and t["ci_high"] == 0.4      # 1/20 resamples to >= 2 at times
+    sure = threshold([{"rate": 0.1, "n": 20, "unstable_fraction": 0.0},
+                      {"rate": 0.2, "n": 20, "unstable_fraction": 1.0}])
+    assert sure["threshold"] == sure["ci_low"] == sure["ci_high"] == 0.2
+    none = threshold([{"rate": 0.1, "n": 20, "unstable_fraction": 0.0}])
+    assert none["threshold"] is None and none["ci_high"] is None
+    lo, hi = clopper_pearson(0, 20)
+    assert lo == 0.0 and 0.13 < hi < 0.18
+
+
+def test_bad_campaign_input_is_one_line():
+    for args in (["fig2", "--rates", "0:1:0"], ["fig2", "--rates", "0.5,1.5"],
+                 ["fig2", "--seeds", "0"], ["fig4", "--controllers", "pid"]):
+        r = cloudwing("campaign", *args, "--out", "/tmp/cw-never")
+        assert r.returncode == 2 and "Traceback" not in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert parse_rates("0:0.8:0.05")[-1] == 0.8 and len(parse_rates("0:0.8:0.05")) == 17
+
+
+@pytest.mark.zenoh
+def test_over_zenoh_flights_equal_the_in_process_ones(tmp_path):
+    specs = [FlightSpec("z", "mpc", "mpc", 0.4, 0.4, s, duration_s=8.0) for s in (0, 1)]
+    specs.append(FlightSpec("z", "mc", "lqg-hold", 0.3, 0.3, 2, duration_s=8.0,
+                            monte_carlo=True))
+    local = Runner(workers=1).execute("local", specs, tmp_path / "local.jsonl")
+    real = Runner(over_zenoh=True, work_dir=tmp_path / "w").execute("zenoh", specs,
+                                                                   tmp_path / "z.jsonl")
+    for a, b in zip(local, real, strict=True):
+        for k in ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",
+                  "actuator_drop_rate", "ticks"):
+            assert a[k] == b[k], (a["key"], k, a[k], b[k])
