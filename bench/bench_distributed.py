@@ -12,21 +12,15 @@ from __future__ import annotations
 import argparse
 import statistics
 import tempfile
-import time
 from pathlib import Path
 
-from deploy.launch import free_port, start_stack
+from deploy.launch import fly_stack
 
 
 def one(argv: list[str], timing: str) -> dict:
     with tempfile.TemporaryDirectory() as d:
-        st = start_stack(argv, timing, free_port(), Path(d), uav_log=True)
-        try:
-            assert st.uav is not None
-            st.uav.proc.wait(600)
-        finally:
-            time.sleep(0.2)
-            st.stop()
+        st, _ = fly_stack(argv, timing, Path(d), timeout_s=600)
+        assert st.uav is not None
         res = st.uav.result()
         if res is None:
             raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])

@@ -8,24 +8,17 @@ from __future__ import annotations
 import argparse
 import statistics
 import tempfile
-import time
 from pathlib import Path
 
-from deploy.launch import free_port, start_stack
+from deploy.launch import fly_stack
 
 
 def flight(record: bool) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as d:
         extra = [] if record else ["--no-record"]
-        st = start_stack(["--loss-rate", "0.3", "--duration-s", "60"], "lockstep",
-                         free_port(), Path(d), uav_extra=extra, cloud_extra=extra,
-                         relay_extra=extra)
-        try:
-            assert st.uav is not None
-            st.uav.proc.wait(600)
-        finally:
-            time.sleep(0.2)
-            st.stop()
+        st, _ = fly_stack(["--loss-rate", "0.3", "--duration-s", "60"], "lockstep", Path(d),
+                          timeout_s=600, uav_extra=extra, cloud_extra=extra, relay_extra=extra)
+        assert st.uav is not None
         res = st.uav.result()
         assert res is not None
         size = sum(p.stat().st_size for p in Path(d).glob("*.mcap"))

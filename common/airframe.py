@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import AirframeError, ConfigError
-from common.settings import build, load_toml, setting
+from common.settings import build, load_toml, packaged_or_path, setting
 
 Vec3 = tuple[float, float, float]
 
@@ -240,14 +240,10 @@ def default_airframe_path() -> Path:
 
 def airframe_path(name_or_path: str) -> Path:
     """A packaged airframe by name (``ultrastick25e``) or a TOML path."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
-    packaged = Path(str(resources.files("common.airframes").joinpath(f"{name_or_path}.toml")))
-    if not packaged.exists():
-        raise AirframeError(name_or_path, "flight.airframe",
-                            "is neither a file nor a packaged airframe")
-    return packaged
+    try:
+        return packaged_or_path(name_or_path, "common.airframes", "airframe")
+    except ConfigError as exc:
+        raise AirframeError(exc.source, "flight.airframe", str(exc).split("' ", 1)[-1]) from None
 
 
 _LOADED: dict[str, Airframe] = {}

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from common.settings import build, load_toml, merge, setting, to_table
+from common.settings import build, load_toml, merge, packaged_or_path, setting, to_table
 
 CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero", "lqg-servo-hold", "lqg-servo-zero")
 
@@ -241,15 +240,7 @@ class Scenario:
 
 def scenario_path(name_or_path: str) -> Path:
     """A packaged scenario by name (``paper``) or any TOML path."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
-    packaged = Path(str(resources.files("scenarios").joinpath(f"{name_or_path}.toml")))
-    if not packaged.exists():
-        names = sorted(q.stem for q in packaged.parent.glob("*.toml"))
-        raise ConfigError(name_or_path, "<scenario>",
-                          f"is neither a file nor a packaged scenario (packaged: {names})")
-    return packaged
+    return packaged_or_path(name_or_path, "scenarios", "scenario")
 
 
 def load_scenario(name_or_path: str = "paper", overrides: dict[str, Any] | None = None

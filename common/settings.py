@@ -47,6 +47,21 @@ def load_toml(path: Path | str) -> dict[str, Any]:
         raise ConfigError(str(p), "<file>", f"is not valid TOML ({exc})") from None
 
 
+def packaged_or_path(name_or_path: str, package: str, what: str) -> Path:
+    """A packaged TOML file by name (``paper``, ``bernoulli30``) or any path."""
+    from importlib import resources
+
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    packaged = Path(str(resources.files(package).joinpath(f"{name_or_path}.toml")))
+    if not packaged.exists():
+        names = sorted(q.stem for q in packaged.parent.glob("*.toml"))
+        raise ConfigError(name_or_path, f"<{what}>",
+                          f"is neither a file nor a packaged {what} (packaged: {names})")
+    return packaged
+
+
 def _is_number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 

@@ -127,7 +127,7 @@ def _row(spec: FlightSpec, table: dict[str, Any], m: dict[str, Any], wall: float
 
 def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
     """The same flight as three real processes in lockstep (``--over-zenoh``)."""
-    from deploy.launch import free_port, start_stack
+    from deploy.launch import fly_stack
 
     table = _table(spec)
     argv = ["--scenario", spec.scenario, "--controller", spec.controller, "--seed",
@@ -144,18 +144,14 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
             "flight.initial_pitch_offset_rad")})
     for k, v in extra.items():
         argv += ["--set", f"{k}={json.dumps(v) if isinstance(v, str) else v}"]
-    run_dir = work / f"zenoh-{abs(hash(spec.key)) % 10**10}"
+    import hashlib
+
+    run_dir = work / f"zenoh-{hashlib.sha1(spec.key.encode()).hexdigest()[:12]}"
     t0 = time.perf_counter()
-    st = start_stack(argv, "lockstep", free_port(), run_dir,
-                     uav_extra=["--quiet", "--no-record"],
-                     cloud_extra=["--quiet", "--no-record"],
-                     relay_extra=["--quiet", "--no-record"])
-    try:
-        assert st.uav is not None
-        st.uav.proc.wait(900)
-    finally:
-        time.sleep(0.2)
-        st.stop()
+    quiet = ["--quiet", "--no-record"]
+    st, _ = fly_stack(argv, "lockstep", run_dir, uav_extra=quiet, cloud_extra=quiet,
+                      relay_extra=quiet)
+    assert st.uav is not None
     uav, cloud = st.uav.result(), st.cloud.result() if st.cloud else None
     if uav is None:
         raise CloudwingError(f"over-zenoh flight {spec.key} failed; see {run_dir}")
@@ -225,7 +221,11 @@ class Runner:
         prog = Progress(label, len(specs), len(specs) - len(todo))
         if todo:
             store.parent.mkdir(parents=True, exist_ok=True)
+            torn = store.exists() and store.stat().st_size > 0 and \
+                store.read_bytes()[-1:] != b"\n"
             with store.open("a") as fh:
+                if torn:                 # an interrupted write: start a fresh line
+                    fh.write("\n")
                 for row in self._map(todo):
                     fh.write(json.dumps(row) + "\n")
                     fh.flush()

@@ -137,6 +137,19 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     return st
 
 
+def fly_stack(sc_argv: list[str], timing: str, run_dir: Path, *, timeout_s: float = 900.0,
+              **extras: Any) -> tuple[Stack, int]:
+    """Start relay, Cloud and UAV, wait for the UAV's flight, stop the others (SIGINT)."""
+    st = start_stack(sc_argv, timing, free_port(), run_dir, **extras)
+    try:
+        assert st.uav is not None
+        rc = st.uav.proc.wait(timeout_s)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    return st, rc
+
+
 def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
     return "n/a" if v is None else f"{v:{spec}}{unit}"
 

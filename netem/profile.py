@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from common.settings import build, load_toml, setting, to_table
+from common.settings import build, load_toml, packaged_or_path, setting, to_table
 from netem.loss_models import (
     CHANNELS,
     S_CORRUPT,
@@ -155,15 +154,8 @@ def profile_from_rates(sensor: float, control: float, ack: float = 0.0) -> Profi
 
 
 def profile_path(name_or_path: str) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
-    packaged = Path(str(resources.files("netem.profiles").joinpath(f"{name_or_path}.toml")))
-    if not packaged.exists():
-        names = sorted(q.stem for q in packaged.parent.glob("*.toml"))
-        raise ConfigError(name_or_path, "<profile>",
-                          f"is neither a file nor a packaged profile (packaged: {names})")
-    return packaged
+    """A packaged profile by name (``bernoulli30``) or any TOML path."""
+    return packaged_or_path(name_or_path, "netem.profiles", "profile")
 
 
 def load_profile(name_or_path: str) -> Profile:

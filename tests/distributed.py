@@ -6,13 +6,12 @@ import json
 import os
 import shutil
 import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from deploy.launch import Stack, free_port, start_stack
+from deploy.launch import Stack, fly_stack
 
 FLIGHT_TIMEOUT_S = 180.0
 
@@ -21,17 +20,10 @@ def fly_distributed(sc_argv: list[str], timing: str, run_dir: Path, *,
                     uav_extra: list[str] | None = None, cloud_extra: list[str] | None = None,
                     relay_extra: list[str] | None = None) -> dict[str, Any]:
     """Relay + Cloud + UAV on loopback; waits for the UAV, stops the rest with SIGINT."""
-    port = free_port()
     traj = run_dir / "uav.npz"
-    st = start_stack(sc_argv, timing, port, run_dir,
-                     uav_extra=["--trajectory", str(traj), *(uav_extra or [])],
-                     cloud_extra=cloud_extra, relay_extra=relay_extra)
-    try:
-        assert st.uav is not None
-        rc = st.uav.proc.wait(FLIGHT_TIMEOUT_S)
-    finally:
-        time.sleep(0.2)
-        st.stop()
+    st, rc = fly_stack(sc_argv, timing, run_dir, timeout_s=FLIGHT_TIMEOUT_S,
+                       uav_extra=["--trajectory", str(traj), *(uav_extra or [])],
+                       cloud_extra=cloud_extra, relay_extra=relay_extra)
     return collect(st, rc, traj)
 
 
