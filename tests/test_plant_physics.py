@@ -104,3 +104,22 @@ def test_trim_holds_for_a_minute(airframe, trim):
 def test_derivative_is_finite_at_zero_airspeed(airframe):
     xd = derivatives_py(np.zeros(N_STATES), np.zeros(4), pack_params(airframe))
     assert np.all(np.isfinite(xd))
+
+
+def test_sensor_noise_is_off_by_default_switchable_and_seeded(airframe, trim):
+    from common.measurement import Y_H, Y_Q, Y_THETA
+    from uav_node.sensors import Sensors, noise_std
+
+    plant = Plant.build(airframe, Ts_s=0.02, substeps=1)
+    x = plant.initial_state(trim)
+    clean = Sensors(None, seed=1).sample(x)
+    assert clean[Y_H] == pytest.approx(100.0) and clean[Y_THETA] == x[THETA]
+    std = noise_std(airframe.sensor_noise, 5e-7, "variance")
+    a = [Sensors(std, seed=7).sample(x) for _ in range(2)]
+    b = Sensors(std, seed=8).sample(x)
+    np.testing.assert_array_equal(a[0], a[1])
+    assert not np.array_equal(a[0], b)
+    s = Sensors(std, seed=3)
+    draws = np.array([s.sample(x) for _ in range(4000)])
+    assert np.std(draws[:, Y_H]) == pytest.approx(np.sqrt(0.02), rel=0.05)
+    assert np.std(draws[:, Y_Q]) == pytest.approx(1e-3, rel=0.05)

@@ -231,3 +231,11 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     rec.close()
     assert rec.written == 20000 and rec.error is None
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
+
+
+def test_channel_docs_are_generated_from_the_code():
+    from common.channels import markdown
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "channels.md"
+    assert doc.read_text().strip() == markdown().strip(), \
+        "run: python -m common.channels > docs/channels.md"
