@@ -99,7 +99,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
                 parts = key.split("/")
                 parts[1] = args.uav_id
                 key = "/".join(parts)
-            pubs[topic] = node.publisher(key)
+            pubs[topic] = node.publisher(key, block=True)   # a replay loses nothing
         time.sleep(0.5)            # let subscribers match before the first packet
         t0_rec, t0 = events[0][0], time.monotonic()
         span = (events[-1][0] - t0_rec) / 1e9 / args.speed

@@ -134,7 +134,7 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
         sub.subscribe(rx_key("uav1", "sensor"), "s")
         time.sleep(0.5)
         out = cloudwing("replay", str(sim_file), "--topics", "/uav/tx/sensors", "--speed",
-                        "100", "--connect", f"tcp/127.0.0.1:{port}", timeout=120)
+                        "20", "--connect", f"tcp/127.0.0.1:{port}", timeout=120)
         assert out.returncode == 0, out.stderr
         time.sleep(1.0)
         got = []
