@@ -77,6 +77,9 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
     summary = run_dir / f"{name}.summary.json"
+    if command in ("uav", "cloud", "relay") and not {"--out", "--mcap", "--no-record"} & set(
+            argv):
+        argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
     cmd = [sys.executable, "-m", "deploy.cli", command, *argv, "--summary", str(summary)]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
@@ -121,15 +124,14 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process."""
     ep = f"tcp/127.0.0.1:{port}"
     st = Stack(run_dir)
-    out = ["--out", str(run_dir)]
     try:
-        st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep, *out,
+        st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,
                                    *(relay_extra or [])], run_dir)
         wait_port("127.0.0.1", port)
-        st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep, *out,
+        st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep,
                                    *(cloud_extra or [])], run_dir)
         if start_uav:
-            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep, *out,
+            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep,
                                    *(uav_extra or [])], run_dir, log=uav_log)
     except BaseException:
         st.stop()
@@ -209,12 +211,21 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
               f"longest run {cloud.get('max_consecutive_drops_sensor')}")
     print(f"  control drops (at the UAV)    {_fmt(uav.get('actuator_drop_rate'), '.1%')}, "
           f"longest run {uav.get('max_consecutive_drops_actuator')}")
-    print(f"  UAV deadline misses           {uav.get('deadline_misses')} of {uav.get('ticks')} "
-          f"ticks ({_fmt(uav.get('deadline_miss_rate'), '.2%')}), overruns "
-          f"{uav.get('overruns')}")
+    counts = (relay or {}).get("counts", {})
+    lost_c = counts.get("control", {}).get("dropped", 0) + counts.get("control", {}).get(
+        "corrupted", 0)
+    lost_s = counts.get("sensor", {}).get("dropped", 0) + counts.get("sensor", {}).get(
+        "corrupted", 0)
+    missed = uav.get("deadline_misses") or 0
+    late = f", of which {missed - lost_c} late (the rest lost by the relay)" if relay else ""
+    print(f"  control not in time (UAV)     {missed} of {uav.get('ticks')} ticks{late}; "
+          f"loop overruns {uav.get('overruns')}")
     if cloud:
-        print(f"  Cloud sensor deadline misses  {cloud.get('sensor_deadline_misses')}")
-    print(f"  sensor->actuator latency      p50 "
+        s_missed = cloud.get("sensor_deadline_misses") or 0
+        s_late = f", of which {s_missed - lost_s} late" if relay else ""
+        print(f"  sensors not in time (Cloud)   {s_missed}{s_late}")
+    print(f"  sensor->actuator latency      (when P(k) came in time; includes the Cloud's wait "
+          "for a lost y(k))\n                                p50 "
           f"{_fmt(uav.get('latency_sensor_to_actuator_us_p50'), '.0f', ' us')}, p99 "
           f"{_fmt(uav.get('latency_sensor_to_actuator_us_p99'), '.0f', ' us')}")
     if cloud and cloud.get("cloud_step_us_p50") is not None:
