@@ -47,6 +47,7 @@ class CloudDesign:
     lon: LinearModel          # (w, q, theta, z_down), elevator
     lat: LinearModel          # (v, p, r, phi), (aileron, rudder)
     u0: np.ndarray            # trim inputs (elevator, aileron, rudder, throttle)
+    key: tuple = ()           # its cache key: the gain designs below are cached by it
 
 
 _DESIGNS: dict[tuple, CloudDesign] = {}
@@ -60,7 +61,8 @@ def design(af: Airframe, sc: Scenario) -> CloudDesign:
         trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
                           gamma_rad=f.gamma_rad)
         lon, lat = linearise(af, trim, Ts_s=f.Ts_s, altitude_form="paper")
-        _DESIGNS[key] = CloudDesign(trim=trim, lon=lon, lat=lat, u0=trim.surfaces.copy())
+        _DESIGNS[key] = CloudDesign(trim=trim, lon=lon, lat=lat, u0=trim.surfaces.copy(),
+                                    key=key)
     return _DESIGNS[key]
 
 
@@ -195,7 +197,7 @@ class Cloud:
             self.mpc_lon, self.mpc_lat = _lon_mpc(d, m), _lat_mpc(d, m)
             n_b = m.buffer_length or m.Np
         else:
-            d_key = next(key for key, v in _DESIGNS.items() if v is d)
+            d_key = d.key
             lq = sc.lqg
             rho_lon = lq.rho_lon if lq.match == "fixed" else _lq_rho(d_key, "lon", m, lq)
             rho_lat = lq.rho_lat if lq.match == "fixed" else _lq_rho(d_key, "lat", m, lq)
