@@ -219,6 +219,7 @@ class Runner:
         done = load_rows(store)
         todo = [s for s in specs if s.key not in done]
         prog = Progress(label, len(specs), len(specs) - len(todo))
+        t0 = time.perf_counter()
         if todo:
             store.parent.mkdir(parents=True, exist_ok=True)
             torn = store.exists() and store.stat().st_size > 0 and \
@@ -232,6 +233,13 @@ class Runner:
                     done[row["key"]] = row
                     prog.tick()
         prog.close()
+        if todo:      # what computing the flights cost, summed over interrupted runs
+            meta = load_meta(store)
+            meta["compute_wall_s"] = meta.get("compute_wall_s", 0.0) + time.perf_counter() - t0
+            meta["flights_computed"] = meta.get("flights_computed", 0) + len(todo)
+            meta["workers"] = "dask" if self.dask else ("zenoh" if self.over_zenoh
+                                                        else self.workers)
+            meta_path(store).write_text(json.dumps(meta) + "\n")
         return [done[s.key] for s in specs]
 
     def _map(self, specs: list[FlightSpec]) -> Iterable[dict[str, Any]]:
@@ -262,6 +270,17 @@ class Runner:
                 for f in futures:
                     f.cancel()
                 raise
+
+
+def meta_path(store: Path) -> Path:
+    return store.with_suffix(".meta.json")
+
+
+def load_meta(store: Path) -> dict[str, Any]:
+    try:
+        return json.loads(meta_path(store).read_text())
+    except (OSError, ValueError):
+        return {}
 
 
 def load_rows(store: Path) -> dict[str, dict[str, Any]]:

@@ -63,9 +63,17 @@ def _save(fig: Any, path: Path) -> Path:
 
 def _finish(out: Path, name: str, rows: list[dict[str, Any]], summary: dict[str, Any],
             md: list[str], wall: float) -> dict[str, Any]:
+    from deploy.campaign import load_meta
+
     write_csv(rows, out / "flights.csv")
+    meta = load_meta(out / "flights.jsonl")
     summary["wall_s"] = wall
+    summary["compute_wall_s"] = meta.get("compute_wall_s", wall)
+    summary["workers"] = meta.get("workers")
     summary["flights"] = len(rows)
+    md.insert(1, "")
+    md.insert(2, f"{len(rows)} flights, computed in {summary['compute_wall_s']:.0f} s of wall "
+              f"time ({summary['workers']} workers).")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "summary.md").write_text("\n".join(md) + "\n")
     print(f"[{name}] {len(rows)} flights in {wall:.0f} s -> {out}/ (summary.md, flights.csv, "
@@ -398,21 +406,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_all(args: argparse.Namespace, runner: Runner) -> int:
-    t0 = time.perf_counter()
+    """Every campaign with its defaults; --seeds, --runs, --controllers and --duration-s
+    given on the command line apply to each campaign that has them."""
+    if args.rates is not None:
+        raise CloudwingError("--rates is set per campaign; `campaign all` uses each one's "
+                             "default rates")
     results: dict[str, Any] = {}
-    walls: dict[str, float] = {}
+    walls: dict[str, float] = {}      # the wall time computing each campaign's flights took
     for name in ("fig2", "fig4", "fig3", "sensitivity", "beyond"):
         ns = argparse.Namespace(**vars(args))
         for k, v in DEFAULTS[name].items():
-            setattr(ns, k, v if getattr(args, k, None) is None or name != args.name else
-                    getattr(args, k))
+            if getattr(args, k, None) is None or k == "rates":
+                setattr(ns, k, v)
         out = Path(args.out) / name
         out.mkdir(parents=True, exist_ok=True)
         t = time.perf_counter()
         results[name] = RUNNERS[name](ns, runner, out)
-        walls[name] = time.perf_counter() - t
-    total = time.perf_counter() - t0
-    write_results_md(Path(args.out), results, walls, total, args)
+        walls[name] = results[name].get("compute_wall_s", time.perf_counter() - t)
+    write_results_md(Path(args.out), results, walls, sum(walls.values()), args)
     return 0
 
 
