@@ -26,6 +26,7 @@ from common.reference import AltitudeReference
 from common.scenario import Scenario
 from netem.profile import (
     CHANNEL_NAMES,
+    DELIVER,
     LOST,
     ChannelFates,
     Profile,
@@ -61,6 +62,11 @@ class MemoryLink:
     def send(self, channel: str, tick: int, payload: Any) -> None:
         fate = self.fates[channel].decide(tick)
         self.last_fate[channel] = fate
+        if fate is DELIVER:                  # the common case, kept short
+            self.pending[channel][tick].append((tick, payload))
+            self.counts[channel]["delivered"] += 1
+            self.last_outcome[channel] = "delivered"
+            return
         if fate is LOST:
             self.counts[channel]["dropped"] += 1
             self.last_outcome[channel] = "dropped"

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 MASK64 = (1 << 64) - 1
 CHANNELS = {"sensor": 1, "control": 2, "ack": 3}
 # independent streams of draws for the same (seed, channel, tick)
@@ -40,6 +42,30 @@ def uniform(seed: int, channel: int, tick: int, stream: int = S_LOSS) -> float:
     """A uniform draw in [0, 1) that depends only on its arguments."""
     h = splitmix64(stream_key(seed, channel, stream) ^ splitmix64(tick & MASK64))
     return (h >> 11) * (1.0 / (1 << 53))
+
+
+def _splitmix64_np(z: np.ndarray) -> np.ndarray:
+    z = z + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def uniform_block(seed: int, channel: int, start: int, n: int,
+                  stream: int = S_LOSS) -> np.ndarray:
+    """``uniform(seed, channel, t, stream)`` for t in [start, start + n), vectorised.
+
+    uint64 arithmetic wraps modulo 2^64 exactly as the scalar version masks, and the
+    final scaling is the same division, so every value is identical (tested).
+    """
+    key = np.uint64(stream_key(seed, channel, stream))
+    with np.errstate(over="ignore"):
+        t = np.arange(start, start + n, dtype=np.uint64)
+        h = _splitmix64_np(key ^ _splitmix64_np(t))
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+BLOCK = 4096
 
 
 class LossModel:
@@ -73,8 +99,18 @@ class Bernoulli(LossModel):
     seed: int
     channel: int
 
+    def __post_init__(self) -> None:
+        self._blocks: dict[int, list[bool]] = {}
+
     def lost(self, tick: int) -> bool:
-        return self.p > 0.0 and uniform(self.seed, self.channel, tick, S_LOSS) < self.p
+        if self.p <= 0.0:
+            return False
+        b, i = divmod(tick, BLOCK)
+        block = self._blocks.get(b)
+        if block is None:         # decisions of BLOCK ticks at once; same values as uniform()
+            block = self._blocks[b] = (uniform_block(self.seed, self.channel, b * BLOCK,
+                                                     BLOCK) < self.p).tolist()
+        return block[i]
 
     def expected_loss_rate(self) -> float:
         return self.p

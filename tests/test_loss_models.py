@@ -30,3 +30,18 @@ def test_gilbert_elliott_is_reproducible_and_order_independent():
     seq_a = [a.lost(t) for t in range(3000)]
     seq_b = [b.lost(t) for t in range(3000, -1, -1)][::-1][:3000]
     assert seq_a == seq_b
+
+
+def test_vectorised_draws_equal_the_scalar_ones_bit_for_bit():
+    from netem.loss_models import S_STATE, uniform_block
+
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        seed = int(rng.integers(0, 2**63)) * 2 + 1
+        ch, stream, start = int(rng.integers(1, 4)), int(rng.integers(0, 7)), int(
+            rng.integers(0, 10**6))
+        block = uniform_block(seed, ch, start, 3000, stream)
+        scalar = [uniform(seed, ch, start + t, stream) for t in range(3000)]
+        assert block.tolist() == scalar
+    assert uniform_block(1, 2, 0, 10, S_STATE).tolist() == [uniform(1, 2, t, S_STATE)
+                                                             for t in range(10)]
