@@ -151,8 +151,7 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
     quiet = ["--quiet", "--no-record"]
     st, _ = fly_stack(argv, "lockstep", run_dir, uav_extra=quiet, cloud_extra=quiet,
                       relay_extra=quiet)
-    assert st.uav is not None
-    uav, cloud = st.uav.result(), st.cloud.result() if st.cloud else None
+    uav, cloud = st.the_uav().result(), st.cloud.result() if st.cloud else None
     if uav is None:
         raise CloudwingError(f"over-zenoh flight {spec.key} failed; see {run_dir}")
     m = dict(uav)

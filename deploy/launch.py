@@ -98,6 +98,11 @@ class Stack:
     uav: Node | None = None
     extra: list[Node] = field(default_factory=list)
 
+    def the_uav(self) -> Node:
+        if self.uav is None:
+            raise CloudwingError("this stack was started without a UAV node")
+        return self.uav
+
     def stop(self) -> None:
         for n in (self.uav, self.cloud, *self.extra, self.relay):
             if n is not None:
@@ -144,8 +149,7 @@ def fly_stack(sc_argv: list[str], timing: str, run_dir: Path, *, timeout_s: floa
     """Start relay, Cloud and UAV, wait for the UAV's flight, stop the others (SIGINT)."""
     st = start_stack(sc_argv, timing, free_port(), run_dir, **extras)
     try:
-        assert st.uav is not None
-        rc = st.uav.proc.wait(timeout_s)
+        rc = st.the_uav().proc.wait(timeout_s)
     finally:
         time.sleep(0.2)
         st.stop()
@@ -171,8 +175,7 @@ def run_demo(args: argparse.Namespace) -> int:
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
     st = start_stack(scenario_argv(args), args.timing, port, run_dir, uav_log=False)
     try:
-        assert st.uav is not None
-        rc = st.uav.proc.wait()
+        rc = st.the_uav().proc.wait()
     except KeyboardInterrupt:
         print("interrupted: stopping the three processes", file=sys.stderr)
         rc = 130
