@@ -228,7 +228,6 @@ class Cloud:
         self._y_lon, self._y_lat = np.zeros(3), np.zeros(3)
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
-        self._T = np.arange(n_b, dtype=np.int64)
         self.telemetry: dict[str, object] = {}
         self.sync_from_sensor = sc.network.bc_sync_from_sensor
         self._sent: dict[int, np.ndarray] = {}     # sequences sent, for the resync
@@ -262,7 +261,7 @@ class Cloud:
         self.u_kf = u_applied.copy()
         if ba_tick >= 0:
             seq = self._sent[ba_tick]
-            self.bc._load(ba_tick, seq, np.arange(ba_tick, ba_tick + len(seq)))
+            self.bc._load(ba_tick, seq, None)
             self.bc.i = (k - 1 - ba_tick) + 2
 
     def on_sensor(self, k: int, y: np.ndarray | None,
@@ -276,22 +275,23 @@ class Cloud:
         if ba_report is not None and self.sync_from_sensor:
             self._resync(k, *ba_report)
         if y is not None:
+            yv = y.tolist()                    # Python floats: cheaper than numpy scalars
             y_lon, y_lat = self._y_lon, self._y_lat
-            y_lon[0], y_lon[1], y_lon[2] = y[Y_Q], y[Y_THETA] - self._theta0, y[Y_H] - self._h0
-            y_lat[0], y_lat[1], y_lat[2] = y[Y_P], y[Y_R], y[Y_PHI] - self._phi0
+            y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], yv[Y_THETA] - self._theta0, yv[Y_H] - self._h0
+            y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], yv[Y_PHI] - self._phi0
             # eq. (8): d(k) = y_p(k) - y_hat(k|k-1), from the prior before correcting
             self.d_lon[0] = y_lon[1] - self.s_lon.x[2]
             self.d_lat[0] = y_lat[2] - self.s_lat.x[3]
             self.s_lon = self.kf_lon.correct(self.s_lon, y_lon, 1)
             self.s_lat = self.kf_lat.correct(self.s_lat, y_lat, 1)
-            self.psi_hat = float(y[Y_PSI])
+            self.psi_hat = yv[Y_PSI]
         x_lon, x_lat = self.s_lon.x, self.s_lat.x
         # the a-posteriori estimate of tick k, kept for the recorder (on_ack moves on)
         self.s_lon_post, self.s_lat_post = x_lon, x_lat
         self.P_lon_post_diag = self.s_lon.P.diagonal()
         self.P_lat_post_diag = self.s_lat.P.diagonal()
         self.psi_hat_post = self.psi_hat
-        h_hat = self._h0 - x_lon[3]
+        h_hat = self._h0 - float(x_lon[3])
         h_ref = self.altitude_ref(k)
         self.ps_h, theta_ref = self.pid_h.step(self.ps_h, h_ref - h_hat, h_hat)
         self.ps_psi, phi_ref = self.pid_psi.step(self.ps_psi, wrap(self.psi_ref - self.psi_hat),
@@ -335,7 +335,7 @@ class Cloud:
 
     def on_ack(self, k: int, acked_tick: int) -> None:
         """Bc with the ACK of tick k (acked_tick = k: ACK = 1), then predict to k+1."""
-        u_kf = self.bc.step(k, self._seq, self._T + k, acked_tick)
+        u_kf = self.bc.step(k, self._seq, None, acked_tick)
         self.u_kf = u_kf
         du = u_kf - self.d.u0
         self.s_lon = self.kf_lon.predict(self.s_lon, du[0:1])

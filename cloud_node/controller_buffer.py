@@ -25,25 +25,37 @@ class ControllerBuffer:
             raise ValueError(f"buffer length N_B must be >= 1, got {N_B}")
         self.N_B = N_B
         self.u = np.tile(np.asarray(initial_u, dtype=float).reshape(1, -1), (N_B, 1))
-        self.T: np.ndarray = np.zeros(N_B, dtype=np.int64)
+        self._T: np.ndarray | None = np.zeros(N_B, dtype=np.int64)
         self.tick = -1          # generation tick of the stored packet
         self.i = 1              # Algorithm 1's index (1-based)
         self.sync_late = sync_late
         self._sent: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
-    def _load(self, tick: int, u: np.ndarray, T: np.ndarray) -> None:
+    def _load(self, tick: int, u: np.ndarray, T: np.ndarray | None) -> None:
         n = min(len(u), self.N_B)
-        self.u = np.empty((self.N_B, u.shape[1]))
-        self.u[:n] = u[:n]
-        self.u[n:] = u[n - 1]          # a shorter sequence is held at its last element
-        self.T = np.asarray(T[:n], dtype=np.int64)
+        if n == self.N_B:
+            self.u = u[: self.N_B]     # packets are never modified once sent: no copy
+        else:
+            self.u = np.empty((self.N_B, u.shape[1]))
+            self.u[:n] = u[:n]
+            self.u[n:] = u[n - 1]      # a shorter sequence is held at its last element
+        self._T = T
         self.tick = tick
 
-    def step(self, k: int, sent_u: np.ndarray, sent_T: np.ndarray, acked_tick: int) -> np.ndarray:
+    @property
+    def T(self) -> np.ndarray:
+        """Bc.T of Algorithm 1: the timestamps (ticks) of the stored sequence."""
+        if self._T is None:
+            return np.arange(self.tick, self.tick + self.N_B, dtype=np.int64)
+        return np.asarray(self._T[: self.N_B], dtype=np.int64)
+
+    def step(self, k: int, sent_u: np.ndarray, sent_T: np.ndarray | None,
+             acked_tick: int) -> np.ndarray:
         """u_KF(k), given the packet sent at tick k and the ACK for tick k.
 
         ``acked_tick`` is the generation tick of the packet the UAV reports having taken
         at tick k (k: this tick's packet, ACK = 1), or -1 for none / ACK lost (ACK = 0).
+        ``sent_T`` None means consecutive ticks from k (what the Cloud sends).
         """
         if self.sync_late:
             self._sent[k] = (sent_u, sent_T)
