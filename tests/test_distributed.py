@@ -124,6 +124,46 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 
 
+def test_packets_arriving_before_the_flight_are_counted_not_dropped(tmp_path):
+    """The UAV waits for its peers: what reaches it meanwhile is decoded and counted."""
+    port = free_port()
+    uav = spawn("uav", ["--duration-s", "0.5", "--timing", "realtime", "--mode", "peer",
+                        "--listen", f"tcp/127.0.0.1:{port}", "--wait-for-peers-s", "4"],
+                tmp_path)
+    bad = [b"", b"\x00\x01", b"\xff" * 70000]
+    inj = ZenohNode("injector", "uav1", ZenohOptions(mode="peer",
+                                                     connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        end = time.monotonic() + 30
+        while True:                      # the UAV's port opens a moment after its start
+            try:
+                inj.open()
+                break
+            except Exception:
+                assert time.monotonic() < end, "the UAV never listened"
+                time.sleep(0.1)
+        inj.watch_alive(("uav",))
+        while not inj.alive["uav"]:
+            assert time.monotonic() < end, "the UAV never came up"
+            inj.get(0.05)
+        pub = inj.publisher(rx_key("uav1", "control"), block=True)
+        while not pub.matching_status.matching:
+            assert time.monotonic() < end, "the UAV's subscriber never matched"
+            time.sleep(0.01)
+        for b in bad:
+            pub.put(b)
+        time.sleep(0.3)
+    finally:
+        inj.close()
+    try:
+        rc = uav.proc.wait(60)
+    finally:
+        uav.stop()
+    res = uav.result()
+    assert rc == 0 and res is not None, (tmp_path / "uav.log").read_text()[-2000:]
+    assert res["decode_errors"] == {"too_short": 2, "too_large": 1}, res["decode_errors"]
+
+
 def test_profile_changes_while_flying(tmp_path):
     port = free_port()
     st = start_stack(["--profile", "lossless", "--duration-s", "8"], "realtime", port, tmp_path)

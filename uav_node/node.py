@@ -111,13 +111,16 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
         _say(s.quiet, f"{s.uav_id}: {s.timing}, {ticks} ticks of {Ts * 1e3:.0f} ms, seed {seed}; "
              f"waiting for relay and Cloud")
         t_wait = time.monotonic() + s.wait_for_peers_s
+        early: list[Any] = []   # arrivals before the flight: counted and recorded, not dropped
         while not (node.alive["cloud"] and node.alive["relay"]) and not stop.set:
             if time.monotonic() > t_wait:
                 if lockstep:
                     raise TimeoutError(f"relay or Cloud not alive after {s.wait_for_peers_s} s")
                 _say(s.quiet, "relay or Cloud not alive yet: flying on Ba and safe mode")
                 break
-            node.get(0.05)
+            item = node.get(0.05)
+            if item is not None and item.tag != "alive":
+                early.append(item)
         time.sleep(0.3)   # let the routes of the peers' subscribers settle (NOTES §10)
         was_lost = False
         pacing = False
@@ -146,6 +149,8 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
             else:
                 errors["unexpected"] = errors.get("unexpected", 0) + 1
 
+        for item in early:
+            pump(item)
         next_progress = s.progress_every_s
         t_start = time.perf_counter()
         for k in range(ticks):
