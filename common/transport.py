@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import queue
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -35,6 +36,10 @@ ROOT = "cloudwing"
 _TX = {"sensor": "uav/tx/sensors", "control": "cloud/tx/control", "ack": "uav/tx/ack"}
 _RX = {"sensor": "cloud/rx/sensors", "control": "uav/rx/control", "ack": "cloud/rx/ack"}
 DEFAULT_PORT = 7447
+CLOSE_TIMEOUT_S = 4.0
+# set when a session did not close in time: the CLI then leaves with os._exit, since the
+# interpreter's own exit could wait on the stuck Zenoh runtime
+SESSIONS_LEFT_OPEN: list[str] = []
 
 
 def tx_key(uav_id: str, channel: str) -> str:
@@ -209,8 +214,35 @@ class ZenohNode:
                 except Exception:  # already gone with a dead link: nothing left to undeclare
                     pass
             self._keep.clear()
-            self.session.close()
-            self.session = None
+            session, self.session = self.session, None
+            _close_bounded(self.name, session)
+
+
+def _close_bounded(name: str, session: Any) -> None:
+    """Close a session, but give up after CLOSE_TIMEOUT_S: with peers leaving at the same
+    moment Zenoh's close can block for its own ~10 s timeout (eclipse-zenoh/zenoh#2675),
+    and a node must still write its summary and finish its recording before a supervisor
+    escalates to SIGKILL."""
+    errors: list[str] = []
+
+    def run() -> None:
+        try:
+            session.close()
+        except Exception as exc:
+            errors.append(str(exc))
+    t = threading.Thread(target=run, name=f"{name}-zenoh-close", daemon=True)
+    t0 = time.monotonic()
+    t.start()
+    t.join(CLOSE_TIMEOUT_S)
+    if t.is_alive():
+        SESSIONS_LEFT_OPEN.append(name)
+        print(f"[{name}] zenoh session did not close in {CLOSE_TIMEOUT_S:g} s; leaving it",
+              file=sys.stderr, flush=True)
+    elif errors:
+        print(f"[{name}] zenoh session close: {errors[0]}", file=sys.stderr, flush=True)
+    elif time.monotonic() - t0 > 1.0:
+        print(f"[{name}] zenoh session took {time.monotonic() - t0:.1f} s to close",
+              file=sys.stderr, flush=True)
 
 
 def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,

@@ -7,6 +7,7 @@ heavy modules are imported only by the subcommand that needs them.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -30,7 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.handler(args)
+        rc = args.handler(args) or 0
     except CloudwingError as exc:
         print(f"cloudwing {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -42,6 +43,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    transport = sys.modules.get("common.transport")
+    if transport is not None and transport.SESSIONS_LEFT_OPEN:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)        # everything is written; do not wait on a stuck Zenoh runtime
+    return rc
 
 
 if __name__ == "__main__":

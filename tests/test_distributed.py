@@ -166,16 +166,17 @@ def test_packets_arriving_before_the_flight_are_counted_not_dropped(tmp_path):
 
 def test_profile_changes_while_flying(tmp_path):
     port = free_port()
-    st = start_stack(["--profile", "lossless", "--duration-s", "8"], "realtime", port, tmp_path)
+    # long enough that the change lands mid-flight even when each CLI call takes seconds
+    st = start_stack(["--profile", "lossless", "--duration-s", "14"], "realtime", port, tmp_path)
     try:
-        time.sleep(4.0)
+        time.sleep(3.0)
         ep = f"tcp/127.0.0.1:{port}"
-        bad = cloudwing("relay", "set", "--profile", str(tmp_path / "missing.toml"),
-                        "--connect", ep)
-        assert bad.returncode == 2 and "Traceback" not in bad.stderr
         ok = cloudwing("relay", "set", "--profile", "bernoulli30", "--connect", ep)
         assert ok.returncode == 0, ok.stderr
         assert "bernoulli30" in ok.stdout
+        bad = cloudwing("relay", "set", "--profile", str(tmp_path / "missing.toml"),
+                        "--connect", ep)
+        assert bad.returncode == 2 and "Traceback" not in bad.stderr
         status = cloudwing("relay", "status", "--connect", ep)
         assert status.returncode == 0 and "delivered" in status.stdout
         assert st.uav is not None
