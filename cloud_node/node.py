@@ -127,7 +127,7 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
     k = 0
     ticks_done = 0
     try:
-        pub = node.publisher(tx_key(s.uav_id, "control"))
+        pub = node.publisher(tx_key(s.uav_id, "control"), block=s.timing == "lockstep")
         node.subscribe(rx_key(s.uav_id, "sensor"), "sensor")
         node.subscribe(rx_key(s.uav_id, "ack"), "ack")
         node.watch_alive(("uav", "relay"))

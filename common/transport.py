@@ -158,8 +158,9 @@ class ZenohNode:
         return self
 
     def publisher(self, key: str, block: bool = False) -> Any:
-        # express: no batching delay; DROP: a put never blocks the control loop (a packet
-        # that cannot leave now is a lost packet, which is what the buffers are for)
+        # express: no batching delay; DROP (real time): a put never blocks the control loop
+        # (a packet that cannot leave now is a lost packet, which is what the buffers are
+        # for); BLOCK (lockstep, tools): every packet arrives, however slow the machine
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, express=True, congestion_control=cc)
         self._keep.append(pub)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy.launch import Stack, fly_stack
+from deploy.launch import Node, Stack, fly_stack
 
 FLIGHT_TIMEOUT_S = 180.0
 
@@ -36,6 +36,22 @@ def collect(st: Stack, rc: int, traj: Path) -> dict[str, Any]:
         out[f"{name}_log"] = log.read_text() if log.exists() else ""
     out["traj"] = dict(np.load(traj)) if traj.exists() else None
     return out
+
+
+def wait_for_log(node: Node | None, text: str, timeout_s: float = 90.0) -> None:
+    """Wait until a node's log says ``text`` (e.g. its 5 s progress line), so a test acts on
+    the flight's progress rather than on a guess of how long start-up takes."""
+    import time
+
+    if node is None or node.log is None:
+        raise AssertionError("the node was started without a log")
+    end = time.monotonic() + timeout_s
+    while text not in node.log.read_text():
+        if node.proc.poll() is not None:
+            raise AssertionError(f"{node.name} exited before its log said {text!r}")
+        if time.monotonic() > end:
+            raise AssertionError(f"{node.name}'s log did not say {text!r} in {timeout_s:g} s")
+        time.sleep(0.1)
 
 
 def explain(res: dict[str, Any]) -> str:

@@ -18,7 +18,7 @@ from common.packets import SensorPacket, decode
 from common.recorder import channel_schemas, iter_file
 from common.transport import ZenohNode, ZenohOptions, rx_key
 from deploy.launch import free_port, spawn, start_stack, wait_port
-from tests.distributed import cloudwing, collect, explain, fly_distributed
+from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
 
 ARGV = ["--profile", "bernoulli30", "--seed", "6", "--duration-s", "5"]
 
@@ -151,8 +151,8 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     port = free_port()
     st = start_stack(["--loss-rate", "0", "--duration-s", "30"], "realtime", port, tmp_path)
     try:
-        time.sleep(6.0)
         assert st.uav is not None
+        wait_for_log(st.uav, "t =   5.0 s")          # 250 ticks flown
         st.uav.proc.kill()
         st.uav.proc.wait(5)
         killed_at = time.monotonic()

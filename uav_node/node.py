@@ -103,8 +103,10 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
               "stalls": 0, "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
     node = ZenohNode("uav", s.uav_id, zopts).open()
     try:
-        pub_s = node.publisher(tx_key(s.uav_id, "sensor"))
-        pub_a = node.publisher(tx_key(s.uav_id, "ack"))
+        # lockstep is about exactness, not timeliness: a put waits rather than being dropped
+        # by Zenoh's congestion control (seen on a loaded machine: one lost notice, one stall)
+        pub_s = node.publisher(tx_key(s.uav_id, "sensor"), block=lockstep)
+        pub_a = node.publisher(tx_key(s.uav_id, "ack"), block=lockstep)
         node.subscribe(rx_key(s.uav_id, "control"), "control")
         node.watch_alive(("cloud", "relay"))
         node.declare_alive()
