@@ -221,8 +221,11 @@ def test_flight_survives_a_relay_restart(tmp_path, timing):
     start, length = longest_zero_run(ack)
     assert length > 10, "the outage should have cost control packets"
     after = ack[start + length:]
-    # real time on a busy machine misses a few deadlines; a link that is not back misses all
-    assert len(after) > 100 and after.mean() > 0.8, "control must resume after the restart"
+    # as well as before the outage: a busy machine misses deadlines on both sides of it
+    # (two competing busy loops: 68 % before, 67 % after), a link that is not back misses all
+    before = ack[:start]
+    assert len(after) > 100 and len(before) > 100
+    assert after.mean() > max(0.3, 0.8 * before.mean()), "control must resume after the restart"
     if timing == "realtime":
         assert len(ack) == 800
 
@@ -255,6 +258,9 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     n_b = load_scenario("paper").mpc.Np
     assert first_safe - last_packet <= n_b + 2, (first_safe, last_packet)
     assert first_safe - last_packet >= n_b, "safe mode only once Ba has played out"
-    # real time: late packets under load are allowed, safe mode is not
-    assert ack[-100:].mean() > 0.8 and not safe[-100:].any(), "a new Cloud must take over"
+    # real time: late packets under load are allowed (as many as before the kill), safe
+    # mode is not
+    before = ack[:first_safe - n_b]
+    assert ack[-100:].mean() > max(0.3, 0.8 * before.mean()), "a new Cloud must take over"
+    assert not safe[-100:].any(), "a new Cloud must take over"
     assert np.all(np.isfinite(t["state"]))
