@@ -124,8 +124,10 @@ def test_rerun_cloud_is_identical_then_reports_a_weight_change(lockstep_run, sim
 
 def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
     port = free_port()
-    relay = spawn("relay", ["--loss-rate", "0", "--listen", f"tcp/127.0.0.1:{port}",
-                            "--no-record"], tmp_path)
+    # a lockstep relay blocks rather than drops under congestion (a busy machine must not
+    # lose a packet here); a real-time one would count it lost, as it should in flight
+    relay = spawn("relay", ["--loss-rate", "0", "--timing", "lockstep", "--listen",
+                            f"tcp/127.0.0.1:{port}", "--no-record"], tmp_path)
     sub = None
     try:
         wait_port("127.0.0.1", port)
@@ -136,9 +138,8 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
         out = cloudwing("replay", str(sim_file), "--topics", "/uav/tx/sensors", "--speed",
                         "20", "--connect", f"tcp/127.0.0.1:{port}", timeout=120)
         assert out.returncode == 0, out.stderr
-        time.sleep(1.0)
         got = []
-        while (item := sub.get(0.0)) is not None:
+        while len(got) < 1500 and (item := sub.get(5.0)) is not None:
             got.append(decode(item.data).tick)
     finally:
         if sub is not None:
