@@ -30,7 +30,7 @@ def cloud_step_times(overrides: dict) -> list[float]:
         link.send("sensor", k, y)
         got = link.receive("sensor", k)
         t0 = pc()
-        seq = cloud.on_sensor(k, got[0][1] if got else None, (uav.ba.tick, uav.ba.index))
+        seq = cloud.on_sensor(k, got[0][1] if got else None, uav.ba.report)
         t1 = pc()
         link.send("control", k, seq)
         acked = uav.actuate(k, link.receive("control", k))

@@ -13,6 +13,7 @@ in ``self.telemetry`` after each call.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -35,6 +36,7 @@ from common.trim import Trim, solve_trim
 N_INPUTS = 4
 C_THETA = np.array([[0.0, 0.0, 1.0]])                          # MPC lon output (paper)
 C_LAT_TRACK = np.array([[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]])   # phi, v
+C_H = np.array([[0.0, 0.0, 0.0, -1.0]])                        # altitude = -z_down (servo)
 
 
 def wrap(a: float) -> float:
@@ -123,35 +125,44 @@ def _lq_rho(d_key: tuple, axis: str, m: MpcSettings, lq: LqgSettings) -> float:
     return match_rho(lambda rho: LqTracker(A, B, C, q, rho), lq_rise, t_mpc)
 
 
-def _cascade_rise(d: CloudDesign, alt: PidSettings, m: MpcSettings, step_m: float,
-                  steps: int = 1500) -> float:
-    """Nominal altitude-step rise time of PID -> MPC on the linear model, perfect state."""
+def _altitude_step_rise(lon: LinearModel, step_m: float,
+                        control: Callable[[np.ndarray], np.ndarray], steps: int = 1500) -> float:
+    """Nominal rise time of an altitude step on the linear model, perfect state;
+    ``control(x)`` is the (stateful) controller, called once per tick."""
+    A, B = lon.A, lon.B
+    x = np.zeros(A.shape[0])
+    h = np.empty(steps)
+    for k in range(steps):
+        x = A @ x + B @ control(x)
+        h[k] = -x[3]
+    return rise_time(h, step_m, lon.Ts_s)
+
+
+def _cascade_rise(d: CloudDesign, alt: PidSettings, m: MpcSettings, step_m: float) -> float:
+    """Nominal altitude-step rise time of PID -> MPC."""
     lim = None if alt.output_limit_deg is None else math.radians(alt.output_limit_deg)
     pid = Pid(alt.kp * alt.gain_scale(), alt.ki * alt.gain_scale(), alt.kd * alt.gain_scale(),
               d.lon.Ts_s, lim)
-    ps = PidState()
     mpc = _lon_mpc(d, m)
-    A, B = d.lon.A, d.lon.B
-    x, u = np.zeros(4), np.zeros(1)
-    h = np.empty(steps)
-    for k in range(steps):
+    ps, u = PidState(), np.zeros(1)
+
+    def control(x: np.ndarray) -> np.ndarray:
+        nonlocal ps, u
         ps, theta_ref = pid.step(ps, step_m + x[3], -x[3])
         u = mpc.solve(x[:3], u, np.array([theta_ref]), np.zeros(1)).u_seq[0]
-        x = A @ x + B @ u
-        h[k] = -x[3]
-    return rise_time(h, step_m, d.lon.Ts_s)
+        return u
+    return _altitude_step_rise(d.lon, step_m, control)
 
 
-def _servo_rise(servo: LqServo, A: np.ndarray, B: np.ndarray, Ts: float, step_m: float,
-                steps: int = 1500) -> float:
-    x, xi = np.zeros(A.shape[0]), 0.0
-    h = np.empty(steps)
-    for k in range(steps):
+def _servo_rise(servo: LqServo, lon: LinearModel, step_m: float) -> float:
+    xi = 0.0
+
+    def control(x: np.ndarray) -> np.ndarray:
+        nonlocal xi
         u = servo.control(x, xi, step_m)
         xi = servo.integrate(xi, x, step_m)
-        x = A @ x + B @ u
-        h[k] = -x[3]
-    return rise_time(h, step_m, Ts)
+        return u
+    return _altitude_step_rise(lon, step_m, control)
 
 
 @lru_cache(maxsize=64)
@@ -160,12 +171,9 @@ def _servo_rho(d_key: tuple, alt: PidSettings, m: MpcSettings, lq: LqgSettings) 
     the key is only what the design depends on, not the flight's seed or network)."""
     d = _DESIGNS[d_key]
     target = _cascade_rise(d, alt, m, lq.servo_match_step_m)
-    A, B = d.lon.A, d.lon.B
-    C_h = np.array([[0.0, 0.0, 0.0, -1.0]])
-    return match_rho(lambda rho: LqServo(A, B, C_h, d.lon.Ts_s, lq.servo_q_h, lq.servo_q_int,
-                                         rho),
-                     lambda sv: _servo_rise(sv, A, B, d.lon.Ts_s, lq.servo_match_step_m),
-                     target)
+    return match_rho(lambda rho: LqServo(d.lon.A, d.lon.B, C_H, d.lon.Ts_s, lq.servo_q_h,
+                                         lq.servo_q_int, rho),
+                     lambda sv: _servo_rise(sv, d.lon, lq.servo_match_step_m), target)
 
 
 class Cloud:
@@ -211,11 +219,12 @@ class Cloud:
             if self.kind.startswith("lqg-servo"):
                 rho = lq.rho_lon if lq.match == "fixed" else _servo_rho(
                     d_key, sc.outer.altitude, sc.mpc, lq)
-                self.servo = LqServo(d.lon.A, d.lon.B, np.array([[0.0, 0.0, 0.0, -1.0]]),
-                                     self.Ts, lq.servo_q_h, lq.servo_q_int, rho)
+                self.servo = LqServo(d.lon.A, d.lon.B, C_H, self.Ts, lq.servo_q_h,
+                                     lq.servo_q_int, rho)
         self.N_B = n_b
         self.u_limit = math.radians(m.u_limit_deg)
-        self.bc = ControllerBuffer(n_b, d.u0, sync_late=sc.network.bc_sync_late)
+        self.bc = ControllerBuffer(n_b, d.u0, sync_late=sc.network.bc_sync_late,
+                                   follow_reports=sc.network.bc_sync_from_sensor)
         self.u_kf = d.u0.copy()                    # absolute, what the actuator applied last
         self.d_lon = np.zeros(1)                   # disturbance terms of eq. (8)
         self.d_lat = np.zeros(2)                   # (phi, v); v is not measured: d_v = 0
@@ -230,7 +239,6 @@ class Cloud:
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
         self.telemetry: dict[str, object] = {}
         self.sync_from_sensor = sc.network.bc_sync_from_sensor
-        self._sent: dict[int, np.ndarray] = {}     # sequences sent, for the resync
         self.resyncs = 0
 
     # ---------------------------------------------------------------- references
@@ -245,12 +253,8 @@ class Cloud:
         the linear model says the prior is off by B (u_applied - u_KF): add it, and put Bc
         in step with Ba.  Only with ``network.bc_sync_from_sensor``.
         """
-        if ba_tick < 0:
-            u_applied = self.d.u0
-        elif ba_tick in self._sent:
-            seq = self._sent[ba_tick]
-            u_applied = seq[min(ba_index, len(seq) - 1)]
-        else:
+        u_applied = self.bc.reported(ba_tick, ba_index)
+        if u_applied is None:
             return
         du = u_applied - self.u_kf
         if not np.any(du):
@@ -259,10 +263,7 @@ class Cloud:
         self.s_lon = KflnState(self.s_lon.x + matvec(self.kf_lon.B, du[0:1]), self.s_lon.P)
         self.s_lat = KflnState(self.s_lat.x + matvec(self.kf_lat.B, du[1:3]), self.s_lat.P)
         self.u_kf = u_applied.copy()
-        if ba_tick >= 0:
-            seq = self._sent[ba_tick]
-            self.bc._load(ba_tick, seq, None)
-            self.bc.i = (k - 1 - ba_tick) + 2
+        self.bc.resync(k, ba_tick)
 
     def on_sensor(self, k: int, y: np.ndarray | None,
                   ba_report: tuple[int, int] | None = None) -> np.ndarray:
@@ -325,9 +326,6 @@ class Cloud:
             np.clip(seq[0, :3], -lim, lim, out=seq[0, :3])   # saturation at the servo
             if self.N_B > 1:                                 # zero-input: back to trim
                 seq[1:, :3] = d.u0[:3]
-        if self.sync_from_sensor:
-            self._sent[k] = seq
-            self._sent.pop(k - self.N_B - 4, None)
         self.telemetry = {"tick": k, "mu": mu, "h_ref_m": h_ref, "h_hat_m": h_hat,
                           "theta_ref_rad": self._theta0 + theta_ref,
                           "phi_ref_rad": self._phi0 + phi_ref, "solver_status": status}

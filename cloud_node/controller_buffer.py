@@ -7,9 +7,11 @@ Line by line (1-based index i, buffer length N_B):
     else if i <= N_B:  u_KF <- Bc.u(i);  i <- i + 1                 (lines 6-7)
     else:              u_KF <- Bc.u(N_B)                            (line 9)
 
-With truthful ACKs this reproduces Ba tick for tick.  One documented extension, off by
+With truthful ACKs this reproduces Ba tick for tick.  Two documented extensions, off by
 default: ``sync_late=True`` lets an ACK that names an older packet (taken late, after a
-network delay) load that packet from the last N_B sent, with i set to its age.
+network delay) load that packet from the last N_B sent, with i set to its age;
+``follow_reports=True`` keeps a few more sent packets so that ``reported``/``resync`` can
+put Bc in step with what Ba says (in each sensor packet) it applied, when ACKs are lost.
 """
 
 from __future__ import annotations
@@ -20,16 +22,21 @@ import numpy as np
 
 
 class ControllerBuffer:
-    def __init__(self, N_B: int, initial_u: np.ndarray, sync_late: bool = False) -> None:
+    def __init__(self, N_B: int, initial_u: np.ndarray, sync_late: bool = False,
+                 follow_reports: bool = False) -> None:
         if N_B < 1:
             raise ValueError(f"buffer length N_B must be >= 1, got {N_B}")
         self.N_B = N_B
         self.u = np.tile(np.asarray(initial_u, dtype=float).reshape(1, -1), (N_B, 1))
+        self._u_initial = self.u[0].copy()
         self._T: np.ndarray | None = np.zeros(N_B, dtype=np.int64)
         self.tick = -1          # generation tick of the stored packet
         self.i = 1              # Algorithm 1's index (1-based)
         self.sync_late = sync_late
-        self._sent: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        # sent packets remembered: the last N_B for a late ACK; a report from Ba can name
+        # an older one (Ba holds its last element past N_B), so a few more for that
+        self._keep = N_B + 4 if follow_reports else (N_B if sync_late else 0)
+        self._sent: OrderedDict[int, tuple[np.ndarray, np.ndarray | None]] = OrderedDict()
 
     def _load(self, tick: int, u: np.ndarray, T: np.ndarray | None) -> None:
         n = min(len(u), self.N_B)
@@ -57,14 +64,15 @@ class ControllerBuffer:
         at tick k (k: this tick's packet, ACK = 1), or -1 for none / ACK lost (ACK = 0).
         ``sent_T`` None means consecutive ticks from k (what the Cloud sends).
         """
-        if self.sync_late:
+        if self._keep:
             self._sent[k] = (sent_u, sent_T)
-            while len(self._sent) > self.N_B:
+            while len(self._sent) > self._keep:
                 self._sent.popitem(last=False)
         if acked_tick == k:                                   # ACK = 1
             self._load(k, sent_u, sent_T)
             self.i = 1
-        elif self.sync_late and 0 <= acked_tick < k and acked_tick in self._sent:
+        elif self.sync_late and 0 <= acked_tick < k and k - acked_tick < self.N_B \
+                and acked_tick in self._sent:
             u, T = self._sent[acked_tick]
             self._load(acked_tick, u, T)
             self.i = k - acked_tick + 1
@@ -74,6 +82,23 @@ class ControllerBuffer:
         else:
             u_kf = self.u[self.N_B - 1]
         return u_kf
+
+    def reported(self, ba_tick: int, ba_index: int) -> np.ndarray | None:
+        """The input Ba reports having applied: element ``ba_index`` of the packet sent at
+        ``ba_tick`` (the initial input before any packet); None if no longer remembered."""
+        if ba_tick < 0:
+            return self._u_initial
+        sent = self._sent.get(ba_tick)
+        if sent is None:
+            return None
+        u = sent[0]
+        return u[min(ba_index, len(u) - 1)]
+
+    def resync(self, k: int, ba_tick: int) -> None:
+        """Put Bc in step with Ba, which at tick k-1 played the packet of ``ba_tick``."""
+        if ba_tick >= 0:
+            self._load(ba_tick, *self._sent[ba_tick])
+            self.i = (k - 1 - ba_tick) + 2
 
     @property
     def index(self) -> int:

@@ -127,7 +127,7 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
     k = 0
     ticks_done = 0
     try:
-        pub = node.publisher(tx_key(s.uav_id, "control"), block=s.timing == "lockstep")
+        pub = node.publisher(tx_key(s.uav_id, "control"))
         node.subscribe(rx_key(s.uav_id, "sensor"), "sensor")
         node.subscribe(rx_key(s.uav_id, "ack"), "ack")
         node.watch_alive(("uav", "relay"))
@@ -168,8 +168,8 @@ def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
             counts["late_sensor"] += len(sensors.stale)
             sensors.stale.clear()
             t0 = time.perf_counter()
-            seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None,
-                                  (pkt.ba_tick, pkt.ba_index) if pkt is not None else None)
+            seq = (cloud.on_sensor(k, None) if pkt is None
+                   else cloud.on_sensor(k, pkt.y_array, pkt.ba_report))
             t1 = time.perf_counter()
             mu_log.append(0 if pkt is None else 1)
             behind = sensors.newest > k + 1        # catching up after an outage: do not send

@@ -91,6 +91,10 @@ class SensorPacket:
     def y_array(self) -> np.ndarray:
         return np.array(self.y)
 
+    @property
+    def ba_report(self) -> tuple[int, int]:
+        return self.ba_tick, self.ba_index
+
 
 @dataclass(frozen=True)
 class ControlPacket:

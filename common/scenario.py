@@ -13,7 +13,15 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from common.settings import build, load_toml, merge, packaged_or_path, setting, to_table
+from common.settings import (
+    build,
+    load_toml,
+    merge,
+    packaged_or_path,
+    set_dotted,
+    setting,
+    to_table,
+)
 
 CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero", "lqg-servo-hold", "lqg-servo-zero")
 
@@ -230,11 +238,7 @@ class Scenario:
         """A copy with ``section__key=value`` overrides, validated like the file."""
         table = to_table(self)
         for k, v in dotted.items():
-            node = table
-            parts = k.split("__")
-            for part in parts[:-1]:
-                node = node.setdefault(part, {})
-            node[parts[-1]] = v
+            set_dotted(table, k, v, sep="__")
         return build(Scenario, table, f"scenario '{self.name}' (overrides)")
 
 

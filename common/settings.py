@@ -170,6 +170,15 @@ def merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def set_dotted(table: dict[str, Any], key: str, value: Any, sep: str = ".") -> None:
+    """``table[a][b] = value`` for the key ``a.b`` (sub-tables made as needed)."""
+    *path, last = key.split(sep)
+    node = table
+    for part in path:
+        node = node.setdefault(part, {})
+    node[last] = value
+
+
 def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
     """(dotted key, default, doc) rows, for documentation and ``--help`` output."""
     rows: list[tuple[str, str, str]] = []

@@ -78,6 +78,11 @@ class ZenohOptions:
     config_file: str | None = None
     scouting: bool = False
     lease_ms: int = 1000
+    # congestion control of every publisher: DROP in real time (a put never blocks the
+    # control loop; a packet that cannot leave now is a lost packet, which is what the
+    # buffers are for); BLOCK in lockstep and for tools (exactness, not timeliness: a
+    # lost relay notice once stalled a lockstep tick on a loaded machine)
+    block_puts: bool = False
 
     def config(self) -> zenoh.Config:
         if self.mode not in ("peer", "client", "router"):
@@ -157,10 +162,9 @@ class ZenohNode:
             raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
         return self
 
-    def publisher(self, key: str, block: bool = False) -> Any:
-        # express: no batching delay; DROP (real time): a put never blocks the control loop
-        # (a packet that cannot leave now is a lost packet, which is what the buffers are
-        # for); BLOCK (lockstep, tools): every packet arrives, however slow the machine
+    def publisher(self, key: str, block: bool | None = None) -> Any:
+        """Express (no batching delay); congestion control from the options unless given."""
+        block = self.options.block_puts if block is None else block
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, express=True, congestion_control=cc)
         self._keep.append(pub)
@@ -276,4 +280,5 @@ def zenoh_options(args: Any) -> ZenohOptions:
         raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {args.lease_ms}")
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
-                        lease_ms=args.lease_ms)
+                        lease_ms=args.lease_ms,
+                        block_puts=getattr(args, "timing", None) == "lockstep")

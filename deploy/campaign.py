@@ -64,6 +64,7 @@ def monte_carlo_draws(seed: int, h0: float, theta0: float) -> dict[str, float]:
 
 def _table(spec: FlightSpec) -> dict[str, Any]:
     from common.scenario import load_scenario, scenario_table
+    from common.settings import set_dotted
 
     base = scenario_table(load_scenario(spec.scenario))
     base["controller"] = spec.controller
@@ -82,11 +83,7 @@ def _table(spec: FlightSpec) -> dict[str, Any]:
                           f["trim_altitude_m"], f["gamma_rad"])
         extra.update(monte_carlo_draws(spec.seed, trim.altitude_m, trim.theta_rad))
     for dotted, v in extra.items():
-        node = base
-        parts = dotted.split(".")
-        for p in parts[:-1]:
-            node = node[p]
-        node[parts[-1]] = v
+        set_dotted(base, dotted, v)
     return base
 
 

@@ -235,7 +235,7 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
         y = uav.sample(k)
         if tap:
             tap.sensor(k, y)
-        link.send("sensor", k, (y, (uav.ba.tick, uav.ba.index)))
+        link.send("sensor", k, (y, uav.ba.report))
         y_k, report = None, None
         for t, payload in link.receive("sensor", k):
             if t == k:                       # a late measurement is a lost one (mu = 0)

@@ -215,10 +215,11 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
     print(f"  control drops (at the UAV)    {_fmt(uav.get('actuator_drop_rate'), '.1%')}, "
           f"longest run {uav.get('max_consecutive_drops_actuator')}")
     counts = (relay or {}).get("counts", {})
-    lost_c = counts.get("control", {}).get("dropped", 0) + counts.get("control", {}).get(
-        "corrupted", 0)
-    lost_s = counts.get("sensor", {}).get("dropped", 0) + counts.get("sensor", {}).get(
-        "corrupted", 0)
+
+    def lost(ch: str) -> int:             # what the relay itself kept from arriving
+        c = counts.get(ch, {})
+        return c.get("dropped", 0) + c.get("corrupted", 0)
+    lost_c, lost_s = lost("control"), lost("sensor")
     missed = uav.get("deadline_misses") or 0
     late = f", of which {missed - lost_c} late (the rest lost by the relay)" if relay else ""
     print(f"  control not in time (UAV)     {missed} of {uav.get('ticks')} ticks{late}; "

@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -62,8 +63,8 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
         pkt = packets.get(k) if mu else None
         if mu and pkt is None:
             raise CloudwingError(f"tick {k}: mu = 1 recorded but its sensor packet is missing")
-        seq = cloud.on_sensor(k, pkt.y_array if pkt is not None else None,
-                              (pkt.ba_tick, pkt.ba_index) if pkt is not None else None)
+        seq = (cloud.on_sensor(k, None) if pkt is None
+               else cloud.on_sensor(k, pkt.y_array, pkt.ba_report))
         rec = np.array(mpc[k]["sequence"])
         d = float(np.max(np.abs(seq - rec))) if seq.shape == rec.shape else float("inf")
         if d > 0.0:
@@ -89,8 +90,9 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
     events = sorted((t_ns, topic, data) for topic in topics for t_ns, data in log.raw[topic])
     if not events:
         raise CloudwingError("nothing to replay")
+    # a replay loses nothing: its puts block rather than drop
     node = ZenohNode("replay", args.uav_id or log.run.get("uav_id", "uav1"),
-                     zenoh_options(args)).open()
+                     replace(zenoh_options(args), block_puts=True)).open()
     try:
         pubs = {}
         for topic in topics:
@@ -99,7 +101,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
                 parts = key.split("/")
                 parts[1] = args.uav_id
                 key = "/".join(parts)
-            pubs[topic] = node.publisher(key, block=True)   # a replay loses nothing
+            pubs[topic] = node.publisher(key)
         time.sleep(0.5)            # let subscribers match before the first packet
         t0_rec, t0 = events[0][0], time.monotonic()
         span = (events[-1][0] - t0_rec) / 1e9 / args.speed

@@ -8,7 +8,7 @@ from typing import Any
 
 from common.errors import ConfigError
 from common.scenario import Scenario, load_scenario
-from common.settings import merge
+from common.settings import merge, set_dotted
 
 
 def _rate(name: str, v: float | None) -> float | None:
@@ -28,11 +28,7 @@ def parse_set(items: list[str]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw            # a bare word: take it as a string
-        node = out
-        parts = key.strip().split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
+        set_dotted(out, key.strip(), value)
     return out
 
 

@@ -53,9 +53,7 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
     seq = 0
     changes: list[dict[str, Any]] = []
     try:
-        # lockstep: every packet and notice must arrive (a lost notice stalls the flight)
-        pubs = {c: node.publisher(rx_key(s.uav_id, c), block=s.timing == "lockstep")
-                for c in CHANNEL_NAMES}
+        pubs = {c: node.publisher(rx_key(s.uav_id, c)) for c in CHANNEL_NAMES}
         events = node.publisher(relay_events_key(s.uav_id))
         for c in CHANNEL_NAMES:
             node.subscribe(tx_key(s.uav_id, c), c)

@@ -36,6 +36,11 @@ class ActuatorBuffer:
         self.index = i if i < last else last
         return self.seq[self.index]
 
+    @property
+    def report(self) -> tuple[int, int]:
+        """(packet tick, element) of the last output: what each sensor packet tells the Cloud."""
+        return self.tick, self.index
+
     def exhausted(self, k: int) -> bool:
         """True once tick k is past the end of the stored sequence (Ba is only holding)."""
         return self.tick < 0 or k - self.tick >= self.seq.shape[0]

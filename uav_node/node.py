@@ -103,10 +103,8 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
               "stalls": 0, "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
     node = ZenohNode("uav", s.uav_id, zopts).open()
     try:
-        # lockstep is about exactness, not timeliness: a put waits rather than being dropped
-        # by Zenoh's congestion control (seen on a loaded machine: one lost notice, one stall)
-        pub_s = node.publisher(tx_key(s.uav_id, "sensor"), block=lockstep)
-        pub_a = node.publisher(tx_key(s.uav_id, "ack"), block=lockstep)
+        pub_s = node.publisher(tx_key(s.uav_id, "sensor"))
+        pub_a = node.publisher(tx_key(s.uav_id, "ack"))
         node.subscribe(rx_key(s.uav_id, "control"), "control")
         node.watch_alive(("cloud", "relay"))
         node.declare_alive()
@@ -175,8 +173,8 @@ def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
                     counts["overruns"] += 1
             y = uav.sample(k)
             t_ns = t_log[0] = k * Ts_ns if lockstep else time.time_ns()
-            raw = encode(SensorPacket(s.uav_id, k, t_ns, tuple(y.tolist()), uav.ba.tick,
-                                      uav.ba.index, uav.safe_mode))
+            raw = encode(SensorPacket(s.uav_id, k, t_ns, tuple(y.tolist()), *uav.ba.report,
+                                      uav.safe_mode))
             pub_s.put(raw)
             if rec is not None:
                 rec.write("/uav/tx/sensors", t_ns, raw)
