@@ -14,7 +14,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from deploy.launch import fly_stack
+from deploy.launch.stack import fly_stack
 
 
 def one(argv: list[str], timing: str) -> dict:

@@ -17,13 +17,16 @@ from bench.common import median_rate
 
 def measure(steps: int, substeps: int) -> float:
     from common.airframe import load_airframe
+    from common.scenario import FlightSettings
     from common.trim import solve_trim
     from uav_node.plant import Plant
     from uav_node.sensors import Sensors
 
+    f = FlightSettings()             # the scenario defaults: 17 m/s, 100 m, Ts = 0.02 s
     af = load_airframe()
-    trim = solve_trim(af)
-    plant = Plant.build(af, Ts_s=0.02, substeps=substeps)
+    trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
+                      gamma_rad=f.gamma_rad)
+    plant = Plant.build(af, Ts_s=f.Ts_s, substeps=substeps)
     sensors = Sensors(None, seed=0)
     cmd = trim.surfaces.copy()
     x0 = plant.initial_state(trim)

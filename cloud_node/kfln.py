@@ -16,6 +16,19 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from common.smallmat import (
+    add_matvec,
+    add_mul,
+    add_mul_abt,
+    inverse,
+    matvec,
+    mul,
+    mul_abt,
+    sub_matvec,
+    sub_mul_abt,
+    symmetrise,
+)
+
 
 class KflnState(NamedTuple):
     x: np.ndarray   # estimate (deviation from trim)
@@ -25,94 +38,18 @@ class KflnState(NamedTuple):
 @njit(cache=True)
 def _correct(x: np.ndarray, P: np.ndarray, y: np.ndarray, C: np.ndarray,
              R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (12) with mu = 1, in explicit loops (the matrices are 4x4 and 3x4)."""
-    n, p = x.shape[0], y.shape[0]
-    PCt = np.zeros((n, p))
-    for i in range(n):
-        for j in range(p):
-            acc = 0.0
-            for k in range(n):
-                acc += P[i, k] * C[j, k]
-            PCt[i, j] = acc
-    # S = C P C' + R, then Sinv by Gauss-Jordan (S is symmetric positive definite)
-    S = np.zeros((p, 2 * p))
-    for i in range(p):
-        for j in range(p):
-            acc = R[i, j]
-            for k in range(n):
-                acc += C[i, k] * PCt[k, j]
-            S[i, j] = acc
-        S[i, p + i] = 1.0
-    for c in range(p):
-        piv = S[c, c]
-        for j in range(2 * p):
-            S[c, j] /= piv
-        for r in range(p):
-            if r != c:
-                f = S[r, c]
-                for j in range(2 * p):
-                    S[r, j] -= f * S[c, j]
-    K = np.zeros((n, p))
-    for i in range(n):
-        for j in range(p):
-            acc = 0.0
-            for k in range(p):
-                acc += PCt[i, k] * S[k, p + j]
-            K[i, j] = acc
-    innov = np.empty(p)
-    for j in range(p):
-        acc = y[j]
-        for k in range(n):
-            acc -= C[j, k] * x[k]
-        innov[j] = acc
-    x_new = x.copy()
-    for i in range(n):
-        for j in range(p):
-            x_new[i] += K[i, j] * innov[j]
-    # P - K C P = P - K (P C')'
-    P_new = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = P[i, j]
-            for k in range(p):
-                acc -= K[i, k] * PCt[j, k]
-            P_new[i, j] = acc
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P_new[i, j] + P_new[j, i])
-            P_new[i, j] = v
-            P_new[j, i] = v
-    return x_new, P_new
+    """Eq. (12) with mu = 1: K = P C' (C P C' + R)^-1, x + K (y - C x), P - K C P."""
+    PCt = mul_abt(P, C)
+    K = mul(PCt, inverse(add_mul(R, C, PCt)))
+    x_new = add_matvec(x, K, sub_matvec(y, C, x))
+    return x_new, symmetrise(sub_mul_abt(P, K, PCt))     # P - K (P C')'
 
 
 @njit(cache=True)
 def _predict(x: np.ndarray, P: np.ndarray, u: np.ndarray, A: np.ndarray, B: np.ndarray,
              Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (11) in explicit loops."""
-    n, m = x.shape[0], u.shape[0]
-    x_new = np.empty(n)
-    for i in range(n):
-        acc = 0.0
-        for k in range(n):
-            acc += A[i, k] * x[k]
-        for k in range(m):
-            acc += B[i, k] * u[k]
-        x_new[i] = acc
-    AP = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += A[i, k] * P[k, j]
-            AP[i, j] = acc
-    P_new = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = Q[i, j]
-            for k in range(n):
-                acc += AP[i, k] * A[j, k]
-            P_new[i, j] = acc
-    return x_new, P_new
+    """Eq. (11): A x + B u, A P A' + Q."""
+    return add_matvec(matvec(A, x), B, u), add_mul_abt(Q, mul(A, P), A)
 
 
 class Kfln:

@@ -63,6 +63,75 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, C: np.ndarray, Np: int,
 
 
 @njit(cache=True)
+def _within(z: np.ndarray, lb: np.ndarray, ub: np.ndarray, tol: float) -> bool:
+    for i in range(z.shape[0]):
+        if z[i] < lb[i] - tol or z[i] > ub[i] + tol:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _active_set(code: int, n: int) -> np.ndarray:
+    """Active set number ``code`` of 3^n: per variable 0 free, 1 at lb, 2 at ub."""
+    state = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        state[i] = code % 3
+        code //= 3
+    return state
+
+
+@njit(cache=True)
+def _solve_active(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                  state: np.ndarray) -> np.ndarray:
+    """The minimiser with the active variables at their bounds, the free ones optimal."""
+    n = g.shape[0]
+    zc = np.empty(n)
+    nf = 0
+    for i in range(n):
+        if state[i] == 1:
+            zc[i] = lb[i]
+        elif state[i] == 2:
+            zc[i] = ub[i]
+        else:
+            nf += 1
+    if nf == 0:
+        return zc
+    idx = np.empty(nf, dtype=np.int64)
+    j = 0
+    for i in range(n):
+        if state[i] == 0:
+            idx[j] = i
+            j += 1
+    Hf = np.empty((nf, nf))
+    rhs = np.empty(nf)
+    for a in range(nf):
+        ia = idx[a]
+        acc = -g[ia]
+        for i in range(n):
+            if state[i] != 0:
+                acc -= H[ia, i] * zc[i]
+        rhs[a] = acc
+        for b in range(nf):
+            Hf[a, b] = H[ia, idx[b]]
+    zf = solve(Hf, rhs)
+    for a in range(nf):
+        zc[idx[a]] = zf[a]
+    return zc
+
+
+@njit(cache=True)
+def _kkt(H: np.ndarray, g: np.ndarray, zc: np.ndarray, state: np.ndarray) -> bool:
+    """The multipliers of the active bounds have the right sign."""
+    grad = matvec(H, zc) + g
+    for i in range(g.shape[0]):
+        if state[i] == 1 and grad[i] < -1e-12 * (1.0 + abs(g[i])):
+            return False
+        if state[i] == 2 and grad[i] > 1e-12 * (1.0 + abs(g[i])):
+            return False
+    return True
+
+
+@njit(cache=True)
 def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
     """Exact minimiser of z'Hz + 2g'z on lb <= z <= ub (H > 0, few variables).
 
@@ -71,64 +140,15 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.n
     """
     n = g.shape[0]
     z = solve(H, -g)
-    ok = True
-    for i in range(n):
-        if z[i] < lb[i] or z[i] > ub[i]:
-            ok = False
-    if ok:
+    if _within(z, lb, ub, 0.0):
         return z
-    total = 3**n
     best = np.empty(n)
-    for code in range(1, total):
-        c = code
-        state = np.empty(n, dtype=np.int64)   # 0 free, 1 at lb, 2 at ub
-        for i in range(n):
-            state[i] = c % 3
-            c //= 3
-        zc = np.empty(n)
-        nf = 0
-        for i in range(n):
-            if state[i] == 1:
-                zc[i] = lb[i]
-            elif state[i] == 2:
-                zc[i] = ub[i]
-            else:
-                nf += 1
-        if nf > 0:
-            idx = np.empty(nf, dtype=np.int64)
-            j = 0
-            for i in range(n):
-                if state[i] == 0:
-                    idx[j] = i
-                    j += 1
-            Hf = np.empty((nf, nf))
-            rhs = np.empty(nf)
-            for a in range(nf):
-                ia = idx[a]
-                acc = -g[ia]
-                for i in range(n):
-                    if state[i] != 0:
-                        acc -= H[ia, i] * zc[i]
-                rhs[a] = acc
-                for b in range(nf):
-                    Hf[a, b] = H[ia, idx[b]]
-            zf = solve(Hf, rhs)
-            for a in range(nf):
-                zc[idx[a]] = zf[a]
-        feasible = True
-        for i in range(n):
-            if zc[i] < lb[i] - 1e-12 or zc[i] > ub[i] + 1e-12:
-                feasible = False
-        if not feasible:
+    for code in range(1, 3**n):
+        state = _active_set(code, n)
+        zc = _solve_active(H, g, lb, ub, state)
+        if not _within(zc, lb, ub, 1e-12):
             continue
-        grad = matvec(H, zc) + g
-        kkt = True
-        for i in range(n):
-            if state[i] == 1 and grad[i] < -1e-12 * (1.0 + abs(g[i])):
-                kkt = False
-            if state[i] == 2 and grad[i] > 1e-12 * (1.0 + abs(g[i])):
-                kkt = False
-        if kkt:
+        if _kkt(H, g, zc, state):
             return zc
         best[:] = zc
     return best

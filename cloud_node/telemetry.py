@@ -1,36 +1,51 @@
-"""What the Cloud records each tick (channels in ``common/channels.py``), as plain dicts."""
+"""What the Cloud records each tick: its row of the :class:`TickRecord` and its MCAP
+channels (``common/channels.py``), from the Cloud's typed outputs of the tick."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from cloud_node.cloud import Cloud
+from cloud_node.cloud import BcTick, CloudTick
 from common.channels import INPUTS, LAT, LON
+from common.recorder import Recorder
+from common.tick_record import TickRecord
 
 
-def estimate(k: int, c: Cloud) -> dict[str, Any]:
-    t = c.telemetry
-    return {"tick": k, "mu": int(t["mu"]), "x_lon": dict(zip(LON, c.s_lon_post.tolist(),
-                                                             strict=True)),
-            "x_lat": dict(zip(LAT, c.s_lat_post.tolist(), strict=True)),
-            "P_lon_diag": c.P_lon_post_diag.tolist(), "P_lat_diag": c.P_lat_post_diag.tolist(),
-            "h_hat_m": float(t["h_hat_m"]), "psi_hat_rad": float(c.psi_hat_post)}
+def record_tick(rec: TickRecord, ct: CloudTick, bt: BcTick, step_us: float) -> None:
+    rec.add_cloud(ct.tick, (ct.h_hat_m, ct.theta_ref_rad, ct.phi_ref_rad, ct.mu, bt.ack,
+                            bt.bc_index, step_us),
+                  bt.x_lon_prior, bt.x_lat_prior, bt.P_lon_prior_diag)
 
 
-def references(k: int, c: Cloud) -> dict[str, Any]:
-    t = c.telemetry
-    return {"tick": k, "h_ref_m": float(t["h_ref_m"]),
-            "theta_ref_rad": float(t["theta_ref_rad"]), "phi_ref_rad": float(t["phi_ref_rad"])}
+def estimate(ct: CloudTick) -> dict[str, Any]:
+    return {"tick": ct.tick, "mu": ct.mu,
+            "x_lon": dict(zip(LON, ct.x_lon.tolist(), strict=True)),
+            "x_lat": dict(zip(LAT, ct.x_lat.tolist(), strict=True)),
+            "P_lon_diag": ct.P_lon_diag.tolist(), "P_lat_diag": ct.P_lat_diag.tolist(),
+            "h_hat_m": ct.h_hat_m, "psi_hat_rad": ct.psi_hat_rad}
 
 
-def mpc(k: int, c: Cloud, seq: np.ndarray, solve_us: float) -> dict[str, Any]:
-    return {"tick": k, "controller": c.kind, "sequence": seq.tolist(),
-            "status": str(c.telemetry["solver_status"]), "solve_us": solve_us}
+def references(ct: CloudTick) -> dict[str, Any]:
+    return {"tick": ct.tick, "h_ref_m": ct.h_ref_m, "theta_ref_rad": ct.theta_ref_rad,
+            "phi_ref_rad": ct.phi_ref_rad}
 
 
-def bc(k: int, c: Cloud, acked_tick: int) -> dict[str, Any]:
-    return {"tick": k, "acked_tick": int(acked_tick), "ack": int(acked_tick == k),
-            "bc_tick": int(c.bc.tick), "bc_index": int(c.bc.index),
-            "u_kf": dict(zip(INPUTS, c.u_kf.tolist(), strict=True))}
+def mpc(ct: CloudTick, controller: str, solve_us: float) -> dict[str, Any]:
+    return {"tick": ct.tick, "controller": controller, "sequence": ct.seq.tolist(),
+            "status": ct.solver_status, "solve_us": solve_us}
+
+
+def bc(bt: BcTick) -> dict[str, Any]:
+    return {"tick": bt.tick, "acked_tick": bt.acked_tick, "ack": bt.ack,
+            "bc_tick": bt.bc_tick, "bc_index": bt.bc_index,
+            "u_kf": dict(zip(INPUTS, bt.u_kf.tolist(), strict=True))}
+
+
+def write_control(rec: Recorder, t_ns: int, ct: CloudTick, controller: str, solve_us: float,
+                  raw: bytes | None) -> None:
+    """P(k) as sent (``raw``, None when it was not published) and the Cloud's signals."""
+    if raw is not None:
+        rec.write("/cloud/tx/control", t_ns, raw)
+    rec.write("/cloud/estimate", t_ns, estimate(ct))
+    rec.write("/cloud/references", t_ns, references(ct))
+    rec.write("/cloud/mpc", t_ns, mpc(ct, controller, solve_us))

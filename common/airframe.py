@@ -9,6 +9,7 @@ key on failure.  ``Airframe.scaled`` gives the mass/inertia variations of the Mo
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -185,6 +186,11 @@ class Airframe:
     paper_B_KF: tuple[float, ...]
     paper_C_KF: tuple[tuple[float, ...], ...]
     source: str = ""
+
+    def content_key(self) -> str:
+        """A digest of every number of the airframe (not of the file it came from), so a
+        design cached on it is rebuilt whenever a number changes; repr of a float is exact."""
+        return hashlib.sha256(repr(dataclasses.replace(self, source="")).encode()).hexdigest()
 
     def scaled(self, mass_scale: float = 1.0, inertia_scale: float = 1.0) -> Airframe:
         """The same airframe with mass and the whole inertia matrix scaled (Monte Carlo, Fig. 4)."""

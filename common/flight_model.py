@@ -21,6 +21,7 @@ from numba import njit
 
 from common.airframe import Airframe
 from common.atmosphere import density_kg_m3
+from common.errors import AirframeError
 
 # state indices
 U, V, W, P, Q, R, PHI, THETA, PSI, N, E, D, OMEGA = range(13)
@@ -63,8 +64,9 @@ def pack_params(af: Airframe) -> np.ndarray:
     for name, poly in (("CT_poly", pr.CT_poly), ("CP_poly", pr.CP_poly),
                        ("motor_power_poly_w", pr.motor_power_poly_w)):
         if len(poly) > POLY_SLOTS:
-            raise ValueError(f"propulsion.{name} has {len(poly)} coefficients; at most "
-                             f"{POLY_SLOTS} are supported")
+            raise AirframeError(af.source, f"propulsion.{name}",
+                                f"has {len(poly)} coefficients; at most {POLY_SLOTS} are "
+                                "supported")
     vals = [
         m.mass_kg, m.Ixx_kgm2, m.Iyy_kgm2, m.Izz_kgm2, m.Ixz_kgm2,
         g.wing_area_m2, g.wing_span_m, g.mean_chord_m, g.aspect_ratio,

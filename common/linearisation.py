@@ -42,6 +42,9 @@ LON_INPUTS = (ELEV,)
 LAT_STATES = (V, P, R, PHI)
 LAT_STATE_NAMES = ("v_m_s", "p_rad_s", "r_rad_s", "phi_rad")
 LAT_INPUTS = (AIL, RUD)
+# indices into the longitudinal and lateral (deviation) state vectors
+LON_W, LON_Q, LON_THETA, LON_Z = range(4)
+LAT_V, LAT_P, LAT_R, LAT_PHI = range(4)
 # measured outputs of the KFLN (eq. (12)): lon (q, theta, h = -z_down), lat (p, r, phi)
 C_LON = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, -1.0]])
 C_LAT = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
@@ -111,7 +114,7 @@ def _model(A: np.ndarray, B: np.ndarray, states: tuple[int, ...], inputs: tuple[
                        state_names=names, input_names=input_names)
 
 
-def linearise(af: Airframe, trim: Trim, Ts_s: float = 0.02,
+def linearise(af: Airframe, trim: Trim, Ts_s: float,
               altitude_form: AltitudeForm = "paper") -> tuple[LinearModel, LinearModel]:
     """Longitudinal and lateral discrete models about ``trim``."""
     if altitude_form not in ("paper", "full"):

@@ -71,11 +71,15 @@ def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
 
 def in_envelope(h_err: float, theta: float, phi: float, airspeed: float,
                 trim_airspeed: float, s: StabilitySettings) -> bool:
-    """Cheap per-tick check used to stop a diverged flight early (with a wide margin)."""
+    """Cheap per-tick check used to stop a diverged flight early: the ``stop_*`` envelope of
+    ``[stability]``, which contains the stability bounds (validated there)."""
     if not (math.isfinite(h_err) and math.isfinite(theta) and math.isfinite(airspeed)):
         return False
-    return (abs(h_err) < 5.0 * s.max_altitude_error_m and abs(theta) < 1.5
-            and abs(phi) < 1.5 and 0.2 * trim_airspeed < airspeed < 3.0 * trim_airspeed)
+    att = math.radians(s.stop_attitude_deg)
+    return (abs(h_err) < s.stop_altitude_error_factor * s.max_altitude_error_m
+            and abs(theta) < att and abs(phi) < att
+            and s.stop_airspeed_min_factor * trim_airspeed < airspeed
+            < s.stop_airspeed_max_factor * trim_airspeed)
 
 
 def drop_metrics(prefix: str, arrived: np.ndarray) -> dict[str, Any]:

@@ -17,17 +17,19 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
+from common.errors import CloudwingError
+
 SCHEMA_VERSION = 1
 MAX_PACKET_BYTES = 64 * 1024
 MAX_SEQUENCE = 256
 K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_CONTROL, K_RELAY_REPLY = 1, 2, 3, 4, 5, 6
 _CRC = struct.Struct(">I")
 
-DECODE_REASONS = ("too_large", "too_short", "bad_crc", "not_msgpack", "bad_version",
-                  "bad_kind", "bad_field", "non_finite")
 
 
-class DecodeError(ValueError):
+class DecodeError(CloudwingError, ValueError):
+    """Bytes that are not a message this version understands; ``reason`` is counted."""
+
     def __init__(self, reason: str, detail: str = "") -> None:
         self.reason = reason
         super().__init__(f"{reason}: {detail}" if detail else reason)
@@ -65,7 +67,7 @@ class Header:
     t_ns: int
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SensorPacket:
     """y(k) of the clock-driven sensors, and what Ba applied at the previous tick."""
     KIND: ClassVar[int] = K_SENSOR
@@ -87,16 +89,9 @@ class SensorPacket:
         return cls(h.uav_id, h.tick, h.t_ns, _floats(b[0], None, "y"), _int(b[1], "ba_tick"),
                    _int(b[2], "ba_index"), b[3])
 
-    @property
-    def y_array(self) -> np.ndarray:
-        return np.array(self.y)
-
-    @property
-    def ba_report(self) -> tuple[int, int]:
-        return self.ba_tick, self.ba_index
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True, eq=False)
 class ControlPacket:
     """P_MPC(k): the whole input sequence (rows: elevator, aileron, rudder, throttle)."""
     KIND: ClassVar[int] = K_CONTROL
@@ -104,10 +99,10 @@ class ControlPacket:
     tick: int
     t_ns: int
     seq_t_ns: tuple[int, ...]          # timestamp of each row
-    u: tuple[tuple[float, ...], ...]
+    u: np.ndarray                      # (rows, 4) float64; never modified once built
 
     def body(self) -> list[Any]:
-        return [list(self.seq_t_ns), [list(r) for r in self.u]]
+        return [list(self.seq_t_ns), np.asarray(self.u, dtype=float).tolist()]
 
     @classmethod
     def from_body(cls, h: Header, b: list[Any]) -> ControlPacket:
@@ -116,22 +111,22 @@ class ControlPacket:
         T, rows = b
         if not (1 <= len(rows) <= MAX_SEQUENCE) or len(T) != len(rows):
             raise DecodeError("bad_field", "control sequence length")
-        u = tuple(_floats(r, 4, "u row") for r in rows)
+        u = np.array([_floats(r, 4, "u row") for r in rows])
         return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0) for t in T), u)
 
     @classmethod
     def from_array(cls, uav_id: str, tick: int, t_ns: int, Ts_ns: int,
                    seq: np.ndarray) -> ControlPacket:
-        rows = seq.tolist()
-        return cls(uav_id, tick, t_ns, tuple(t_ns + j * Ts_ns for j in range(len(rows))),
-                   tuple(tuple(r) for r in rows))
+        """Row j is for tick ``tick + j``, stamped ``t_ns + j Ts``; ``seq`` is not copied."""
+        return cls(uav_id, tick, t_ns, tuple(range(t_ns, t_ns + len(seq) * Ts_ns, Ts_ns)), seq)
 
-    @property
-    def u_array(self) -> np.ndarray:
-        return np.array(self.u)
+    def __eq__(self, other: object) -> bool:
+        return (isinstance(other, ControlPacket) and self.uav_id == other.uav_id
+                and self.tick == other.tick and self.t_ns == other.t_ns
+                and self.seq_t_ns == other.seq_t_ns and np.array_equal(self.u, other.u))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AckPacket:
     """The UAV's report for tick k: which packet Ba took (``acked_tick`` = k is ACK = 1)."""
     KIND: ClassVar[int] = K_ACK

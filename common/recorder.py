@@ -97,9 +97,6 @@ class Recorder:
         self._ctl(K_JSON, {"id": self._ids[topic], "topic": topic, "schema": schema})
         return topic
 
-    def has(self, topic: str) -> bool:
-        return topic in self._ids
-
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never blocks, never raises in the caller's loop."""
         if not isinstance(data, bytes | bytearray):
@@ -156,6 +153,45 @@ class Recorder:
         self.close()
 
 
+_UNPACK_MSG = struct.Struct("<HqI").unpack_from
+_UNPACK_LEN = struct.Struct("<I").unpack_from
+
+
+def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int) -> tuple[int, int]:
+    """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence)."""
+    pos, n = 0, len(buf)
+    add = w.add_message
+    while pos < n:
+        kind = buf[pos]
+        if kind == K_MSG:
+            if pos + _MSG.size > n:
+                break
+            cid, t_ns, ln = _UNPACK_MSG(buf, pos + 1)
+            end = pos + _MSG.size + ln
+            if end > n:
+                break
+            seq += 1
+            add(ids[cid], log_time=t_ns, data=buf[pos + _MSG.size:end], publish_time=t_ns,
+                sequence=seq)
+            pos = end
+            continue
+        if pos + _CTL.size > n:
+            break
+        end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
+        if end > n:
+            break
+        b = json.loads(buf[pos + _CTL.size:end])
+        if kind == K_RAW:
+            ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0, {"zenoh_key": b["key"]})
+        elif kind == K_JSON:
+            sid = w.register_schema(b["topic"], "jsonschema", json.dumps(b["schema"]).encode())
+            ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
+        elif kind == K_META:
+            w.add_metadata(b["name"], b["data"])
+        pos = end
+    return pos, seq
+
+
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) -> int:
     """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
     import signal
@@ -166,12 +202,9 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
         os.nice(19)           # the control loops come first; the file can wait a little
     except OSError:
         pass
-    unpack_msg = struct.Struct("<HqI").unpack_from
-    unpack_len = struct.Struct("<I").unpack_from
     with open(path, "wb") as fh:
         w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         w.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
-        add = w.add_message
         ids: dict[int, int] = {}
         last = time.monotonic()
         seq = 0
@@ -190,37 +223,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
                 break
             dirty = True
             buf = buf + chunk if buf else chunk
-            pos, n = 0, len(buf)
-            while pos < n:
-                kind = buf[pos]
-                if kind == K_MSG:
-                    if pos + _MSG.size > n:
-                        break
-                    cid, t_ns, ln = unpack_msg(buf, pos + 1)
-                    end = pos + _MSG.size + ln
-                    if end > n:
-                        break
-                    seq += 1
-                    add(ids[cid], log_time=t_ns, data=buf[pos + _MSG.size:end],
-                        publish_time=t_ns, sequence=seq)
-                    pos = end
-                    continue
-                if pos + _CTL.size > n:
-                    break
-                end = pos + _CTL.size + unpack_len(buf, pos + 1)[0]
-                if end > n:
-                    break
-                b = json.loads(buf[pos + _CTL.size:end])
-                if kind == K_RAW:
-                    ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0,
-                                                      {"zenoh_key": b["key"]})
-                elif kind == K_JSON:
-                    sid = w.register_schema(b["topic"], "jsonschema",
-                                            json.dumps(b["schema"]).encode())
-                    ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
-                elif kind == K_META:
-                    w.add_metadata(b["name"], b["data"])
-                pos = end
+            pos, seq = _write_frames(w, buf, ids, seq)
             buf = buf[pos:]
             now = time.monotonic()
             if now - last >= flush_every_s:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from common.errors import ConfigError
 from common.settings import (
@@ -118,6 +118,10 @@ class OuterLoopSettings:
 
 @dataclass(frozen=True)
 class MpcSettings:
+    MOVED: ClassVar[dict[str, str]] = {
+        "u_limit_deg": "the deflection limits are the airframe's "
+                       "actuators.position_min_deg / position_max_deg",
+        "du_limit_dps": "the rate limit is the airframe's actuators.rate_limit_deg_s"}
     Np: int = setting(10, "prediction horizon", min=1, max=200)
     Nc: int = setting(1, "control horizon (<= Np)", min=1, max=200)
     qy_theta: float = setting(0.08, "Q_y on theta", min=0.0, min_exclusive=True)
@@ -127,11 +131,8 @@ class MpcSettings:
     qy_v: float = setting(0.001, "lateral Q_y on sideslip velocity v (reference 0)", min=0.0)
     r_du_aileron: float = setting(0.1, "R_du on aileron moves", min=0.0, min_exclusive=True)
     r_du_rudder: float = setting(0.1, "R_du on rudder moves", min=0.0, min_exclusive=True)
-    u_limit_deg: float = setting(25.0, "deflection constraint +-", min=0.0, min_exclusive=True,
-                                 max=90.0)
-    du_limit_dps: float = setting(150.0, "deflection-rate constraint +- (times Ts per move)",
-                                  min=0.0, min_exclusive=True)
-    du_constraint: bool = setting(True, "impose the rate constraint on moves")
+    du_constraint: bool = setting(True, "impose the servo rate limit on moves (the limits "
+                                  "are the airframe's actuators section)")
     disturbance_term: bool = setting(True, "add D of eq. (7)-(8) to the prediction")
     solver: str = setting("auto", "auto = exact box-QP when Nc = 1, else OSQP",
                           choices=("auto", "osqp", "closed_form"))
@@ -197,6 +198,30 @@ class StabilitySettings:
                                       min_exclusive=True, max=90.0)
     airspeed_min_factor: float = setting(0.5, "airspeed must stay above this x trim", min=0.0)
     airspeed_max_factor: float = setting(1.6, "and below this x trim", min=1.0)
+    # the early stop of a diverged flight (it is unstable either way; this only saves time)
+    stop_altitude_error_factor: float = setting(
+        5.0, "stop a flight once |h - h_ref| exceeds this x max_altitude_error_m", min=1.0)
+    stop_attitude_deg: float = setting(
+        math.degrees(1.5), "stop a flight once |theta| or |phi| exceeds this (1.5 rad); "
+        ">= max_attitude_deg", min=0.0, min_exclusive=True, max=180.0)
+    stop_airspeed_min_factor: float = setting(
+        0.2, "stop a flight once the airspeed is below this x trim; <= airspeed_min_factor",
+        min=0.0)
+    stop_airspeed_max_factor: float = setting(
+        3.0, "stop a flight once the airspeed is above this x trim; >= airspeed_max_factor",
+        min=1.0)
+
+    def validate(self, source: str, prefix: str) -> None:
+        """The stop envelope must contain the stability envelope: a flight that is stopped
+        early has broken a stability rule."""
+        for key, ok in (("stop_attitude_deg", self.stop_attitude_deg >= self.max_attitude_deg),
+                        ("stop_airspeed_min_factor",
+                         self.stop_airspeed_min_factor <= self.airspeed_min_factor),
+                        ("stop_airspeed_max_factor",
+                         self.stop_airspeed_max_factor >= self.airspeed_max_factor)):
+            if not ok:
+                raise ConfigError(source, f"{prefix}.{key}", "must lie outside the stability "
+                                  "bounds (a stopped flight must have broken one)")
 
 
 @dataclass(frozen=True)

@@ -128,6 +128,9 @@ def build(cls: type[T], table: dict[str, Any], source: str, prefix: str = "") ->
     for key, value in table.items():
         dotted = f"{prefix}.{key}" if prefix else key
         if key not in fields:
+            moved = getattr(cls, "MOVED", {}).get(key)
+            if moved:
+                raise ConfigError(source, dotted, f"is no longer a setting here: {moved}")
             known = ", ".join(sorted(fields))
             raise ConfigError(source, dotted, f"is not a known setting (known here: {known})")
         kwargs[key] = _convert(source, dotted, value, hints[key], dict(fields[key].metadata))
@@ -178,17 +181,3 @@ def set_dotted(table: dict[str, Any], key: str, value: Any, sep: str = ".") -> N
         node = node.setdefault(part, {})
     node[last] = value
 
-
-def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
-    """(dotted key, default, doc) rows, for documentation and ``--help`` output."""
-    rows: list[tuple[str, str, str]] = []
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        dotted = f"{prefix}.{f.name}" if prefix else f.name
-        if dataclasses.is_dataclass(hints[f.name]):
-            rows.extend(describe(hints[f.name], dotted))
-            continue
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else "")
-        rows.append((dotted, repr(default), f.metadata.get("doc", "")))
-    return rows

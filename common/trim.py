@@ -8,6 +8,7 @@ the seven force/moment/propeller derivatives and the flight-path constraint.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,42 +104,27 @@ def equilibrium_residual(x: np.ndarray, s: np.ndarray, params: np.ndarray) -> np
 _CACHE: dict[tuple, Trim] = {}
 
 
-def solve_trim(af: Airframe, airspeed_m_s: float = 17.0, altitude_m: float = 100.0,
-               gamma_rad: float = 0.0, psi_rad: float | None = None) -> Trim:
+def solve_trim(af: Airframe, airspeed_m_s: float, altitude_m: float, gamma_rad: float = 0.0,
+               psi_rad: float | None = None) -> Trim:
     """Solve the trim; raise TrimError with a one-line reason when none exists (cached)."""
-    key = (af.source, af.mass, af.geometry, af.aero, af.propulsion, af.gravity_m_s2,
-           airspeed_m_s, altitude_m, gamma_rad, psi_rad)
+    key = (af.content_key(), airspeed_m_s, altitude_m, gamma_rad, psi_rad)
     hit = _CACHE.get(key)
     if hit is None:
         hit = _CACHE[key] = _solve_trim(af, airspeed_m_s, altitude_m, gamma_rad, psi_rad)
     return hit
 
 
-def _solve_trim(af: Airframe, airspeed_m_s: float, altitude_m: float, gamma_rad: float,
-                psi_rad: float | None) -> Trim:
-    if psi_rad is None:
-        psi_rad = af.trim_umn.get("psi_rad", 0.0)
+def _check_condition(airspeed_m_s: float, altitude_m: float, gamma_rad: float) -> None:
     if not (airspeed_m_s > 0.0 and math.isfinite(airspeed_m_s)):
         raise TrimError(f"airspeed must be a positive number, got {airspeed_m_s}")
     if not abs(gamma_rad) < math.pi / 2:
         raise TrimError(f"flight-path angle must be within +-pi/2, got {gamma_rad}")
     if not (-500.0 <= altitude_m <= 11000.0):
         raise TrimError(f"altitude {altitude_m} m is outside the troposphere model (-500..11000 m)")
-    params = pack_params(af)
 
-    def fun(z: np.ndarray) -> np.ndarray:
-        x, s = _state(z, airspeed_m_s, altitude_m, psi_rad)
-        xd = derivatives_py(x, s, params)
-        res = np.empty(8)
-        res[:6] = xd[U:U + 6]
-        res[6] = xd[OMEGA] * af.propulsion.J_motor_prop_kgm2  # torque balance [N m]
-        res[7] = -xd[D] / airspeed_m_s - math.sin(gamma_rad)
-        return res
 
-    z0 = np.array([0.05, 0.05 + gamma_rad, 0.0, -0.1, 0.0, 0.0, 0.5, 800.0])
-    sol = root(fun, z0, method="hybr", options={"xtol": 1e-15, "maxfev": 4000})
-    z = sol.x
-    # Newton polish with a central-difference Jacobian: hybr stops near 1e-10.
+def _newton_polish(fun: Callable[[np.ndarray], np.ndarray], z: np.ndarray) -> np.ndarray:
+    """Newton steps with a central-difference Jacobian: hybr stops near 1e-10."""
     for _ in range(6):
         f0 = fun(z)
         if np.linalg.norm(f0) < 1e-13:
@@ -154,6 +140,28 @@ def _solve_trim(af: Airframe, airspeed_m_s: float, altitude_m: float, gamma_rad:
             z = z - np.linalg.solve(jac, f0)
         except np.linalg.LinAlgError:
             break
+    return z
+
+
+def _solve_trim(af: Airframe, airspeed_m_s: float, altitude_m: float, gamma_rad: float,
+                psi_rad: float | None) -> Trim:
+    if psi_rad is None:
+        psi_rad = af.trim_umn.get("psi_rad", 0.0)
+    _check_condition(airspeed_m_s, altitude_m, gamma_rad)
+    params = pack_params(af)
+
+    def fun(z: np.ndarray) -> np.ndarray:
+        x, s = _state(z, airspeed_m_s, altitude_m, psi_rad)
+        xd = derivatives_py(x, s, params)
+        res = np.empty(8)
+        res[:6] = xd[U:U + 6]
+        res[6] = xd[OMEGA] * af.propulsion.J_motor_prop_kgm2  # torque balance [N m]
+        res[7] = -xd[D] / airspeed_m_s - math.sin(gamma_rad)
+        return res
+
+    z0 = np.array([0.05, 0.05 + gamma_rad, 0.0, -0.1, 0.0, 0.0, 0.5, 800.0])
+    sol = root(fun, z0, method="hybr", options={"xtol": 1e-15, "maxfev": 4000})
+    z = _newton_polish(fun, sol.x)
     x, s = _state(z, airspeed_m_s, altitude_m, psi_rad)
     resid = float(np.linalg.norm(equilibrium_residual(x, s, params)))
     where = f"at {airspeed_m_s:g} m/s, gamma {gamma_rad:g} rad, {altitude_m:g} m"

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
+from common.scenario import Scenario
 from common.settings import build, load_toml, packaged_or_path, setting, to_table
 from netem.loss_models import (
     CHANNELS,
@@ -176,3 +177,11 @@ def profile_from_text(text: str, source: str = "<profile>") -> Profile:
 def delay_ticks(delay_s: float, Ts: float) -> int:
     """Whole ticks a delay moves a packet in lockstep and in-process runs."""
     return int(math.floor(delay_s / Ts + 1e-9))
+
+
+def scenario_profile(sc: Scenario) -> Profile:
+    """The network the scenario asks for: a named profile, or Bernoulli rates per channel."""
+    n = sc.network
+    if n.profile:
+        return load_profile(n.profile)
+    return profile_from_rates(n.sensor_loss_rate, n.actuator_loss_rate, n.ack_loss_rate)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy.launch import Node, Stack, fly_stack
+from deploy.launch.stack import Node, Stack, fly_stack
 
 FLIGHT_TIMEOUT_S = 180.0
 
@@ -63,7 +63,7 @@ def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None
               ) -> subprocess.CompletedProcess:
     import sys
 
-    cmd = [sys.executable, "-m", "deploy.cli", *args]
+    cmd = [sys.executable, "-m", "deploy.cli.main", *args]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)

@@ -1,14 +1,18 @@
-"""Issue #6: campaigns end to end, equal to single flights, resumable, same on Dask."""
+"""Issue #6: campaigns end to end, equal to single flights, resumable, same on Dask; their
+text follows the variants and settings it is written from."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from deploy.campaign import (
+from common.scenario import load_scenario
+from deploy.experiments.engine import (
+    TRAJ_EVERY,
     FlightSpec,
     Runner,
     clopper_pearson,
@@ -16,7 +20,15 @@ from deploy.campaign import (
     monte_carlo_draws,
     parse_rates,
     threshold,
+    trajectory_step_s,
 )
+from deploy.experiments.paper import (
+    PAPER,
+    VariantCampaign,
+    beyond_campaign,
+    sensitivity_campaign,
+)
+from deploy.experiments.results_text import results_markdown, stability_definition
 from tests.distributed import cloudwing
 
 METRICS = ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",
@@ -35,6 +47,7 @@ def campaign(tmp_path_factory) -> Path:
     return out / "fig2"
 
 
+@pytest.mark.slow
 def test_reduced_campaign_writes_its_files(campaign):
     for name in ("flights.jsonl", "flights.csv", "summary.json", "summary.md", "fig2.png"):
         assert (campaign / name).stat().st_size > 100, name
@@ -46,6 +59,7 @@ def test_reduced_campaign_writes_its_files(campaign):
     assert len(csv_lines) == 1 + len(rows)
 
 
+@pytest.mark.slow
 def test_campaign_numbers_equal_single_sim_runs(campaign):
     rows = list(load_rows(campaign / "flights.jsonl").values())
     for row in rows[::3]:
@@ -58,6 +72,7 @@ def test_campaign_numbers_equal_single_sim_runs(campaign):
             assert row[k] == sim[k], (row["key"], k, row[k], sim[k])
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing(campaign, tmp_path):
     store = campaign / "flights.jsonl"
     before = store.read_bytes()
@@ -80,6 +95,7 @@ def test_resume_recomputes_nothing(campaign, tmp_path):
         assert all(row[m] == old[k][m] for m in METRICS)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_equals_the_local_executor(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     specs = [FlightSpec("t", c, c, r, r, s, duration_s=6.0)
@@ -131,6 +147,7 @@ def test_bad_campaign_input_is_one_line():
 
 
 @pytest.mark.zenoh
+@pytest.mark.slow
 def test_over_zenoh_flights_equal_the_in_process_ones(tmp_path):
     specs = [FlightSpec("z", "mpc", "mpc", 0.4, 0.4, s, duration_s=8.0) for s in (0, 1)]
     specs.append(FlightSpec("z", "mc", "lqg-hold", 0.3, 0.3, 2, duration_s=8.0,
@@ -142,3 +159,82 @@ def test_over_zenoh_flights_equal_the_in_process_ones(tmp_path):
         for k in ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",
                   "actuator_drop_rate", "ticks"):
             assert a[k] == b[k], (a["key"], k, a[k], b[k])
+
+
+# ------------------------------------------------------------------------ text from data
+MACHINE = {"cpus": "1", "python": "3", "platform": "test", "date": "today"}
+
+
+def _summary(camp: VariantCampaign, rates: list[float], unstable: dict[str, int],
+             n: int = 10) -> dict:
+    """A variants summary as paper.summarise makes it, with made-up counts per variant."""
+    tables = {}
+    for v in camp.variants:
+        rs = sorted({max(p) for p in v.rate_pairs(tuple(rates))})
+        tables[v.key] = [{"rate": r, "n": n, "unstable": unstable.get(v.key, 0),
+                          "unstable_fraction": unstable.get(v.key, 0) / n, "ci_low": 0.0,
+                          "ci_high": 1.0, "rmse_median_stable_m": 3.25,
+                          "rmse_mean_stable_m": 3.25, "rmse_std_stable_m": 0.1} for r in rs]
+    return {"rates": rates, "seeds": n, "duration_s": 60.0, "tables": tables,
+            "thresholds": {k: threshold(t) for k, t in tables.items()}}
+
+
+def _text(sc, results: dict, campaigns: dict) -> str:
+    return results_markdown(Path("campaigns"), results, {}, 0.0, MACHINE, sc, campaigns)
+
+
+def _renamed(camp: VariantCampaign) -> VariantCampaign:
+    return dataclasses.replace(camp, variants=tuple(
+        dataclasses.replace(v, key=f"variant #{i}", label=f"label #{i}", what=f"what #{i}")
+        for i, v in enumerate(camp.variants)))
+
+
+def _bullets(text: str) -> list[str]:
+    """The bold heads of the discussion's statements."""
+    return [line.split("**")[1] for line in text.splitlines() if line.startswith("- **")]
+
+
+def test_renamed_variants_keep_their_rows_and_sentences():
+    """Renaming every variant (its group key, label and sentence) renames it in
+    docs/results.md and drops nothing: the text finds variants by what they are, not by
+    their names (the bug this catches: a renamed group silently lost its sentence)."""
+    sc = load_scenario("paper")
+    rates = [0.0, 0.3, 0.65, 0.75]
+    for camp in (sensitivity_campaign(sc), beyond_campaign(sc)):
+        new = _renamed(camp)
+        counts = {v.key: i % 10 for i, v in enumerate(new.variants)}
+        before = _text(sc, {camp.name: _summary(camp, rates, {})}, {camp.name: camp})
+        text = _text(sc, {camp.name: _summary(new, rates, counts)}, {camp.name: new})
+        assert len(_bullets(before)) == 4 and _bullets(text) == _bullets(before), text
+        for i, (old, v) in enumerate(zip(camp.variants, new.variants, strict=True)):
+            assert f"| {v.key} | {v.controller} | what #{i} |" in text, v.key
+            assert f"| {old.key} |" not in text, old.key
+    beyond = _renamed(beyond_campaign(sc))
+    counts = {v.key: i % 10 for i, v in enumerate(beyond.variants)}
+    text = _text(sc, {"beyond": _summary(beyond, rates, counts)}, {"beyond": beyond})
+    named = [(i, v) for i, v in enumerate(beyond.variants)
+             if v.kind in ("ack_loss", "control_horizon")]
+    assert len(named) == 8
+    for i, v in named:
+        assert f"{v.label}: {i % 10}/10" in text, (v.label, text)
+    assert f"Unstable at {PAPER.mpc_stable_to * 100:g} %" in text
+
+
+def test_results_text_takes_the_stability_definition_and_counts_from_the_settings():
+    sc = load_scenario("paper")
+    assert "|theta|, |phi| < 60 deg" in stability_definition(sc)
+    other = sc.with_overrides(stability__max_attitude_deg=45.0, stability__settle_window_s=7.5,
+                              stability__settle_error_m=2.5)
+    text = _text(other, {}, {})
+    assert "|theta|, |phi| < 45 deg" in text and "< 60 deg" not in text
+    assert "< 2.5 m over the final 7.5 s" in text
+    camp = beyond_campaign(sc)
+    text = _text(sc, {"beyond": _summary(camp, [0.3, 0.65], {}, n=7)}, {"beyond": camp})
+    assert "(Gilbert-Elliott, 7 seeds)" in text
+
+
+def test_trajectory_step_comes_from_the_scenario():
+    spec = FlightSpec("t", "mpc", "mpc", 0.0, 0.0, 0)
+    assert trajectory_step_s([spec]) == pytest.approx(0.02 * TRAJ_EVERY)
+    fast = dataclasses.replace(spec, overrides=(("flight.Ts_s", 0.01),))
+    assert trajectory_step_s([fast]) == pytest.approx(0.01 * TRAJ_EVERY)

@@ -62,9 +62,9 @@ def test_lqg_zero_input_returns_to_trim_on_a_lost_packet(paper):
                               flight__duration_s=15.0)
     f = fly(sc)
     r = f.record.trimmed()
-    lost = (r["ack"] == 0) & (r["ba_tick"] >= 0) & (r["ba_index"] >= 1)
+    lost = (r["on_time"] == 0) & (r["ba_tick"] >= 0) & (r["ba_index"] >= 1)
     assert lost.sum() > 50
-    trim_e = f.record.rows[0, f.record.SCALARS.index("elevator_cmd_rad")]
+    trim_e = r["elevator_cmd_rad"][0]          # Ba plays the trim input before any packet
     np.testing.assert_allclose(r["elevator_cmd_rad"][lost], trim_e, atol=1e-15)
 
 
@@ -78,7 +78,7 @@ def test_same_seed_same_flight_different_seed_different(paper):
 
 
 def test_cli_sim_json_keys():
-    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--json", "--loss-rate",
+    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--json", "--loss-rate",
                           "0.3", "--duration-s", "10"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     m = json.loads(out.stdout)

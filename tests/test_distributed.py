@@ -11,11 +11,11 @@ from common.packets import ControlPacket, SensorPacket, encode
 from common.scenario import load_scenario
 from common.transport import ZenohNode, ZenohOptions, rx_key
 from deploy.inprocess import fly
-from deploy.launch import free_port, spawn, start_stack
+from deploy.launch.stack import free_port, spawn, start_stack
 from netem.profile import ChannelFates, load_profile
 from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
 
-pytestmark = pytest.mark.zenoh
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow]   # every test flies real processes
 
 
 def longest_zero_run(a: np.ndarray) -> tuple[int, int]:
@@ -57,7 +57,7 @@ def test_relay_makes_exactly_the_models_decisions(tmp_path):
     assert res["rc"] == 0, explain(res)
     fates = ChannelFates(load_profile("bernoulli30").control, 5, "control")
     expected = np.array([0 if fates.decide(k).lost else 1 for k in range(500)])
-    np.testing.assert_array_equal(res["traj"]["ack"], expected)
+    np.testing.assert_array_equal(res["traj"]["on_time"], expected)
     counts = res["relay"]["counts"]
     assert counts["control"]["dropped"] == int((expected == 0).sum())
     s_fates = ChannelFates(load_profile("bernoulli30").sensor, 5, "sensor")
@@ -217,7 +217,7 @@ def test_flight_survives_a_relay_restart(tmp_path, timing):
         st.stop()
     res = collect(st, rc, traj)
     assert rc == 0, explain(res)
-    ack = res["traj"]["ack"]
+    ack = res["traj"]["on_time"]
     start, length = longest_zero_run(ack)
     assert length > 10, "the outage should have cost control packets"
     after = ack[start + length:]
@@ -251,7 +251,7 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     res = collect(st, rc, traj)
     assert rc == 0, explain(res)
     t = res["traj"]
-    ack, safe, ba_tick = t["ack"], t["safe_mode"].astype(bool), t["ba_tick"]
+    ack, safe, ba_tick = t["on_time"], t["safe_mode"].astype(bool), t["ba_tick"]
     first_safe = int(np.argmax(safe))
     assert safe.any(), "the UAV never entered safe mode"
     last_packet = int(ba_tick[first_safe])

@@ -19,6 +19,7 @@ def test_the_golden_set_covers_what_issue_7_asks() -> None:
         assert any(part in n for n in names), part
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,over", cases(), ids=[n for n, _ in cases()])
 def test_golden_flight_is_bit_identical(name: str, over: dict) -> None:
     assert digest(flight_arrays(over)) == WANT[name], (

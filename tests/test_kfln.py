@@ -38,13 +38,30 @@ def test_mu_zero_is_pure_prediction(kf):
     P = s.P.copy()
     x = s.x.copy()
     for _ in range(20):
+        trace_before = np.trace(s.P)
         s = f.correct(s, np.array([9.0, 9.0, 9.0]), 0)   # ignored: mu = 0
         s = f.predict(s, np.array([0.01]))
         P = lon.A @ P @ lon.A.T + Q_N
         x = lon.A @ x + lon.B @ np.array([0.01])
+        assert np.trace(s.P) > trace_before, "without measurements P must grow"
     np.testing.assert_allclose(s.P, P, rtol=1e-12)
     np.testing.assert_allclose(s.x, x, rtol=1e-12)
-    assert np.all(np.diff(np.diag(s.P)) != 0)
+    # from P0 = Q the open-loop covariance grows in the matrix sense at every step
+    # (P1 = A Q A' + Q >= P0, and the Lyapunov map is monotone), while the filter with
+    # mu = 1 stays below it and below the Riccati fixed point it converges to
+    P_inf = solve_discrete_are(lon.A.T, lon.C.T, Q_N, R_N)
+    s_open, s_meas = f.initial(), f.initial()
+    for k in range(300):
+        P_prev = s_open.P
+        s_open = f.predict(s_open, np.zeros(1))
+        s_meas = f.predict(f.correct(s_meas, lon.C @ s_meas.x, 1), np.zeros(1))
+        grow = np.linalg.eigvalsh(s_open.P - P_prev).min()
+        assert grow > -1e-15, f"step {k}: open-loop P shrank along a direction ({grow:.2e})"
+        assert np.trace(s_open.P) > np.trace(P_prev)
+        gap = np.linalg.eigvalsh(P_inf - s_meas.P).min()
+        assert gap > -1e-12, f"step {k}: P with measurements above the Riccati solution {gap}"
+        assert np.trace(s_meas.P) <= np.trace(s_open.P)
+    assert np.trace(s_open.P) > 10 * np.trace(P_inf), (np.trace(s_open.P), np.trace(P_inf))
 
 
 def test_steady_covariance_matches_the_riccati_solution(kf):

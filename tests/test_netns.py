@@ -8,13 +8,20 @@ import os
 import numpy as np
 import pytest
 
-from deploy.netns import CLOUD_IP, PORT, UAV_IP, Topology, fly_across, reachable
+from deploy.launch.netns import CLOUD_IP, PORT, UAV_IP, Topology, fly_across, reachable
 from tests.distributed import can_make_netns
 from tests.test_distributed import sim_states
 
-WHY = can_make_netns()
-pytestmark = [pytest.mark.netns, pytest.mark.zenoh,
-              pytest.mark.skipif(bool(WHY), reason=WHY or "netns available")]
+pytestmark = [pytest.mark.netns, pytest.mark.zenoh, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _netns_available() -> None:
+    """Probe (``ip netns add``) only when a test of this module is about to run, never at
+    collection; skip with the probe's reason when namespaces cannot be made here."""
+    why = can_make_netns()
+    if why:
+        pytest.skip(why)
 
 
 def test_lockstep_across_three_namespaces_is_identical_to_sim(tmp_path):

@@ -38,7 +38,8 @@ def test_round_trip_is_exact(msg):
 def test_control_packet_carries_the_sequence_and_its_timestamps():
     seq = np.arange(40, dtype=float).reshape(10, 4) / 7.0
     p = decode(encode(ControlPacket.from_array("u", 5, 100, 20, seq)))
-    np.testing.assert_array_equal(p.u_array, seq)          # float64 exactly
+    assert p.u.dtype == np.float64
+    np.testing.assert_array_equal(p.u, seq)                # float64 exactly
     assert p.seq_t_ns == tuple(100 + 20 * j for j in range(10))
 
 

@@ -63,18 +63,32 @@ def test_servo_step_respects_deflection_and_rate_limits(airframe, trim):
     act = airframe.actuators
     cmd = trim.surfaces.copy()
     cmd[:3] = [1.0, -1.0, 1.0]  # far beyond +-25 deg
+    stop = np.array([act.position_max_rad, act.position_min_rad, act.position_max_rad])
     prev = x[SERVO0:SERVO0 + 3].copy()
-    reached = False
-    for _ in range(40):
+    start = prev.copy()
+    slew = act.rate_limit_rad_s * 0.02           # rad per tick at the rate limit
+    # the lag alone would move 1 - exp(-w Ts) = 63 % of the way in one tick; the rate
+    # limit must be what holds the servo back: at 150 deg/s it is a ramp of 3 deg/tick
+    assert act.bandwidth_rad_s * (1.0 - np.max(np.abs(start))) > act.rate_limit_rad_s
+    ramp_ticks = np.abs(stop - start) / slew    # 25 deg from -5.6 deg trim: 10.2 ticks
+    reached_at = np.full(3, -1)
+    for k in range(40):
         x = plant.step(x, cmd)
         pos = x[SERVO0:SERVO0 + 3]
         assert np.all(np.abs(pos) <= act.position_max_rad + 1e-15), pos
-        assert np.all(np.abs(pos - prev) <= act.rate_limit_rad_s * 0.02 + 1e-12), pos - prev
-        reached |= bool(np.isclose(pos[0], act.position_max_rad))
+        step = np.abs(pos - prev)
+        ramping = k + 1 <= np.floor(ramp_ticks)
+        # rate-limited phase: every tick moves exactly the slew, in the commanded direction
+        np.testing.assert_allclose(step[ramping], slew, rtol=1e-12,
+                                   err_msg=f"tick {k}: not a {slew:.5f} rad/tick ramp")
+        assert np.all(np.sign(pos - prev)[ramping] == np.sign(cmd[:3] - start)[ramping])
+        assert np.all(step <= slew + 1e-12), step
+        newly = (reached_at < 0) & np.isclose(pos, stop, rtol=0, atol=1e-15)
+        reached_at[newly] = k + 1
         prev = pos.copy()
-    assert reached, "the elevator should reach its stop within 0.8 s"
-    # rate-limited phase: 25 deg from -5.6 deg trim takes > 0.2 s at 150 deg/s
-    assert math.degrees(act.rate_limit_rad_s) == pytest.approx(150.0)
+    np.testing.assert_array_equal(reached_at, np.ceil(ramp_ticks).astype(int),
+                                  err_msg="ticks to reach the stop")
+    assert reached_at[0] * 0.02 > 0.2, "25 deg from -5.6 deg trim takes > 0.2 s at 150 deg/s"
 
 
 def test_servo_first_order_response_small_step(airframe, trim):

@@ -17,7 +17,7 @@ from common.channels import RAW, SIGNALS
 from common.packets import SensorPacket, decode
 from common.recorder import channel_schemas, iter_file
 from common.transport import ZenohNode, ZenohOptions, rx_key
-from deploy.launch import free_port, spawn, start_stack, wait_port
+from deploy.launch.stack import free_port, spawn, start_stack, wait_port
 from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
 
 ARGV = ["--profile", "bernoulli30", "--seed", "6", "--duration-s", "5"]
@@ -51,6 +51,8 @@ def messages(path: Path) -> dict[str, list[bytes]]:
     return out
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
     uav, cloud, relay = (messages(lockstep_run / f"{n}.mcap") for n in ("uav", "cloud", "relay"))
     decisions = [json.loads(d) for d in relay["/relay/decisions"]]
@@ -74,6 +76,8 @@ def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
     assert json.loads((lockstep_run / "profile.json").read_text())["name"] == "bernoulli30"
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_json_channels_validate_against_their_own_schemas(lockstep_run, sim_file):
     for f in [*(lockstep_run / f"{n}.mcap" for n in ("uav", "cloud", "relay")), sim_file]:
         schemas = channel_schemas(f)
@@ -89,6 +93,8 @@ def test_json_channels_validate_against_their_own_schemas(lockstep_run, sim_file
         assert n > 0
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_report_of_a_lockstep_run_equals_sim(lockstep_run):
     rep = cloudwing("report", str(lockstep_run), "--json", "--no-plots")
     assert rep.returncode == 0, rep.stderr
@@ -100,6 +106,8 @@ def test_report_of_a_lockstep_run_equals_sim(lockstep_run):
         assert r[k] == sim[k], (k, r[k], sim[k])
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_report_writes_the_plots(lockstep_run, tmp_path):
     rep = cloudwing("report", str(lockstep_run), "--out", str(tmp_path))
     assert rep.returncode == 0, rep.stderr
@@ -108,6 +116,8 @@ def test_report_writes_the_plots(lockstep_run, tmp_path):
         assert p.stat().st_size > 5000 and p.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_rerun_cloud_is_identical_then_reports_a_weight_change(lockstep_run, sim_file):
     for target in (lockstep_run, sim_file):
         same = cloudwing("replay", "--rerun-cloud", str(target), "--json")
@@ -122,6 +132,8 @@ def test_rerun_cloud_is_identical_then_reports_a_weight_change(lockstep_run, sim
     assert res["differences"][0]["tick"] == res["first_differing_tick"]
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
     port = free_port()
     # a lockstep relay blocks rather than drops under congestion (a busy machine must not
@@ -148,6 +160,8 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
     assert got == list(range(1500)), f"{len(got)} packets"
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_sigkill_leaves_a_readable_file(tmp_path):
     port = free_port()
     st = start_stack(["--loss-rate", "0", "--duration-s", "30"], "realtime", port, tmp_path)
@@ -156,7 +170,6 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
         wait_for_log(st.uav, "t =   5.0 s")          # 250 ticks flown
         st.uav.proc.kill()
         st.uav.proc.wait(5)
-        killed_at = time.monotonic()
     finally:
         st.stop()
     res = collect(st, -9, tmp_path / "none.npz")
@@ -165,13 +178,16 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     assert ticks == list(range(len(ticks))), "messages up to the last chunk, in order"
     # the recorder closes a chunk at least every second: at most ~2 s can be missing
     assert len(ticks) >= 150, (len(ticks), explain(res))
-    assert killed_at > 0
+    # it really died of the SIGKILL, mid-flight: no clean exit wrote the 30 s of the flight
+    assert st.uav.proc.returncode == -9, st.uav.proc.returncode
+    assert len(ticks) < 1500, len(ticks)
     assert "recording to" in res["uav_log"]
     rep = cloudwing("report", str(tmp_path / "uav.mcap"), "--json", "--no-plots")
     assert rep.returncode == 0, rep.stderr
     assert json.loads(rep.stdout)["ticks"] == len(ticks)
 
 
+@pytest.mark.slow    # a real writer process, 2.6 s of writing and waiting by design
 def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     """SIGKILL the writer process itself: no footer, no summary, still readable."""
     import os
@@ -193,7 +209,7 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     rec._proc.wait(5)
     rec.close()
     got = [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")]
-    from deploy.flightlog import _is_truncated
+    from deploy.runs.flightlog import _is_truncated
 
     assert _is_truncated(tmp_path / "k.mcap")            # really cut short: no summary
     assert got == list(range(k)), (len(got), k)
@@ -217,7 +233,7 @@ def test_bad_files_give_a_one_line_error(tmp_path, sim_file, what, cmd):
 
 
 def test_missing_target_is_an_error():
-    out = subprocess.run([sys.executable, "-m", "deploy.cli", "report", "/nonexistent/run"],
+    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "report", "/nonexistent/run"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "no such file" in out.stderr
 

@@ -57,7 +57,7 @@ def test_bad_choice_lists_the_choices(tmp_path):
 
 def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
     p = write(tmp_path, "[mpc]\nNc = 20\n")
-    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--scenario", p],
+    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--scenario", p],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "Traceback" not in out.stderr
@@ -65,6 +65,6 @@ def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
 
 
 def test_cli_set_override_is_validated():
-    out = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "--set", "mpc.Np=0"],
+    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--set", "mpc.Np=0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "mpc.Np" in out.stderr and "Traceback" not in out.stderr

@@ -46,7 +46,7 @@ def test_trim_climb_has_the_requested_flight_path(airframe):
 
 def test_no_trim_at_3_mps(airframe):
     with pytest.raises(TrimError, match="no trim at 3 m/s"):
-        solve_trim(airframe, airspeed_m_s=3.0)
+        solve_trim(airframe, airspeed_m_s=3.0, altitude_m=100.0)
 
 
 def test_lon_rows_1_to_3_match_paper(models, airframe):
@@ -74,7 +74,7 @@ def test_lon_row_4_matches_paper_with_paper_altitude_form(models, airframe):
 
 
 def test_full_altitude_form_differs_as_notes_say(airframe, trim):
-    lon, _ = linearise(airframe, trim, altitude_form="full")
+    lon, _ = linearise(airframe, trim, Ts_s=0.02, altitude_form="full")
     assert lon.A[3, 0] == pytest.approx(1.86e-2, rel=0.02)
     assert lon.B[3, 0] == pytest.approx(-2.0e-4, rel=0.05)
 
@@ -85,8 +85,22 @@ def test_zoh_agrees_with_scipy_cont2discrete(models):
                                    method="zoh")
         np.testing.assert_allclose(m.A, Ad, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(m.B, Bd, rtol=1e-12, atol=1e-14)
+        # zoh() itself against an independent construction: A = e^(Ac Ts) from scipy's
+        # expm of Ac alone, B = int_0^Ts e^(Ac s) ds Bc by adaptive quadrature (scipy's
+        # cont2discrete shares zoh()'s block-exponential method, this does not)
+        from scipy.integrate import quad_vec
+        from scipy.linalg import expm
+
         A2, B2 = zoh(m.Ac, m.Bc, m.Ts_s)
-        np.testing.assert_array_equal(A2, m.A)
+        A_ref = expm(m.Ac * m.Ts_s)
+        B_ref = quad_vec(lambda s, Ac=m.Ac: expm(Ac * s), 0.0, m.Ts_s, epsabs=1e-15,
+                         epsrel=1e-13)[0] @ m.Bc
+        np.testing.assert_allclose(A2, A_ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(B2, B_ref, rtol=1e-9, atol=1e-14)
+        # and the semigroup property of an exact ZOH: two half steps are one step
+        Ah, Bh = zoh(m.Ac, m.Bc, m.Ts_s / 2)
+        np.testing.assert_allclose(Ah @ Ah, A2, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Ah @ Bh + Bh, B2, rtol=1e-12, atol=1e-14)
 
 
 def test_lateral_model_shape_and_stable_modes(models):
@@ -97,7 +111,7 @@ def test_lateral_model_shape_and_stable_modes(models):
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deploy.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "deploy.cli.main", *args], capture_output=True,
                           text=True, timeout=120)
 
 

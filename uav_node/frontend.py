@@ -1,18 +1,21 @@
 """The UAV front-end of one aircraft, transport-free: plant, sensors, Ba, actuators, safe mode.
 
-One tick: ``sample(k)`` (clock-driven sensors, y(k)) -> ``actuate(k, packets)`` (Ba takes
-the newest packet, u_a(k) is chosen, the ACK says which packet was taken) ->
-``advance()`` (the plant moves over [k, k+1] with u_a(k)).
+One tick: ``sense(k, t_ns)`` (clock-driven sensors: y(k) and the sensor packet) ->
+``act(k, packets, t_ns)`` (Ba takes the newest packet, u_a(k) is chosen, the ACK says
+which packet was taken) -> ``advance()`` (the plant moves over [k, k+1] with u_a(k)).
+The in-process loop and the UAV node call exactly these; the clock and the wire are
+theirs, so the time stamps come in as arguments.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterable
 
 import numpy as np
 
 from common.airframe import Airframe
 from common.flight_model import THETA, D
+from common.packets import AckPacket, ControlPacket, SensorPacket
 from common.scenario import Scenario
 from common.trim import solve_trim
 from uav_node.actuator_buffer import ActuatorBuffer
@@ -28,8 +31,9 @@ class UavFrontEnd:
     simulation starts from its trim), offset by the scenario's initial perturbations; the
     plant itself may carry the Monte Carlo mass and inertia factors."""
 
-    def __init__(self, af: Airframe, sc: Scenario, seed: int) -> None:
+    def __init__(self, af: Airframe, sc: Scenario, seed: int, uav_id: str = "uav1") -> None:
         f = sc.flight
+        self.uav_id = uav_id
         trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
                           gamma_rad=f.gamma_rad)
         self.plant = Plant.build(af.scaled(f.mass_scale, f.inertia_scale), f.Ts_s,
@@ -44,8 +48,9 @@ class UavFrontEnd:
                             sc.sensors.noise_values_are)
         self.sensors = Sensors(std, seed=(seed << 20) ^ SENSOR_SEED_STREAM)
         self.ba = ActuatorBuffer(trim.surfaces)
+        act = af.actuators
         self.failsafe = Failsafe(sc.failsafe, trim.surfaces, trim.theta_rad,
-                                 math.radians(sc.mpc.u_limit_deg))
+                                 act.position_min_rad, act.position_max_rad)
         self.fs = sc.failsafe
         self.safe_mode = False
         self.cloud_lost = False      # set by the node when the Cloud's liveliness is gone
@@ -53,16 +58,24 @@ class UavFrontEnd:
         self.u_a = trim.surfaces.copy()
         self.last_taken_tick = -1
 
-    def sample(self, k: int) -> np.ndarray:
-        self.y = self.sensors.sample(self.x)
-        return self.y
+    def sense(self, k: int, t_ns: int) -> SensorPacket:
+        """y(k) from the truth, and the packet that carries it with Ba's report of k-1."""
+        y = self.y = self.sensors.sample(self.x)
+        return SensorPacket(self.uav_id, k, t_ns, tuple(y.tolist()), self.ba.tick,
+                            self.ba.index, self.safe_mode)
 
-    def actuate(self, k: int, packets: list[tuple[int, np.ndarray]]) -> int:
-        """Offer the packets that arrived this tick to Ba; apply u_a(k); the acked tick."""
+    def act(self, k: int, packets: Iterable[ControlPacket], t_ns: int) -> AckPacket:
+        """Offer the control packets that arrived to Ba, apply u_a(k); the ACK of tick k."""
+        acked = self.actuate(k, packets)
+        return AckPacket(self.uav_id, k, t_ns, acked, self.ba.tick, self.ba.index,
+                         self.safe_mode)
+
+    def actuate(self, k: int, packets: Iterable[ControlPacket]) -> int:
+        """Ba and the safe-mode rule of tick k; the newest packet tick taken (-1: none)."""
         acked = -1
-        for tick, seq in packets:
-            if self.ba.offer(tick, seq):
-                acked = tick if tick > acked else acked
+        for p in packets:
+            if self.ba.offer(p.tick, p.u):
+                acked = p.tick if p.tick > acked else acked
         if acked >= 0:
             self.safe_mode = False
             self.last_taken_tick = acked

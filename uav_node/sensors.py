@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from common.airframe import SensorNoise
+from common.angles import wrap_angle
 from common.flight_model import (
     PHI,
     PSI,
@@ -38,14 +39,6 @@ from common.measurement import (
     Y_V,
     Y_VA,
 )
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap to (-pi, pi]."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    if w <= 0.0:
-        w += 2.0 * math.pi
-    return w - math.pi
 
 
 def noise_std(noise: SensorNoise, attitude: float, values_are: str) -> np.ndarray:

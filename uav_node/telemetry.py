@@ -1,4 +1,5 @@
-"""What the UAV records each tick (channels in ``common/channels.py``), as plain dicts."""
+"""What the UAV records each tick: its row of the :class:`TickRecord` and its MCAP channels
+(``common/channels.py``).  The in-process loop and the UAV node both call these."""
 
 from __future__ import annotations
 
@@ -6,9 +7,20 @@ import math
 from typing import Any
 
 from common.channels import INPUTS, MEAS, STATE
-from common.flight_model import D
-from common.measurement import Y_VA
+from common.flight_model import PHI, THETA, D
+from common.measurement import Y_PSI, Y_VA
+from common.recorder import Recorder
+from common.tick_record import TickRecord
 from uav_node.frontend import UavFrontEnd
+from uav_node.plant import SERVO0
+
+
+def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time: bool,
+                latency_us: float) -> None:
+    x, u, y = uav.x, uav.u_a, uav.y
+    rec.add_uav(k, x, (k * rec.Ts, -x[D], h_ref, x[THETA], x[PHI], y[Y_PSI], y[Y_VA], on_time,
+                       uav.ba.tick, uav.ba.index, uav.safe_mode, u[0], u[1], u[2], u[3],
+                       x[SERVO0], latency_us))
 
 
 def truth(k: int, Ts: float, uav: UavFrontEnd, h_ref: float) -> dict[str, Any]:
@@ -28,3 +40,12 @@ def actuators(k: int, uav: UavFrontEnd, acked: int, on_time: bool,
             "ack": int(acked == k), "on_time": int(on_time),
             "latency_us": latency_us if math.isfinite(latency_us) else None,
             "safe_mode": bool(uav.safe_mode)}
+
+
+def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
+               acked: int, h_ref: float, on_time: bool, latency_us: float) -> None:
+    """The ACK as sent and the UAV's signals of tick k (after ``act``)."""
+    rec.write("/uav/tx/ack", t_ns, ack_raw)
+    rec.write("/uav/truth", t_ns, truth(k, Ts, uav, h_ref))
+    rec.write("/uav/sensors", t_ns, sensors(k, uav.y))
+    rec.write("/uav/actuators", t_ns, actuators(k, uav, acked, on_time, latency_us))

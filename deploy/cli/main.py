@@ -15,7 +15,7 @@ from common.errors import CloudwingError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from deploy.commands import SUBCOMMANDS
+    from deploy.cli.parsers import SUBCOMMANDS
 
     parser = argparse.ArgumentParser(
         prog="cloudwing",

@@ -1,6 +1,6 @@
 """Process launch: relay, Cloud and UAV as real OS processes; ``cloudwing demo``.
 
-Every node is started as a user would start it (``python -m deploy.cli <node> ...``) and
+Every node is started as a user would start it (``python -m deploy.cli.main <node> ...``) and
 stopped with SIGINT, so the demo and the integration tests exercise the real commands.
 """
 
@@ -80,7 +80,7 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     if command in ("uav", "cloud", "relay") and not {"--out", "--mcap", "--no-record"} & set(
             argv):
         argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
-    cmd = [sys.executable, "-m", "deploy.cli", command, *argv, "--summary", str(summary)]
+    cmd = [sys.executable, "-m", "deploy.cli.main", command, *argv, "--summary", str(summary)]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     fh = (run_dir / f"{name}.log").open("w") if log else None
@@ -161,7 +161,7 @@ def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from deploy.scenario_args import scenario_from_args
+    from deploy.cli.scenario_args import scenario_from_args
 
     if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
                                               "actuator_loss_rate", "profile")):
@@ -186,8 +186,8 @@ def run_demo(args: argparse.Namespace) -> int:
     if uav is None:
         raise CloudwingError(f"the UAV node failed (exit {rc}); see {run_dir}/")
     print_flight_summary(uav, cloud, relay)
-    from deploy.flightlog import load
-    from deploy.report import plots
+    from deploy.runs.flightlog import load
+    from deploy.runs.report import plots
 
     files = plots(load(run_dir), run_dir / "report")
     print(f"\nrecorded to {run_dir}/ (uav.mcap, cloud.mcap, relay.mcap, scenario.json, "
@@ -199,7 +199,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def _network_name(sc: Any) -> str:
-    from deploy.inprocess import scenario_profile
+    from netem.profile import scenario_profile
 
     return scenario_profile(sc).name
 

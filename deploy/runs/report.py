@@ -17,9 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from cloud_node.design import loss_strategy
 from common.metrics import flight_metrics, run_lengths, tracking_metrics
 from common.packets import DecodeError, SensorPacket, decode
-from deploy.flightlog import FlightLog, load
+from deploy.runs.flightlog import FlightLog, load
 
 
 def ticks_of(log: FlightLog) -> np.ndarray:
@@ -64,8 +65,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     else:
         m = flight_metrics(h, h_ref, theta, phi, va, mu, ack, *args)
     out: dict[str, Any] = dict(m)
-    n_b = sc.mpc.buffer_length or sc.mpc.Np if sc.controller == "mpc" else (
-        1 if sc.controller == "lqg-hold" else 2)
+    n_b = loss_strategy(sc).N_B          # the Cloud's own choice (cloud_node.design)
     ncpd: dict[str, Any] = {}
     for name, arr in (("sensor", mu), ("actuator", ack)):
         if np.all(np.isnan(arr)):
@@ -116,77 +116,6 @@ def compute(log: FlightLog) -> dict[str, Any]:
     return out
 
 
-def plots(log: FlightLog, out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ticks = ticks_of(log)
-    t = ticks * log.scenario.flight.Ts_s
-    T = "/uav/truth"
-    lim = log.scenario.mpc.u_limit_deg
-    files = []
-
-    def save(fig: Any, name: str) -> None:
-        p = out_dir / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files.append(p)
-
-    title = f"{log.scenario.name}, {log.scenario.controller}, seed {log.run.get('seed', '?')}"
-    fig, ax = plt.subplots(figsize=(9, 4))
-    ax.plot(t, log.series(T, "h_ref_m", ticks), "k--", lw=1, label="h_ref")
-    ax.plot(t, log.series(T, "h_m", ticks), label="h")
-    ax.set(xlabel="time [s]", ylabel="altitude [m]", title=f"Altitude: {title}")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    save(fig, "altitude.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    ax.plot(t, np.degrees(log.series("/cloud/references", "theta_ref_rad", ticks)), "k--",
-            lw=1, label="theta_ref")
-    ax.plot(t, np.degrees(log.series(T, "state.theta_rad", ticks)), label="theta")
-    ax.set(xlabel="time [s]", ylabel="pitch [deg]", title="Pitch and its reference")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    save(fig, "pitch.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    ax.plot(t, np.degrees(log.series("/uav/actuators", "u_a.elevator_rad", ticks)), lw=0.8,
-            label="commanded (Ba output)")
-    ax.plot(t, np.degrees(log.series(T, "state.elevator_rad", ticks)), lw=1,
-            label="servo position")
-    for s in (-lim, lim):
-        ax.axhline(s, color="r", ls=":", lw=1)
-    ax.set(xlabel="time [s]", ylabel="elevator [deg]", title=f"Elevator (limits +-{lim:g} deg)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    save(fig, "elevator.png")
-
-    fig, ax = plt.subplots(figsize=(9, 2.8))
-    for row, (topic, field) in enumerate((("/cloud/estimate", "mu"),
-                                          ("/uav/actuators", "ack"))):
-        v = log.series(topic, field, ticks)
-        lost = t[v == 0]
-        ax.vlines(lost, row + 0.6, row + 1.4, lw=0.6)
-    ax.set_yticks([1, 2], ["sensor", "control"])
-    ax.set(xlabel="time [s]", title="Dropped packets per channel", ylim=(0.4, 2.6))
-    save(fig, "drops.png")
-
-    fig, ax = plt.subplots(figsize=(9, 3.2))
-    ax.step(t, log.series("/uav/actuators", "ba_index", ticks), where="post", label="Ba index")
-    ax.step(t, log.series("/cloud/bc", "bc_index", ticks), where="post", ls="--",
-            label="Bc index")
-    ax.set(xlabel="time [s]", ylabel="buffer element", title="Buffer index (0 = fresh packet)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    save(fig, "buffer.png")
-    return files
-
-
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
@@ -199,7 +128,9 @@ def run(args: argparse.Namespace) -> int:
     src = Path(args.target)
     out_dir = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "report"
     if not args.no_plots:
-        m["plots"] = [str(p) for p in plots(log, out_dir)]
+        from deploy.runs.plots import plots
+
+        m["plots"] = [str(p) for p in plots(log, out_dir, ticks_of(log))]
     if args.json:
         print(json.dumps(m))
         return 0

@@ -6,10 +6,8 @@ import argparse
 import json
 import sys
 
-import numpy as np
-
+from deploy.cli.scenario_args import scenario_from_args
 from deploy.inprocess import fly
-from deploy.scenario_args import scenario_from_args
 
 
 def run(args: argparse.Namespace) -> int:
@@ -21,8 +19,8 @@ def run(args: argparse.Namespace) -> int:
     if args.mcap:
         from common.channels import register
         from common.recorder import Recorder
-        from deploy.inprocess import scenario_profile
-        from deploy.rundir import run_metadata
+        from deploy.runs.rundir import run_metadata
+        from netem.profile import scenario_profile
 
         rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
             sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1"))
@@ -34,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
             rec.close()
     m = flight.metrics
     if args.trajectory:
-        np.savez_compressed(args.trajectory, **flight.record.trimmed())
+        flight.record.save_npz(args.trajectory)
     if args.json:
         print(json.dumps(m))
         return 0

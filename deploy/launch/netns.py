@@ -5,7 +5,7 @@
 IP forwarding is off in a new namespace and there is no route between the uav and cloud
 namespaces, so the Cloud can reach the UAV only through the relay process.  Needs root.
 
-    python -m deploy.netns [--timing lockstep] [scenario flags...]
+    python -m deploy.launch.netns [--timing lockstep] [scenario flags...]
 
 builds the namespaces, flies relay, Cloud and UAV across them, prints the summary and
 removes everything it made (also on Ctrl-C).
@@ -87,7 +87,7 @@ class Topology:
 def fly_across(topo: Topology, sc_argv: list[str], timing: str, run_dir: Path,
                uav_extra: list[str] | None = None, timeout_s: float = 300.0) -> int:
     """Relay in its namespace (router on both links), Cloud and UAV in theirs."""
-    from deploy.launch import spawn
+    from deploy.launch.stack import spawn
 
     relay = spawn("relay", [*sc_argv, "--timing", timing,
                             "--listen", f"tcp/{RELAY_UAV_IP}:{PORT}",
@@ -133,17 +133,17 @@ def _wait_in(ns: str, host: str, port: int, timeout_s: float = 20.0) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from deploy.commands import add_scenario_args
-    from deploy.launch import print_flight_summary, scenario_argv
+    from deploy.cli.parsers import add_scenario_args
+    from deploy.launch.stack import print_flight_summary, scenario_argv
 
-    ap = argparse.ArgumentParser(prog="python -m deploy.netns", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m deploy.launch.netns", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_args(ap)
     ap.add_argument("--timing", choices=("realtime", "lockstep"), default="lockstep")
     ap.add_argument("--out", default="runs/netns", help="run directory (default runs/netns)")
     args = ap.parse_args(argv)
     if os.geteuid() != 0:
-        print("deploy.netns: needs root to create network namespaces", file=sys.stderr)
+        print("deploy.launch.netns: needs root to create network namespaces", file=sys.stderr)
         return 2
     run_dir = Path(args.out)
     with Topology(str(os.getpid() % 100000)) as topo:

@@ -23,11 +23,12 @@ from typing import Any
 import numpy as np
 
 from cloud_node.cloud import Cloud
+from cloud_node.design import design
 from common.airframe import load_named_airframe
 from common.errors import CloudwingError
 from common.packets import DecodeError, SensorPacket, decode
 from common.settings import merge
-from deploy.flightlog import FlightLog, load
+from deploy.runs.flightlog import FlightLog, load
 
 SENT = ("/uav/tx/sensors", "/uav/tx/ack", "/cloud/tx/control", "/relay/out/sensor",
         "/relay/out/control", "/relay/out/ack")
@@ -54,7 +55,8 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
             continue
         if isinstance(msg, SensorPacket):
             packets.setdefault(msg.tick, msg)
-    cloud = Cloud(load_named_airframe(sc.flight.airframe), sc)
+    cloud = Cloud(design(load_named_airframe(sc.flight.airframe), sc), sc,
+                  log.run.get("uav_id", "uav1"))
     ticks = sorted(mpc)
     diffs: list[dict[str, Any]] = []
     worst = 0.0
@@ -63,8 +65,7 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
         pkt = packets.get(k) if mu else None
         if mu and pkt is None:
             raise CloudwingError(f"tick {k}: mu = 1 recorded but its sensor packet is missing")
-        seq = (cloud.on_sensor(k, None) if pkt is None
-               else cloud.on_sensor(k, pkt.y_array, pkt.ba_report))
+        seq = cloud.on_sensor(k, pkt).seq
         rec = np.array(mpc[k]["sequence"])
         d = float(np.max(np.abs(seq - rec))) if seq.shape == rec.shape else float("inf")
         if d > 0.0:
@@ -124,7 +125,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     log = load(args.target)
     if args.rerun_cloud:
-        from deploy.scenario_args import parse_set
+        from deploy.cli.scenario_args import parse_set
 
         res = rerun_cloud(log, parse_set(args.set) if args.set else None)
         if args.json:

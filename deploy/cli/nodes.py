@@ -9,9 +9,9 @@ from typing import Any
 
 from common.errors import ConfigError
 from common.transport import StopFlag, check_uav_id, zenoh_options
-from deploy.inprocess import scenario_profile
-from deploy.rundir import recorder_for
-from deploy.scenario_args import scenario_from_args
+from deploy.cli.scenario_args import scenario_from_args
+from deploy.runs.rundir import recorder_for
+from netem.profile import scenario_profile
 
 
 def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> int:

@@ -1,16 +1,19 @@
-"""Campaigns: many flights, in parallel, resumable, with CSV/JSON, figures and a summary.
+"""The campaign engine: many flights, in parallel, resumable, with CSV/JSON and statistics.
 
 A campaign is a list of :class:`FlightSpec`; each is flown by :func:`run_spec` (the
 in-process loop, identical to a distributed lockstep flight by issue #4's test) on local
 processes (default), on a Dask cluster (``--dask tcp://HOST:8786``), or as real
 distributed lockstep flights over Zenoh (``--over-zenoh``).  Every finished flight is
 appended to ``flights.jsonl`` at once, so an interrupted campaign resumes where it
-stopped and recomputes nothing.
+stopped and recomputes nothing.  Nothing here knows the paper's campaigns
+(:mod:`deploy.experiments.paper`).
 """
 
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import json
 import math
 import os
@@ -27,6 +30,8 @@ import numpy as np
 from common.errors import CloudwingError
 
 TRAJ_EVERY = 5          # ticks between the samples of a kept altitude trajectory
+MC_SCALE_SPREAD = 0.15  # Fig. 4: mass and inertia uniform within +- this fraction of nominal
+MC_INITIAL_SPREAD = 0.05  # Fig. 4: initial altitude and pitch within +- this fraction of trim
 
 
 @dataclass(frozen=True)
@@ -53,18 +58,20 @@ class FlightSpec:
 
 
 def monte_carlo_draws(seed: int, h0: float, theta0: float) -> dict[str, float]:
-    """Fig. 4's perturbations, from the flight's seed: mass and inertia uniform +-15 %,
-    initial altitude and pitch uniform +-5 % (READING: of their trim values)."""
+    """Fig. 4's perturbations, from the flight's seed: mass and inertia uniform
+    +-``MC_SCALE_SPREAD``, initial altitude and pitch uniform +-``MC_INITIAL_SPREAD``
+    (READING: of their trim values)."""
     rng = np.random.default_rng([seed, 0xF164])
     m, j, dh, dth = rng.uniform(-1.0, 1.0, 4)
-    return {"flight.mass_scale": 1.0 + 0.15 * m, "flight.inertia_scale": 1.0 + 0.15 * j,
-            "flight.initial_altitude_offset_m": 0.05 * dh * h0,
-            "flight.initial_pitch_offset_rad": 0.05 * dth * theta0}
+    return {"flight.mass_scale": 1.0 + MC_SCALE_SPREAD * m,
+            "flight.inertia_scale": 1.0 + MC_SCALE_SPREAD * j,
+            "flight.initial_altitude_offset_m": MC_INITIAL_SPREAD * dh * h0,
+            "flight.initial_pitch_offset_rad": MC_INITIAL_SPREAD * dth * theta0}
 
 
-def _table(spec: FlightSpec) -> dict[str, Any]:
+def _base_table(spec: FlightSpec) -> dict[str, Any]:
+    """The spec's scenario table with its controller, network and length; no overrides."""
     from common.scenario import load_scenario, scenario_table
-    from common.settings import set_dotted
 
     base = scenario_table(load_scenario(spec.scenario))
     base["controller"] = spec.controller
@@ -73,6 +80,13 @@ def _table(spec: FlightSpec) -> dict[str, Any]:
                seed=spec.seed, profile=spec.profile or "none")
     if spec.duration_s is not None:
         base["flight"]["duration_s"] = spec.duration_s
+    return base
+
+
+def _table(spec: FlightSpec) -> dict[str, Any]:
+    from common.settings import set_dotted
+
+    base = _base_table(spec)
     extra = dict(spec.overrides)
     if spec.monte_carlo:
         from common.airframe import load_named_airframe
@@ -124,7 +138,7 @@ def _row(spec: FlightSpec, table: dict[str, Any], m: dict[str, Any], wall: float
 
 def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
     """The same flight as three real processes in lockstep (``--over-zenoh``)."""
-    from deploy.launch import fly_stack
+    from deploy.launch.stack import fly_stack
 
     table = _table(spec)
     argv = ["--scenario", spec.scenario, "--controller", spec.controller, "--seed",
@@ -141,8 +155,6 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
             "flight.initial_pitch_offset_rad")})
     for k, v in extra.items():
         argv += ["--set", f"{k}={json.dumps(v) if isinstance(v, str) else v}"]
-    import hashlib
-
     run_dir = work / f"zenoh-{hashlib.sha1(spec.key.encode()).hexdigest()[:12]}"
     t0 = time.perf_counter()
     quiet = ["--quiet", "--no-record"]
@@ -156,6 +168,30 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
         m["sensor_drop_rate"] = cloud.get("sensor_drop_rate")
         m["max_consecutive_drops_sensor"] = cloud.get("max_consecutive_drops_sensor")
     return _row(spec, table, m, time.perf_counter() - t0)
+
+
+@functools.lru_cache(maxsize=256)
+def _sample_time_s(scenario: str, duration_s: float | None,
+                   overrides: tuple[tuple[str, Any], ...]) -> float:
+    from common.scenario import Scenario
+    from common.settings import build, set_dotted
+
+    spec = FlightSpec("", "", "mpc", 0.0, 0.0, 0, overrides, duration_s=duration_s,
+                      scenario=scenario)
+    table = _base_table(spec)
+    for dotted, v in overrides:
+        set_dotted(table, dotted, v)
+    return build(Scenario, table, spec.key).flight.Ts_s
+
+
+def trajectory_step_s(specs: Iterable[FlightSpec]) -> float:
+    """Seconds between two samples of the kept trajectories of these flights (the
+    ``flight.Ts_s`` of their scenario, times ``TRAJ_EVERY``); they must share one."""
+    steps = {_sample_time_s(s.scenario, s.duration_s, s.overrides) for s in specs}
+    if len(steps) != 1:
+        raise CloudwingError(f"flights of one figure must share one sample time, got "
+                             f"{sorted(steps) or 'no flights'}")
+    return steps.pop() * TRAJ_EVERY
 
 
 # ------------------------------------------------------------------------ execution

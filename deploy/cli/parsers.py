@@ -6,7 +6,7 @@ import argparse
 import importlib
 from collections.abc import Callable
 
-from common.scenario import CONTROLLERS
+from common.scenario import CONTROLLERS, FlightSettings
 
 Handler = Callable[[argparse.Namespace], int]
 SubAdder = Callable[[argparse._SubParsersAction], None]
@@ -32,15 +32,19 @@ def _trim(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("trim", help="solve the steady trim and print the linear models",
                        description="Solve the steady wings-level trim of the airframe, "
                        "linearise about it and discretise with zero-order hold at Ts.")
-    p.add_argument("--airspeed-mps", type=float, default=17.0, help="true airspeed (default 17)")
-    p.add_argument("--altitude-m", type=float, default=100.0, help="altitude (default 100)")
-    p.add_argument("--gamma-rad", type=float, default=0.0, help="flight-path angle (default 0)")
-    p.add_argument("--ts-s", type=float, default=0.02, help="sample time (default 0.02)")
+    f = FlightSettings()          # the defaults of every scenario: one source
+    p.add_argument("--airspeed-mps", type=float, default=f.airspeed_mps,
+                   help=f"true airspeed (default {f.airspeed_mps:g})")
+    p.add_argument("--altitude-m", type=float, default=f.trim_altitude_m,
+                   help=f"altitude (default {f.trim_altitude_m:g})")
+    p.add_argument("--gamma-rad", type=float, default=f.gamma_rad,
+                   help=f"flight-path angle (default {f.gamma_rad:g})")
+    p.add_argument("--ts-s", type=float, default=f.Ts_s, help=f"sample time (default {f.Ts_s:g})")
     p.add_argument("--altitude-form", choices=("paper", "full"), default="paper",
                    help="altitude row: the paper's z_dot = -Va*theta (default) or full kinematics")
     p.add_argument("--airframe", default=None, help="airframe TOML (default: UltraStick-25e)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(handler=_lazy("deploy.cmd_trim"))
+    p.set_defaults(handler=_lazy("deploy.cli.trim"))
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -72,7 +76,7 @@ def _sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mcap", default=None, metavar="FILE", help="record the flight to MCAP")
     p.add_argument("--trajectory", default=None, metavar="FILE.npz",
                    help="save every per-tick signal to a NumPy .npz file")
-    p.set_defaults(handler=_lazy("deploy.cmd_sim"))
+    p.set_defaults(handler=_lazy("deploy.cli.sim"))
 
 
 def _node_common(p: argparse.ArgumentParser) -> None:
@@ -109,7 +113,7 @@ def _uav(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: treat a tick's packet as lost after this (faults only)")
     p.add_argument("--wait-for-peers-s", type=float, default=30.0,
                    help="wait this long for the relay and Cloud before the first tick")
-    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_uav"))
+    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_uav"))
 
 
 @register
@@ -125,7 +129,7 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-ticks", type=int, default=None,
                    help="stop after this many ticks (default: until SIGINT/SIGTERM)")
     p.add_argument("--stall-timeout-s", type=float, default=2.0)
-    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_cloud"))
+    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
 
 
 @register
@@ -142,7 +146,7 @@ def _relay(sub: argparse._SubParsersAction) -> None:
     _node_common(p)
     add_zenoh_args(p, default_mode="router", default_listen=f"tcp/127.0.0.1:{DEFAULT_PORT}",
                    default_connect=None)
-    p.set_defaults(handler=_lazy("deploy.cmd_nodes", "run_relay"))
+    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
 
 
 @register
@@ -155,7 +159,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
-    p.set_defaults(handler=_lazy("deploy.launch", "run_demo"))
+    p.set_defaults(handler=_lazy("deploy.launch.stack", "run_demo"))
 
 
 @register
@@ -169,7 +173,7 @@ def _report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="plot directory (default: <run>/report)")
     p.add_argument("--no-plots", action="store_true")
-    p.set_defaults(handler=_lazy("deploy.report"))
+    p.set_defaults(handler=_lazy("deploy.runs.report"))
 
 
 @register
@@ -191,7 +195,7 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true")
     add_zenoh_args(p)
     p.set_defaults(uav_id=None)
-    p.set_defaults(handler=_lazy("deploy.replay"))
+    p.set_defaults(handler=_lazy("deploy.runs.replay"))
 
 
 @register
@@ -218,4 +222,4 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
                    "campaigns)")
     p.add_argument("--out", default="campaigns", help="output root (default campaigns/)")
     p.add_argument("--results-dir", default="docs", help="all: where results.md goes")
-    p.set_defaults(handler=_lazy("deploy.campaigns"))
+    p.set_defaults(handler=_lazy("deploy.experiments.command"))

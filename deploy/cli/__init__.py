@@ -1,0 +1,1 @@
+"""The cloudwing command line: the parser of each subcommand and its handler."""

@@ -1,0 +1,147 @@
+"""The campaigns' PNG figures, drawn from their summaries (and, for trajectories, rows).
+
+One function per figure, each taking the summary :func:`deploy.experiments.paper.summarise`
+made and the path to write; matplotlib is imported only here, with the Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deploy.experiments.engine import THRESHOLD_FRACTION
+from deploy.experiments.paper import PAPER, rate_of
+
+Rows = list[dict[str, Any]]
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def fig2(summary: dict[str, Any], path: Path) -> Path:
+    """Unstable fraction (with 95 % intervals) and median RMSE against the dropout rate."""
+    fig, ax = _plt().subplots(1, 2, figsize=(12, 4.5))
+    for c in summary["controllers"]:
+        t = summary["tables"][c]
+        x = [r["rate"] for r in t]
+        f = [r["unstable_fraction"] for r in t]
+        err = [[fi - r["ci_low"] for fi, r in zip(f, t, strict=True)],
+               [r["ci_high"] - fi for fi, r in zip(f, t, strict=True)]]
+        ax[0].errorbar(x, f, yerr=err, marker="o", ms=3, capsize=2, label=c)
+        ax[1].plot(x, [r["rmse_median_stable_m"] or np.nan for r in t], marker="o", ms=3,
+                   label=c)
+    ax[0].axhline(THRESHOLD_FRACTION, color="k", ls=":", lw=1)
+    ax[0].set(xlabel="dropout rate (both channels)", ylabel="unstable fraction of seeds",
+              title=f"Fig. 2: stability vs dropout ({summary['seeds']} seeds, 95 % CI)")
+    ax[1].set(xlabel="dropout rate (both channels)", ylabel="altitude RMSE [m]",
+              title="median RMSE of the stable flights")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def fig3(summary: dict[str, Any], rows: Rows, path: Path) -> Path:
+    """One panel per rate: every controller's altitude and the reference."""
+    rates = summary["rates"]
+    dt = summary["trajectory_step_s"]
+    fig, axes = _plt().subplots(len(rates), 1, figsize=(10, 3.6 * len(rates)), squeeze=False)
+    for ax, rate in zip(axes[:, 0], rates, strict=True):
+        ref = None
+        for r in rows:
+            if rate_of(r) != rate:
+                continue
+            t = np.arange(len(r["h_m"])) * dt
+            ax.plot(t, r["h_m"], lw=1, label=f"{r['controller']} (RMSE "
+                    f"{r['rmse_altitude_m']:.2f} m{'' if r['stable'] else ', unstable'})")
+            ref = (t, r["h_ref_m"])
+        if ref is not None:
+            ax.plot(*ref, "k--", lw=1, label="reference")
+        ax.set(xlabel="time [s]", ylabel="altitude [m]", title=f"{rate:.0%} dropout")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _fig4_mean_trajectories(ax: Any, summary: dict[str, Any], rows: Rows) -> None:
+    dt = summary["trajectory_step_s"]
+    c0 = summary["controllers"][0]
+    for rate in summary["rates"]:
+        hs = [r["h_m"] for r in rows if r["group"] == c0 and rate_of(r) == rate and r["stable"]]
+        n = min((len(h) for h in hs), default=0)
+        if n:
+            ax.plot(np.arange(n) * dt, np.mean([h[:n] for h in hs], axis=0), lw=1,
+                    label=f"{rate:.0%} ({len(hs)} stable runs)")
+    ref = next((r["h_ref_m"] for r in rows if r["group"] == c0), None)
+    if ref is not None:
+        ax.plot(np.arange(len(ref)) * dt, ref, "k--", lw=1, label="reference")
+    ax.set(xlabel="time [s]", ylabel="altitude [m]",
+           title=f"Fig. 4: mean trajectory of the stable Monte Carlo runs ({c0})")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def fig4(summary: dict[str, Any], rows: Rows, path: Path) -> Path:
+    """Mean stable trajectory per rate; RMSE and instabilities per rate and controller."""
+    fig = _plt().figure(figsize=(12, 8))
+    _fig4_mean_trajectories(fig.add_subplot(2, 1, 1), summary, rows)
+    bl, br = fig.add_subplot(2, 2, 3), fig.add_subplot(2, 2, 4)
+    ctrls, rates, runs = summary["controllers"], summary["rates"], summary["runs"]
+    width = 0.8 / len(ctrls)
+    for i, c in enumerate(ctrls):
+        t = summary["tables"][c]
+        x = np.arange(len(t)) + i * width
+        bl.bar(x, [r["rmse_mean_stable_m"] or 0 for r in t], width,
+               yerr=[r["rmse_std_stable_m"] or 0 for r in t], label=c, capsize=2)
+        br.bar(x, [r["unstable"] for r in t], width, label=f"{c} (cloudwing)")
+    if runs == PAPER.fig4_runs:
+        br.plot(np.arange(len(rates)), [np.nan if p is None else p for p in summary["paper"]],
+                "r*", ms=12, label="paper")
+    for a in (bl, br):
+        a.set_xticks(np.arange(len(rates)) + width * (len(ctrls) - 1) / 2,
+                     [f"{r:.0%}" for r in rates])
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3, axis="y")
+    bl.set(ylabel="altitude RMSE [m] (stable runs)", title="RMSE, mean +- std")
+    br.set(ylabel=f"unstable runs of {runs}", title="instabilities")
+    return _save(fig, path)
+
+
+def variants(summary: dict[str, Any], path: Path) -> Path:
+    """Unstable fraction against the rate, one line per variant."""
+    fig, ax = _plt().subplots(figsize=(10, 5))
+    for key in summary["variants"]:
+        t = summary["tables"][key]
+        ax.plot([r["rate"] for r in t], [r["unstable_fraction"] for r in t], marker="o", ms=3,
+                label=key)
+    ax.set(xlabel="dropout rate", ylabel="unstable fraction of seeds", title=summary["title"])
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path]:
+    """The figures of campaign ``name``, written into ``out``."""
+    path = out / f"{name}.png"
+    if name == "fig2":
+        return [fig2(summary, path)]
+    if name == "fig3":
+        return [fig3(summary, rows, path)]
+    if name == "fig4":
+        return [fig4(summary, rows, path)]
+    return [variants(summary, path)]

@@ -1,0 +1,64 @@
+"""Writes what the three nodes would record, from inside the in-process loop.
+
+The packets are encoded exactly as the nodes send them, and the relay's channels are
+written from the link's fate of each packet, so a lockstep recording and an in-process
+one hold the same bytes.
+"""
+
+from __future__ import annotations
+
+from cloud_node import telemetry as cloud_telemetry
+from cloud_node.cloud import BcTick, CloudTick
+from common.packets import AckPacket, ControlPacket, SensorPacket, encode
+from common.recorder import Recorder
+from deploy.inprocess.link import MemoryLink
+from uav_node import telemetry as uav_telemetry
+from uav_node.frontend import UavFrontEnd
+
+RX_TOPIC = {"sensor": "/cloud/rx/sensors", "control": "/uav/rx/control",
+            "ack": "/cloud/rx/ack"}
+
+
+class RecorderTap:
+    def __init__(self, rec: Recorder, link: MemoryLink, Ts: float) -> None:
+        self.rec, self.link, self.Ts = rec, link, Ts
+        self.Ts_ns = int(round(Ts * 1e9))
+        self._sent: dict[str, int] = {}
+
+    def relay(self, channel: str, k: int, raw: bytes) -> None:
+        """Relay in/out and decision, from the link's last fate for this channel."""
+        t = k * self.Ts_ns
+        counts = self.link.counts[channel]
+        total = sum(counts.values())
+        before = self._sent.get(channel, 0)
+        self._sent[channel] = total
+        fate = self.link.last_fate[channel]
+        self.rec.write(f"/relay/in/{channel}", t, raw)
+        self.rec.write("/relay/decisions", t, {"tick": k, "channel": channel,
+                                               "outcome": self.link.last_outcome[channel],
+                                               "delay_s": fate.delay_s, "release_tick": -1})
+        if total > before and not fate.lost and not fate.corrupt and fate.delay_s == 0.0:
+            for _ in range(2 if fate.duplicate else 1):
+                self.rec.write(f"/relay/out/{channel}", t, raw)
+                self.rec.write(RX_TOPIC[channel], t, raw)
+
+    def sensor(self, pkt: SensorPacket) -> None:
+        raw = encode(pkt)
+        self.rec.write("/uav/tx/sensors", pkt.tick * self.Ts_ns, raw)
+        self.relay("sensor", pkt.tick, raw)
+
+    def control(self, ct: CloudTick, pkt: ControlPacket, controller: str,
+                solve_us: float) -> None:
+        raw = encode(pkt)
+        cloud_telemetry.write_control(self.rec, pkt.t_ns, ct, controller, solve_us, raw)
+        self.relay("control", pkt.tick, raw)
+
+    def ack(self, uav: UavFrontEnd, pkt: AckPacket, h_ref: float, on_time: bool) -> None:
+        raw = encode(pkt)
+        k = pkt.tick
+        uav_telemetry.write_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
+                                 pkt.acked_tick, h_ref, on_time, float("nan"))
+        self.relay("ack", k, raw)
+
+    def bc(self, bt: BcTick) -> None:
+        self.rec.write("/cloud/bc", bt.tick * self.Ts_ns, cloud_telemetry.bc(bt))

@@ -1,0 +1,1 @@
+"""Starting processes: the three-node stack on one host, network namespaces, Zenoh configs."""
