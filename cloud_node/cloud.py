@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from cloud_node.controller_buffer import ControllerBuffer
 from cloud_node.design import (
@@ -30,7 +31,7 @@ from cloud_node.design import (
 from cloud_node.kfln import Kfln, KflnState
 from cloud_node.pid import PidState
 from common.angles import wrap_angle
-from common.flight_model import AIL, ELEV, THR
+from common.flight_model import AIL, ELEV, RUD, THR
 from common.linearisation import LAT_PHI, LAT_R, LON_Q, LON_THETA, LON_Z
 from common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
 from common.packets import ControlPacket, SensorPacket
@@ -54,9 +55,17 @@ class CloudTick:
     psi_hat_rad: float
     x_lon: np.ndarray             # deviations from trim (w, q, theta, z_down)
     x_lat: np.ndarray             # (v, p, r, phi)
-    P_lon_diag: np.ndarray
-    P_lat_diag: np.ndarray
+    P_lon: np.ndarray             # their covariances (never modified: the KFLN makes new)
+    P_lat: np.ndarray
     solver_status: str            # the longitudinal MPC's, "" for the LQ
+
+    @property
+    def P_lon_diag(self) -> np.ndarray:
+        return self.P_lon.diagonal()
+
+    @property
+    def P_lat_diag(self) -> np.ndarray:
+        return self.P_lat.diagonal()
 
 
 @dataclass(slots=True)
@@ -71,6 +80,19 @@ class BcTick:
     x_lon_prior: np.ndarray       # the KFLN's prediction x_hat(k+1|k) made with u_KF(k)
     x_lat_prior: np.ndarray
     P_lon_prior_diag: np.ndarray
+
+
+@njit(cache=True)
+def _absolute_sequence(u0: np.ndarray, lon: np.ndarray, lat: np.ndarray,
+                       n_b: int) -> np.ndarray:
+    """P(k): trim + the first N_B moves of both axes; throttle held at trim."""
+    seq = np.empty((n_b, N_INPUTS))
+    for j in range(n_b):
+        seq[j, ELEV] = u0[ELEV] + lon[j, 0]
+        seq[j, AIL] = u0[AIL] + lat[j, 0]
+        seq[j, RUD] = u0[RUD] + lat[j, 1]
+        seq[j, THR] = u0[THR]
+    return seq
 
 
 class Cloud:
@@ -140,10 +162,11 @@ class Cloud:
     def _correct(self, yv: tuple[float, ...] | list[float]) -> None:
         """Eq. (11) with mu = 1, and eq. (8)'s d(k) = y_p(k) - y_hat(k|k-1) from the prior."""
         y_lon, y_lat = self._y_lon, self._y_lat
-        y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], yv[Y_THETA] - self._theta0, yv[Y_H] - self._h0
-        y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], yv[Y_PHI] - self._phi0
-        self.d_lon[0] = y_lon[1] - self.s_lon.x[LON_THETA]
-        self.d_lat[0] = y_lat[2] - self.s_lat.x[LAT_PHI]
+        theta, phi = yv[Y_THETA] - self._theta0, yv[Y_PHI] - self._phi0
+        y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], theta, yv[Y_H] - self._h0
+        y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], phi
+        self.d_lon[0] = theta - self.s_lon.x[LON_THETA]
+        self.d_lat[0] = phi - self.s_lat.x[LAT_PHI]
         self.s_lon = self.kf_lon.correct(self.s_lon, y_lon, 1)
         self.s_lat = self.kf_lat.correct(self.s_lat, y_lat, 1)
         self.psi_hat = yv[Y_PSI]
@@ -153,8 +176,6 @@ class Cloud:
         """The inner loop: P(k), (N_B, 4) absolute, and the MPC's status."""
         d = self.d
         u0 = d.u0
-        seq = self._seq = np.empty((self.N_B, N_INPUTS))
-        seq[:, THR] = u0[THR]                  # throttle held at trim
         r_lon, r_lat = self._r_lon, self._r_lat
         r_lon[0], r_lat[0] = theta_ref, phi_ref
         if self.mpc_lon is not None and self.mpc_lat is not None:
@@ -163,9 +184,10 @@ class Cloud:
                                          self.d_lon if self.use_d else self._zero1)
             res_lat = self.mpc_lat.solve(x_lat, u_prev[AIL:THR], r_lat,
                                          self.d_lat if self.use_d else self._zero2)
-            seq[:, ELEV] = u0[ELEV] + res_lon.u_seq[: self.N_B, 0]
-            seq[:, AIL:THR] = u0[AIL:THR] + res_lat.u_seq[: self.N_B]
+            seq = self._seq = _absolute_sequence(u0, res_lon.u_seq, res_lat.u_seq, self.N_B)
             return seq, res_lon.status
+        seq = self._seq = np.empty((self.N_B, N_INPUTS))
+        seq[:, THR] = u0[THR]                  # throttle held at trim
         if self.servo is not None:        # altitude directly; the PID's theta_ref unused
             h_ref_dev = h_ref - self._h0
             u_lon = self.servo.control(x_lon, self.xi, h_ref_dev)
@@ -196,7 +218,7 @@ class Cloud:
         seq, status = self._inner(x_lon, x_lat, theta_ref, phi_ref, h_ref)
         return CloudTick(k, 0 if pkt is None else 1, seq, h_ref, h_hat,
                          self._theta0 + theta_ref, self._phi0 + phi_ref, self.psi_hat,
-                         x_lon, x_lat, s_lon.P.diagonal(), s_lat.P.diagonal(), status)
+                         x_lon, x_lat, s_lon.P, s_lat.P, status)
 
     def control_packet(self, t: CloudTick, t_ns: int) -> ControlPacket:
         """P(k) as it goes on the wire (row j is for tick k + j)."""
@@ -209,10 +231,11 @@ class Cloud:
         self.s_lon = self.kf_lon.predict(self.s_lon, du[ELEV:AIL])
         self.s_lat = self.kf_lat.predict(self.s_lat, du[AIL:THR])
         x, x_lon = self.s_lat.x, self.s_lon.x
+        xa, xl = x.tolist(), x_lon.tolist()        # Python floats: cheaper than numpy scalars
         # heading between measurements: psi_dot = (q sin(phi) + r cos(phi)) / cos(theta)
-        theta = self._theta0 + x_lon[LON_THETA]
-        phi = self._phi0 + x[LAT_PHI]
+        theta = self._theta0 + xl[LON_THETA]
+        phi = self._phi0 + xa[LAT_PHI]
         self.psi_hat = wrap_angle(self.psi_hat + self.Ts * (
-            x_lon[LON_Q] * math.sin(phi) + x[LAT_R] * math.cos(phi)) / math.cos(theta))
+            xl[LON_Q] * math.sin(phi) + xa[LAT_R] * math.cos(phi)) / math.cos(theta))
         return BcTick(k, acked_tick, int(acked_tick == k), self.bc.tick, self.bc.index, u_kf,
                       x_lon, x, self.s_lon.P.diagonal())

@@ -27,7 +27,7 @@ from common.smallmat import matvec, solve
 Solver = Literal["auto", "osqp", "closed_form"]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)      # made twice a tick; a frozen dataclass costs 5x to build
 class MpcResult:
     u_seq: np.ndarray     # (Np, m) inputs u(k) .. u(k+Np-1), deviations from trim
     u_prev: np.ndarray    # the input the moves start from

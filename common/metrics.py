@@ -69,17 +69,22 @@ def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     return ""
 
 
-def in_envelope(h_err: float, theta: float, phi: float, airspeed: float,
-                trim_airspeed: float, s: StabilitySettings) -> bool:
-    """Cheap per-tick check used to stop a diverged flight early: the ``stop_*`` envelope of
-    ``[stability]``, which contains the stability bounds (validated there)."""
-    if not (math.isfinite(h_err) and math.isfinite(theta) and math.isfinite(airspeed)):
-        return False
-    att = math.radians(s.stop_attitude_deg)
-    return (abs(h_err) < s.stop_altitude_error_factor * s.max_altitude_error_m
-            and abs(theta) < att and abs(phi) < att
-            and s.stop_airspeed_min_factor * trim_airspeed < airspeed
-            < s.stop_airspeed_max_factor * trim_airspeed)
+class StopEnvelope:
+    """The per-tick check that stops a diverged flight early: the ``stop_*`` envelope of
+    ``[stability]``, which contains the stability bounds (validated there).  Its bounds
+    are worked out once, since it runs every tick."""
+
+    def __init__(self, s: StabilitySettings, trim_airspeed: float) -> None:
+        self.h_err = s.stop_altitude_error_factor * s.max_altitude_error_m
+        self.att = math.radians(s.stop_attitude_deg)
+        self.va_lo = s.stop_airspeed_min_factor * trim_airspeed
+        self.va_hi = s.stop_airspeed_max_factor * trim_airspeed
+
+    def contains(self, h_err: float, theta: float, phi: float, airspeed: float) -> bool:
+        if not (math.isfinite(h_err) and math.isfinite(theta) and math.isfinite(airspeed)):
+            return False
+        return (abs(h_err) < self.h_err and abs(theta) < self.att and abs(phi) < self.att
+                and self.va_lo < airspeed < self.va_hi)
 
 
 def drop_metrics(prefix: str, arrived: np.ndarray) -> dict[str, Any]:

@@ -53,67 +53,67 @@ def solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _gemm(C0: np.ndarray, A: np.ndarray, B: np.ndarray, b_transposed: bool,
-          sign: float) -> np.ndarray:
-    """C0 + sign A B (or A B'), each entry accumulated from C0's in the order of k.
-    sign is +-1, so sign * a * b is exactly +-(a * b): the kernels below are the plain
+          sign: float, from_zero: bool) -> np.ndarray:
+    """C0 + sign A B (or A B'), each entry accumulated from C0's (or 0.0) in the order of
+    k.  sign is +-1, so sign * a * b is exactly +-(a * b): the kernels below are the plain
     loops they read as, to the bit."""
     n, m = A.shape[0], A.shape[1]
     q = B.shape[0] if b_transposed else B.shape[1]
     out = np.empty((n, q))
     for i in range(n):
         for j in range(q):
-            acc = C0[i, j]
+            acc = 0.0 if from_zero else C0[i, j]
             for k in range(m):
                 acc += sign * A[i, k] * (B[j, k] if b_transposed else B[k, j])
             out[i, j] = acc
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A B."""
-    return _gemm(np.zeros((A.shape[0], B.shape[1])), A, B, False, 1.0)
+    return _gemm(A, A, B, False, 1.0, True)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mul_abt(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A B'."""
-    return _gemm(np.zeros((A.shape[0], B.shape[0])), A, B, True, 1.0)
+    return _gemm(A, A, B, True, 1.0, True)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def add_mul(C0: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """C0 + A B."""
-    return _gemm(C0, A, B, False, 1.0)
+    return _gemm(C0, A, B, False, 1.0, False)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def add_mul_abt(C0: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """C0 + A B'."""
-    return _gemm(C0, A, B, True, 1.0)
+    return _gemm(C0, A, B, True, 1.0, False)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sub_mul_abt(C0: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """C0 - A B'."""
-    return _gemm(C0, A, B, True, -1.0)
+    return _gemm(C0, A, B, True, -1.0, False)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def add_matvec(x0: np.ndarray, A: np.ndarray, v: np.ndarray) -> np.ndarray:
     """x0 + A v, each entry accumulated from x0's."""
-    return _gemm(x0.reshape(-1, 1), A, v.reshape(-1, 1), False, 1.0).ravel()
+    return _gemm(x0.reshape(-1, 1), A, v.reshape(-1, 1), False, 1.0, False).ravel()
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sub_matvec(y0: np.ndarray, A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """y0 - A x, each entry accumulated from y0's."""
-    return _gemm(y0.reshape(-1, 1), A, x.reshape(-1, 1), False, -1.0).ravel()
+    return _gemm(y0.reshape(-1, 1), A, x.reshape(-1, 1), False, -1.0, False).ravel()
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inverse(A: np.ndarray) -> np.ndarray:
     """A^-1 by Gauss-Jordan elimination without pivoting (A small, positive definite)."""
     n = A.shape[0]
@@ -131,10 +131,10 @@ def inverse(A: np.ndarray) -> np.ndarray:
                 f = M[r, c]
                 for j in range(2 * n):
                     M[r, j] -= f * M[c, j]
-    return M[:, n:].copy()
+    return M[:, n:]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def symmetrise(P: np.ndarray) -> np.ndarray:
     """(P + P') / 2, in place; P."""
     n = P.shape[0]

@@ -19,7 +19,7 @@ from cloud_node.design import DesignCache
 from common.airframe import Airframe, load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_VA
-from common.metrics import flight_metrics, in_envelope
+from common.metrics import StopEnvelope, flight_metrics
 from common.recorder import Recorder
 from common.scenario import Scenario
 from common.tick_record import TickRecord
@@ -66,6 +66,7 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
     ticks = sc.ticks
     rec = TickRecord(ticks, Ts, N_PLANT)
     trim_va, stab = sc.flight.airspeed_mps, sc.stability
+    envelope = StopEnvelope(stab, trim_va)
     pc = time.perf_counter
     t0 = pc()
     for k in range(ticks):
@@ -83,7 +84,7 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
             tap.control(ct, c_pkt, cloud.kind, (t2 - t1) * 1e6)
         arrived = link.receive("control", k)
         a_pkt = uav.act(k, arrived, t_ns)
-        on_time = any(p.tick == k for p in arrived)
+        on_time = a_pkt.acked_tick == k          # Ba takes P(k) whenever it arrives at k
         link.send("ack", k, a_pkt)
         if tap:
             tap.ack(uav, a_pkt, ct.h_ref_m, on_time)
@@ -96,8 +97,8 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
         uav_telemetry.record_tick(rec, k, uav, ct.h_ref_m, on_time, float("nan"))
         cloud_telemetry.record_tick(rec, ct, bt, step_us)
         x = uav.x
-        if stop_when_diverged and not in_envelope(-x[D] - ct.h_ref_m, x[THETA], x[PHI],
-                                                  uav.y[Y_VA], trim_va, stab):
+        if stop_when_diverged and not envelope.contains(-x[D] - ct.h_ref_m, x[THETA], x[PHI],
+                                                        uav.y[Y_VA]):
             break
         uav.advance()
     wall = pc() - t0
