@@ -25,12 +25,12 @@ from common.airframe import load_named_airframe
 from common.measurement import N_MEASUREMENTS
 from common.metrics import drop_metrics
 from common.packets import (
+    DECODE_REASONS,
     AckPacket,
+    Codec,
     DecodeError,
     RelayNotice,
     SensorPacket,
-    decode,
-    encode,
 )
 from common.recorder import Recorder
 from common.scenario import Scenario
@@ -49,6 +49,8 @@ class CloudNodeSettings:
     quiet: bool = False
 
 
+AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
@@ -56,9 +58,9 @@ def _pct(values: list[float], q: float) -> float:
 class CloudNode:
     """The Cloud process of one UAV: a :class:`Cloud` between a Zenoh session and a clock."""
 
-    def __init__(self, sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
+    def __init__(self, sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, codec: Codec,
                  stop: StopFlag | None = None, rec: Recorder | None = None) -> None:
-        self.sc, self.s, self.rec = sc, s, rec
+        self.sc, self.s, self.rec, self.codec = sc, s, rec, codec
         self.stop = stop or StopFlag()
         self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
         warm = Cloud(self.design, sc, s.uav_id)    # load every compiled kernel before tick 0
@@ -68,7 +70,10 @@ class CloudNode:
         self.lockstep = s.timing == "lockstep"
         self.sensors, self.acks = TickInbox(), TickInbox()
         self.reset = False
-        self.errors: dict[str, int] = {}
+        self.k: int | None = None      # the tick being flown (None: not flying yet)
+        self.flown_before = False
+        # every arrival on the sensor and ACK keys lands in exactly one bucket
+        self.rx: dict[str, dict[str, int]] = {"sensor": {}, "ack": {}}
         self.counts = {"sensor_received": 0, "sensor_deadline_misses": 0,
                        "ack_deadline_misses": 0, "stalls": 0, "published": 0, "restarts": 0,
                        "late_sensor": 0}
@@ -76,7 +81,7 @@ class CloudNode:
         self.one_way_us: list[float] = []
         self.step_us: list[float] = []
         self.base: int | None = None   # monotonic ns of tick 0's expected arrival (min seen)
-        self.node = ZenohNode("cloud", s.uav_id, zopts)
+        self.node = ZenohNode("cloud", s.uav_id, zopts, codec.flight_id)
         self.t_log = 0
 
     def say(self, msg: str) -> None:
@@ -84,8 +89,13 @@ class CloudNode:
             print(f"[cloud] {msg}", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ the wire
+    def count(self, channel: str, bucket: str, n: int = 1) -> None:
+        if n:
+            box = self.rx[channel]
+            box[bucket] = box.get(bucket, 0) + n
+
     def pump(self, item: Any) -> None:
-        """One arrival: a liveliness change, or a packet decoded into its inbox."""
+        """One arrival: a liveliness change, or a packet into its inbox or a counter."""
         if self.rec is not None and item.tag in ("sensor", "ack"):
             self.rec.write("/cloud/rx/sensors" if item.tag == "sensor" else "/cloud/rx/ack",
                            self.t_log if self.lockstep else item.t_wall_ns, item.data)
@@ -95,22 +105,33 @@ class CloudNode:
                 self.say("UAV is back" if up else "UAV gone: no more control packets")
                 self.reset = self.reset or not up
             return
+        ch = item.tag
         try:
-            msg = decode(item.data)
+            msg = self.codec.decode(item.data)
         except DecodeError as exc:
-            self.errors[exc.reason] = self.errors.get(exc.reason, 0) + 1
+            self.count(ch, exc.reason)
             return
+        want = SensorPacket if ch == "sensor" else AckPacket
         if msg.uav_id != self.s.uav_id:
-            self.errors["other_uav"] = self.errors.get("other_uav", 0) + 1
-        elif isinstance(msg, SensorPacket) and item.tag == "sensor":
+            self.count(ch, "other_uav")
+        elif not (isinstance(msg, want) or (isinstance(msg, RelayNotice)
+                                            and msg.channel == ch)):
+            self.count(ch, "unexpected")
+        elif not self.in_window(msg.tick):
+            self.count(ch, "late" if self.k is not None and msg.tick < self.k
+                       else "out_of_window")
+        elif isinstance(msg, RelayNotice):
+            self.count(ch, "notice")
+            (self.sensors if ch == "sensor" else self.acks).add_notice(msg.tick, msg.reason)
+        elif isinstance(msg, SensorPacket):
             self.on_sensor_packet(msg, item)
-        elif isinstance(msg, AckPacket) and item.tag == "ack":
-            self.acks.add_packet(msg.tick, msg)
-        elif isinstance(msg, RelayNotice) and msg.channel in ("sensor", "ack"):
-            (self.sensors if msg.channel == "sensor" else self.acks).add_notice(msg.tick,
-                                                                               msg.reason)
-        else:
-            self.errors["unexpected"] = self.errors.get("unexpected", 0) + 1
+        elif self.acks.add_packet(msg.tick, msg) != "pending":
+            self.count(ch, "duplicate")
+
+    def in_window(self, tick: int) -> bool:
+        """[k, k + AHEAD_TICKS] of the Cloud's own tick; anything before it flies (the
+        first authenticated packet starts it)."""
+        return self.k is None or self.k <= tick <= self.k + AHEAD_TICKS
 
     def on_sensor_packet(self, msg: SensorPacket, item: Any) -> None:
         self.counts["sensor_received"] += 1
@@ -118,7 +139,8 @@ class CloudNode:
             self.one_way_us.append((item.t_wall_ns - msg.t_ns) / 1e3)
             b = item.t_mono_ns - msg.tick * self.Ts_ns
             self.base = b if self.base is None or b < self.base else self.base
-        self.sensors.add_packet(msg.tick, msg)
+        if self.sensors.add_packet(msg.tick, msg) != "pending":
+            self.count("sensor", "duplicate")
 
     def wait(self, inbox: TickInbox, k: int, frac: float, miss_key: str) -> None:
         """Until tick k's outcome on ``inbox`` is known or its deadline passes."""
@@ -161,6 +183,8 @@ class CloudNode:
             return False
         self.t_log = k * self.Ts_ns
         pkt = sensors.take(k)
+        self.count("sensor", "used", pkt is not None)
+        self.count("sensor", "late", len(sensors.stale))
         self.counts["late_sensor"] += len(sensors.stale)
         sensors.stale.clear()
         t0 = time.perf_counter()
@@ -171,7 +195,7 @@ class CloudNode:
         t_ns = k * self.Ts_ns if self.lockstep else time.time_ns()
         raw = None
         if self.node.alive["uav"] and not behind:
-            raw = encode(cloud.control_packet(ct, t_ns))
+            raw = self.codec.encode(cloud.control_packet(ct, t_ns))
             pub.put(raw)
             self.counts["published"] += 1
         if rec is not None:
@@ -179,6 +203,8 @@ class CloudNode:
         if not behind and self.node.alive["uav"]:
             self.wait(acks, k, s.ack_deadline, "ack_deadline_misses")
         ack = acks.take(k)
+        self.count("ack", "used", ack is not None)
+        self.count("ack", "late", len(acks.stale))
         acks.stale.clear()
         t2 = time.perf_counter()
         bt = cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
@@ -187,11 +213,12 @@ class CloudNode:
             rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
         return True
 
-    def restart(self, cloud: Cloud | None) -> None:
+    def restart(self) -> None:
         """The UAV went away: the next sensor packet starts a fresh Cloud state."""
+        for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
+            self.count(ch, "discarded", len(box.packets) + len(box.stale))
         self.sensors, self.acks, self.reset, self.base = TickInbox(), TickInbox(), False, None
-        if cloud is not None:
-            self.counts["restarts"] += 1
+        self.k = None
 
     def run(self) -> dict[str, Any]:
         s, node = self.s, self.node.open()
@@ -207,14 +234,17 @@ class CloudNode:
                      "waiting for sensors")
             while not self.stop.set and (s.max_ticks is None or ticks_done < s.max_ticks):
                 if self.reset:
-                    self.restart(cloud)
+                    self.restart()
                     cloud = None
                 if cloud is None:
                     first = self.first_tick()
                     if first is not None:
                         k, cloud = first, Cloud(self.design, self.sc, s.uav_id)
+                        self.counts["restarts"] += int(self.flown_before)  # a new start only
+                        self.flown_before = True
                         self.say(f"flying from tick {k}")
                     continue
+                self.k = k
                 if self.tick(cloud, k, pub):
                     k += 1
                     ticks_done += 1
@@ -222,10 +252,23 @@ class CloudNode:
             node.close()
         return self.summary()
 
+    def received(self) -> dict[str, dict[str, int]]:
+        """Every arrival on each key, by bucket (``pending``: unused when it stopped)."""
+        out = {}
+        for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
+            b = dict(self.rx[ch])
+            left = len(box.packets) + len(box.stale)
+            if left:
+                b["pending"] = left
+            out[ch] = {**dict(sorted(b.items())), "total": sum(b.values())}
+        return out
+
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"node": "cloud", "uav_id": self.s.uav_id,
                                "timing": self.s.timing, "ticks": len(self.mu_log),
-                               **self.counts, "decode_errors": self.errors}
+                               **self.counts, "received": self.received(),
+                               "decode_errors": {r: n for ch in self.rx.values()
+                                                 for r, n in ch.items() if r in DECODE_REASONS}}
         out.update(drop_metrics("sensor", np.array(self.mu_log)))
         out["sensor_deadline_miss_rate"] = (self.counts["sensor_deadline_misses"]
                                             / max(len(self.mu_log), 1))
@@ -238,6 +281,6 @@ class CloudNode:
         return out
 
 
-def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
+def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, codec: Codec,
         stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
-    return CloudNode(sc, zopts, s, stop, rec).run()
+    return CloudNode(sc, zopts, s, codec, stop, rec).run()

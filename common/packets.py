@@ -1,13 +1,23 @@
-"""Wire messages: one dataclass each, msgpack-encoded, versioned, CRC32-protected.
+"""Wire messages: one dataclass each, msgpack-encoded, versioned, CRC32-protected, signed.
 
-Layout of every message: ``msgpack([kind, version, uav_id, tick, t_ns, *body]) + crc32``
-(4 bytes, big-endian, over the msgpack bytes).  The paper's mu is "computed by checking
-the checksum": a packet whose CRC fails is a lost packet.  :func:`decode` rejects what
-it does not understand with a :class:`DecodeError` whose ``reason`` the nodes count.
+Layout of every packet (``docs/channels.md``)::
+
+    version (1 byte, 2) | flags (1 byte; bit 0: signed)
+    | msgpack([kind, uav_id, flight_id, tick, t_ns, *body]) | crc32 (4 bytes, big-endian,
+    over everything before it) | [signed: link id (1 byte) | HMAC-SHA256 tag (16 bytes)]
+
+The paper's mu is "computed by checking the checksum": a packet whose CRC or MAC fails
+is a lost packet.  MAVLink 2 signing is the model (a link id, a truncated SHA-256 over
+the whole packet); the tick plays the part of its timestamp, and the flight id binds a
+packet to one flight.  :class:`Codec` is the only place that sees keys; it rejects what
+it does not understand or cannot verify with a :class:`DecodeError` whose ``reason``
+the nodes count.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import struct
 import zlib
@@ -18,8 +28,12 @@ import msgpack
 import numpy as np
 
 from common.errors import CloudwingError
+from common.measurement import N_MEASUREMENTS
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+MAX_TICK = 2**32 - 1          # 2.7 years at 50 Hz: no honest tick is larger
+MAX_T_NS = 2**63 - 1
+MAX_FLIGHT_ID = 2**63 - 1
 MAX_PACKET_BYTES = 64 * 1024
 MAX_SEQUENCE = 256
 K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_CONTROL, K_RELAY_REPLY = 1, 2, 3, 4, 5, 6
@@ -48,9 +62,9 @@ def _floats(v: Any, n: int | None, what: str) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _int(v: Any, what: str, lo: int = -1) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise DecodeError("bad_field", f"{what} must be an integer >= {lo}, got {v!r}")
+def _int(v: Any, what: str, lo: int = -1, hi: int = MAX_TICK) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise DecodeError("bad_field", f"{what} must be an integer in [{lo}, {hi}], got {v!r}")
     return v
 
 
@@ -86,8 +100,8 @@ class SensorPacket:
     def from_body(cls, h: Header, b: list[Any]) -> SensorPacket:
         if len(b) != 4 or not isinstance(b[3], bool):
             raise DecodeError("bad_field", "sensor body")
-        return cls(h.uav_id, h.tick, h.t_ns, _floats(b[0], None, "y"), _int(b[1], "ba_tick"),
-                   _int(b[2], "ba_index"), b[3])
+        return cls(h.uav_id, h.tick, h.t_ns, _floats(b[0], N_MEASUREMENTS, "y"),
+                   _int(b[1], "ba_tick"), _int(b[2], "ba_index", -1, MAX_SEQUENCE), b[3])
 
 
 
@@ -112,7 +126,7 @@ class ControlPacket:
         if not (1 <= len(rows) <= MAX_SEQUENCE) or len(T) != len(rows):
             raise DecodeError("bad_field", "control sequence length")
         u = np.array([_floats(r, 4, "u row") for r in rows])
-        return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0) for t in T), u)
+        return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0, MAX_T_NS) for t in T), u)
 
     @classmethod
     def from_array(cls, uav_id: str, tick: int, t_ns: int, Ts_ns: int,
@@ -146,7 +160,7 @@ class AckPacket:
         if len(b) != 4 or not isinstance(b[3], bool):
             raise DecodeError("bad_field", "ack body")
         return cls(h.uav_id, h.tick, h.t_ns, _int(b[0], "acked_tick"), _int(b[1], "ba_tick"),
-                   _int(b[2], "ba_index"), b[3])
+                   _int(b[2], "ba_index", -1, MAX_SEQUENCE), b[3])
 
 
 @dataclass(frozen=True)
@@ -214,32 +228,168 @@ _TYPES: dict[int, Any] = {c.KIND: c for c in (SensorPacket, ControlPacket, AckPa
                                                RelayNotice, RelayControl, RelayReply)}
 
 
-def encode(msg: Message) -> bytes:
-    payload = msgpack.packb([msg.KIND, SCHEMA_VERSION, msg.uav_id, int(msg.tick), int(msg.t_ns),
+# every reason Codec.decode gives, for the nodes' per-reason counters (STYLE 14)
+DECODE_REASONS = ("too_large", "too_short", "bad_version", "bad_crc", "unsigned", "bad_mac",
+                  "not_msgpack", "bad_kind", "bad_field", "non_finite", "wrong_sender",
+                  "wrong_flight")
+
+# who sends each kind: the key that must have signed it (common.auth)
+SENDER = {K_SENSOR: "uav", K_ACK: "uav", K_CONTROL: "cloud", K_NOTICE: "relay",
+          K_RELAY_CONTROL: "operator", K_RELAY_REPLY: "relay"}
+ROLE_IDS = {"uav": 1, "cloud": 2, "relay": 3, "operator": 4}      # the link id on the wire
+ROLES = {v: k for k, v in ROLE_IDS.items()}
+TAG_BYTES = 16           # HMAC-SHA256 truncated to 128 bits
+_SIG = 1 + TAG_BYTES     # link id + tag
+F_SIGNED = 1
+F_HOP = 2
+
+
+def _tag(key: bytes, data: bytes) -> bytes:
+    return hmac.new(key, data, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def _frame(msg: Message, flight_id: int, key: bytes | None, hop: bytes | None) -> bytes:
+    payload = msgpack.packb([msg.KIND, msg.uav_id, flight_id, int(msg.tick), int(msg.t_ns),
                              *msg.body()], use_bin_type=True)
-    return payload + _CRC.pack(zlib.crc32(payload))
+    flags = (F_SIGNED if key is not None else 0) | (F_HOP if hop is not None else 0)
+    head = bytes((SCHEMA_VERSION, flags)) + payload
+    framed = head + _CRC.pack(zlib.crc32(head))
+    if key is not None:
+        framed += bytes((ROLE_IDS[SENDER[msg.KIND]],))
+        framed += _tag(key, framed)
+    if hop is not None:
+        framed += _tag(hop, framed)
+    return framed
 
 
-def decode(raw: bytes) -> Message:
-    """Bytes from the wire to a message; DecodeError with a countable reason otherwise."""
+@dataclass(slots=True)
+class _Parts:
+    head: bytes               # version, flags, payload (CRC checked)
+    signed_end: int           # bytes covered by the sender's tag
+    link: int                 # the sender's link id (0: unsigned)
+    tag: bytes | None
+    hop_tag: bytes | None
+
+
+def _split(raw: bytes) -> _Parts:
+    """The parts of a frame, its CRC checked (nothing verified, nothing parsed)."""
     if len(raw) > MAX_PACKET_BYTES:
         raise DecodeError("too_large", f"{len(raw)} bytes > {MAX_PACKET_BYTES}")
-    if len(raw) < 5:
+    if len(raw) < 7:
         raise DecodeError("too_short", f"{len(raw)} bytes")
-    payload, crc = raw[:-4], _CRC.unpack(raw[-4:])[0]
-    if zlib.crc32(payload) != crc:
+    if raw[0] != SCHEMA_VERSION:
+        raise DecodeError("bad_version", f"{raw[0]} != {SCHEMA_VERSION}")
+    flags = raw[1]
+    if flags & ~(F_SIGNED | F_HOP):
+        raise DecodeError("bad_field", f"flags {flags:#x}")
+    signed, hop = bool(flags & F_SIGNED), bool(flags & F_HOP)
+    n = len(raw)
+    hop_end = n - (TAG_BYTES if hop else 0)
+    end = hop_end - (_SIG if signed else 0)
+    if end < 7:
+        raise DecodeError("too_short", f"{n} bytes for a signed packet")
+    head, crc = raw[:end - 4], _CRC.unpack(raw[end - 4:end])[0]
+    if zlib.crc32(head) != crc:
         raise DecodeError("bad_crc")
+    return _Parts(head, hop_end - TAG_BYTES if signed else end, raw[end] if signed else 0,
+                  raw[end + 1:hop_end] if signed else None, raw[hop_end:] if hop else None)
+
+
+def _parse(head: bytes) -> tuple[Message, int]:
     try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for garbage
         raise DecodeError("not_msgpack", type(exc).__name__) from None
     if not isinstance(obj, list) or len(obj) < 5:
         raise DecodeError("bad_field", "not a message array")
-    kind, version = obj[0], obj[1]
-    if version != SCHEMA_VERSION:
-        raise DecodeError("bad_version", f"{version!r} != {SCHEMA_VERSION}")
+    kind = obj[0]
     cls = _TYPES.get(kind) if isinstance(kind, int) and not isinstance(kind, bool) else None
     if cls is None:
         raise DecodeError("bad_kind", repr(kind))
-    h = Header(_str(obj[2], "uav_id", 128), _int(obj[3], "tick"), _int(obj[4], "t_ns", 0))
-    return cls.from_body(h, obj[5:])
+    flight = _int(obj[2], "flight_id", 0, MAX_FLIGHT_ID)
+    h = Header(_str(obj[1], "uav_id", 128), _int(obj[3], "tick", -1, MAX_TICK),
+               _int(obj[4], "t_ns", 0, MAX_T_NS))
+    return cls.from_body(h, obj[5:]), flight
+
+
+def parse(raw: bytes) -> tuple[Message, int]:
+    """(message, flight id) without checking who signed it: for reading one's own
+    recordings (and the relay's insecure mode)."""
+    return _parse(_split(raw).head)
+
+
+HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_REPLY)  # all but the operator's
+
+
+class Codec:
+    """The only place that sees keys (STYLE 12): frames, signs and verifies the messages of
+    one flight.  ``keys`` maps a sender role (uav, cloud, relay, operator) to its HMAC key;
+    a message is signed with its sender's key and accepted only if signed by it and
+    carrying this flight's id.  A ``hop`` key (UAV, Cloud and relay hold it) adds a second
+    tag to what crosses the relay, so the relay can tell its flight's packets from a
+    stranger's without being able to forge one the other end accepts.  ``keys=None`` is
+    the explicit ``--insecure`` codec: it signs nothing and accepts unsigned packets (and
+    still checks the flight id)."""
+
+    def __init__(self, flight_id: int, keys: dict[str, bytes] | None) -> None:
+        if not 0 <= flight_id <= MAX_FLIGHT_ID:
+            raise ValueError(f"flight id must be in [0, 2^63), got {flight_id}")
+        self.flight_id = flight_id
+        self.keys = None if keys is None else dict(keys)
+        self.hop = None if keys is None else keys.get("hop")
+
+    @property
+    def secure(self) -> bool:
+        return self.keys is not None
+
+    def encode(self, msg: Message) -> bytes:
+        if self.keys is None:
+            return _frame(msg, self.flight_id, None, None)
+        role = SENDER[msg.KIND]
+        key = self.keys.get(role)
+        if key is None:
+            raise ValueError(f"this codec holds no {role} key to sign a {type(msg).__name__}")
+        return _frame(msg, self.flight_id, key, self.hop if msg.KIND in HOP_KINDS else None)
+
+    def _check_hop(self, raw: bytes, p: _Parts) -> None:
+        if p.hop_tag is None:
+            raise DecodeError("unsigned", "no hop tag")
+        if not hmac.compare_digest(p.hop_tag, _tag(self.hop, raw[:len(raw) - TAG_BYTES])):
+            raise DecodeError("bad_mac", "hop tag")
+
+    def decode(self, raw: bytes) -> Message:
+        """Bytes from the wire to a message of this flight, signed by its sender; else a
+        DecodeError with a countable reason.  Tags are checked before the bytes are
+        parsed, so nothing of an unauthenticated packet is looked at."""
+        p = _split(raw)
+        if self.keys is not None:
+            if p.tag is None:
+                raise DecodeError("unsigned")
+            key = self.keys.get(ROLES.get(p.link, ""))
+            if key is None:
+                raise DecodeError("bad_mac", f"no key for link id {p.link}")
+            if not hmac.compare_digest(p.tag, _tag(key, raw[:p.signed_end])):
+                raise DecodeError("bad_mac")
+            if self.hop is not None and p.link != ROLE_IDS["operator"]:
+                self._check_hop(raw, p)      # the operator holds no hop key
+        msg, flight = _parse(p.head)
+        self._check(msg, flight, p.link)
+        return msg
+
+    def decode_hop(self, raw: bytes) -> tuple[Message, int]:
+        """The relay's check: (message, flight id) of a packet that carries a valid hop tag
+        (any flight: the caller counts another flight's); the sender's tag is not its to
+        check."""
+        p = _split(raw)
+        if self.keys is not None:
+            if self.hop is None:
+                raise ValueError("this codec holds no hop key")
+            self._check_hop(raw, p)
+        return _parse(p.head)
+
+    def _check(self, msg: Message, flight: int, link: int) -> None:
+        if self.keys is not None and ROLE_IDS[SENDER[msg.KIND]] != link:
+            raise DecodeError("wrong_sender", f"{type(msg).__name__} signed by "
+                              f"{ROLES.get(link)}")
+        if flight != self.flight_id:
+            raise DecodeError("wrong_flight", f"{flight:#x} != {self.flight_id:#x}")

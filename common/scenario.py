@@ -232,6 +232,9 @@ class FailsafeSettings:
     on_cloud_lost: bool = setting(True, "enter safe mode once Ba is played out after the "
                                   "Cloud's liveliness token is gone (distributed runs)")
     grace_ticks: int = setting(2, "ticks past the end of the buffer before safe mode", min=0)
+    link_loss_s: float = setting(1.0, "enter safe mode after this long without a control "
+                                 "packet taken (authenticated silence; PX4's COM_OF_LOSS_T), "
+                                 "in every scenario", min=0.0, min_exclusive=True, max=3600.0)
     kp_pitch: float = setting(1.0, "elevator per rad of pitch error (sign: nose-up = -)",
                               min=0.0)
     kd_pitch: float = setting(0.1, "elevator per rad/s of pitch rate", min=0.0)

@@ -20,15 +20,19 @@ class TickInbox:
         self.duplicates = 0
         self.consumed = -1            # ticks <= this have been taken
 
-    def add_packet(self, tick: int, pkt: Any) -> None:
+    def add_packet(self, tick: int, pkt: Any) -> str:
+        """Keep the packet; where it went: ``pending``, ``late`` (its tick was consumed:
+        kept in ``stale``) or ``duplicate`` (a copy of a pending tick: dropped).  The
+        caller has checked the tick against its own window (it bounds what is kept)."""
         if tick <= self.consumed:
             self.stale.append(pkt)
-            return
+            return "late"
         if tick in self.packets:
             self.duplicates += 1
-            return
+            return "duplicate"
         self.packets[tick] = pkt
         self.newest = max(self.newest, tick)
+        return "pending"
 
     def add_notice(self, tick: int, reason: str) -> None:
         if tick > self.consumed:

@@ -50,8 +50,10 @@ def rx_key(uav_id: str, channel: str) -> str:
     return f"{ROOT}/{uav_id}/{_RX[channel]}"
 
 
-def alive_key(uav_id: str, node: str) -> str:
-    return f"{ROOT}/{uav_id}/alive/{node}"
+def alive_key(uav_id: str, node: str, flight_id: int = 0) -> str:
+    """Liveliness tokens are per flight, so two flights of one UAV id on one router do not
+    see each other's nodes come and go."""
+    return f"{ROOT}/{uav_id}/alive/{flight_id:x}/{node}"
 
 
 def relay_control_key(uav_id: str) -> str:
@@ -148,6 +150,7 @@ class ZenohNode:
     name: str
     uav_id: str
     options: ZenohOptions
+    flight_id: int = 0
     session: Any = None
     inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
     alive: dict[str, bool] = field(default_factory=dict)
@@ -186,7 +189,7 @@ class ZenohNode:
 
     def declare_alive(self) -> None:
         self._keep.append(self.session.liveliness().declare_token(
-            alive_key(self.uav_id, self.name)))
+            alive_key(self.uav_id, self.name, self.flight_id)))
 
     def watch_alive(self, nodes: tuple[str, ...],
                     on_change: Callable[[str, bool], None] | None = None) -> None:
@@ -203,7 +206,7 @@ class ZenohNode:
                 if on_change is not None:
                     on_change(node, up)
         self._keep.append(self.session.liveliness().declare_subscriber(
-            f"{ROOT}/{self.uav_id}/alive/*", on_sample, history=True))
+            alive_key(self.uav_id, "*", self.flight_id), on_sample, history=True))
 
     def get(self, timeout_s: float) -> Arrival | None:
         try:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from common.errors import ConfigError
-from common.packets import DecodeError, RelayControl, RelayReply, decode, encode
+from common.packets import Codec, DecodeError, RelayControl, RelayReply
 from common.recorder import Recorder
 from common.transport import (
     StopFlag,
@@ -44,11 +44,13 @@ def _say(quiet: bool, msg: str) -> None:
 
 
 def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
-        stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
+        codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None
+        ) -> dict[str, Any]:
     stop = stop or StopFlag()
-    core = RelayCore(profile, seed, Ts_s, s.timing == "lockstep", s.uav_id)
+    core = RelayCore(profile, seed, Ts_s, s.timing == "lockstep", s.uav_id, codec)
+    refused: dict[str, int] = {}
     Ts_ns = int(round(Ts_s * 1e9))
-    node = ZenohNode("relay", s.uav_id, zopts).open()
+    node = ZenohNode("relay", s.uav_id, zopts, codec.flight_id).open()
     heap: list[tuple[int, int, str, bytes]] = []
     seq = 0
     changes: list[dict[str, Any]] = []
@@ -72,13 +74,13 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
             if item is None:
                 continue
             if item.tag == "control_query":
-                reply = _control(core, item.data, s, changes)
+                reply = _control(core, item.data, s, changes, refused)
                 if reply.ok and reply.message.startswith("profile"):
                     events.put(json.dumps(changes[-1]).encode())
                     if rec is not None:
                         rec.write("/relay/profile", changes[-1]["t_ns"], changes[-1])
                 try:
-                    item.data.reply(relay_control_key(s.uav_id), encode(reply))
+                    item.data.reply(relay_control_key(s.uav_id), codec.encode(reply))
                 finally:
                     item.data.drop()
                 continue
@@ -102,20 +104,24 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
         node.close()
     return {"node": "relay", "uav_id": s.uav_id, "timing": s.timing,
             "counts": {c: dict(v) for c, v in core.counts.items()},
-            "profile": core.profile.name, "profile_changes": changes}
+            "profile": core.profile.name, "profile_changes": changes,
+            "control_requests_refused": refused}
 
 
 def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
-             changes: list[dict[str, Any]]) -> RelayReply:
+             changes: list[dict[str, Any]], refused: dict[str, int]) -> RelayReply:
+    """A request to the control endpoint: only one signed with the operator's key counts."""
     def reply(ok: bool, msg: str) -> RelayReply:
         return RelayReply(s.uav_id, 0, time.time_ns(), ok, msg, core.profile.name)
     payload = query.payload
-    if payload is None:
-        return reply(True, "status: " + json.dumps({c: dict(v) for c, v in core.counts.items()}))
     try:
-        req = decode(payload.to_bytes())
+        if payload is None:
+            raise DecodeError("too_short", "empty request")
+        req = core.codec.decode(payload.to_bytes())
     except DecodeError as exc:
-        return reply(False, f"undecodable request ({exc})")
+        refused[exc.reason] = refused.get(exc.reason, 0) + 1
+        _say(s.quiet, f"refused a control request ({exc.reason})")
+        return reply(False, f"refused: {exc} (requests must be signed with the operator key)")
     if not isinstance(req, RelayControl):
         return reply(False, "not a relay control request")
     if req.command == "status":
@@ -135,16 +141,20 @@ def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
     return reply(True, f"profile '{profile.name}' in force")
 
 
-def send_control(zopts: ZenohOptions, uav_id: str, command: str, profile_toml: str = "",
-                 timeout_s: float = 5.0) -> RelayReply:
-    """Client side of ``cloudwing relay set|status``."""
+def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
+                 profile_toml: str = "", timeout_s: float = 5.0) -> RelayReply:
+    """Client side of ``cloudwing relay set|status``: signed with the operator key; only a
+    reply signed by the relay is believed."""
     node = ZenohNode("relayctl", uav_id, zopts).open()
     try:
-        req = encode(RelayControl(uav_id, 0, time.time_ns(), command, profile_toml))
+        req = codec.encode(RelayControl(uav_id, 0, time.time_ns(), command, profile_toml))
         replies = node.session.get(relay_control_key(uav_id), payload=req, timeout=timeout_s)
         for r in replies:
             if r.ok is not None:
-                msg = decode(r.ok.payload.to_bytes())
+                try:
+                    msg = codec.decode(r.ok.payload.to_bytes())
+                except DecodeError:
+                    continue
                 if isinstance(msg, RelayReply):
                     return msg
         raise ConfigError("relay", uav_id, f"did not answer within {timeout_s:g} s (is a relay "

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass, field
 
-from common.packets import DecodeError, RelayNotice, decode, encode
+from common.packets import Codec, DecodeError, RelayNotice, parse
 from netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
 from netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
 
@@ -39,13 +39,21 @@ class Decision:
                 "delay_s": self.delay_s, "release_tick": self.release_tick}
 
 
+MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory)
+
+
 @dataclass
 class RelayCore:
+    """``counts`` per channel: every packet taken in lands in exactly one of delivered,
+    delayed, dropped, corrupted, undecodable (insecure), rejected_<reason> (secure: no
+    valid hop tag), wrong_flight, held_full; ``duplicated`` counts the extra copies of
+    delivered ones and ``received`` all taken in."""
     profile: Profile
     seed: int
     Ts_s: float
     lockstep: bool
     uav_id: str
+    codec: Codec
     fates: dict[str, ChannelFates] = field(init=False)
     held: dict[str, dict[int, list[bytes]]] = field(init=False)
     counts: dict[str, dict[str, int]] = field(init=False)
@@ -61,7 +69,8 @@ class RelayCore:
         self.fates = {c: ChannelFates(profile.channel(c), self.seed, c) for c in CHANNEL_NAMES}
 
     def _notice(self, channel: str, tick: int, t_ns: int, reason: str) -> Emit:
-        return Emit(channel, encode(RelayNotice(self.uav_id, tick, t_ns, channel, reason)))
+        return Emit(channel, self.codec.encode(RelayNotice(self.uav_id, tick, t_ns, channel,
+                                                           reason)))
 
     def _corrupt(self, data: bytes, channel: str, tick: int) -> bytes:
         b = bytearray(data)
@@ -71,13 +80,24 @@ class RelayCore:
 
     def process(self, channel: str, data: bytes, now_ns: int
                 ) -> tuple[list[Emit], list[Decision]]:
-        """What to emit for a packet that arrived on ``channel``'s tx key."""
+        """What to emit for a packet that arrived on ``channel``'s tx key.  The relay holds
+        no link key (the receiver checks the sender's tag); it checks the hop tag, so a
+        stranger's packet is neither forwarded nor turned into a notice, and it keeps
+        other flights' packets off this flight's receive keys.  Insecure: it forwards what
+        it cannot read, for the receiver to count."""
+        self.counts[channel]["received"] += 1
         try:
-            msg = decode(data)
+            msg, flight = self.codec.decode_hop(data) if self.codec.secure else parse(data)
             tick, t_ns = msg.tick, msg.t_ns
-        except DecodeError:
+        except DecodeError as exc:
+            if self.codec.secure:         # a stranger's: neither forwarded nor answered
+                self.counts[channel][f"rejected_{exc.reason}"] += 1
+                return [], [Decision(channel, -1, f"rejected_{exc.reason}")]
             self.counts[channel]["undecodable"] += 1
             return [Emit(channel, data)], [Decision(channel, -1, "undecodable")]
+        if flight != self.codec.flight_id:
+            self.counts[channel]["wrong_flight"] += 1
+            return [], [Decision(channel, tick, "wrong_flight")]
         emits: list[Emit] = []
         decisions: list[Decision] = []
         if self.lockstep:
@@ -106,6 +126,11 @@ class RelayCore:
             c["duplicated"] += 1
         if self.lockstep:
             d_ticks = delay_ticks(fate.delay_s, self.Ts_s) if fate.delay_s else 0
+            if d_ticks > 0 and sum(map(len, self.held[channel].values())) >= MAX_HELD:
+                c["held_full"] += 1
+                decisions.append(Decision(channel, tick, "held_full"))
+                emits.append(self._notice(channel, tick, t_ns, "dropped"))
+                return emits, decisions
             if d_ticks > 0:
                 c["delayed"] += 1
                 self.held[channel][tick + d_ticks].extend([data] * copies)

@@ -83,5 +83,12 @@ def can_make_netns() -> str:
     return ""
 
 
+def flight_of(run_dir: Path) -> int:
+    """The flight id of the keys the launcher made for a run (``run_dir/keys``)."""
+    from common.auth import load
+
+    return load(run_dir / "keys", "operator").flight_id
+
+
 def read_json(p: Path) -> Any:
     return json.loads(p.read_text())

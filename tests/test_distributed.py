@@ -7,13 +7,20 @@ import time
 import numpy as np
 import pytest
 
-from common.packets import ControlPacket, SensorPacket, encode
+from common.packets import Codec, ControlPacket, SensorPacket
 from common.scenario import load_scenario
 from common.transport import ZenohNode, ZenohOptions, rx_key
 from deploy.inprocess import fly
 from deploy.launch.stack import free_port, spawn, start_stack
 from netem.profile import ChannelFates, load_profile
-from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
+from tests.distributed import (
+    cloudwing,
+    collect,
+    explain,
+    flight_of,
+    fly_distributed,
+    wait_for_log,
+)
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]   # every test flies real processes
 
@@ -79,18 +86,22 @@ def test_realtime_flight_at_zero_loss_meets_its_deadlines(tmp_path):
 
 
 def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
-    """Garbage on both rx keys during a lockstep flight: counted, trajectory still exact."""
+    """Garbage on both rx keys during a (secure) lockstep flight: counted by reason, and
+    checked in the order the codec checks (the unsigned ones are refused before parsing),
+    trajectory still exact."""
     port = free_port()
     traj = tmp_path / "uav.npz"
     argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "60"]
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     bad = [b"", b"\x00\x01", b"not msgpack at all" * 3,
-           encode(ControlPacket("uav1", 7, 0, (0,), ((float("nan"), 0.0, 0.0, 0.5),))),
-           encode(SensorPacket("uav1", 7, 0, (float("inf"),) * 11))]
+           Codec(0, None).encode(ControlPacket("uav1", 7, 0, (0,),
+                                                ((float("nan"), 0.0, 0.0, 0.5),))),
+           Codec(0, None).encode(SensorPacket("uav1", 7, 0, (float("inf"),) * 11))]
     bad.append(bad[3][:-1] + bytes([bad[3][-1] ^ 1]))          # bad CRC
     bad.append(b"\xff" * 70000)                                 # oversized
     inj = ZenohNode("injector", "uav1", ZenohOptions(mode="client",
-                                                     connect=(f"tcp/127.0.0.1:{port}",))).open()
+                                                     connect=(f"tcp/127.0.0.1:{port}",)),
+                    flight_of(tmp_path)).open()
     try:
         inj.watch_alive(("uav",))
         end = time.monotonic() + 30
@@ -121,7 +132,8 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
     for node in ("uav", "cloud"):
         errs = res[node]["decode_errors"]
         assert sum(errs.values()) == 3 * len(bad), (node, errs)
-        assert errs == {"too_short": 6, "bad_crc": 6, "non_finite": 6, "too_large": 3}, errs
+        assert errs == {"too_short": 6, "bad_version": 3, "unsigned": 6, "bad_crc": 3,
+                        "too_large": 3}, errs
     ref = sim_states("bernoulli30", 2, 60.0)
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 
@@ -134,7 +146,8 @@ def test_packets_arriving_before_the_flight_are_counted_not_dropped(tmp_path):
                 tmp_path)
     bad = [b"", b"\x00\x01", b"\xff" * 70000]
     inj = ZenohNode("injector", "uav1", ZenohOptions(mode="peer",
-                                                     connect=(f"tcp/127.0.0.1:{port}",)))
+                                                     connect=(f"tcp/127.0.0.1:{port}",)),
+                    flight_of(tmp_path))
     try:
         end = time.monotonic() + 30
         while True:                      # the UAV's port opens a moment after its start
@@ -173,13 +186,15 @@ def test_profile_changes_while_flying(tmp_path):
     try:
         wait_for_log(st.uav, "t =   5.0 s")
         ep = f"tcp/127.0.0.1:{port}"
-        ok = cloudwing("relay", "set", "--profile", "bernoulli30", "--connect", ep)
+        keys = str(tmp_path / "keys")           # the operator's key came with the run's
+        ok = cloudwing("relay", "set", "--profile", "bernoulli30", "--connect", ep,
+                       "--keys", keys)
         assert ok.returncode == 0, ok.stderr
         assert "bernoulli30" in ok.stdout
         bad = cloudwing("relay", "set", "--profile", str(tmp_path / "missing.toml"),
-                        "--connect", ep)
+                        "--connect", ep, "--keys", keys)
         assert bad.returncode == 2 and "Traceback" not in bad.stderr
-        status = cloudwing("relay", "status", "--connect", ep)
+        status = cloudwing("relay", "status", "--connect", ep, "--keys", keys)
         assert status.returncode == 0 and "delivered" in status.stdout
         assert st.uav is not None
         st.uav.proc.wait(60)

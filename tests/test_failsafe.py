@@ -70,7 +70,7 @@ def test_safe_mode_starts_grace_ticks_after_the_buffer_runs_out(grace, rows):
 def test_no_packet_yet_is_not_an_exhausted_buffer():
     fe = front_end({"on_buffer_exhausted": True, "on_cloud_lost": False, "grace_ticks": 0})
     trim_u = fe.u_a.copy()
-    for k in range(50):
+    for k in range(fe.link_loss_ticks - 1):        # (a silence of link_loss_s is, below)
         tick(fe, k, [])
         assert not fe.safe_mode, k
         np.testing.assert_array_equal(fe.u_a, trim_u)   # the initial input, held
@@ -99,7 +99,8 @@ def test_a_new_packet_ends_safe_mode_an_older_one_does_not():
 
 
 def test_buffer_exhaustion_alone_is_not_safe_mode_in_the_paper_setting():
-    fe = front_end({"on_buffer_exhausted": False, "on_cloud_lost": True, "grace_ticks": 0})
+    fe = front_end({"on_buffer_exhausted": False, "on_cloud_lost": True, "grace_ticks": 0,
+                    "link_loss_s": 60.0})            # the silence rule is tested below
     p = packet(fe, 0, 2)
     tick(fe, 0, [p])
     for k in range(1, 100):
@@ -181,8 +182,8 @@ def test_safe_mode_brings_a_disturbed_aircraft_back_to_trim_attitude():
     th0 = _trim_theta()
     finals = {}
     for safe in (True, False):
-        fe = front_end({"on_buffer_exhausted": False, "on_cloud_lost": safe},
-                       {"initial_pitch_offset_rad": 0.2})
+        fe = front_end({"on_buffer_exhausted": False, "on_cloud_lost": safe,
+                        "link_loss_s": 60.0}, {"initial_pitch_offset_rad": 0.2})
         fe.x[PHI] = 0.3
         fe.cloud_lost = True
         for k in range(150):
@@ -192,3 +193,27 @@ def test_safe_mode_brings_a_disturbed_aircraft_back_to_trim_attitude():
     d_theta, phi = finals[True]
     assert abs(d_theta) < 0.01 and abs(phi) < 0.01, finals[True]
     assert abs(finals[False][1]) > 0.3, finals[False]
+
+
+@pytest.mark.parametrize("paper_rules", [True, False])
+def test_authenticated_silence_enters_safe_mode_after_link_loss_s(paper_rules):
+    """Issue #8: whatever the other rules say (the paper's scenario turns them off), no
+    control packet taken for failsafe.link_loss_s means safe mode, and a packet ends it."""
+    rules = ({"on_buffer_exhausted": False, "on_cloud_lost": False} if paper_rules
+             else {"on_buffer_exhausted": True, "grace_ticks": 200})
+    fe = front_end({**rules, "link_loss_s": 0.5})
+    assert fe.link_loss_ticks == 25
+    first = 4
+    for k in range(first + 40):
+        tick(fe, k, [packet(fe, first, 10)] if k == first else [])
+        want = k < first and k >= 25 - 1 or k >= first + 25
+        assert fe.safe_mode == want, (k, fe.safe_mode)
+    tick(fe, first + 40, [packet(fe, first + 40, 10)])
+    assert not fe.safe_mode
+
+
+def test_start_without_any_packet_is_a_silence_too():
+    fe = front_end({"on_buffer_exhausted": False, "on_cloud_lost": False})
+    for k in range(fe.link_loss_ticks):
+        tick(fe, k, [])
+        assert fe.safe_mode == (k == fe.link_loss_ticks - 1), k

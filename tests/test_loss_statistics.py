@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from common.metrics import run_lengths
-from common.packets import RelayNotice, SensorPacket, decode, encode
+from common.packets import Codec, RelayNotice, SensorPacket
 from netem.loss_models import Bernoulli, GilbertElliott
 from netem.profile import ChannelFates, ChannelSpec, LossSpec, Profile, load_profile
 from netem.relay_core import RelayCore
+
+CODEC = Codec(0, None)
+encode, decode = CODEC.encode, CODEC.decode
 
 N = 200_000     # >= 20 000 ticks; enough that 5 % is several standard errors wide
 
@@ -59,7 +62,7 @@ def _sensor(tick: int) -> bytes:
 
 def test_relay_core_lockstep_makes_every_loss_explicit():
     prof = Profile(sensor=ChannelSpec(loss=LossSpec(model="bernoulli", p=0.5)))
-    core = RelayCore(prof, seed=3, Ts_s=0.02, lockstep=True, uav_id="uav1")
+    core = RelayCore(prof, seed=3, Ts_s=0.02, lockstep=True, uav_id="uav1", codec=CODEC)
     fates = ChannelFates(prof.sensor, 3, "sensor")
     for t in range(200):
         emits, _ = core.process("sensor", _sensor(t), 0)
@@ -73,7 +76,7 @@ def test_relay_core_lockstep_makes_every_loss_explicit():
 
 def test_relay_core_lockstep_releases_a_delayed_packet_at_its_tick():
     prof = Profile(control=ChannelSpec(delay_ms=45.0))            # two ticks late
-    core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=True, uav_id="uav1")
+    core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=True, uav_id="uav1", codec=CODEC)
     out = [[decode(e.data) for e in core.process("control", _sensor(t), 0)[0]]
            for t in range(4)]
     assert [type(m).__name__ for m in out[0]] == ["RelayNotice"]
@@ -83,7 +86,7 @@ def test_relay_core_lockstep_releases_a_delayed_packet_at_its_tick():
 
 def test_relay_core_corruption_fails_the_crc():
     prof = Profile(sensor=ChannelSpec(corrupt=1.0))
-    core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=False, uav_id="uav1")
+    core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=False, uav_id="uav1", codec=CODEC)
     emits, decisions = core.process("sensor", _sensor(1), 0)
     assert decisions[0].outcome == "corrupted"
     with pytest.raises(ValueError, match="bad_crc"):

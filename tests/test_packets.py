@@ -1,22 +1,29 @@
-"""Issue #4: wire messages round-trip and bad bytes are refused with a countable reason."""
+"""Issues #4 and #8: wire messages round-trip, bad bytes are refused with a countable
+reason, and only packets signed by their sender's key and of this flight are accepted."""
 
 from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
+import zlib
 
 import msgpack
 import numpy as np
 import pytest
 
+from common.auth import generate
 from common.packets import (
     SCHEMA_VERSION,
     AckPacket,
+    Codec,
     ControlPacket,
     DecodeError,
     RelayControl,
     RelayNotice,
     RelayReply,
     SensorPacket,
-    decode,
-    encode,
+    parse,
 )
 
 MESSAGES = [
@@ -28,51 +35,108 @@ MESSAGES = [
     RelayControl("uav1", 0, 1, "set_profile", "name = 'x'"),
     RelayReply("uav1", 0, 1, True, "ok", "x"),
 ]
+KEYS = generate("uav1")
+FLIGHT = KEYS.flight_id
+# one codec that holds every key: it signs and verifies every kind
+ALL = Codec(FLIGHT, {"uav": KEYS.keys["link"], "cloud": KEYS.keys["link"],
+                     "relay": KEYS.keys["relay"], "operator": KEYS.keys["operator"],
+                     "hop": KEYS.keys["hop"]})
+INSECURE = Codec(7, None)
 
 
+@pytest.mark.parametrize("codec", [ALL, INSECURE], ids=["signed", "insecure"])
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
-def test_round_trip_is_exact(msg):
-    assert decode(encode(msg)) == msg
+def test_round_trip_is_exact(msg, codec):
+    assert codec.decode(codec.encode(msg)) == msg
+    got, flight = parse(codec.encode(msg))
+    assert got == msg and flight == codec.flight_id
 
 
 def test_control_packet_carries_the_sequence_and_its_timestamps():
     seq = np.arange(40, dtype=float).reshape(10, 4) / 7.0
-    p = decode(encode(ControlPacket.from_array("u", 5, 100, 20, seq)))
+    p = ALL.decode(ALL.encode(ControlPacket.from_array("u", 5, 100, 20, seq)))
     assert p.u.dtype == np.float64
     np.testing.assert_array_equal(p.u, seq)                # float64 exactly
     assert p.seq_t_ns == tuple(100 + 20 * j for j in range(10))
 
 
-def _raw(obj) -> bytes:
-    import struct
-    import zlib
+def _raw(obj, flags: int = 0, version: int = SCHEMA_VERSION) -> bytes:
+    head = bytes((version, flags)) + msgpack.packb(obj, use_bin_type=True)
+    return head + struct.pack(">I", zlib.crc32(head))
 
-    payload = msgpack.packb(obj, use_bin_type=True)
-    return payload + struct.pack(">I", zlib.crc32(payload))
+
+GOOD = [1, "u", 7, 0, 0]
 
 
 @pytest.mark.parametrize("raw,reason", [
-    (b"\x01" * 70_000, "too_large"),
-    (b"\x01\x02", "too_short"),
-    (encode(MESSAGES[0])[:-1] + b"\x00", "bad_crc"),
-    (_raw([1, SCHEMA_VERSION + 1, "u", 0, 0, [0.0] * 11, -1, -1, False]), "bad_version"),
-    (_raw([99, SCHEMA_VERSION, "u", 0, 0]), "bad_kind"),
-    (_raw([1, SCHEMA_VERSION, "u", 0, 0, ["x"] * 11, -1, -1, False]), "bad_field"),
-    (_raw([1, SCHEMA_VERSION, "u", 0, 0, [float("nan")] * 11, -1, -1, False]), "non_finite"),
+    (b"\x02" * 70_000, "too_large"),
+    (b"\x02\x00", "too_short"),
+    (INSECURE.encode(MESSAGES[0])[:-1] + b"\x00", "bad_crc"),
+    (_raw([*GOOD, [0.0] * 11, -1, -1, False], version=SCHEMA_VERSION + 1), "bad_version"),
+    (_raw([99, "u", 7, 0, 0]), "bad_kind"),
+    (_raw([*GOOD, ["x"] * 11, -1, -1, False]), "bad_field"),
+    (_raw([*GOOD, [0.0] * 10, -1, -1, False]), "bad_field"),          # y of the wrong size
+    (_raw([1, "u", 7, 2**40, 0, [0.0] * 11, -1, -1, False]), "bad_field"),   # tick > 2^32
+    (_raw([*GOOD, [float("nan")] * 11, -1, -1, False]), "non_finite"),
     (_raw({"a": 1}), "bad_field"),
-    (b"\xc1\xc1\xc1\xc1" + b"\x00" * 4, "bad_crc"),
+    (_raw([*GOOD, [0.0] * 11, -1, -1, False], flags=0x80), "bad_field"),
+    (_raw([1, "u", 8, 0, 0, [0.0] * 11, -1, -1, False]), "wrong_flight"),
+    (b"\x02\x00\xc1\xc1" + b"\x00" * 4, "bad_crc"),
 ])
 def test_bad_bytes_are_refused_with_a_reason(raw, reason):
     with pytest.raises(DecodeError) as exc:
-        decode(raw)
+        INSECURE.decode(raw)
     assert exc.value.reason == reason
 
 
 def test_not_msgpack_with_a_valid_crc():
-    import struct
-    import zlib
-
-    payload = b"\xc1"                         # never valid msgpack
+    head = bytes((SCHEMA_VERSION, 0)) + b"\xc1"             # never valid msgpack
     with pytest.raises(DecodeError) as exc:
-        decode(payload + struct.pack(">I", zlib.crc32(payload)))
+        INSECURE.decode(head + struct.pack(">I", zlib.crc32(head)))
     assert exc.value.reason == "not_msgpack"
+
+
+def _reason(codec: Codec, raw: bytes) -> str:
+    with pytest.raises(DecodeError) as exc:
+        codec.decode(raw)
+    return exc.value.reason
+
+
+def test_the_secure_codec_refuses_unsigned_foreign_and_misdirected_packets():
+    uav = KEYS.codec("uav")
+    sensor = MESSAGES[0]
+    assert _reason(uav, INSECURE.encode(sensor)) == "unsigned"
+    other = generate("uav1").codec("cloud", FLIGHT)            # same flight id, other keys
+    assert _reason(uav, other.encode(MESSAGES[1])) == "bad_mac"
+    later = KEYS.codec("cloud", FLIGHT + 1)                    # right keys, another flight
+    assert _reason(uav, later.encode(MESSAGES[1])) == "wrong_flight"
+    # the relay's key cannot make a control packet, nor the link key a relay notice
+    relay = KEYS.codec("relay")
+    with pytest.raises(ValueError):
+        relay.encode(MESSAGES[1])
+    forged = bytearray(relay.encode(MESSAGES[3]))
+    assert uav.decode(bytes(forged)) == MESSAGES[3]
+    forged[-33] = 2                     # claim the Cloud signed it (link id before 2 tags)
+    assert _reason(uav, bytes(forged)) == "bad_mac"
+
+
+def test_the_relay_checks_the_hop_tag_but_cannot_make_a_packet_the_uav_accepts():
+    cloud, uav, relay = KEYS.codec("cloud"), KEYS.codec("uav"), KEYS.codec("relay")
+    raw = cloud.encode(MESSAGES[1])
+    assert uav.decode(raw) == MESSAGES[1]
+    assert _reason(relay, raw) == "bad_mac"                    # it holds no link key
+    assert relay.decode_hop(raw) == (MESSAGES[1], FLIGHT)      # but knows it is this flight's
+    stranger = generate("uav1").codec("cloud", FLIGHT)
+    with pytest.raises(DecodeError) as exc:
+        relay.decode_hop(stranger.encode(MESSAGES[1]))
+    assert exc.value.reason == "bad_mac"
+    # the relay re-tagging a forged packet with the hop key does not fool the UAV
+    forged = relay.encode(RelayNotice("uav1", 12, 1, "control", "dropped"))
+    assert uav.decode(forged).reason == "dropped"              # a notice is its to send
+    body = bytearray(raw)
+    end = len(body) - 16 - 17                                  # end of payload + CRC
+    body[end - 6] ^= 1                                         # alter the last float ...
+    body[end - 4:end] = struct.pack(">I", zlib.crc32(bytes(body[:end - 4])))
+    body[-16:] = hmac.new(KEYS.keys["hop"], bytes(body[:-16]), hashlib.sha256).digest()[:16]
+    assert relay.decode_hop(bytes(body))[1] == FLIGHT          # ... the hop tag re-made
+    assert _reason(uav, bytes(body)) == "bad_mac"              # the sender's tag fails

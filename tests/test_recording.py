@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from common.channels import RAW, SIGNALS
-from common.packets import SensorPacket, decode
+from common.packets import SensorPacket, parse
 from common.recorder import channel_schemas, iter_file
 from common.transport import ZenohNode, ZenohOptions, rx_key
 from deploy.launch.stack import free_port, spawn, start_stack, wait_port
@@ -60,7 +60,7 @@ def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
     sent = len(uav["/uav/tx/sensors"])
     assert sent == 250
     assert sent == s.count("delivered") + s.count("dropped")
-    received = [decode(b) for b in cloud["/cloud/rx/sensors"]]
+    received = [parse(b)[0] for b in cloud["/cloud/rx/sensors"]]
     n_packets = sum(isinstance(m, SensorPacket) for m in received)
     assert n_packets == s.count("delivered")
     assert len(relay["/relay/in/sensor"]) == sent
@@ -138,8 +138,9 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
     port = free_port()
     # a lockstep relay blocks rather than drops under congestion (a busy machine must not
     # lose a packet here); a real-time one would count it lost, as it should in flight
+    # the sim's recording holds unsigned packets of flight 0 (nothing crossed a network)
     relay = spawn("relay", ["--loss-rate", "0", "--timing", "lockstep", "--listen",
-                            f"tcp/127.0.0.1:{port}", "--no-record"], tmp_path)
+                            f"tcp/127.0.0.1:{port}", "--no-record", "--insecure"], tmp_path)
     sub = None
     try:
         wait_port("127.0.0.1", port)
@@ -152,7 +153,7 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
         assert out.returncode == 0, out.stderr
         got = []
         while len(got) < 1500 and (item := sub.get(5.0)) is not None:
-            got.append(decode(item.data).tick)
+            got.append(parse(item.data)[0].tick)
     finally:
         if sub is not None:
             sub.close()

@@ -1,5 +1,9 @@
 """The UAV front-end of one aircraft, transport-free: plant, sensors, Ba, actuators, safe mode.
 
+Safe mode (:mod:`uav_node.failsafe`) is entered when Ba is played out and the scenario
+asks for it, and always after ``failsafe.link_loss_s`` without a control packet taken:
+only authenticated packets reach Ba, so no stranger can hold it off.
+
 One tick: ``sense(k, t_ns)`` (clock-driven sensors: y(k) and the sensor packet) ->
 ``act(k, packets, t_ns)`` (Ba takes the newest packet, u_a(k) is chosen, the ACK says
 which packet was taken) -> ``advance()`` (the plant moves over [k, k+1] with u_a(k)).
@@ -9,6 +13,7 @@ theirs, so the time stamps come in as arguments.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
@@ -52,6 +57,8 @@ class UavFrontEnd:
         self.failsafe = Failsafe(sc.failsafe, trim.surfaces, trim.theta_rad,
                                  act.position_min_rad, act.position_max_rad)
         self.fs = sc.failsafe
+        # silence longer than this many ticks (no packet taken) means the link is gone
+        self.link_loss_ticks = max(1, math.ceil(sc.failsafe.link_loss_s / f.Ts_s - 1e-9))
         self.safe_mode = False
         self.cloud_lost = False      # set by the node when the Cloud's liveliness is gone
         self.y = np.zeros(0)
@@ -83,6 +90,8 @@ class UavFrontEnd:
         played_out = self.ba.exhausted(k - self.fs.grace_ticks)
         if played_out and ((self.fs.on_buffer_exhausted and self.ba.tick >= 0)
                            or (self.fs.on_cloud_lost and self.cloud_lost)):
+            self.safe_mode = True
+        if k - self.last_taken_tick >= self.link_loss_ticks:   # authenticated silence
             self.safe_mode = True
         self.u_a = self.failsafe.command(self.y) if self.safe_mode else u
         return acked

@@ -22,8 +22,16 @@ import numpy as np
 
 from common.airframe import load_named_airframe
 from common.flight_model import PHI, THETA, D
-from common.metrics import drop_metrics, tracking_metrics
-from common.packets import ControlPacket, DecodeError, RelayNotice, decode, encode
+from common.measurement import Y_VA
+from common.metrics import StopEnvelope, drop_metrics, tracking_metrics
+from common.packets import (
+    DECODE_REASONS,
+    MAX_SEQUENCE,
+    Codec,
+    ControlPacket,
+    DecodeError,
+    RelayNotice,
+)
 from common.recorder import Recorder
 from common.reference import AltitudeReference
 from common.scenario import Scenario
@@ -35,6 +43,7 @@ from uav_node.frontend import UavFrontEnd
 from uav_node.plant import N_PLANT
 
 OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overrun
+LATE_WINDOW = MAX_SEQUENCE     # control packets older than this many ticks cannot matter
 
 
 @dataclass(frozen=True)
@@ -53,8 +62,9 @@ class UavNode:
     """One flight of the UAV process: the front-end between a Zenoh session and a clock."""
 
     def __init__(self, sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
-                 stop: StopFlag | None = None, rec: Recorder | None = None) -> None:
-        self.sc, self.seed, self.s, self.rec = sc, seed, s, rec
+                 codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None
+                 ) -> None:
+        self.sc, self.seed, self.s, self.rec, self.codec = sc, seed, s, rec, codec
         self.stop = stop or StopFlag()
         af = load_named_airframe(sc.flight.airframe)
         self.uav = UavFrontEnd(af, sc, seed, s.uav_id)
@@ -67,11 +77,14 @@ class UavNode:
         self.lockstep = s.timing == "lockstep"
         self.record = TickRecord(sc.ticks, self.Ts, N_PLANT)
         self.control = TickInbox()
-        self.errors: dict[str, int] = {}
+        self.envelope = StopEnvelope(sc.stability, sc.flight.airspeed_mps)
+        self.k = 0                     # the tick being flown: the acceptance window's anchor
+        # every arrival on the control key lands in exactly one of these
+        self.rx: dict[str, int] = {}
         self.counts: dict[str, Any] = {
             "control_received": 0, "control_on_time": 0, "deadline_misses": 0, "stalls": 0,
             "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
-        self.node = ZenohNode("uav", s.uav_id, zopts)
+        self.node = ZenohNode("uav", s.uav_id, zopts, codec.flight_id)
         self.t_log = 0                 # log time of the tick being flown (virtual in lockstep)
         self.t0 = 0                    # monotonic ns of tick 0
         self.pacing = False            # lockstep with nobody to wait on: the clock drives
@@ -82,27 +95,38 @@ class UavNode:
             print(f"[uav] {msg}", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ the wire
+    def count(self, bucket: str) -> None:
+        self.rx[bucket] = self.rx.get(bucket, 0) + 1
+
     def pump(self, item: Any) -> None:
-        """Decode one arrival into the control inbox, or count why not."""
+        """One arrival on the control key: into the inbox, or counted with why not.  Only
+        authenticated packets of this flight, with a tick in [k - LATE_WINDOW, k] of the
+        UAV's own clock, are kept: nothing else can move its time or its buffer."""
         if item.tag == "alive":
             return
         if self.rec is not None:
             self.rec.write("/uav/rx/control", self.t_log if self.lockstep else item.t_wall_ns,
                            item.data)
         try:
-            msg = decode(item.data)
+            msg = self.codec.decode(item.data)
         except DecodeError as exc:
-            self.errors[exc.reason] = self.errors.get(exc.reason, 0) + 1
+            self.count(exc.reason)
             return
-        if isinstance(msg, ControlPacket) and msg.uav_id == self.s.uav_id:
-            self.counts["control_received"] += 1
-            self.control.add_packet(msg.tick, (msg, item.t_mono_ns))
-        elif isinstance(msg, RelayNotice) and msg.uav_id == self.s.uav_id \
-                and msg.channel == "control":
+        if msg.uav_id != self.s.uav_id:
+            self.count("other_uav")
+        elif not isinstance(msg, ControlPacket | RelayNotice) or (
+                isinstance(msg, RelayNotice) and msg.channel != "control"):
+            self.count("unexpected")
+        elif msg.tick > self.k or msg.tick < self.k - LATE_WINDOW:
+            self.count("out_of_window")
+        elif isinstance(msg, RelayNotice):
             self.counts["notices"] += 1
+            self.count("notice")
             self.control.add_notice(msg.tick, msg.reason)
         else:
-            self.errors["unexpected"] = self.errors.get("unexpected", 0) + 1
+            self.counts["control_received"] += 1
+            if self.control.add_packet(msg.tick, (msg, item.t_mono_ns)) == "duplicate":
+                self.count("duplicate")
 
     def peers_up(self) -> bool:
         return self.node.alive["cloud"] and self.node.alive["relay"]
@@ -177,7 +201,7 @@ class UavNode:
             self.was_lost = uav.cloud_lost
         t_k = self.pace(k)
         t_ns = self.t_log = self.now_ns(k)
-        raw = encode(uav.sense(k, t_ns))
+        raw = self.codec.encode(uav.sense(k, t_ns))
         pub_s.put(raw)
         if rec is not None:
             rec.write("/uav/tx/sensors", t_ns, raw)
@@ -190,8 +214,10 @@ class UavNode:
                 self.counts["control_on_time"] += 1
                 latency = (t_arr - sent) / 1e3
         on_time = latency == latency
+        ba_before = uav.ba.tick
         ack = uav.act(k, [p for p, _ in arrived], self.now_ns(k))
-        raw = encode(ack)
+        self.account_offers(k, arrived, ba_before)
+        raw = self.codec.encode(ack)
         pub_a.put(raw)
         h_ref = self.href(k)
         if rec is not None:
@@ -200,6 +226,40 @@ class UavNode:
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         uav.advance()
+
+    def account_offers(self, k: int, arrived: list[Any], ba_before: int) -> None:
+        """Each packet offered to Ba: used (taken, on time or late) or displaced (Ba held a
+        newer one).  Ba takes the newer of any two, so the taken ones are those newer than
+        everything before them in tick order."""
+        best = ba_before
+        for pkt, _ in sorted(arrived, key=lambda a: a[0].tick):
+            if pkt.tick > best:
+                best = pkt.tick
+                self.count("used" if pkt.tick == k else "used_late")
+            else:
+                self.count("displaced")
+
+    def received(self) -> dict[str, int]:
+        """Every arrival on the control key, by bucket (``pending``: still unoffered when
+        the flight ended); ``total`` is their sum."""
+        out = dict(self.rx)
+        left = len(self.control.packets) + len(self.control.stale)
+        if left:
+            out["pending"] = left
+        return {**dict(sorted(out.items())), "total": sum(out.values())}
+
+    def diverged(self, k: int) -> bool:
+        """Stop a flight that left the envelope, as the in-process loop does."""
+        x = self.uav.x
+        if not np.all(np.isfinite(x)):
+            self.say(f"tick {k}: the plant state is no longer finite; stopping")
+            return True
+        if not self.envelope.contains(-x[D] - self.href(k), x[THETA], x[PHI],
+                                      self.uav.y[Y_VA]):
+            self.say(f"tick {k}: the aircraft left the flight envelope; stopping")
+            self.counts["left_envelope_at_tick"] = k
+            return True
+        return False
 
     def progress(self, k: int) -> None:
         n, uav = self.record.n, self.uav
@@ -223,9 +283,9 @@ class UavNode:
             for k in range(self.sc.ticks):
                 if self.stop.set:
                     break
+                self.k = k
                 self.tick(k, pub_s, pub_a)
-                if not np.all(np.isfinite(self.uav.x)):
-                    self.say(f"tick {k}: the plant state is no longer finite; stopping")
+                if self.diverged(k):
                     break
                 if (k + 1) * self.Ts >= next_progress:
                     next_progress += s.progress_every_s
@@ -247,7 +307,8 @@ class UavNode:
         m.update({
             "node": "uav", "uav_id": self.s.uav_id, "timing": self.s.timing, **self.counts,
             "deadline_miss_rate": self.counts["deadline_misses"] / max(self.record.n, 1),
-            "decode_errors": self.errors,
+            "received_control": self.received(),
+            "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))
@@ -256,7 +317,7 @@ class UavNode:
         return m
 
 
-def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
+def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings, codec: Codec,
         stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
     """Fly the scenario as the UAV process; returns the summary it also prints."""
-    return UavNode(sc, seed, zopts, s, stop, rec).run()
+    return UavNode(sc, seed, zopts, s, codec, stop, rec).run()

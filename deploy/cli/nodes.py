@@ -10,6 +10,7 @@ from typing import Any
 from common.errors import ConfigError
 from common.transport import StopFlag, check_uav_id, zenoh_options
 from deploy.cli.scenario_args import scenario_from_args
+from deploy.cli.security import codec_from_args
 from deploy.runs.rundir import recorder_for
 from netem.profile import scenario_profile
 
@@ -37,9 +38,11 @@ def run_uav(args: argparse.Namespace) -> int:
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, trajectory=args.trajectory,
                         quiet=args.quiet)
+    codec = codec_from_args(args, "uav", s.uav_id)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
-        summary = run(sc, sc.network.seed, zenoh_options(args), s, StopFlag().install(), rec)
+        summary = run(sc, sc.network.seed, zenoh_options(args), s, codec, StopFlag().install(),
+                      rec)
     except TimeoutError as exc:
         raise ConfigError("uav", "peers", str(exc)) from None
     finally:
@@ -55,9 +58,10 @@ def run_cloud(args: argparse.Namespace) -> int:
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
                           quiet=args.quiet)
+    codec = codec_from_args(args, "cloud", s.uav_id)
     rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
-        summary = run(sc, zenoh_options(args), s, StopFlag().install(), rec)
+        summary = run(sc, zenoh_options(args), s, codec, StopFlag().install(), rec)
     finally:
         if rec is not None:
             rec.close()
@@ -81,17 +85,20 @@ def run_relay(args: argparse.Namespace) -> int:
 
             load_profile(args.profile)                  # refuse a bad file before sending
             text = Path(profile_path(args.profile)).read_text()
-            reply = send_control(zenoh_options(args), uav_id, "set_profile", text)
+            reply = send_control(zenoh_options(args), uav_id, "set_profile",
+                                 codec_from_args(args, "operator", uav_id), text)
         else:
-            reply = send_control(zenoh_options(args), uav_id, "status")
+            reply = send_control(zenoh_options(args), uav_id, "status",
+                                 codec_from_args(args, "operator", uav_id))
         print(reply.message)
         return 0 if reply.ok else 2
     sc = scenario_from_args(args)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
     profile = scenario_profile(sc)
+    codec = codec_from_args(args, "relay", uav_id)
     rec = recorder_for(args, "relay", sc, profile, args.timing, uav_id)
     try:
-        summary = run(profile, sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s,
+        summary = run(profile, sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s, codec,
                       StopFlag().install(), rec)
     finally:
         if rec is not None:

@@ -7,6 +7,7 @@ import importlib
 from collections.abc import Callable
 
 from common.scenario import CONTROLLERS, FlightSettings
+from deploy.cli.security import add_security_args
 
 Handler = Callable[[argparse.Namespace], int]
 SubAdder = Callable[[argparse._SubParsersAction], None]
@@ -113,6 +114,7 @@ def _uav(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: treat a tick's packet as lost after this (faults only)")
     p.add_argument("--wait-for-peers-s", type=float, default=30.0,
                    help="wait this long for the relay and Cloud before the first tick")
+    add_security_args(p)
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_uav"))
 
 
@@ -129,6 +131,7 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-ticks", type=int, default=None,
                    help="stop after this many ticks (default: until SIGINT/SIGTERM)")
     p.add_argument("--stall-timeout-s", type=float, default=2.0)
+    add_security_args(p)
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
 
 
@@ -146,7 +149,21 @@ def _relay(sub: argparse._SubParsersAction) -> None:
     _node_common(p)
     add_zenoh_args(p, default_mode="router", default_listen=f"tcp/127.0.0.1:{DEFAULT_PORT}",
                    default_connect=None)
+    add_security_args(p)
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
+
+
+@register
+def _keys(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("keys", help="make the keys of one flight (UAV, Cloud, relay, operator)",
+                       description="Write a fresh key directory for one flight: flight.toml "
+                       "(UAV id, random flight id), link.key (UAV and Cloud), relay.key (the "
+                       "relay's notices and replies), operator.key (the relay's control "
+                       "endpoint). Every node of the flight takes --keys DIR.")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory to write")
+    p.add_argument("--uav-id", default="uav1", help="the UAV these keys fly (default uav1)")
+    p.add_argument("--force", action="store_true", help="replace keys already in DIR")
+    p.set_defaults(handler=_lazy("deploy.cli.security", "run_keys"))
 
 
 @register
@@ -158,6 +175,8 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     add_scenario_args(p)
     p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
+    p.add_argument("--insecure", action="store_true",
+                   help="fly without authentication (default: fresh keys in the run directory)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.set_defaults(handler=_lazy("deploy.launch.stack", "run_demo"))
 

@@ -20,6 +20,7 @@ from common.airframe import Airframe, load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_VA
 from common.metrics import StopEnvelope, flight_metrics
+from common.packets import Codec
 from common.recorder import Recorder
 from common.scenario import Scenario
 from common.tick_record import TickRecord
@@ -52,17 +53,18 @@ def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None,
 
 def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
         profile: Profile | None = None, stop_when_diverged: bool = True,
-        recorder: Recorder | None = None) -> Flight:
+        recorder: Recorder | None = None, codec: Codec | None = None) -> Flight:
     """Fly the scenario in process; ``seed`` overrides ``network.seed``.
 
     With a ``recorder`` every channel of the three nodes is written, packets encoded as
-    the nodes would send them (a lockstep run records the same bytes)."""
+    the nodes would send them with ``codec`` (default: unsigned, flight 0)."""
     seed = sc.network.seed if seed is None else seed
     uav, cloud = build_nodes(sc, seed, af)
     Ts = sc.flight.Ts_s
     Ts_ns = int(round(Ts * 1e9))
     link = MemoryLink(profile or scenario_profile(sc), seed, Ts)
-    tap = RecorderTap(recorder, link, Ts) if recorder is not None else None
+    tap = (RecorderTap(recorder, link, Ts, codec or Codec(0, None)) if recorder is not None
+           else None)
     ticks = sc.ticks
     rec = TickRecord(ticks, Ts, N_PLANT)
     trim_va, stab = sc.flight.airspeed_mps, sc.stability

@@ -2,14 +2,15 @@
 
 The packets are encoded exactly as the nodes send them, and the relay's channels are
 written from the link's fate of each packet, so a lockstep recording and an in-process
-one hold the same bytes.
+one hold the same bytes (with the same codec: ``cloudwing sim --mcap`` records unsigned
+packets of flight 0, since nothing crosses a network in process).
 """
 
 from __future__ import annotations
 
 from cloud_node import telemetry as cloud_telemetry
 from cloud_node.cloud import BcTick, CloudTick
-from common.packets import AckPacket, ControlPacket, SensorPacket, encode
+from common.packets import AckPacket, Codec, ControlPacket, SensorPacket
 from common.recorder import Recorder
 from deploy.inprocess.link import MemoryLink
 from uav_node import telemetry as uav_telemetry
@@ -20,8 +21,8 @@ RX_TOPIC = {"sensor": "/cloud/rx/sensors", "control": "/uav/rx/control",
 
 
 class RecorderTap:
-    def __init__(self, rec: Recorder, link: MemoryLink, Ts: float) -> None:
-        self.rec, self.link, self.Ts = rec, link, Ts
+    def __init__(self, rec: Recorder, link: MemoryLink, Ts: float, codec: Codec) -> None:
+        self.rec, self.link, self.Ts, self.encode = rec, link, Ts, codec.encode
         self.Ts_ns = int(round(Ts * 1e9))
         self._sent: dict[str, int] = {}
 
@@ -43,18 +44,18 @@ class RecorderTap:
                 self.rec.write(RX_TOPIC[channel], t, raw)
 
     def sensor(self, pkt: SensorPacket) -> None:
-        raw = encode(pkt)
+        raw = self.encode(pkt)
         self.rec.write("/uav/tx/sensors", pkt.tick * self.Ts_ns, raw)
         self.relay("sensor", pkt.tick, raw)
 
     def control(self, ct: CloudTick, pkt: ControlPacket, controller: str,
                 solve_us: float) -> None:
-        raw = encode(pkt)
+        raw = self.encode(pkt)
         cloud_telemetry.write_control(self.rec, pkt.t_ns, ct, controller, solve_us, raw)
         self.relay("control", pkt.tick, raw)
 
     def ack(self, uav: UavFrontEnd, pkt: AckPacket, h_ref: float, on_time: bool) -> None:
-        raw = encode(pkt)
+        raw = self.encode(pkt)
         k = pkt.tick
         uav_telemetry.write_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
                                  pkt.acked_tick, h_ref, on_time, float("nan"))

@@ -70,12 +70,30 @@ class Node:
             return None
 
 
+def ensure_keys(run_dir: Path, uav_id: str = "uav1") -> Path:
+    """The run's key directory (``run_dir/keys``), made fresh the first time it is asked."""
+    from common.auth import generate, write
+
+    d = run_dir / "keys"
+    if not (d / "flight.toml").exists():
+        write(generate(uav_id), d)
+    return d
+
+
+def _uav_id_of(argv: list[str]) -> str:
+    return argv[argv.index("--uav-id") + 1] if "--uav-id" in argv else "uav1"
+
+
 def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = None,
           log: bool = True, netns: str | None = None, env: dict[str, str] | None = None) -> Node:
     """Start ``cloudwing <command> argv...`` (optionally inside a network namespace);
-    ``name`` (default: the command) names its summary and log files in ``run_dir``."""
+    ``name`` (default: the command) names its summary and log files in ``run_dir``.  A
+    node given neither ``--keys`` nor ``--insecure`` gets the run's own keys (secure by
+    default; :func:`ensure_keys`)."""
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
+    if command in ("uav", "cloud", "relay") and not {"--keys", "--insecure"} & set(argv):
+        argv = [*argv, "--keys", str(ensure_keys(run_dir, _uav_id_of(argv)))]
     summary = run_dir / f"{name}.summary.json"
     if command in ("uav", "cloud", "relay") and not {"--out", "--mcap", "--no-record"} & set(
             argv):
@@ -173,7 +191,11 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"cloudwing demo: relay, Cloud and UAV as three processes on 127.0.0.1:{port}, "
           f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
-    st = start_stack(scenario_argv(args), args.timing, port, run_dir, uav_log=False)
+    sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else [])
+    if not args.insecure:
+        print(f"  fresh keys of this flight in {ensure_keys(run_dir)}/ (--insecure to fly "
+              "without authentication)", flush=True)
+    st = start_stack(sc_argv, args.timing, port, run_dir, uav_log=False)
     try:
         rc = st.the_uav().proc.wait()
     except KeyboardInterrupt:
@@ -220,14 +242,21 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
         c = counts.get(ch, {})
         return c.get("dropped", 0) + c.get("corrupted", 0)
     lost_c, lost_s = lost("control"), lost("sensor")
-    missed = uav.get("deadline_misses") or 0
-    late = f", of which {missed - lost_c} late (the rest lost by the relay)" if relay else ""
-    print(f"  control not in time (UAV)     {missed} of {uav.get('ticks')} ticks{late}; "
-          f"loop overruns {uav.get('overruns')}")
-    if cloud:
-        s_missed = cloud.get("sensor_deadline_misses") or 0
-        s_late = f", of which {s_missed - lost_s} late" if relay else ""
-        print(f"  sensors not in time (Cloud)   {s_missed}{s_late}")
+    if uav.get("timing") == "lockstep":      # no deadlines: the relay's notices resolve ticks
+        print(f"  control lost by the relay     {lost_c} of {uav.get('ticks')} ticks; stalls "
+              f"{uav.get('stalls')} (UAV), {(cloud or {}).get('stalls')} (Cloud)")
+    else:
+        missed = uav.get("deadline_misses") or 0
+        late = f", of which {max(missed - lost_c, 0)} late (the rest lost by the relay)" \
+            if relay else ""
+        print(f"  control not in time (UAV)     {missed} of {uav.get('ticks')} ticks{late}; "
+              f"loop overruns {uav.get('overruns')}")
+        if cloud:
+            s_missed = cloud.get("sensor_deadline_misses") or 0
+            s_late = f", of which {max(s_missed - lost_s, 0)} late" if relay else ""
+            print(f"  sensors not in time (Cloud)   {s_missed}{s_late}")
+    rc = uav.get("received_control", {})
+    print(f"  control packets at the UAV    {rc}")
     print(f"  sensor->actuator latency      (when P(k) came in time; includes the Cloud's wait "
           "for a lost y(k))\n                                p50 "
           f"{_fmt(uav.get('latency_sensor_to_actuator_us_p50'), '.0f', ' us')}, p99 "

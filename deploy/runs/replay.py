@@ -26,7 +26,7 @@ from cloud_node.cloud import Cloud
 from cloud_node.design import design
 from common.airframe import load_named_airframe
 from common.errors import CloudwingError
-from common.packets import DecodeError, SensorPacket, decode
+from common.packets import DecodeError, SensorPacket, parse
 from common.settings import merge
 from deploy.runs.flightlog import FlightLog, load
 
@@ -50,7 +50,7 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
     packets: dict[int, SensorPacket] = {}
     for _, data in log.raw.get("/cloud/rx/sensors", []):
         try:
-            msg = decode(data)
+            msg, _ = parse(data)   # one's own recording: read, not verified
         except DecodeError:
             continue
         if isinstance(msg, SensorPacket):

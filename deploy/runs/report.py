@@ -19,7 +19,7 @@ import numpy as np
 
 from cloud_node.design import loss_strategy
 from common.metrics import flight_metrics, run_lengths, tracking_metrics
-from common.packets import DecodeError, SensorPacket, decode
+from common.packets import DecodeError, SensorPacket, parse
 from deploy.runs.flightlog import FlightLog, load
 
 
@@ -35,7 +35,7 @@ def _count_decoded(items: list[tuple[int, bytes]], cls: type) -> int:
     n = 0
     for _, data in items:
         try:
-            n += isinstance(decode(data), cls)
+            n += isinstance(parse(data)[0], cls)
         except DecodeError:
             pass
     return n

@@ -1,0 +1,142 @@
+"""A hostile client of the flight's router, as a real process (issue #8's attacks).
+
+It knows the wire format (it imports ``common.packets``) but holds none of the flight's
+keys: it may sign with keys of its own.  It reads the flight id and the current tick off
+the UAV's sensor key, as anyone on an open network can, then runs a plan of steps and
+writes how many packets each step sent::
+
+    python -m tests.attacker --connect tcp/127.0.0.1:PORT --plan plan.json --out sent.json
+
+A step: ``{"name": ..., "what": "control" | "sensor" | "notice" | "garbage" | "alive",
+"key": "uav_rx" | "cloud_rx_sensor" | "cloud_rx_ack" | "relay_control" | "relay_sensor",
+"sign": "none" | "foreign", "tick": "now" | "now+N" | N, "count": N, "rate_hz": R,
+"flight": "real" | "other"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.auth import generate
+from common.packets import Codec, ControlPacket, RelayNotice, SensorPacket, parse
+from common.transport import ZenohNode, ZenohOptions, rx_key, tx_key
+
+KEYS = {"uav_rx": ("rx", "control"), "cloud_rx_sensor": ("rx", "sensor"),
+        "cloud_rx_ack": ("rx", "ack"), "relay_control": ("tx", "control"),
+        "relay_sensor": ("tx", "sensor")}
+
+
+class Attacker:
+    def __init__(self, connect: str, uav_id: str) -> None:
+        self.uav_id = uav_id
+        self.node = ZenohNode("attacker", uav_id, ZenohOptions(mode="client",
+                                                               connect=(connect,))).open()
+        self.node.subscribe(tx_key(uav_id, "sensor"), "spy")
+        self.flight, self.tick = -1, -1
+        self.pubs: dict[str, Any] = {}
+        self.tokens: list[Any] = []
+
+    def spy(self, timeout_s: float = 0.0) -> None:
+        """Read the flight id and the newest tick off the UAV's sensor packets."""
+        end = time.monotonic() + timeout_s
+        while True:
+            item = self.node.get(max(0.0, end - time.monotonic()))
+            if item is None:
+                return
+            try:
+                msg, flight = parse(item.data)
+            except Exception:                   # noqa: BLE001 - not our business
+                continue
+            self.flight, self.tick = flight, max(self.tick, msg.tick)
+            if time.monotonic() >= end:
+                return
+
+    def pub(self, key: str) -> Any:
+        if key not in self.pubs:
+            side, ch = KEYS[key]
+            k = (rx_key if side == "rx" else tx_key)(self.uav_id, ch)
+            self.pubs[key] = self.node.publisher(k, block=True)
+            time.sleep(0.2)                     # let the route to the subscriber settle
+        return self.pubs[key]
+
+    def codec(self, step: dict[str, Any]) -> Codec:
+        flight = self.flight if step.get("flight", "real") == "real" else self.flight ^ 1
+        if step.get("sign", "none") == "none":
+            return Codec(flight, None)
+        fk = generate(self.uav_id)              # keys of the attacker's own
+        return Codec(flight, {"uav": fk.keys["link"], "cloud": fk.keys["link"],
+                              "relay": fk.keys["relay"], "hop": fk.keys["hop"]})
+
+    def tick_of(self, step: dict[str, Any]) -> int:
+        t = step.get("tick", "now")
+        if isinstance(t, int):
+            return t
+        return self.tick + (int(t.split("+")[1]) if "+" in t else 0)
+
+    def packet(self, step: dict[str, Any], codec: Codec) -> bytes:
+        what, tick = step["what"], self.tick_of(step)
+        if what == "control":                   # full nose-down, throttle 0
+            seq = np.tile([0.4363, 0.0, 0.0, 0.0], (10, 1))
+            return codec.encode(ControlPacket.from_array(self.uav_id, tick, 0, 20_000_000, seq))
+        if what == "sensor":
+            return codec.encode(SensorPacket(self.uav_id, tick, 0, (0.0,) * 11))
+        if what == "notice":
+            return codec.encode(RelayNotice(self.uav_id, tick, 0, step["channel"], "dropped"))
+        return bytes(np.random.default_rng(len(self.pubs)).integers(0, 256, 64, np.uint8))
+
+    def run(self, step: dict[str, Any]) -> int:
+        if step["what"] == "alive":              # a liveliness token on the peer's key
+            from common.transport import alive_key
+            self.tokens.append(self.node.session.liveliness().declare_token(
+                alive_key(self.uav_id, step["node"], self.flight)))
+            return 1
+        pub, codec = self.pub(step["key"]), self.codec(step)
+        period = 1.0 / step.get("rate_hz", 1000.0)
+        n = step.get("count", 1)
+        for i in range(n):
+            self.spy()
+            pub.put(self.packet(step, codec))
+            if i + 1 < n:
+                time.sleep(period)
+        return n
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.attacker", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--uav-id", default="uav1")
+    ap.add_argument("--plan", required=True, help="JSON list of steps")
+    ap.add_argument("--out", required=True, help="JSON of packets sent per step")
+    ap.add_argument("--hold-s", type=float, default=0.0,
+                    help="stay connected this long after the plan (tokens stay up)")
+    args = ap.parse_args(argv)
+    plan = json.loads(Path(args.plan).read_text())
+    a = Attacker(args.connect, args.uav_id)
+    sent: dict[str, int] = {}
+    try:
+        end = time.monotonic() + 60
+        while a.tick < 5:                        # wait until the flight is flying
+            if time.monotonic() > end:
+                print("attacker: the flight never started", file=sys.stderr)
+                return 2
+            a.spy(0.2)
+        for step in plan:
+            sent[step["name"]] = a.run(step)
+        Path(args.out).write_text(json.dumps({"sent": sent, "flight": a.flight,
+                                              "last_tick": a.tick}))
+        time.sleep(args.hold_s)
+    finally:
+        a.node.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
