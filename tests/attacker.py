@@ -47,16 +47,17 @@ class Attacker:
         """Read the flight id and the newest tick off the UAV's sensor packets."""
         end = time.monotonic() + timeout_s
         while True:
-            item = self.node.get(max(0.0, end - time.monotonic()))
+            item = self.node.get(0.0)           # drain everything queued
             if item is None:
-                return
+                if time.monotonic() >= end:
+                    return
+                time.sleep(0.005)
+                continue
             try:
                 msg, flight = parse(item.data)
             except Exception:                   # noqa: BLE001 - not our business
                 continue
             self.flight, self.tick = flight, max(self.tick, msg.tick)
-            if time.monotonic() >= end:
-                return
 
     def pub(self, key: str) -> Any:
         if key not in self.pubs:

@@ -80,7 +80,7 @@ CI = settings(derandomize=True, database=None, deadline=None,
 class Report:
     """What one oracle call did: ``problems`` break the property; ``gaps`` are accepted
     frames whose only change is a hop tag the receiver holds no key to check (the
-    operator and a RelayReply: see the xfail test at the end)."""
+    operator, and the relay's notices and replies: see the xfail test at the end)."""
     inputs: int = 0
     problems: list[str] = field(default_factory=list)
     gaps: list[str] = field(default_factory=list)
@@ -177,13 +177,18 @@ edges = st.sampled_from([-2, -1, 0, 1, 4, 10, 11, 12, MAX_SEQUENCE, MAX_SEQUENCE
 fields = st.one_of(edges, objects)
 
 
+poison = st.sampled_from([float("nan"), float("inf"), -float("inf"), 1.5, None, True, "x",
+                          b"x", -2, MAX_TICK + 1, MAX_T_NS + 1, 2**64 - 1, [], {}])
+
+
 def _edit(draw: st.DrawFn, node: Any) -> Any:
-    """One edit somewhere inside nested lists: descend, replace, delete or insert."""
-    if not isinstance(node, list) or not node or draw(st.integers(0, 3)) == 0:
-        return draw(fields)
+    """One edit somewhere inside nested lists: descend, replace, delete or insert; at a
+    leaf, a poison value (NaN, a bool, one past a limit...) or anything."""
+    if not isinstance(node, list) or not node:
+        return draw(poison | fields)
     node = list(node)
     i = draw(st.integers(0, len(node) - 1))
-    op = draw(st.sampled_from(("into", "replace", "delete", "insert")))
+    op = draw(st.sampled_from(("into", "into", "replace", "delete", "insert")))
     if op == "into":
         node[i] = _edit(draw, node[i])
     elif op == "replace":
@@ -195,13 +200,33 @@ def _edit(draw: st.DrawFn, node: Any) -> Any:
     return node
 
 
+def _leaves(node: Any, path: tuple[int, ...] = ()) -> list[tuple[int, ...]]:
+    if not isinstance(node, list):
+        return [path]
+    return [p for i, child in enumerate(node) for p in _leaves(child, (*path, i))]
+
+
+def _poison(draw: st.DrawFn, obj: list[Any]) -> list[Any]:
+    """One leaf, any of them alike, set to a poison value."""
+    path = draw(st.sampled_from(_leaves(obj)))
+    out = list(obj)
+    node = out
+    for i in path[:-1]:
+        node[i] = list(node[i])
+        node = node[i]
+    node[path[-1]] = draw(poison)
+    return out
+
+
 @st.composite
 def message_objects(draw: st.DrawFn) -> list[Any]:
-    """The msgpack array of a valid message with 0-3 edits: reaches every field check."""
+    """The msgpack array of a valid message with 0-3 edits (a poisoned leaf, or one of
+    :func:`_edit`), of this flight or another: reaches every field check."""
     msg = draw(small_messages)
-    obj: list[Any] = [msg.KIND, msg.uav_id, FLIGHT, msg.tick, msg.t_ns, *msg.body()]
+    flight = draw(st.sampled_from([FLIGHT, FLIGHT, FLIGHT, 0, FLIGHT + 1]))
+    obj: list[Any] = [msg.KIND, msg.uav_id, flight, msg.tick, msg.t_ns, *msg.body()]
     for _ in range(draw(st.integers(0, 3))):
-        obj = _edit(draw, obj)
+        obj = _poison(draw, obj) if draw(st.booleans()) else _edit(draw, obj)
     return obj
 
 
@@ -516,9 +541,10 @@ def test_another_flights_keys_or_flight_id_never_verify(msg, keys, flight):
 # -- findings: strict xfails, so fixing one turns it into a failure to delete ------------
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason="finding: the operator holds "
-                   "no hop key, so it accepts a RelayReply whatever its hop tag says")
-def test_the_operator_refuses_a_relay_reply_whose_hop_tag_was_altered():
-    raw = bytearray(RELAY.encode(MESSAGES[5]))
+                   "no hop key, so it accepts a relay packet whatever its hop tag says")
+@pytest.mark.parametrize("msg", [MESSAGES[3], MESSAGES[5]], ids=lambda m: type(m).__name__)
+def test_the_operator_refuses_a_relay_packet_whose_hop_tag_was_altered(msg):
+    raw = bytearray(RELAY.encode(msg))
     raw[-1] ^= 1
     assert _reason(CODECS["operator"].decode, bytes(raw)) == "bad_mac"
 
