@@ -1,9 +1,12 @@
-"""Distributed runs over Zenoh on loopback (issue #4).
+"""Distributed runs over Zenoh on loopback (issues #4 and #8), with and without
+authentication, side by side.
 
 1. Lockstep real-time factor: a 60 s flight (paper, 30 % Bernoulli) as three processes,
    flight-loop wall time measured by the UAV.  Goal >= 20x.
 2. Real time: sensor -> actuator latency (UAV clock, through relay, Cloud, relay) p50/p99
    and missed actuation deadlines at 0 % loss.  Goals p99 <= 3 ms, misses <= 0.1 %.
+Secure (fresh keys, every packet signed and checked) and ``--insecure`` runs alternate,
+so a drifting machine slows both alike; medians over ``--repeats`` and their ratio.
 Run: ``python -m bench.bench_distributed [--realtime-s 30] [--repeats 3]``.
 """
 
@@ -16,33 +19,49 @@ from pathlib import Path
 
 from deploy.launch.stack import fly_stack
 
+MODES = {"secure": [], "insecure": ["--insecure"]}
+
 
 def one(argv: list[str], timing: str) -> dict:
     with tempfile.TemporaryDirectory() as d:
         st, _ = fly_stack(argv, timing, Path(d), timeout_s=600)
-        assert st.uav is not None
-        res = st.uav.result()
+        res = st.the_uav().result()
         if res is None:
             raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])
         return res
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args()
-    walls = [one(["--loss-rate", "0.3", "--duration-s", "60"], "lockstep")["wall_s"]
-             for _ in range(a.repeats)]
-    w = statistics.median(walls)
-    print(f"lockstep over Zenoh, 60 s flight, 30 % loss: median {w:.2f} s wall over "
-          f"{a.repeats} runs = {60.0 / w:.1f}x real time (goal >= 20x)")
-    r = one(["--loss-rate", "0", "--duration-s", str(a.realtime_s)], "realtime")
-    print(f"real time, {a.realtime_s:g} s at 0 % loss: sensor->actuator latency p50 "
-          f"{r['latency_sensor_to_actuator_us_p50'] / 1e3:.2f} ms, p99 "
-          f"{r['latency_sensor_to_actuator_us_p99'] / 1e3:.2f} ms (goal p99 <= 3 ms); "
-          f"missed deadlines {r['deadline_misses']} of {r['ticks']} "
-          f"({r['deadline_miss_rate']:.2%}, goal <= 0.1 %); overruns {r['overruns']}")
+    a = ap.parse_args(argv)
+    walls: dict[str, list[float]] = {m: [] for m in MODES}
+    rt: dict[str, list[dict]] = {m: [] for m in MODES}
+    for _ in range(a.repeats):
+        for m, extra in MODES.items():
+            walls[m].append(one(["--loss-rate", "0.3", "--duration-s", "60", *extra],
+                                "lockstep")["wall_s"])
+            rt[m].append(one(["--loss-rate", "0", "--duration-s", str(a.realtime_s), *extra],
+                             "realtime"))
+    for m in MODES:
+        w = statistics.median(walls[m])
+        print(f"lockstep over Zenoh, 60 s flight, 30 % loss, {m:<8}: median {w:.2f} s wall "
+              f"over {a.repeats} runs = {60.0 / w:.1f}x real time (goal >= 20x)")
+    ws, wi = (statistics.median(walls[m]) for m in MODES)
+    print(f"  lockstep speed secure/insecure: {wi / ws:.3f} (1 = authentication is free)")
+    p99 = {}
+    for m in MODES:
+        r = rt[m]
+        p50 = statistics.median(x["latency_sensor_to_actuator_us_p50"] for x in r) / 1e3
+        p99[m] = statistics.median(x["latency_sensor_to_actuator_us_p99"] for x in r) / 1e3
+        miss = sum(x["deadline_misses"] for x in r)
+        ticks = sum(x["ticks"] for x in r)
+        print(f"real time, {a.realtime_s:g} s at 0 % loss, {m:<8}: sensor->actuator latency "
+              f"p50 {p50:.2f} ms, p99 {p99[m]:.2f} ms (medians of {a.repeats}; goal p99 <= "
+              f"3 ms); missed deadlines {miss} of {ticks} ({miss / max(ticks, 1):.2%})")
+    print(f"  real-time p99 secure/insecure: {p99['secure'] / p99['insecure']:.3f}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -43,15 +43,16 @@ class Tally:
     crashes: int = 0
     gaps: int = 0
     seconds: float = 0.0
-    samples: list[str] = field(default_factory=list)
+    samples: list[str] = field(default_factory=list)        # the first 3 crashes
+    gap_samples: list[str] = field(default_factory=list)    # the first 2 gaps
 
     def add(self, r: props.Report) -> None:
         self.examples += 1
         self.inputs += r.inputs
         self.crashes += len(r.problems)
         self.gaps += len(r.gaps)
-        found = [f"crash: {p}" for p in r.problems] + [f"hop gap: {g}" for g in r.gaps]
-        self.samples += found[:max(0, 3 - len(self.samples))]
+        self.samples += r.problems[:max(0, 3 - len(self.samples))]
+        self.gap_samples += r.gaps[:max(0, 2 - len(self.gap_samples))]
 
 
 def _guarded(check: Callable[[Any], props.Report]) -> Callable[[Any], props.Report]:
@@ -162,11 +163,15 @@ def havoc_one(rng: random.Random, pool: list[Seed]) -> tuple[bytes, bytes | None
 
 def run_havoc(examples: int, seconds: float, base_seed: int) -> Tally:
     rng, pool = random.Random(base_seed), corpus(300, base_seed)
+    # a splice can rebuild another seed's frame, or all of it but its hop tag: compare
+    # with that seed, not the one mutated
+    genuine = {s.frame[:-props.TAG_BYTES]: s.frame for s in pool}
     tally, t0 = Tally(), time.perf_counter()
     check = _guarded(lambda case: props.check_decoders(*case))
     while tally.examples < examples and time.perf_counter() - t0 < seconds:
         for _ in range(min(1000, examples - tally.examples)):
-            tally.add(check(havoc_one(rng, pool)))
+            raw, of = havoc_one(rng, pool)
+            tally.add(check((raw, genuine.get(raw[:-props.TAG_BYTES], of))))
     tally.seconds = time.perf_counter() - t0
     return tally
 
@@ -179,18 +184,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=240.0,
                     help="total time, shared equally by the properties")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", choices=[*PROPERTIES, "havoc"], action="append",
+                    help="run only this property (repeatable)")
     ap.add_argument("--strict", action="store_true",
                     help="count the known hop-tag gap as crashes")
     a = ap.parse_args(argv)
-    share = a.seconds / (len(PROPERTIES) + 1)
+    chosen = a.only or [*PROPERTIES, "havoc"]
+    share = a.seconds / len(chosen)
     print(f"{'property':<22} {'examples':>9} {'inputs':>10} {'crashes':>8} "
           f"{'hop gaps':>9} {'seconds':>8}", flush=True)
     tallies: dict[str, Tally] = {}
-    for name, (strategy, check) in PROPERTIES.items():
-        tallies[name] = run_property(strategy, check, a.examples, share, a.seed)
+    for name in chosen:
+        if name == "havoc":
+            tallies[name] = run_havoc(a.examples, share, a.seed)
+        else:
+            tallies[name] = run_property(*PROPERTIES[name], a.examples, share, a.seed)
         _row(name, tallies[name])
-    tallies["havoc"] = run_havoc(a.examples, share, a.seed)
-    _row("havoc", tallies["havoc"])
     crashes = sum(t.crashes + (t.gaps if a.strict else 0) for t in tallies.values())
     print(f"{'total':<22} {sum(t.examples for t in tallies.values()):>9} "
           f"{sum(t.inputs for t in tallies.values()):>10} "
@@ -198,8 +207,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(t.gaps for t in tallies.values()):>9} "
           f"{sum(t.seconds for t in tallies.values()):>8.1f}")
     for name, t in tallies.items():
-        for s in t.samples:
-            print(f"  {name}: {s[:300]}")
+        for kind, samples in (("crash", t.samples), ("hop gap", t.gap_samples)):
+            for s in samples:
+                print(f"  {name}, {kind}: {s[:400]}")
     return 1 if crashes else 0
 
 

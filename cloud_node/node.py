@@ -11,6 +11,7 @@ around :class:`cloud_node.cloud.Cloud`: the wire, deadlines and records.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -250,7 +251,10 @@ class CloudNode:
                     ticks_done += 1
         finally:
             node.close()
-        return self.summary()
+        summary = self.summary()
+        if self.rec is not None:           # every arrival's bucket, in the recording too
+            self.rec.add_metadata("received_cloud", {"json": json.dumps(summary["received"])})
+        return summary
 
     def received(self) -> dict[str, dict[str, int]]:
         """Every arrival on each key, by bucket (``pending``: unused when it stopped)."""

@@ -85,6 +85,10 @@ class Recorder:
         self._buf += _CTL.pack(kind, len(data))
         self._buf += data
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record (e.g. a node's counters at the end of its run)."""
+        self._ctl(K_META, {"name": name, "data": data})
+
     def raw(self, topic: str, zenoh_key: str = "") -> str:
         """A channel of packets as bytes on the wire (msgpack message encoding)."""
         self._ids[topic] = len(self._ids) + 1

@@ -63,49 +63,72 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
         node.declare_alive()
         _say(s.quiet, f"{s.uav_id}: {s.timing}, profile '{profile.name}', seed {seed}")
         while not stop.set:
-            now = time.monotonic_ns()
-            while heap and heap[0][0] <= now:
-                _, _, ch, data = heapq.heappop(heap)
-                pubs[ch].put(data)
-                if rec is not None:
-                    rec.write(f"/relay/out/{ch}", time.time_ns(), data)
-            timeout = 0.1 if not heap else max(0.0, (heap[0][0] - now) / 1e9)
+            seq = _release(heap, pubs, rec, seq)
+            timeout = 0.1 if not heap else max(0.0, (heap[0][0] - time.monotonic_ns()) / 1e9)
             item = node.get(min(timeout, 0.1))
             if item is None:
                 continue
             if item.tag == "control_query":
-                reply = _control(core, item.data, s, changes, refused)
-                if reply.ok and reply.message.startswith("profile"):
-                    events.put(json.dumps(changes[-1]).encode())
-                    if rec is not None:
-                        rec.write("/relay/profile", changes[-1]["t_ns"], changes[-1])
-                try:
-                    item.data.reply(relay_control_key(s.uav_id), codec.encode(reply))
-                finally:
-                    item.data.drop()
+                _answer(core, item, s, codec, changes, refused, events, rec)
                 continue
-            emits, decisions = core.process(item.tag, item.data, item.t_mono_ns)
-            t_log = item.t_wall_ns
-            if rec is not None:
-                if core.lockstep and decisions and decisions[-1].tick >= 0:
-                    t_log = decisions[-1].tick * Ts_ns
-                rec.write(f"/relay/in/{item.tag}", t_log, item.data)
-                for d in decisions:
-                    rec.write("/relay/decisions", t_log, d.as_dict())
-            for e in emits:
-                if e.due_ns > item.t_mono_ns:
-                    seq += 1
-                    heapq.heappush(heap, (e.due_ns, seq, e.channel, e.data))
-                else:
-                    pubs[e.channel].put(e.data)
-                    if rec is not None:
-                        rec.write(f"/relay/out/{e.channel}", t_log, e.data)
+            seq = _forward(core, item, Ts_ns, pubs, heap, seq, rec)
     finally:
         node.close()
+    if rec is not None:                    # every packet's outcome, in the recording too
+        rec.add_metadata("received_relay", {"json": json.dumps(
+            {c: dict(v) for c, v in core.counts.items()})})
     return {"node": "relay", "uav_id": s.uav_id, "timing": s.timing,
             "counts": {c: dict(v) for c, v in core.counts.items()},
             "profile": core.profile.name, "profile_changes": changes,
             "control_requests_refused": refused}
+
+
+def _release(heap: list, pubs: dict[str, Any], rec: Recorder | None, seq: int) -> int:
+    """Put out the delayed packets that are due."""
+    now = time.monotonic_ns()
+    while heap and heap[0][0] <= now:
+        _, _, ch, data = heapq.heappop(heap)
+        pubs[ch].put(data)
+        if rec is not None:
+            rec.write(f"/relay/out/{ch}", time.time_ns(), data)
+    return seq
+
+
+def _answer(core: RelayCore, item: Any, s: RelayNodeSettings, codec: Codec,
+            changes: list[dict[str, Any]], refused: dict[str, int], events: Any,
+            rec: Recorder | None) -> None:
+    """One request to the control endpoint, answered with the relay's signature."""
+    reply = _control(core, item.data, s, changes, refused)
+    if reply.ok and reply.message.startswith("profile"):
+        events.put(json.dumps(changes[-1]).encode())
+        if rec is not None:
+            rec.write("/relay/profile", changes[-1]["t_ns"], changes[-1])
+    try:
+        item.data.reply(relay_control_key(s.uav_id), codec.encode(reply))
+    finally:
+        item.data.drop()
+
+
+def _forward(core: RelayCore, item: Any, Ts_ns: int, pubs: dict[str, Any], heap: list,
+             seq: int, rec: Recorder | None) -> int:
+    """One packet from a tx key through the loss profile; returns the heap's sequence."""
+    emits, decisions = core.process(item.tag, item.data, item.t_mono_ns)
+    t_log = item.t_wall_ns
+    if rec is not None:
+        if core.lockstep and decisions and decisions[-1].tick >= 0:
+            t_log = decisions[-1].tick * Ts_ns
+        rec.write(f"/relay/in/{item.tag}", t_log, item.data)
+        for d in decisions:
+            rec.write("/relay/decisions", t_log, d.as_dict())
+    for e in emits:
+        if e.due_ns > item.t_mono_ns:
+            seq += 1
+            heapq.heappush(heap, (e.due_ns, seq, e.channel, e.data))
+        else:
+            pubs[e.channel].put(e.data)
+            if rec is not None:
+                rec.write(f"/relay/out/{e.channel}", t_log, e.data)
+    return seq
 
 
 def _control(core: RelayCore, query: Any, s: RelayNodeSettings,

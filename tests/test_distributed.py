@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -279,3 +280,18 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     assert ack[-100:].mean() > max(0.3, 0.8 * before.mean()), "a new Cloud must take over"
     assert not safe[-100:].any(), "a new Cloud must take over"
     assert np.all(np.isfinite(t["state"]))
+
+
+def test_the_demo_flies_secure_by_default_and_reports(tmp_path):
+    """`cloudwing demo`, as a newcomer runs it (short): fresh keys, three processes, a
+    summary with every control packet accounted, recordings and plots."""
+    out = cloudwing("demo", "--duration-s", "4", "--out", str(tmp_path), timeout=180)
+    assert out.returncode == 0, out.stderr[-3000:] + out.stdout[-2000:]
+    assert "fresh keys" in out.stdout and "flight summary" in out.stdout
+    assert (tmp_path / "keys" / "link.key").exists()
+    assert "WARNING: --insecure" not in (tmp_path / "cloud.log").read_text()
+    uav = json.loads((tmp_path / "uav.summary.json").read_text())
+    rc = uav["received_control"]
+    assert rc["total"] == sum(v for k, v in rc.items() if k != "total") > 0
+    assert set(rc) <= {"used", "used_late", "displaced", "total"}, rc  # nothing hostile
+    assert (tmp_path / "report" / "altitude.png").exists()

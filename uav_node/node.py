@@ -13,6 +13,7 @@ This module is the I/O around the front-end: the wire, the clock, deadlines, rec
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -117,8 +118,10 @@ class UavNode:
         elif not isinstance(msg, ControlPacket | RelayNotice) or (
                 isinstance(msg, RelayNotice) and msg.channel != "control"):
             self.count("unexpected")
-        elif msg.tick > self.k or msg.tick < self.k - LATE_WINDOW:
-            self.count("out_of_window")
+        elif msg.tick > self.k:
+            self.count("out_of_window")                # from the future: no honest sender
+        elif msg.tick < self.k - LATE_WINDOW:
+            self.count("stale")                        # too old to matter
         elif isinstance(msg, RelayNotice):
             self.counts["notices"] += 1
             self.count("notice")
@@ -295,7 +298,11 @@ class UavNode:
             node.close()
         if s.trajectory:
             self.record.save_npz(s.trajectory)
-        return self.summary()
+        summary = self.summary()
+        if self.rec is not None:           # every arrival's bucket, in the recording too
+            self.rec.add_metadata("received_uav", {"json": json.dumps(
+                {"control": summary["received_control"]})})
+        return summary
 
     def summary(self) -> dict[str, Any]:
         r, sc = self.record.trimmed(), self.sc
@@ -313,6 +320,9 @@ class UavNode:
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))
             if len(lat) else None,
+            "latency_sensor_to_actuator_us_p999": float(np.percentile(lat, 99.9))
+            if len(lat) else None,
+            "latency_sensor_to_actuator_us_max": float(lat.max()) if len(lat) else None,
         })
         return m
 

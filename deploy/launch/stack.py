@@ -209,9 +209,11 @@ def run_demo(args: argparse.Namespace) -> int:
         raise CloudwingError(f"the UAV node failed (exit {rc}); see {run_dir}/")
     print_flight_summary(uav, cloud, relay)
     from deploy.runs.flightlog import load
-    from deploy.runs.report import plots
+    from deploy.runs.plots import plots
+    from deploy.runs.report import ticks_of
 
-    files = plots(load(run_dir), run_dir / "report")
+    log = load(run_dir)
+    files = plots(log, run_dir / "report", ticks_of(log))
     print(f"\nrecorded to {run_dir}/ (uav.mcap, cloud.mcap, relay.mcap, scenario.json, "
           f"profile.json); plots:")
     for f in files:

@@ -32,6 +32,7 @@ class FlightLog:
     signals: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
     truncated: list[str] = field(default_factory=list)
+    meta: dict[str, dict[str, str]] = field(default_factory=dict)   # every file's metadata
 
     def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
         return {m["tick"]: m for m in self.signals.get(topic, [])}
@@ -97,7 +98,8 @@ def load(target: str | Path) -> FlightLog:
     sc = build(Scenario, json.loads(meta["scenario"]["json"]), f"{files[0]} (scenario)")
     profile = json.loads(meta.get("profile", {}).get("json", "{}"))
     return FlightLog(files=files, scenario=sc, profile=profile, run=meta.get("run", {}),
-                     raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated)
+                     raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated,
+                     meta=meta)
 
 
 def _is_truncated(f: Path) -> bool:

@@ -108,6 +108,9 @@ def compute(log: FlightLog) -> dict[str, Any]:
         "cloud_sent_control": len(log.raw.get("/cloud/tx/control", [])),
         "uav_received_control_bytes": len(log.raw.get("/uav/rx/control", [])),
     }
+    # every arrival at each node, by bucket, as the nodes counted it (MCAP metadata)
+    out["received"] = {node: json.loads(m["json"]) for node in ("uav", "cloud", "relay")
+                       if (m := log.meta.get(f"received_{node}"))}
     out["truncated_files"] = log.truncated
     out["scenario"] = sc.name
     out["controller"] = sc.controller
@@ -148,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  consecutive {name} drops (length: count) {d['histogram']}")
     print(f"  packets {m['packets']}")
     print(f"  relay decisions {m['relay_decisions']}")
+    for node, buckets in m["received"].items():
+        print(f"  received at the {node} (every arrival, by bucket) {buckets}")
     if "plots" in m:
         print(f"  plots in {out_dir}/: {', '.join(Path(p).name for p in m['plots'])}")
     return 0
