@@ -2,9 +2,11 @@
 
 Layout of every packet (``docs/channels.md``)::
 
-    version (1 byte, 2) | flags (1 byte; bit 0: signed)
+    version (1 byte, 2) | flags (1 byte; bit 0: signed, bit 1: hop-tagged)
     | msgpack([kind, uav_id, flight_id, tick, t_ns, *body]) | crc32 (4 bytes, big-endian,
-    over everything before it) | [signed: link id (1 byte) | HMAC-SHA256 tag (16 bytes)]
+    over everything before it) | [signed: link id (1 byte) | sender's HMAC-SHA256 tag
+    (16 bytes, over everything before it)] | [hop-tagged: HMAC-SHA256 tag under the hop
+    key (16 bytes, over everything before it)]
 
 The paper's mu is "computed by checking the checksum": a packet whose CRC or MAC fails
 is a lost packet.  MAVLink 2 signing is the model (a link id, a truncated SHA-256 over
@@ -249,8 +251,13 @@ def _tag(key: bytes, data: bytes) -> bytes:
 
 
 def _frame(msg: Message, flight_id: int, key: bytes | None, hop: bytes | None) -> bytes:
+    if not (-1 <= msg.tick <= MAX_TICK and 0 <= msg.t_ns <= MAX_T_NS):
+        raise ValueError(f"tick {msg.tick} or t_ns {msg.t_ns} out of the wire's range")
     payload = msgpack.packb([msg.KIND, msg.uav_id, flight_id, int(msg.tick), int(msg.t_ns),
                              *msg.body()], use_bin_type=True)
+    if len(payload) > MAX_PACKET_BYTES - 64:
+        raise ValueError(f"a {type(msg).__name__} of {len(payload)} bytes does not fit in "
+                         f"a packet ({MAX_PACKET_BYTES} bytes)")
     flags = (F_SIGNED if key is not None else 0) | (F_HOP if hop is not None else 0)
     head = bytes((SCHEMA_VERSION, flags)) + payload
     framed = head + _CRC.pack(zlib.crc32(head))
@@ -318,7 +325,7 @@ def parse(raw: bytes) -> tuple[Message, int]:
     return _parse(_split(raw).head)
 
 
-HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_REPLY)  # all but the operator's
+HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE)     # what crosses the relay
 
 
 class Codec:
@@ -370,9 +377,13 @@ class Codec:
                 raise DecodeError("bad_mac", f"no key for link id {p.link}")
             if not hmac.compare_digest(p.tag, _tag(key, raw[:p.signed_end])):
                 raise DecodeError("bad_mac")
-            if self.hop is not None and p.link != ROLE_IDS["operator"]:
-                self._check_hop(raw, p)      # the operator holds no hop key
-        msg, flight = _parse(p.head)
+            if p.hop_tag is not None and self.hop is None:
+                raise DecodeError("bad_mac", "a hop tag this node cannot check")
+        msg, flight = _parse(p.head)     # the sender's tag covers the flags: hop or not
+        if self.keys is not None and self.hop is not None and msg.KIND in HOP_KINDS:
+            self._check_hop(raw, p)
+        elif p.hop_tag is not None:
+            raise DecodeError("bad_field", f"a hop tag on a {type(msg).__name__}")
         self._check(msg, flight, p.link)
         return msg
 

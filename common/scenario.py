@@ -28,7 +28,8 @@ CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero", "lqg-servo-hold", "lqg-servo-zero"
 
 @dataclass(frozen=True)
 class FlightSettings:
-    duration_s: float = setting(60.0, "flight length", min=0.0, min_exclusive=True, max=3600.0)
+    duration_s: float = setting(60.0, "flight length", min=0.0, min_exclusive=True,
+                                max=86400.0)
     Ts_s: float = setting(0.02, "sample time of sensors, Cloud and actuators", min=0.001,
                           max=1.0)
     plant_substeps: int = setting(2, "RK4 steps of the plant per Ts", min=1, max=100)

@@ -62,7 +62,9 @@ INSECURE = Codec(FLIGHT, None)
 KEY_OF = {role: KEYS.keys[HOLDS[role][role]] for role in ROLE_IDS}  # the key a role signs with
 HOP = KEYS.keys["hop"]
 # kind -> the codecs that verify what its sender signs
-RECEIVERS = {kind: [CODECS[r] for r in HOLDS if sender in HOLDS[r]]
+# (and, for what crosses the relay, the hop tag: the operator refuses a relay notice)
+RECEIVERS = {kind: [CODECS[r] for r in HOLDS if sender in HOLDS[r]
+                    and (kind not in HOP_KINDS or "hop" in HOLDS[r])]
              for kind, sender in SENDER.items()}
 RELAY = CODECS["relay"]
 DECODERS: dict[str, Callable[[bytes], Any]] = {
@@ -79,8 +81,8 @@ CI = settings(derandomize=True, database=None, deadline=None,
 @dataclass
 class Report:
     """What one oracle call did: ``problems`` break the property; ``gaps`` are accepted
-    frames whose only change is a hop tag the receiver holds no key to check (the
-    operator, and the relay's notices and replies: see the xfail test at the end)."""
+    frames whose only change is a hop tag the receiver holds no key to check (none since
+    the codec refuses a hop tag it cannot check: see the tests at the end)."""
     inputs: int = 0
     problems: list[str] = field(default_factory=list)
     gaps: list[str] = field(default_factory=list)
@@ -152,8 +154,8 @@ def frame(payload: bytes, flags: int | None = None, key: bytes | None = None, li
     return raw if hop is None else raw + _mac(hop, raw)
 
 
-def expected_frame(msg: Any, signed: bool, flight: int = FLIGHT) -> bytes:
-    payload = msgpack.packb([msg.KIND, msg.uav_id, flight, msg.tick, msg.t_ns, *msg.body()],
+def expected_frame(msg: Any, signed: bool) -> bytes:
+    payload = msgpack.packb([msg.KIND, msg.uav_id, FLIGHT, msg.tick, msg.t_ns, *msg.body()],
                             use_bin_type=True)
     if not signed:
         return frame(payload)
@@ -407,6 +409,8 @@ def verifiers(msg: Any) -> list[tuple[Callable[[bytes], Any], bool]]:
 
 
 def check_all_bit_flips(msg: Any, exhaustive: bool = True, bit: int = 0) -> Report:
+    """:func:`check_bit_flips` of ``msg``'s signed frame, for every party that verifies
+    it: every bit, or only ``bit``."""
     raw = sender(msg).encode(msg)
     r = Report()
     for verify, checks_hop in verifiers(msg):
@@ -538,10 +542,8 @@ def test_another_flights_keys_or_flight_id_never_verify(msg, keys, flight):
     assert check_foreign(msg, keys, flight).problems == []
 
 
-# -- findings: strict xfails, so fixing one turns it into a failure to delete ------------
+# -- what the review of this codec found, fixed: the tests that show it -----------------
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="finding: the operator holds "
-                   "no hop key, so it accepts a relay packet whatever its hop tag says")
 @pytest.mark.parametrize("msg", [MESSAGES[3], MESSAGES[5]], ids=lambda m: type(m).__name__)
 def test_the_operator_refuses_a_relay_packet_whose_hop_tag_was_altered(msg):
     raw = bytearray(RELAY.encode(msg))
@@ -549,8 +551,6 @@ def test_the_operator_refuses_a_relay_packet_whose_hop_tag_was_altered(msg):
     assert _reason(CODECS["operator"].decode, bytes(raw)) == "bad_mac"
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="finding: encode checks no "
-                   "limit, so it frames a message that every decoder refuses")
 def test_encode_refuses_a_message_the_decoder_would_refuse():
     msg = RelayControl("u", 0, 0, "set_profile", "x" * 65_536)   # within the field's limit
     try:

@@ -150,7 +150,12 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     try:
         st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,
                                    *(relay_extra or [])], run_dir)
-        wait_port("127.0.0.1", port)
+        try:
+            wait_port("127.0.0.1", port)
+        except CloudwingError:
+            log = st.relay.log.read_text()[-1500:] if st.relay.log else ""
+            raise CloudwingError(f"the relay did not start listening on {ep}"
+                                 + (f": {log.strip()}" if log.strip() else "")) from None
         st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep,
                                    *(cloud_extra or [])], run_dir)
         if start_uav:
