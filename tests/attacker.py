@@ -17,15 +17,28 @@ from __future__ import annotations
 
 import argparse
 import json
+import struct
 import sys
 import time
+import zlib
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from common.auth import generate
-from common.packets import Codec, ControlPacket, RelayNotice, SensorPacket, parse
+from common.packets import (
+    K_CONTROL,
+    K_SENSOR,
+    MAX_TICK,
+    SCHEMA_VERSION,
+    Codec,
+    ControlPacket,
+    RelayNotice,
+    SensorPacket,
+    parse,
+)
 from common.transport import ZenohNode, ZenohOptions, rx_key, tx_key
 
 KEYS = {"uav_rx": ("rx", "control"), "cloud_rx_sensor": ("rx", "sensor"),
@@ -83,6 +96,8 @@ class Attacker:
 
     def packet(self, step: dict[str, Any], codec: Codec) -> bytes:
         what, tick = step["what"], self.tick_of(step)
+        if tick > MAX_TICK:                     # our encoder refuses it; an attacker need not
+            return self.raw_frame(what, tick, codec.flight_id)
         if what == "control":                   # full nose-down, throttle 0
             seq = np.tile([0.4363, 0.0, 0.0, 0.0], (10, 1))
             return codec.encode(ControlPacket.from_array(self.uav_id, tick, 0, 20_000_000, seq))
@@ -91,6 +106,14 @@ class Attacker:
         if what == "notice":
             return codec.encode(RelayNotice(self.uav_id, tick, 0, step["channel"], "dropped"))
         return bytes(np.random.default_rng(len(self.pubs)).integers(0, 256, 64, np.uint8))
+
+    def raw_frame(self, what: str, tick: int, flight: int) -> bytes:
+        """An unsigned frame built by hand (the attacker's own encoder)."""
+        kind, body = ((K_CONTROL, [[0], [[0.4363, 0.0, 0.0, 0.0]]]) if what == "control"
+                      else (K_SENSOR, [[0.0] * 11, -1, -1, False]))
+        head = bytes((SCHEMA_VERSION, 0)) + msgpack.packb(
+            [kind, self.uav_id, flight, tick, 0, *body], use_bin_type=True)
+        return head + struct.pack(">I", zlib.crc32(head))
 
     def run(self, step: dict[str, Any]) -> int:
         if step["what"] == "alive":              # a liveliness token on the peer's key

@@ -1,4 +1,4 @@
-"""Argument parsers of the subcommands beyond ``trim``; handlers live in ``deploy.cmd_*``."""
+"""Argument parsers of every subcommand; each names its handler, imported only when it runs."""
 
 from __future__ import annotations
 
