@@ -7,7 +7,7 @@ authentication, side by side.
    and missed actuation deadlines at 0 % loss.  Goals p99 <= 3 ms, misses <= 0.1 %.
 Secure (fresh keys, every packet signed and checked) and ``--insecure`` runs alternate,
 so a drifting machine slows both alike; medians over ``--repeats`` and their ratio.
-Run: ``python -m bench.bench_distributed [--realtime-s 30] [--repeats 3]``.
+Run: ``python -m bench.bench_distributed [--realtime-s 30] [--repeats 3] [--no-record]``.
 """
 
 from __future__ import annotations
@@ -35,15 +35,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-record", action="store_true", help="no MCAP recording (default on)")
     a = ap.parse_args(argv)
+    rec = ["--no-record"] if a.no_record else []
     walls: dict[str, list[float]] = {m: [] for m in MODES}
     rt: dict[str, list[dict]] = {m: [] for m in MODES}
     for _ in range(a.repeats):
         for m, extra in MODES.items():
-            walls[m].append(one(["--loss-rate", "0.3", "--duration-s", "60", *extra],
+            walls[m].append(one(["--loss-rate", "0.3", "--duration-s", "60", *extra, *rec],
                                 "lockstep")["wall_s"])
-            rt[m].append(one(["--loss-rate", "0", "--duration-s", str(a.realtime_s), *extra],
-                             "realtime"))
+            rt[m].append(one(["--loss-rate", "0", "--duration-s", str(a.realtime_s), *extra,
+                              *rec], "realtime"))
     for m in MODES:
         w = statistics.median(walls[m])
         print(f"lockstep over Zenoh, 60 s flight, 30 % loss, {m:<8}: median {w:.2f} s wall "

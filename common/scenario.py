@@ -181,6 +181,8 @@ class NetworkSettings:
                                    min=0.0, max=1.0)
     seed: int = setting(0, "seed of every random decision of the run", min=0)
     profile: str | None = setting(None, "netem profile (name or TOML path); overrides the rates")
+    keys_dir: str | None = setting(None, "the flight's key directory (cloudwing keys) when a "
+                                   "node is given neither --keys nor $CLOUDWING_KEYS")
     bc_sync_late: bool = setting(False, "Bc follows ACKs that name a late packet")
     bc_sync_from_sensor: bool = setting(False, "Bc re-synchronises from the (packet, index) "
                                         "Ba reports in each sensor packet (survives ACK loss)")

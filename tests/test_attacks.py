@@ -140,6 +140,8 @@ def test_ticks_outside_the_window_cannot_move_a_node_s_time(tmp_path):
     assert s["bad_field"] == sent["sensor_2e40"], s
     assert cloud["published"] == 3000 and cloud["ticks"] == 3000
     assert (tmp_path / "cloud.mcap").stat().st_size < 5_000_000
+    for node in ("uav", "cloud", "relay"):                # insecure says so on every start
+        assert "WARNING: --insecure" in res[f"{node}_log"], node
     ref = sim_states("bernoulli30", 4, 60.0)
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 

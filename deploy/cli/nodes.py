@@ -38,7 +38,7 @@ def run_uav(args: argparse.Namespace) -> int:
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, trajectory=args.trajectory,
                         quiet=args.quiet)
-    codec = codec_from_args(args, "uav", s.uav_id)
+    codec = codec_from_args(args, "uav", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
         summary = run(sc, sc.network.seed, zenoh_options(args), s, codec, StopFlag().install(),
@@ -58,7 +58,7 @@ def run_cloud(args: argparse.Namespace) -> int:
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
                           quiet=args.quiet)
-    codec = codec_from_args(args, "cloud", s.uav_id)
+    codec = codec_from_args(args, "cloud", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
         summary = run(sc, zenoh_options(args), s, codec, StopFlag().install(), rec)
@@ -95,7 +95,7 @@ def run_relay(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
     profile = scenario_profile(sc)
-    codec = codec_from_args(args, "relay", uav_id)
+    codec = codec_from_args(args, "relay", uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "relay", sc, profile, args.timing, uav_id)
     try:
         summary = run(profile, sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s, codec,

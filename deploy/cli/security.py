@@ -27,8 +27,10 @@ def add_security_args(p: argparse.ArgumentParser) -> None:
                    help="override the flight id of the key directory (0 with --insecure)")
 
 
-def codec_from_args(args: argparse.Namespace, role: str, uav_id: str) -> Codec:
-    """The node's codec, or a one-line error; ``--insecure`` says so on every start."""
+def codec_from_args(args: argparse.Namespace, role: str, uav_id: str,
+                    keys_dir: str | None = None) -> Codec:
+    """The node's codec, or a one-line error; ``--insecure`` says so on every start.
+    ``keys_dir``: the scenario's ``network.keys_dir``, used when no flag or variable is."""
     fid = args.flight_id
     if fid is not None and not 0 <= fid <= MAX_FLIGHT_ID:
         raise ConfigError("command line", "--flight-id", f"must be in [0, 2^63), got {fid}")
@@ -39,13 +41,15 @@ def codec_from_args(args: argparse.Namespace, role: str, uav_id: str) -> Codec:
               "who can reach the network can command this flight", file=sys.stderr,
               flush=True)
         return Codec(fid or 0, None)
-    if not args.keys:
+    keys = args.keys or keys_dir
+    if not keys:
         raise ConfigError("command line", "--keys", "is needed: make a flight's keys with "
                           "`cloudwing keys --out DIR` and give every node --keys DIR (or "
-                          f"set ${KEYS_ENV}); --insecure runs without authentication")
-    fk = load(args.keys, role)
+                          f"set ${KEYS_ENV}, or network.keys_dir in the scenario); "
+                          "--insecure runs without authentication")
+    fk = load(keys, role)
     if fk.uav_id != uav_id:
-        raise ConfigError(str(Path(args.keys) / "flight.toml"), "uav_id",
+        raise ConfigError(str(Path(keys) / "flight.toml"), "uav_id",
                           f"is '{fk.uav_id}' but this node flies --uav-id '{uav_id}'")
     return fk.codec(role, fid)
 
@@ -59,6 +63,8 @@ def run_keys(args: argparse.Namespace) -> int:
     print(f"keys of flight {fk.flight_id:#x} for UAV '{fk.uav_id}' in {args.out}/:")
     for f in files:
         print(f"  {f.name}")
-    print("give every node of this flight --keys " + args.out + " (the relay reads only "
-          "relay.key and operator.key; keep link.key on the UAV and the Cloud)")
+    print(f"give every node of this flight --keys {args.out}: the UAV and the Cloud read "
+          "flight.toml, link.key, hop.key and relay.key; the relay flight.toml, hop.key, "
+          "relay.key and operator.key; the operator (relay set|status) operator.key and "
+          "relay.key. link.key never needs to leave the UAV and the Cloud.")
     return 0
