@@ -94,10 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         "safe_mode_ticks": uav["safe_mode_ticks"],
         "rss_mb_end": {n: mem[n][-1] / 1024 for n in nodes},
         "rss_slope_mb_per_h": {n: slope_kb_per_h(t, np.array(mem[n])) / 1024 for n in nodes},
-        # the per-tick records each node keeps for its summary (not a leak): about
-        # 0.5 kB a tick at the UAV (TickRecord), 0.1 kB at the Cloud (three lists)
-        "records_mb_per_h_expected": {"uav": 0.5 * 180000 / 1024, "cloud": 0.1 * 180000 / 1024,
-                                      "relay": 0.0},
+        # the per-tick records each node keeps for its summary, not a leak: 880 bytes a
+        # tick at the UAV (its TickRecord, measured with tracemalloc), about 0.1 kB at the
+        # Cloud (three lists of floats), none at the relay; at 50 Hz, per hour
+        "records_mb_per_h_expected": {"uav": 880 * 180000 / 2**20,
+                                      "cloud": 100 * 180000 / 2**20, "relay": 0.0},
         "accounted": accounted(uav, cloud, relay),
         "received_control": uav["received_control"],
         "relay_counts": relay["counts"],
