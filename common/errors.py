@@ -13,6 +13,7 @@ class ConfigError(CloudwingError, ValueError):
     def __init__(self, source: str, key: str, message: str) -> None:
         self.source = source
         self.key = key
+        self.detail = message
         super().__init__(f"{source}: '{key}' {message}")
 
 

@@ -43,11 +43,15 @@ def run_lengths(flags: np.ndarray) -> list[int]:
 
 def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
                         airspeed: np.ndarray, trim_airspeed: float, Ts: float,
-                        planned_ticks: int, s: StabilitySettings) -> str:
-    """Empty string when stable, else the first rule broken."""
+                        planned_ticks: int, s: StabilitySettings, last_step_tick: int = 0,
+                        short: str = "left the flight envelope") -> str:
+    """Empty string when stable, else the first rule broken.  The final window starts no
+    earlier than ``settle_window_s`` after the reference's last step (``last_step_tick``),
+    so a flight that ends soon after a step is not judged on its transient; ``short``
+    says why a flight with fewer ticks than planned ended."""
     n = len(h_err)
     if n < planned_ticks:
-        return f"stopped at tick {n} of {planned_ticks} (left the flight envelope)"
+        return f"stopped at tick {n} of {planned_ticks} ({short})"
     for name, arr in (("altitude", h_err), ("theta", theta), ("phi", phi),
                       ("airspeed", airspeed)):
         if not np.all(np.isfinite(arr)):
@@ -64,9 +68,16 @@ def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     if np.max(err) > s.max_altitude_error_m:
         return f"altitude error reached {np.max(err):.1f} m"
     w = int(round(s.settle_window_s / Ts))
-    if w > 0 and np.max(err[-w:]) > s.settle_error_m:
-        return f"altitude error {np.max(err[-w:]):.1f} m in the final {s.settle_window_s:g} s"
+    start = max(n - w, last_step_tick + w)
+    if w > 0 and start < n and np.max(err[start:]) > s.settle_error_m:
+        return f"altitude error {np.max(err[start:]):.1f} m in the final {s.settle_window_s:g} s"
     return ""
+
+
+def last_step(h_ref: np.ndarray) -> int:
+    """The tick of the reference's last change (0 if it never changes)."""
+    steps = np.flatnonzero(np.diff(h_ref) != 0)
+    return int(steps[-1]) + 1 if len(steps) else 0
 
 
 class StopEnvelope:
@@ -96,11 +107,13 @@ def drop_metrics(prefix: str, arrived: np.ndarray) -> dict[str, Any]:
 
 def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
                      airspeed: np.ndarray, trim_airspeed: float, Ts: float, planned_ticks: int,
-                     s: StabilitySettings) -> dict[str, Any]:
+                     s: StabilitySettings, short: str = "left the flight envelope"
+                     ) -> dict[str, Any]:
     """Altitude RMSE, the largest error and the stability verdict of one flight."""
     err = h - h_ref
     finite = np.isfinite(err)
-    why = stability_violation(err, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s)
+    why = stability_violation(err, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s,
+                              last_step(h_ref), short)
     return {
         "rmse_altitude_m": float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any()
         else float("nan"),
@@ -115,9 +128,11 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
 
 def flight_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: np.ndarray,
                    airspeed: np.ndarray, mu: np.ndarray, ack: np.ndarray, trim_airspeed: float,
-                   Ts: float, planned_ticks: int, s: StabilitySettings) -> dict[str, Any]:
+                   Ts: float, planned_ticks: int, s: StabilitySettings,
+                   short: str = "left the flight envelope") -> dict[str, Any]:
     """The metrics ``cloudwing sim --json`` and ``cloudwing report --json`` print."""
-    m = tracking_metrics(h, h_ref, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s)
+    m = tracking_metrics(h, h_ref, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s,
+                         short)
     m.update(drop_metrics("sensor", mu))
     m.update(drop_metrics("actuator", ack))
     return m

@@ -51,3 +51,30 @@ def test_a_short_flight_is_unstable():
 def test_run_lengths():
     f = np.array([1, 1, 0, 1, 0, 0, 1, 1, 1], dtype=bool)
     assert run_lengths(f) == [2, 1, 3] and longest_run(f) == 3
+
+
+def test_a_flight_that_ends_soon_after_a_reference_step_is_not_judged_on_its_transient():
+    """Issue #11: a lossless 20 s flight (the doublet's first step at 10 s) is stable."""
+    from common.metrics import last_step
+
+    h_ref = np.where(np.arange(1000) < 500, 100.0, 110.0)
+    assert last_step(h_ref) == 500
+    k = np.arange(1000)
+    err = np.where(k < 500, 0.0, 10.0 * np.exp(-(k - 500) / 200))    # the step's transient
+    z = np.zeros(1000)
+    assert stability_violation(err, z, z, np.full(1000, 17.0), 17.0, 0.02, 1000, S) != ""
+    assert stability_violation(err, z, z, np.full(1000, 17.0), 17.0, 0.02, 1000, S,
+                               last_step(h_ref)) == ""
+    late = err.copy()
+    late[400] = 31.0                          # the other rules still hold everywhere
+    assert "reached" in stability_violation(late, z, z, np.full(1000, 17.0), 17.0, 0.02,
+                                            1000, S, last_step(h_ref))
+
+
+@pytest.mark.parametrize("duration", [15.0, 20.0, 30.0])
+def test_a_lossless_flight_of_any_length_is_stable(duration):
+    from common.scenario import load_scenario
+    from deploy.inprocess import fly
+
+    m = fly(load_scenario("paper", {"flight": {"duration_s": duration}})).metrics
+    assert m["stable"], m["unstable_reason"]

@@ -68,3 +68,13 @@ def test_cli_set_override_is_validated():
     out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--set", "mpc.Np=0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "mpc.Np" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_bad_set_is_blamed_on_set_not_on_the_scenario_file():
+    """Issue #11: `--set mpc.qy_thta=0.1` names --set."""
+    from tests.distributed import cloudwing
+
+    out = cloudwing("sim", "--set", "mpc.qy_thta=0.1", "--duration-s", "1")
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "--set: 'mpc.qy_thta' is not a known setting" in out.stderr
+    assert "paper.toml" not in out.stderr

@@ -55,14 +55,24 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=CONTROLLERS, default=None,
                    help="Cloud controller (default: the scenario's, mpc in paper)")
     p.add_argument("--loss-rate", type=float, default=None, metavar="P",
-                   help="Bernoulli loss on both the sensor and the actuator channel")
-    p.add_argument("--sensor-loss-rate", type=float, default=None, metavar="P")
-    p.add_argument("--actuator-loss-rate", type=float, default=None, metavar="P")
-    p.add_argument("--ack-loss-rate", type=float, default=None, metavar="P")
+                   help="Bernoulli loss on both the sensor and the actuator channel, in "
+                   "[0, 1] (default: the scenario's, 0 in paper; 0.3 in `demo`)")
+    p.add_argument("--sensor-loss-rate", type=float, default=None, metavar="P",
+                   help="Bernoulli loss of sensor packets, in [0, 1] (default: the "
+                   "scenario's, 0 in paper)")
+    p.add_argument("--actuator-loss-rate", type=float, default=None, metavar="P",
+                   help="Bernoulli loss of control packets, in [0, 1] (default: the "
+                   "scenario's, 0 in paper)")
+    p.add_argument("--ack-loss-rate", type=float, default=None, metavar="P",
+                   help="Bernoulli loss of ACKs, in [0, 1] (default 0: the paper's ACKs "
+                   "are lossless)")
     p.add_argument("--profile", default=None,
                    help="netem loss profile (packaged name or TOML path); overrides rates")
-    p.add_argument("--seed", type=int, default=None, help="seed of every random decision")
-    p.add_argument("--duration-s", type=float, default=None, help="flight length")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of every random decision, >= 0 (default: the scenario's, 0)")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="flight length in seconds, up to 86400 (default: the scenario's, "
+                   "60 in paper)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override any scenario key, e.g. --set mpc.Nc=5 (TOML value syntax)")
 
@@ -130,7 +140,9 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     add_zenoh_args(p)
     p.add_argument("--max-ticks", type=int, default=None,
                    help="stop after this many ticks (default: until SIGINT/SIGTERM)")
-    p.add_argument("--stall-timeout-s", type=float, default=2.0)
+    p.add_argument("--stall-timeout-s", type=float, default=2.0,
+                   help="lockstep: treat a tick's packet as lost after this (faults only; "
+                   "default 2)")
     add_security_args(p)
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
 
@@ -173,7 +185,9 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                        "processes on loopback, fly the scenario in real time under a loss "
                        "profile, print a summary and stop everything.")
     add_scenario_args(p)
-    p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime: wall-clock Ts (default); lockstep: virtual time, as fast "
+                   "as the processes allow, identical to `cloudwing sim`")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--insecure", action="store_true",
                    help="fly without authentication (default: fresh keys in the run directory)")

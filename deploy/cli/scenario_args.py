@@ -56,7 +56,13 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         over["controller"] = args.controller
     if args.duration_s is not None:
         over = merge(over, {"flight": {"duration_s": args.duration_s}})
-    sc = load_scenario(args.scenario, over)
+    set_keys = {item.split("=", 1)[0].strip() for item in getattr(args, "set", []) or []}
+    try:
+        sc = load_scenario(args.scenario, over)
+    except ConfigError as exc:
+        if exc.key in set_keys:           # the user's --set, not the scenario file, is wrong
+            raise ConfigError("--set", exc.key, exc.detail) from None
+        raise
     if sc.network.profile:
         from netem.profile import load_profile
 

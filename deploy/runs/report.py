@@ -59,11 +59,12 @@ def compute(log: FlightLog) -> dict[str, Any]:
     mu = log.series("/cloud/estimate", "mu", ticks)
     ack = log.series("/uav/actuators", "ack", ticks)
     args = (sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability)
+    short = "the recording ends there"
     if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
-        m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args) \
+        m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args, short=short) \
             if not np.all(np.isnan(h)) else {}
     else:
-        m = flight_metrics(h, h_ref, theta, phi, va, mu, ack, *args)
+        m = flight_metrics(h, h_ref, theta, phi, va, mu, ack, *args, short=short)
     out: dict[str, Any] = dict(m)
     n_b = loss_strategy(sc).N_B          # the Cloud's own choice (cloud_node.design)
     ncpd: dict[str, Any] = {}
