@@ -72,6 +72,7 @@ class CloudNode:
         self.sensors, self.acks = TickInbox(), TickInbox()
         self.reset = False
         self.k: int | None = None      # the tick being flown (None: not flying yet)
+        self.jump_to: int | None = None  # secure: the UAV is far ahead; restart there
         self.flown_before = False
         # every arrival on the sensor and ACK keys lands in exactly one bucket
         self.rx: dict[str, dict[str, int]] = {"sensor": {}, "ack": {}}
@@ -118,9 +119,15 @@ class CloudNode:
         elif not (isinstance(msg, want) or (isinstance(msg, RelayNotice)
                                             and msg.channel == ch)):
             self.count(ch, "unexpected")
-        elif not self.in_window(msg.tick):
-            self.count(ch, "late" if self.k is not None and msg.tick < self.k
+        elif self.k is not None and msg.tick > self.k + AHEAD_TICKS and self.codec.secure \
+                and isinstance(msg, SensorPacket):
+            self.count(ch, "ahead")            # the UAV's own, far ahead: the Cloud is behind
+            self.jump_to = max(self.jump_to or 0, msg.tick)
+        elif not self.in_window(msg.tick, ch):
+            self.count(ch, "late" if self.k is not None and msg.tick <= self.k
                        else "out_of_window")
+        elif isinstance(msg, RelayNotice) and not self.lockstep:
+            self.count(ch, "notice_not_lockstep")     # only a lockstep relay makes them
         elif isinstance(msg, RelayNotice):
             self.count(ch, "notice")
             (self.sensors if ch == "sensor" else self.acks).add_notice(msg.tick, msg.reason)
@@ -129,10 +136,13 @@ class CloudNode:
         elif self.acks.add_packet(msg.tick, msg) != "pending":
             self.count(ch, "duplicate")
 
-    def in_window(self, tick: int) -> bool:
-        """[k, k + AHEAD_TICKS] of the Cloud's own tick; anything before it flies (the
-        first authenticated packet starts it)."""
-        return self.k is None or self.k <= tick <= self.k + AHEAD_TICKS
+    def in_window(self, tick: int, ch: str) -> bool:
+        """[k, k + AHEAD_TICKS] of the Cloud's own tick (a tick already taken is late);
+        anything before it flies (the newest authenticated packet starts it)."""
+        if self.k is None:
+            return True
+        done = (self.sensors if ch == "sensor" else self.acks).consumed
+        return max(self.k, done + 1) <= tick <= self.k + AHEAD_TICKS
 
     def on_sensor_packet(self, msg: SensorPacket, item: Any) -> None:
         self.counts["sensor_received"] += 1
@@ -171,7 +181,9 @@ class CloudNode:
         """The tick to start flying from, once a sensor packet (or notice) has come."""
         self.idle()
         seen = [*self.sensors.packets, *self.sensors.notices]   # a lockstep notice counts too
-        return min(seen) if seen and not self.reset else None
+        # the newest: an old packet replayed before the UAV's own cannot pin the Cloud
+        # in the past (and a secure Cloud jumps forward to the UAV's tick anyway)
+        return max(seen) if seen and not self.reset else None
 
     def tick(self, cloud: Cloud, k: int, pub: Any) -> bool:
         """Fly tick k; False when it must wait (lockstep, the UAV is gone)."""
@@ -186,7 +198,7 @@ class CloudNode:
         pkt = sensors.take(k)
         self.count("sensor", "used", pkt is not None)
         self.count("sensor", "late", len(sensors.stale))
-        self.counts["late_sensor"] += len(sensors.stale)
+        self.counts["late_sensor"] = self.rx["sensor"].get("late", 0)
         sensors.stale.clear()
         t0 = time.perf_counter()
         ct = cloud.on_sensor(k, pkt)
@@ -219,7 +231,7 @@ class CloudNode:
         for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
             self.count(ch, "discarded", len(box.packets) + len(box.stale))
         self.sensors, self.acks, self.reset, self.base = TickInbox(), TickInbox(), False, None
-        self.k = None
+        self.k = self.jump_to = None
 
     def run(self) -> dict[str, Any]:
         s, node = self.s, self.node.open()
@@ -234,6 +246,10 @@ class CloudNode:
             self.say(f"{s.uav_id}: {s.timing}, controller {self.sc.controller}; "
                      "waiting for sensors")
             while not self.stop.set and (s.max_ticks is None or ticks_done < s.max_ticks):
+                if self.jump_to is not None:       # far behind the UAV: start again there
+                    self.say(f"tick {k}: the UAV is at tick {self.jump_to}; restarting there")
+                    self.restart()
+                    cloud = None
                 if self.reset:
                     self.restart()
                     cloud = None

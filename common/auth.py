@@ -70,6 +70,7 @@ def write(fk: FlightKeys, out: Path, force: bool = False) -> list[Path]:
     for name, key in fk.keys.items():
         p = out / f"{name}.key"
         fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.fchmod(fd, 0o600)                   # also when --force replaces an older file
         with os.fdopen(fd, "w") as fh:
             fh.write(key.hex() + "\n")
     return files

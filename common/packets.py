@@ -314,7 +314,7 @@ def _parse(head: bytes) -> tuple[Message, int]:
     if cls is None:
         raise DecodeError("bad_kind", repr(kind))
     flight = _int(obj[2], "flight_id", 0, MAX_FLIGHT_ID)
-    h = Header(_str(obj[1], "uav_id", 128), _int(obj[3], "tick", -1, MAX_TICK),
+    h = Header(_str(obj[1], "uav_id", 128), _int(obj[3], "tick", 0, MAX_TICK),
                _int(obj[4], "t_ns", 0, MAX_T_NS))
     return cls.from_body(h, obj[5:]), flight
 

@@ -40,6 +40,7 @@ CLOSE_TIMEOUT_S = 4.0
 # set when a session did not close in time: the CLI then leaves with os._exit, since the
 # interpreter's own exit could wait on the stuck Zenoh runtime
 SESSIONS_LEFT_OPEN: list[str] = []
+MAX_INBOX = 20_000          # arrivals waiting to be read; beyond, dropped and counted
 
 
 def tx_key(uav_id: str, channel: str) -> str:
@@ -154,6 +155,7 @@ class ZenohNode:
     session: Any = None
     inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
     alive: dict[str, bool] = field(default_factory=dict)
+    inbox_full: dict[str, int] = field(default_factory=dict)   # arrivals dropped, by tag
     _keep: list[Any] = field(default_factory=list)
 
     def open(self) -> ZenohNode:
@@ -177,6 +179,9 @@ class ZenohNode:
         q = self.inbox
 
         def on_sample(sample: Any) -> None:
+            if q.qsize() >= MAX_INBOX:       # a flood cannot grow the node's memory
+                self.inbox_full[tag] = self.inbox_full.get(tag, 0) + 1
+                return
             q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), sample.payload.to_bytes()))
         self._keep.append(self.session.declare_subscriber(key, on_sample))
 

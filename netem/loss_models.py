@@ -149,6 +149,8 @@ class GilbertElliott(LossModel):
                     del self._cache[old]
 
     def lost(self, tick: int) -> bool:
+        if tick < 0:
+            raise ValueError(f"ticks start at 0, got {tick}")
         if tick > self._tick:
             self._advance_to(tick)
         if tick in self._cache:

@@ -30,6 +30,8 @@ from common.transport import (
 from netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from netem.relay_core import Decision, RelayCore
 
+FRESH_S = 30.0          # an operator request older or newer than this is refused
+
 
 @dataclass(frozen=True)
 class RelayNodeSettings:
@@ -133,18 +135,29 @@ def _forward(core: RelayCore, item: Any, Ts_ns: int, pubs: dict[str, Any], heap:
 
 def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
              changes: list[dict[str, Any]], refused: dict[str, int]) -> RelayReply:
-    """A request to the control endpoint: only one signed with the operator's key counts."""
+    """A request to the control endpoint: only a fresh one signed with the operator's key
+    counts (its time within FRESH_S of the relay's clock, and later than the last one
+    taken, so a captured request cannot be replayed); the reply carries the request's
+    time, so the operator can tell it from an old reply."""
+    asked = 0
+
     def reply(ok: bool, msg: str) -> RelayReply:
-        return RelayReply(s.uav_id, 0, time.time_ns(), ok, msg, core.profile.name)
+        return RelayReply(s.uav_id, 0, asked, ok, msg, core.profile.name)
     payload = query.payload
     try:
         if payload is None:
             raise DecodeError("too_short", "empty request")
         req = core.codec.decode(payload.to_bytes())
+        asked = req.t_ns
+        now = time.time_ns()
+        if abs(now - req.t_ns) > FRESH_S * 1e9 or req.t_ns <= core.last_request_ns:
+            raise DecodeError("stale", "a request that is not fresh (replayed?)")
+        core.last_request_ns = req.t_ns
     except DecodeError as exc:
         refused[exc.reason] = refused.get(exc.reason, 0) + 1
         _say(s.quiet, f"refused a control request ({exc.reason})")
-        return reply(False, f"refused: {exc} (requests must be signed with the operator key)")
+        return reply(False, f"refused: {exc} (requests must be fresh and signed with the "
+                     "operator key)")
     if not isinstance(req, RelayControl):
         return reply(False, "not a relay control request")
     if req.command == "status":
@@ -170,7 +183,8 @@ def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
     reply signed by the relay is believed."""
     node = ZenohNode("relayctl", uav_id, zopts).open()
     try:
-        req = codec.encode(RelayControl(uav_id, 0, time.time_ns(), command, profile_toml))
+        asked = time.time_ns()
+        req = codec.encode(RelayControl(uav_id, 0, asked, command, profile_toml))
         replies = node.session.get(relay_control_key(uav_id), payload=req, timeout=timeout_s)
         for r in replies:
             if r.ok is not None:
@@ -178,7 +192,7 @@ def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
                     msg = codec.decode(r.ok.payload.to_bytes())
                 except DecodeError:
                     continue
-                if isinstance(msg, RelayReply):
+                if isinstance(msg, RelayReply) and msg.t_ns == asked:   # to this request
                     return msg
         raise ConfigError("relay", uav_id, f"did not answer within {timeout_s:g} s (is a relay "
                           f"for this UAV running and reachable?)")

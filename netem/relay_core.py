@@ -12,8 +12,17 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
+from typing import Any
 
-from common.packets import Codec, DecodeError, RelayNotice, parse
+from common.packets import (
+    AckPacket,
+    Codec,
+    ControlPacket,
+    DecodeError,
+    RelayNotice,
+    SensorPacket,
+    parse,
+)
 from netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
 from netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
 
@@ -40,25 +49,30 @@ class Decision:
 
 
 MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory)
+STALE_TICKS = 256        # packets older than this behind the newest of their channel
+CHANNEL_KIND = {"sensor": SensorPacket, "control": ControlPacket, "ack": AckPacket}
 
 
 @dataclass
 class RelayCore:
     """``counts`` per channel: every packet taken in lands in exactly one of delivered,
     delayed, dropped, corrupted, undecodable (insecure), rejected_<reason> (secure: no
-    valid hop tag), wrong_flight, held_full; ``duplicated`` counts the extra copies of
-    delivered ones and ``received`` all taken in."""
+    valid hop tag), wrong_flight, wrong_channel, stale (a replay of the flight's past),
+    held_full; ``duplicated`` counts the extra copies of delivered ones and ``received``
+    all taken in."""
     profile: Profile
     seed: int
     Ts_s: float
     lockstep: bool
     uav_id: str
     codec: Codec
+    last_request_ns: int = 0       # the operator's last request taken (no replays)
     fates: dict[str, ChannelFates] = field(init=False)
     held: dict[str, dict[int, list[bytes]]] = field(init=False)
     counts: dict[str, dict[str, int]] = field(init=False)
 
     def __post_init__(self) -> None:
+        self.newest: dict[str, int] = {}
         self.set_profile(self.profile)
         self.held = {c: defaultdict(list) for c in CHANNEL_NAMES}
         self.counts = {c: defaultdict(int) for c in CHANNEL_NAMES}
@@ -78,14 +92,8 @@ class RelayCore:
         b[i] ^= 0xFF                           # one flipped byte: CRC32 always catches it
         return bytes(b)
 
-    def process(self, channel: str, data: bytes, now_ns: int
-                ) -> tuple[list[Emit], list[Decision]]:
-        """What to emit for a packet that arrived on ``channel``'s tx key.  The relay holds
-        no link key (the receiver checks the sender's tag); it checks the hop tag, so a
-        stranger's packet is neither forwarded nor turned into a notice, and it keeps
-        other flights' packets off this flight's receive keys.  Insecure: it forwards what
-        it cannot read, for the receiver to count."""
-        self.counts[channel]["received"] += 1
+    def _admit(self, channel: str, data: bytes) -> Any:
+        """(tick, t_ns) of a packet this relay should give a fate, or what to do instead."""
         try:
             msg, flight = self.codec.decode_hop(data) if self.codec.secure else parse(data)
             tick, t_ns = msg.tick, msg.t_ns
@@ -98,6 +106,28 @@ class RelayCore:
         if flight != self.codec.flight_id:
             self.counts[channel]["wrong_flight"] += 1
             return [], [Decision(channel, tick, "wrong_flight")]
+        if type(msg) is not CHANNEL_KIND[channel]:
+            self.counts[channel]["wrong_channel"] += 1
+            return [], [Decision(channel, tick, "wrong_channel")]
+        newest = self.newest.get(channel, -1)
+        if tick < newest - STALE_TICKS:    # a replay of the flight's past: no fate for it
+            self.counts[channel]["stale"] += 1
+            return [], [Decision(channel, tick, "stale")]
+        self.newest[channel] = max(newest, tick)
+        return tick, t_ns
+
+    def process(self, channel: str, data: bytes, now_ns: int
+                ) -> tuple[list[Emit], list[Decision]]:
+        """What to emit for a packet that arrived on ``channel``'s tx key.  The relay holds
+        no link key (the receiver checks the sender's tag); it checks the hop tag, so a
+        stranger's packet is neither forwarded nor turned into a notice, and it keeps
+        other flights' packets off this flight's receive keys.  Insecure: it forwards what
+        it cannot read, for the receiver to count."""
+        self.counts[channel]["received"] += 1
+        admitted = self._admit(channel, data)
+        if isinstance(admitted[0], list):          # refused, or forwarded unread
+            return admitted
+        tick, t_ns = admitted
         emits: list[Emit] = []
         decisions: list[Decision] = []
         if self.lockstep:
@@ -122,8 +152,6 @@ class RelayCore:
                 emits.append(self._notice(channel, tick, t_ns, "corrupted"))
             return emits, decisions
         copies = 2 if fate.duplicate else 1
-        if fate.duplicate:
-            c["duplicated"] += 1
         if self.lockstep:
             d_ticks = delay_ticks(fate.delay_s, self.Ts_s) if fate.delay_s else 0
             if d_ticks > 0 and sum(map(len, self.held[channel].values())) >= MAX_HELD:
@@ -131,6 +159,9 @@ class RelayCore:
                 decisions.append(Decision(channel, tick, "held_full"))
                 emits.append(self._notice(channel, tick, t_ns, "dropped"))
                 return emits, decisions
+        if fate.duplicate:
+            c["duplicated"] += 1
+        if self.lockstep:
             if d_ticks > 0:
                 c["delayed"] += 1
                 self.held[channel][tick + d_ticks].extend([data] * copies)

@@ -75,9 +75,9 @@ def test_relay_core_lockstep_makes_every_loss_explicit():
 
 
 def test_relay_core_lockstep_releases_a_delayed_packet_at_its_tick():
-    prof = Profile(control=ChannelSpec(delay_ms=45.0))            # two ticks late
+    prof = Profile(sensor=ChannelSpec(delay_ms=45.0))             # two ticks late
     core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=True, uav_id="uav1", codec=CODEC)
-    out = [[decode(e.data) for e in core.process("control", _sensor(t), 0)[0]]
+    out = [[decode(e.data) for e in core.process("sensor", _sensor(t), 0)[0]]
            for t in range(4)]
     assert [type(m).__name__ for m in out[0]] == ["RelayNotice"]
     assert [(type(m).__name__, m.tick) for m in out[2]] == [("SensorPacket", 0),

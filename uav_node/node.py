@@ -45,6 +45,7 @@ from uav_node.plant import N_PLANT
 
 OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overrun
 LATE_WINDOW = MAX_SEQUENCE     # control packets older than this many ticks cannot matter
+DRAIN_MAX = 256                # arrivals read after the wait for one tick, at most
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,8 @@ class UavNode:
             self.count("out_of_window")                # from the future: no honest sender
         elif msg.tick < self.k - LATE_WINDOW:
             self.count("stale")                        # too old to matter
+        elif isinstance(msg, RelayNotice) and not self.lockstep:
+            self.count("notice_not_lockstep")          # only a lockstep relay makes them
         elif isinstance(msg, RelayNotice):
             self.counts["notices"] += 1
             self.count("notice")
@@ -186,9 +189,9 @@ class UavNode:
             item = self.node.get(left / 1e9)
             if item is not None:
                 self.pump(item)
-        while not self.lockstep:                    # whatever else is already queued
-            item = self.node.get(0.0)
-            if item is None:
+        for _ in range(DRAIN_MAX if not self.lockstep else 0):   # what is already queued,
+            item = self.node.get(0.0)                   # boundedly (a flood cannot hold
+            if item is None:                            # the actuation back)
                 return
             self.pump(item)
 
@@ -196,7 +199,8 @@ class UavNode:
         return k * self.Ts_ns if self.lockstep else time.time_ns()
 
     # ------------------------------------------------------------------ one tick
-    def tick(self, k: int, pub_s: Any, pub_a: Any) -> None:
+    def tick(self, k: int, pub_s: Any, pub_a: Any) -> bool:
+        """Fly tick k; False when the flight must stop (it left the envelope)."""
         uav, rec = self.uav, self.rec
         uav.cloud_lost = not self.node.alive["cloud"]
         if uav.cloud_lost != self.was_lost:
@@ -228,7 +232,10 @@ class UavNode:
                                  self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
+        if self.diverged(k):          # x(k), as the in-process loop checks it
+            return False
         uav.advance()
+        return True
 
     def account_offers(self, k: int, arrived: list[Any], ba_before: int) -> None:
         """Each packet offered to Ba: used (taken, on time or late) or displaced (Ba held a
@@ -287,8 +294,7 @@ class UavNode:
                 if self.stop.set:
                     break
                 self.k = k
-                self.tick(k, pub_s, pub_a)
-                if self.diverged(k):
+                if not self.tick(k, pub_s, pub_a):
                     break
                 if (k + 1) * self.Ts >= next_progress:
                     next_progress += s.progress_every_s
@@ -316,6 +322,7 @@ class UavNode:
             "deadline_miss_rate": self.counts["deadline_misses"] / max(self.record.n, 1),
             "received_control": self.received(),
             "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
+            "inbox_full": dict(self.node.inbox_full),
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))

@@ -1,0 +1,114 @@
+"""Issue #8, found by review: each a way a packet from outside could once hurt a node."""
+
+from __future__ import annotations
+
+import os
+import stat
+import time
+
+import msgpack
+import pytest
+
+from common.auth import generate
+from common.packets import SCHEMA_VERSION, AckPacket, Codec, RelayControl, SensorPacket
+from common.scenario import load_scenario
+from common.transport import Arrival, ZenohOptions
+from netem.profile import ChannelSpec, LossSpec, Profile
+from netem.relay_core import STALE_TICKS, RelayCore
+
+KEYS = generate("uav1")
+UAV, RELAY = KEYS.codec("uav"), KEYS.codec("relay")
+GE = Profile(sensor=ChannelSpec(loss=LossSpec(model="gilbert_elliott", p=0.1, r=0.5)))
+
+
+def sensor(tick: int, codec: Codec = UAV) -> bytes:
+    return codec.encode(SensorPacket("uav1", tick, 0, (0.0,) * 11))
+
+
+def test_a_negative_tick_cannot_crash_the_relay():
+    import struct
+    import zlib
+
+    head = bytes((SCHEMA_VERSION, 0)) + msgpack.packb(
+        [1, "uav1", 0, -1, 0, [0.0] * 11, -1, -1, False], use_bin_type=True)
+    core = RelayCore(GE, 0, 0.02, False, "uav1", Codec(0, None))
+    emits, decisions = core.process("sensor", head + struct.pack(">I", zlib.crc32(head)), 0)
+    assert decisions[0].outcome == "undecodable"
+
+
+def test_the_relay_gives_no_fate_to_a_replay_of_the_past_nor_to_the_wrong_channel():
+    core = RelayCore(GE, 0, 0.02, False, "uav1", RELAY)
+    core.process("sensor", sensor(60_000), 0)
+    t0 = time.perf_counter()
+    for t in range(100):                  # old ticks: once O(tick) each under Gilbert-Elliott
+        core.process("sensor", sensor(t), 0)
+    assert time.perf_counter() - t0 < 5.0
+    assert core.counts["sensor"]["stale"] == 100
+    core.process("sensor", sensor(60_000 - STALE_TICKS), 0)      # inside the window: a fate
+    assert core.counts["sensor"]["stale"] == 100
+    core.process("control", UAV.encode(AckPacket("uav1", 60_001, 0, 1)), 0)
+    assert core.counts["control"]["wrong_channel"] == 1
+
+
+class _Query:
+    def __init__(self, raw: bytes) -> None:
+        self.payload = type("P", (), {"to_bytes": lambda _self: raw})()
+
+
+def test_an_operator_request_is_taken_once_and_only_when_fresh():
+    from netem.relay import RelayNodeSettings, _control
+
+    op = KEYS.codec("operator")
+    core = RelayCore(GE, 0, 0.02, False, "uav1", RELAY)
+    refused: dict[str, int] = {}
+    changes: list = []
+    s = RelayNodeSettings(quiet=True)
+    req = op.encode(RelayControl("uav1", 0, time.time_ns(), "status"))
+    ok = _control(core, _Query(req), s, changes, refused)
+    assert ok.ok and ok.t_ns == op.decode(req).t_ns            # it answers this request
+    again = _control(core, _Query(req), s, changes, refused)     # the same bytes, replayed
+    assert not again.ok and refused == {"stale": 1}
+    old = op.encode(RelayControl("uav1", 0, time.time_ns() - 3600 * 10**9, "status"))
+    assert not _control(core, _Query(old), s, changes, refused).ok
+    assert refused == {"stale": 2}
+
+
+def test_an_arrival_at_the_cloud_is_counted_once():
+    """A second copy of sensor k arriving after k was taken: `late`, not also `duplicate`."""
+    from cloud_node.node import CloudNode, CloudNodeSettings
+
+    sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
+    node = CloudNode(sc, ZenohOptions(), CloudNodeSettings(quiet=True), UAV)
+    node.k = 5
+
+    def arrive(raw: bytes) -> None:
+        node.pump(Arrival("sensor", time.monotonic_ns(), time.time_ns(), raw))
+    arrive(sensor(5))
+    node.count("sensor", "used", node.sensors.take(5) is not None)    # as tick() does
+    arrive(sensor(5))
+    arrive(sensor(5))
+    got = node.received()["sensor"]
+    assert got["total"] == 3 and got.get("late") == 2 and got.get("pending", 0) == 0, got
+
+
+def test_keys_forced_over_an_open_file_are_private_again(tmp_path):
+    from common.auth import write
+
+    write(generate("uav1"), tmp_path)
+    os.chmod(tmp_path / "link.key", 0o644)
+    write(generate("uav1"), tmp_path, force=True)
+    assert stat.S_IMODE((tmp_path / "link.key").stat().st_mode) == 0o600
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_relay_notices_count_only_in_lockstep(mode):
+    from common.packets import RelayNotice
+    from uav_node.node import UavNode, UavNodeSettings
+
+    sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
+    uav = UavNode(sc, 0, ZenohOptions(), UavNodeSettings(quiet=True, timing=mode), UAV)
+    raw = RELAY.encode(RelayNotice("uav1", 0, 0, "control", "dropped"))
+    uav.pump(Arrival("control", time.monotonic_ns(), time.time_ns(), raw))
+    want = "notice" if mode == "lockstep" else "notice_not_lockstep"
+    assert uav.received() == {want: 1, "total": 1}
+    assert uav.control.resolved(0) == (mode == "lockstep")
