@@ -127,6 +127,11 @@ def markdown() -> str:
              "`cloudwing sim --mcap FILE` writes all of them into one file. Log time: integer "
              "nanoseconds (k·Ts in lockstep and in-process runs, wall clock in real time).",
              "", "## Packets as bytes on the wire (message encoding `msgpack`)", "",
+             "Each message is the packet exactly as it travelled: version | flags | "
+             "msgpack([kind, uav_id, flight_id, tick, t_ns, ...]) | CRC32 | [link id | "
+             "sender's HMAC tag] | [hop tag] (`common/packets.py`, `docs/security.md`). "
+             "At the end of its run each node adds the metadata record `received_<node>`: "
+             "every arrival, by bucket.", "",
              "| topic | node | Zenoh key | carries |", "|---|---|---|---|"]
     for t, (node, key, what) in RAW.items():
         lines.append(f"| `{t}` | {node} | `{key}` | {what} |")
