@@ -77,8 +77,7 @@ class CloudNode:
         # every arrival on the sensor and ACK keys lands in exactly one bucket
         self.rx: dict[str, dict[str, int]] = {"sensor": {}, "ack": {}}
         self.counts = {"sensor_received": 0, "sensor_deadline_misses": 0,
-                       "ack_deadline_misses": 0, "stalls": 0, "published": 0, "restarts": 0,
-                       "late_sensor": 0}
+                       "ack_deadline_misses": 0, "stalls": 0, "published": 0, "restarts": 0}
         self.mu_log: list[int] = []
         self.one_way_us: list[float] = []
         self.step_us: list[float] = []
@@ -198,7 +197,6 @@ class CloudNode:
         pkt = sensors.take(k)
         self.count("sensor", "used", pkt is not None)
         self.count("sensor", "late", len(sensors.stale))
-        self.counts["late_sensor"] = self.rx["sensor"].get("late", 0)
         sensors.stale.clear()
         t0 = time.perf_counter()
         ct = cloud.on_sensor(k, pkt)
@@ -287,6 +285,7 @@ class CloudNode:
         out: dict[str, Any] = {"node": "cloud", "uav_id": self.s.uav_id,
                                "timing": self.s.timing, "ticks": len(self.mu_log),
                                **self.counts, "received": self.received(),
+                               "late_sensor": self.rx["sensor"].get("late", 0),
                                "decode_errors": {r: n for ch in self.rx.values()
                                                  for r, n in ch.items() if r in DECODE_REASONS}}
         out.update(drop_metrics("sensor", np.array(self.mu_log)))

@@ -65,7 +65,7 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
         node.declare_alive()
         _say(s.quiet, f"{s.uav_id}: {s.timing}, profile '{profile.name}', seed {seed}")
         while not stop.set:
-            seq = _release(heap, pubs, rec, seq)
+            _release(heap, pubs, rec)
             timeout = 0.1 if not heap else max(0.0, (heap[0][0] - time.monotonic_ns()) / 1e9)
             item = node.get(min(timeout, 0.1))
             if item is None:
@@ -85,7 +85,7 @@ def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayN
             "control_requests_refused": refused}
 
 
-def _release(heap: list, pubs: dict[str, Any], rec: Recorder | None, seq: int) -> int:
+def _release(heap: list, pubs: dict[str, Any], rec: Recorder | None) -> None:
     """Put out the delayed packets that are due."""
     now = time.monotonic_ns()
     while heap and heap[0][0] <= now:
@@ -93,7 +93,6 @@ def _release(heap: list, pubs: dict[str, Any], rec: Recorder | None, seq: int) -
         pubs[ch].put(data)
         if rec is not None:
             rec.write(f"/relay/out/{ch}", time.time_ns(), data)
-    return seq
 
 
 def _answer(core: RelayCore, item: Any, s: RelayNodeSettings, codec: Codec,

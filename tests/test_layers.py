@@ -53,17 +53,19 @@ def test_layers() -> None:
 def test_no_import_circle() -> None:
     graph = _graph()
     state: dict[str, int] = {}          # 1 on the path, 2 done
+    circles: list[str] = []
 
     def visit(v: str, path: list[str]) -> None:
         state[v] = 1
         for w in sorted(graph[v]):
             if state.get(w) == 1:
-                raise AssertionError("import circle: " + " -> ".join(
-                    path[path.index(w):] + [v, w]) if w in path else f"{v} -> {w}")
-            if w not in state:
-                visit(w, path + [v])
+                circles.append(" -> ".join([*path[path.index(w):], v, w]) if w in path
+                               else f"{v} -> {w}")
+            elif w not in state:
+                visit(w, [*path, v])
         state[v] = 2
 
     for v in sorted(graph):
         if v not in state:
             visit(v, [])
+    assert not circles, circles
