@@ -18,9 +18,12 @@ subscriber hangs the process at exit).
 from __future__ import annotations
 
 import json
+import os
 import queue
+import re
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +34,7 @@ from typing import Any
 import zenoh
 
 from common.errors import ConfigError
+from common.pki import TlsFiles
 
 ROOT = "cloudwing"
 _TX = {"sensor": "uav/tx/sensors", "control": "cloud/tx/control", "ack": "uav/tx/ack"}
@@ -86,6 +90,16 @@ class ZenohOptions:
     # buffers are for); BLOCK in lockstep and for tools (exactness, not timeliness: a
     # lost relay notice once stalled a lockstep tick on a loaded machine)
     block_puts: bool = False
+    # issue #9: mutual TLS with the flight's CA; ``tls`` is the certificate this node
+    # presents when it connects, ``tls_listen`` the one it listens with (the router's);
+    # ``acl`` the router's access control (common/acl.py)
+    tls: TlsFiles | None = None
+    tls_listen: TlsFiles | None = None
+    acl: dict[str, Any] | None = None
+
+    @property
+    def secure(self) -> bool:
+        return self.tls is not None or self.tls_listen is not None
 
     def config(self) -> zenoh.Config:
         if self.mode not in ("peer", "client", "router"):
@@ -116,7 +130,33 @@ class ZenohOptions:
         except Exception as exc:
             raise ConfigError("command line", "--listen/--connect",
                               f"not accepted by Zenoh ({exc})") from None
+        if self.secure:
+            self._secure(conf)
         return conf
+
+    def _secure(self, conf: zenoh.Config) -> None:
+        """TLS on every link, client certificates required, the router's ACL."""
+        for what, flag in (("listen", "--listen"), ("connect", "--connect")):
+            eps = json.loads(conf.get_json(f"{what}/endpoints") or "[]")
+            for ep in eps if isinstance(eps, list) else []:
+                if not str(ep).startswith("tls/"):
+                    raise ConfigError("command line", flag, f"{ep}: this flight's links are "
+                                      f"mutual TLS, use tls/{str(ep).split('/', 1)[-1]} "
+                                      "(--no-tls or --insecure for plain TCP)")
+        own = self.tls or self.tls_listen
+        assert own is not None
+        tls: dict[str, Any] = {"root_ca_certificate": str(own.ca), "enable_mtls": True,
+                               "verify_name_on_connect": True}
+        if self.tls_listen is not None:
+            tls |= {"listen_certificate": str(self.tls_listen.cert),
+                    "listen_private_key": str(self.tls_listen.key)}
+        if self.tls is not None:
+            tls |= {"connect_certificate": str(self.tls.cert),
+                    "connect_private_key": str(self.tls.key)}
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+        if self.acl is not None and conf.get_json("access_control/enabled") != "true":
+            # (an access control of the user's own config file is kept as it is)
+            conf.insert_json5("access_control", json.dumps(self.acl))
 
 
 @dataclass(frozen=True)
@@ -159,11 +199,13 @@ class ZenohNode:
     _keep: list[Any] = field(default_factory=list)
 
     def open(self) -> ZenohNode:
+        conf = self.options.config()
         try:
-            self.session = zenoh.open(self.options.config())
-        except ConfigError:
-            raise
+            self.session = zenoh.open(conf)
         except Exception as exc:
+            if self.options.secure:
+                raise ConfigError("tls", self.options.connect[0] if self.options.connect
+                                  else "listen", tls_failure(self.options.config)) from None
             raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
         return self
 
@@ -231,6 +273,60 @@ class ZenohNode:
             _close_bounded(self.name, session)
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+# (what Zenoh's WARN log says, what it means); "peer" lines are this node's verdict on
+# the router's certificate, "alert" lines the router's verdict on this node's
+TLS_CAUSES: tuple[tuple[str, str], ...] = (
+    ("CertificateRequired", "no client certificate: the router requires one"),
+    ("received fatal alert: CertificateExpired", "this node's certificate has expired"),
+    ("invalid peer certificate: Expired", "the router's certificate has expired"),
+    ("received fatal alert: UnknownCA", "unknown CA: the router does not trust this node's "
+     "certificate (it is from another flight's CA)"),
+    ("received fatal alert: BadCertificate", "the router refused this node's certificate"),
+    ("invalid peer certificate: UnknownIssuer", "unknown CA: the router's certificate is not "
+     "from this flight's CA"),
+    ("invalid peer certificate: BadSignature", "unknown CA: the router's certificate is not "
+     "from this flight's CA"),
+    ("NotValidForName", "wrong name: the router's certificate does not name the address "
+     "dialled (make the keys with --host ADDRESS)"),
+    ("NotValidYet", "a certificate is not valid yet (check the clocks)"),
+    ("Connection refused", "nothing is listening there"),
+    ("Can not create a new TLS listener", "cannot listen with this certificate"),
+)
+
+
+def tls_failure(config: Callable[[], zenoh.Config]) -> str:
+    """Why a TLS session could not be opened, read from Zenoh's own WARN log: Zenoh
+    raises only "Unable to connect", so the open is tried once more with its log sent
+    to a file (it writes to stdout, which is the node's summary channel otherwise)."""
+    with tempfile.TemporaryFile() as log:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        os.dup2(log.fileno(), 1)
+        try:
+            zenoh.init_log_from_env_or("warn")
+            try:
+                zenoh.open(config()).close()
+            except Exception as exc:  # the failure being explained
+                print(f"open: {exc}", flush=True)
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+        log.seek(0)
+        text = _ANSI.sub("", log.read().decode("utf-8", "replace"))
+    wrong = re.search(r'certificate not valid for name "([^"]+)"', text)
+    if wrong:
+        return (f"wrong name: the router's certificate is not valid for {wrong[1]}; make the "
+                f"flight's keys with --host {wrong[1]}")
+    for needle, cause in TLS_CAUSES:
+        if needle in text:
+            return cause
+    lines = [ln for ln in text.splitlines() if " WARN " in ln or ln.startswith("open: ")]
+    last = lines[-1].split(": ", 1)[-1] if lines else "no reason logged"
+    return "could not be opened: " + re.sub(r"\s+at /\S+", "", last)
+
+
 def _close_bounded(name: str, session: Any) -> None:
     """Close a session, but give up after CLOSE_TIMEOUT_S: with peers leaving at the same
     moment Zenoh's close can block for its own ~10 s timeout (eclipse-zenoh/zenoh#2675),
@@ -279,14 +375,24 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
     p.set_defaults(_default_listen=default_listen, _default_connect=default_connect)
 
 
-def zenoh_options(args: Any) -> ZenohOptions:
+def default_endpoint(ep: str, secure: bool) -> str:
+    """The flags' defaults name tcp/; a secure node dials the same address over TLS."""
+    return "tls/" + ep.split("/", 1)[1] if secure and ep.startswith("tcp/") else ep
+
+
+def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles | None = None,
+                  acl: dict[str, Any] | None = None) -> ZenohOptions:
+    secure = tls is not None or tls_listen is not None
     listen = args.listen if args.listen is not None else (
-        [args._default_listen] if args._default_listen and not args.zenoh_config else [])
+        [default_endpoint(args._default_listen, secure)]
+        if args._default_listen and not args.zenoh_config else [])
     connect = args.connect if args.connect is not None else (
-        [args._default_connect] if args._default_connect and not args.zenoh_config else [])
+        [default_endpoint(args._default_connect, secure)]
+        if args._default_connect and not args.zenoh_config else [])
     if args.lease_ms < 100:
         raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {args.lease_ms}")
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
                         lease_ms=args.lease_ms,
-                        block_puts=getattr(args, "timing", None) == "lockstep")
+                        block_puts=getattr(args, "timing", None) == "lockstep",
+                        tls=tls, tls_listen=tls_listen, acl=acl)

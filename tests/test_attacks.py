@@ -1,6 +1,10 @@
 """Issue #8: a hostile client of the flight's router, as a real process, against a real
 flight.  Every attack: nothing applied, counted under the right reason, the flight goes
-on; in lockstep the attacked flight is the unattacked one, bit for bit."""
+on; in lockstep the attacked flight is the unattacked one, bit for bit.
+
+These flights run with ``--no-tls`` (packets signed, links plain TCP): they test what
+the packet layer does with bytes from a stranger who reached the router, which TLS and
+the router's access control (#9, tests/test_tls.py) otherwise keep out."""
 
 from __future__ import annotations
 
@@ -60,7 +64,7 @@ def errors_of(buckets: dict) -> int:
     return sum(n for k, n in buckets.items() if k in DECODE_REASONS)
 
 
-ARGV = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60"]
+ARGV = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60", "--no-tls"]
 
 
 def test_strangers_packets_change_nothing_and_are_counted(tmp_path):
@@ -131,7 +135,7 @@ def test_ticks_outside_the_window_cannot_move_a_node_s_time(tmp_path):
         {"name": "sensor_2e40", "what": "sensor", "key": "cloud_rx_sensor", "tick": 2**40,
          "count": 10},
     ]
-    res = fly_attacked([*ARGV, "--insecure"], "lockstep", plan, tmp_path)
+    res = fly_attacked([*ARGV[:-1], "--insecure"], "lockstep", plan, tmp_path)
     sent, uav, cloud = res["sent"], res["uav"], res["cloud"]
     got, s = uav["received_control"], cloud["received"]["sensor"]
     assert got["out_of_window"] == sent["ctl_ahead"] + sent["notice_ahead"], got
@@ -148,7 +152,8 @@ def test_ticks_outside_the_window_cannot_move_a_node_s_time(tmp_path):
 
 def test_a_stranger_cannot_change_the_relay_s_profile(tmp_path):
     port = free_port()
-    st = start_stack(["--profile", "lossless", "--duration-s", "8"], "realtime", port, tmp_path)
+    st = start_stack(["--profile", "lossless", "--duration-s", "8", "--no-tls"], "realtime",
+                     port, tmp_path)
     other = tmp_path / "other_keys"
     assert cloudwing("keys", "--out", str(other)).returncode == 0
     try:
@@ -156,7 +161,8 @@ def test_a_stranger_cannot_change_the_relay_s_profile(tmp_path):
         ep = f"tcp/127.0.0.1:{port}"
         lossy = Path(__file__).parents[1] / "netem" / "profiles" / "bernoulli30.toml"
         for extra in (["--insecure"], ["--keys", str(other)]):
-            out = cloudwing("relay", "set", "--profile", str(lossy), "--connect", ep, *extra)
+            out = cloudwing("relay", "set", "--profile", str(lossy), "--connect", ep, "--no-tls",
+                            *extra)
             # refused; the stranger cannot even read the relay's signed answer
             assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
         st.the_uav().proc.wait(60)
@@ -174,8 +180,8 @@ def test_a_spoofed_cloud_token_does_not_delay_safe_mode(tmp_path):
     authenticated silence still brings safe mode within link_loss_s + 2 ticks."""
     port = free_port()
     traj = tmp_path / "uav.npz"
-    st = start_stack(["--profile", "lossless", "--duration-s", "12"], "realtime", port,
-                     tmp_path, uav_extra=["--trajectory", str(traj)])
+    st = start_stack(["--profile", "lossless", "--duration-s", "12", "--no-tls"], "realtime",
+                     port, tmp_path, uav_extra=["--trajectory", str(traj)])
     att = None
     try:
         wait_for_log(st.uav, "t =   5.0 s")
@@ -212,12 +218,12 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     traj_a, traj_b = a_dir / "uav.npz", b_dir / "uav.npz"
-    a = start_stack(["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60"],
+    a = start_stack(["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60", "--no-tls"],
                     "lockstep", port, a_dir, uav_extra=["--trajectory", str(traj_a)],
                     start_uav=False)
     keys = str(a_dir / "keys")
     b_argv = ["--profile", "bernoulli30", "--seed", "5", "--duration-s", "60", "--timing",
-              "lockstep", "--connect", ep, "--keys", keys, "--flight-id", "12345"]
+              "lockstep", "--connect", ep, "--keys", keys, "--flight-id", "12345", "--no-tls"]
     b_relay = spawn("relay", [*b_argv, "--mode", "client", "--listen",
                               f"tcp/127.0.0.1:{free_port()}"], b_dir)
     b_cloud = spawn("cloud", b_argv, b_dir)
@@ -228,10 +234,10 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
         time.sleep(1.0)
         a.uav = spawn("uav", ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60",
                               "--timing", "lockstep", "--connect", ep, "--trajectory",
-                              str(traj_a)], a_dir)
+                              str(traj_a), "--no-tls"], a_dir)
         b_uav = spawn("uav", [*b_argv, "--trajectory", str(traj_b)], b_dir)
         replay = subprocess.Popen([sys.executable, "-m", "deploy.cli.main", "replay",
-                                   str(old), "--speed", "5", "--connect", ep],
+                                   str(old), "--speed", "5", "--connect", ep, "--no-tls"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         rc_a, rc_b = a.uav.proc.wait(240), b_uav.proc.wait(240)
         replay.kill()

@@ -92,7 +92,9 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
     trajectory still exact."""
     port = free_port()
     traj = tmp_path / "uav.npz"
-    argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "60"]
+    # plain TCP (--no-tls): the injector is a stranger who reached the router (#9 keeps
+    # strangers off a TLS router: tests/test_tls.py)
+    argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "60", "--no-tls"]
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     bad = [b"", b"\x00\x01", b"not msgpack at all" * 3,
            Codec(0, None).encode(ControlPacket("uav1", 7, 0, (0,),
@@ -143,7 +145,8 @@ def test_packets_arriving_before_the_flight_are_counted_not_dropped(tmp_path):
     """The UAV waits for its peers: what reaches it meanwhile is decoded and counted."""
     port = free_port()
     uav = spawn("uav", ["--duration-s", "0.5", "--timing", "realtime", "--mode", "peer",
-                        "--listen", f"tcp/127.0.0.1:{port}", "--wait-for-peers-s", "4"],
+                        "--listen", f"tcp/127.0.0.1:{port}", "--wait-for-peers-s", "4",
+                        "--no-tls"],
                 tmp_path)
     bad = [b"", b"\x00\x01", b"\xff" * 70000]
     inj = ZenohNode("injector", "uav1", ZenohOptions(mode="peer",
@@ -186,8 +189,8 @@ def test_profile_changes_while_flying(tmp_path):
     st = start_stack(["--profile", "lossless", "--duration-s", "14"], "realtime", port, tmp_path)
     try:
         wait_for_log(st.uav, "t =   5.0 s")
-        ep = f"tcp/127.0.0.1:{port}"
-        keys = str(tmp_path / "keys")           # the operator's key came with the run's
+        ep = f"tls/127.0.0.1:{port}"            # secure: the operator's certificate and key
+        keys = str(tmp_path / "keys")           # came with the run's
         ok = cloudwing("relay", "set", "--profile", "bernoulli30", "--connect", ep,
                        "--keys", keys)
         assert ok.returncode == 0, ok.stderr
@@ -222,7 +225,7 @@ def test_flight_survives_a_relay_restart(tmp_path, timing):
         st.relay.stop()
         time.sleep(2.0)
         st.relay = spawn("relay", ["--loss-rate", "0", "--timing", timing, "--listen",
-                                   f"tcp/127.0.0.1:{port}"], tmp_path, name="relay2")
+                                   f"tls/127.0.0.1:{port}"], tmp_path, name="relay2")
         assert st.uav is not None
         if timing == "lockstep":
             time.sleep(8.0)
@@ -258,7 +261,7 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
         st.cloud.proc.wait(5)
         time.sleep(3.0)
         st.extra.append(spawn("cloud", [*argv, "--timing", "realtime", "--connect",
-                                        f"tcp/127.0.0.1:{port}"], tmp_path, name="cloud2"))
+                                        f"tls/127.0.0.1:{port}"], tmp_path, name="cloud2"))
         assert st.uav is not None
         rc = st.uav.proc.wait(60)
     finally:

@@ -149,7 +149,7 @@ def test_replay_republishes_with_the_original_keys(sim_file, tmp_path):
         sub.subscribe(rx_key("uav1", "sensor"), "s")
         time.sleep(0.5)
         out = cloudwing("replay", str(sim_file), "--topics", "/uav/tx/sensors", "--speed",
-                        "20", "--connect", f"tcp/127.0.0.1:{port}", timeout=120)
+                        "20", "--connect", f"tcp/127.0.0.1:{port}", "--insecure", timeout=120)
         assert out.returncode == 0, out.stderr
         got = []
         while len(got) < 1500 and (item := sub.get(5.0)) is not None:

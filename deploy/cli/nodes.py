@@ -8,9 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import ConfigError
-from common.transport import StopFlag, check_uav_id, zenoh_options
+from common.transport import StopFlag, check_uav_id
 from deploy.cli.scenario_args import scenario_from_args
-from deploy.cli.security import codec_from_args
+from deploy.cli.security import control_endpoint, node_security
 from deploy.runs.rundir import recorder_for
 from netem.profile import scenario_profile
 
@@ -38,11 +38,10 @@ def run_uav(args: argparse.Namespace) -> int:
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, trajectory=args.trajectory,
                         quiet=args.quiet)
-    codec = codec_from_args(args, "uav", s.uav_id, sc.network.keys_dir)
+    sec = node_security(args, "uav", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
-        summary = run(sc, sc.network.seed, zenoh_options(args), s, codec, StopFlag().install(),
-                      rec)
+        summary = run(sc, sc.network.seed, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
     except TimeoutError as exc:
         raise ConfigError("uav", "peers", str(exc)) from None
     finally:
@@ -58,10 +57,10 @@ def run_cloud(args: argparse.Namespace) -> int:
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
                           quiet=args.quiet)
-    codec = codec_from_args(args, "cloud", s.uav_id, sc.network.keys_dir)
+    sec = node_security(args, "cloud", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
     try:
-        summary = run(sc, zenoh_options(args), s, codec, StopFlag().install(), rec)
+        summary = run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
     finally:
         if rec is not None:
             rec.close()
@@ -74,9 +73,9 @@ def run_relay(args: argparse.Namespace) -> int:
 
     uav_id = check_uav_id(args.uav_id)
     if args.action in ("set", "status"):
-        if args.mode == "router" and args.connect is None:
-            args.mode = "client"           # a control client talks to the running relay
-            args.connect = [args.listen[0] if args.listen else "tcp/127.0.0.1:7447"]
+        if args.mode == "router":          # a control client talks to the running relay
+            args.mode = "client"
+            args.connect = args.connect or control_endpoint(args)
             args.listen = []
         if args.action == "set":
             if not args.profile:
@@ -85,20 +84,20 @@ def run_relay(args: argparse.Namespace) -> int:
 
             load_profile(args.profile)                  # refuse a bad file before sending
             text = Path(profile_path(args.profile)).read_text()
-            reply = send_control(zenoh_options(args), uav_id, "set_profile",
-                                 codec_from_args(args, "operator", uav_id), text)
+            sec = node_security(args, "operator", uav_id)
+            reply = send_control(sec.zenoh, uav_id, "set_profile", sec.codec, text)
         else:
-            reply = send_control(zenoh_options(args), uav_id, "status",
-                                 codec_from_args(args, "operator", uav_id))
+            sec = node_security(args, "operator", uav_id)
+            reply = send_control(sec.zenoh, uav_id, "status", sec.codec)
         print(reply.message)
         return 0 if reply.ok else 2
     sc = scenario_from_args(args)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
     profile = scenario_profile(sc)
-    codec = codec_from_args(args, "relay", uav_id, sc.network.keys_dir)
+    sec = node_security(args, "relay", uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "relay", sc, profile, args.timing, uav_id)
     try:
-        summary = run(profile, sc.network.seed, sc.flight.Ts_s, zenoh_options(args), s, codec,
+        summary = run(profile, sc.network.seed, sc.flight.Ts_s, sec.zenoh, s, sec.codec,
                       StopFlag().install(), rec)
     finally:
         if rec is not None:

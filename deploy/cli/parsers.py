@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 from collections.abc import Callable
 
 from common.scenario import CONTROLLERS, FlightSettings
@@ -162,18 +163,34 @@ def _relay(sub: argparse._SubParsersAction) -> None:
     add_zenoh_args(p, default_mode="router", default_listen=f"tcp/127.0.0.1:{DEFAULT_PORT}",
                    default_connect=None)
     add_security_args(p)
+    p.add_argument("--acl-uav", action="append", default=None, metavar="ID",
+                   help="as the router, also admit the nodes of this UAV (repeatable; a router "
+                   "shared by several flights of one CA); default: --uav-id only")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
 
 
 @register
 def _keys(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("keys", help="make the keys of one flight (UAV, Cloud, relay, operator)",
+    p = sub.add_parser("keys", help="make the keys and certificates of one flight",
                        description="Write a fresh key directory for one flight: flight.toml "
-                       "(UAV id, random flight id), link.key (UAV and Cloud), relay.key (the "
-                       "relay's notices and replies), operator.key (the relay's control "
-                       "endpoint). Every node of the flight takes --keys DIR.")
+                       "(UAV id, random flight id), the packet keys link.key (UAV and Cloud), "
+                       "hop.key, relay.key (the relay's notices and replies), operator.key "
+                       "(the relay's control endpoint); tls/ with a CA and one certificate "
+                       "per node (uav.<id>, cloud.<id>, relay, operator, router); zenoh/ with "
+                       "matching router (TLS + access control) and client configs. Every "
+                       "node of the flight takes --keys DIR. With --for ROLE --from DIR: copy "
+                       "only what one node needs, for another host.")
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write")
     p.add_argument("--uav-id", default="uav1", help="the UAV these keys fly (default uav1)")
+    p.add_argument("--host", action="append", default=None, metavar="NAME_OR_IP",
+                   help="an address clients dial to reach the router, put in its certificate "
+                   "(repeatable; localhost and 127.0.0.1 are always in)")
+    p.add_argument("--valid-days", type=float, default=365.0,
+                   help="certificate lifetime in days (default 365)")
+    p.add_argument("--for", dest="for_role", choices=("uav", "cloud", "relay", "operator"),
+                   default=None, help="copy one node's share of --from DIR into --out")
+    p.add_argument("--from", dest="source", default=None, metavar="DIR",
+                   help="with --for: the flight's key directory")
     p.add_argument("--force", action="store_true", help="replace keys already in DIR")
     p.set_defaults(handler=_lazy("deploy.cli.security", "run_keys"))
 
@@ -227,7 +244,13 @@ def _replay(sub: argparse._SubParsersAction) -> None:
                    help="with --rerun-cloud: change the controller, e.g. --set mpc.qy_theta=0.1")
     p.add_argument("--json", action="store_true")
     add_zenoh_args(p)
-    p.set_defaults(uav_id=None)
+    g = p.add_argument_group("security (republishing)")
+    g.add_argument("--keys", default=os.environ.get("CLOUDWING_KEYS"), metavar="DIR",
+                   help="the flight's key directory: one TLS session per node replayed, "
+                   "with that node's certificate (default: $CLOUDWING_KEYS)")
+    g.add_argument("--insecure", "--no-tls", dest="insecure", action="store_true",
+                   help="publish into a plain TCP router")
+    p.set_defaults(uav_id=None, no_tls=False)
     p.set_defaults(handler=_lazy("deploy.runs.replay"))
 
 

@@ -1,16 +1,26 @@
-"""The security flags every node shares (``--keys``, ``--insecure``, ``--flight-id``) and
-``cloudwing keys``."""
+"""The security flags every node shares (``--keys``, ``--insecure``, ``--no-tls``,
+``--flight-id``) and ``cloudwing keys``.
+
+A node with keys signs and checks every packet (#8) and talks to the router over mutual
+TLS with its own certificate, the router enforcing the access control generated from
+the key layout (#9).  ``--no-tls`` keeps the signatures but uses plain TCP;
+``--insecure`` drops both."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from common.auth import FlightKeys, generate, load, write
 from common.errors import ConfigError
 from common.packets import MAX_FLIGHT_ID, Codec
+from common.pki import ROLES, TlsFiles, common_name, describe, write_pki
+from common.transport import ZenohOptions, default_endpoint, zenoh_options
 
 KEYS_ENV = "CLOUDWING_KEYS"
 
@@ -21,8 +31,11 @@ def add_security_args(p: argparse.ArgumentParser) -> None:
                    help=f"the flight's key directory from `cloudwing keys` (default: "
                    f"${KEYS_ENV}); every packet is signed and checked")
     g.add_argument("--insecure", action="store_true",
-                   help="run without authentication: anyone on the network can fly the "
-                   "UAV (for experiments on a closed network only)")
+                   help="run without authentication or TLS: anyone on the network can fly "
+                   "the UAV (for experiments on a closed network only)")
+    g.add_argument("--no-tls", action="store_true",
+                   help="packets stay signed, but links are plain TCP without access "
+                   "control: anyone who reaches the router can read every packet")
     g.add_argument("--flight-id", type=int, default=None, metavar="N",
                    help="override the flight id of the key directory (0 with --insecure)")
 
@@ -54,17 +67,161 @@ def codec_from_args(args: argparse.Namespace, role: str, uav_id: str,
     return fk.codec(role, fid)
 
 
+def uses_tls(args: argparse.Namespace) -> bool:
+    return not (args.insecure or getattr(args, "no_tls", False))
+
+
+@dataclass(frozen=True)
+class NodeSecurity:
+    """A node's packet codec and the Zenoh options of its links, from its flags."""
+    codec: Codec
+    zenoh: ZenohOptions
+
+
+def node_security(args: argparse.Namespace, role: str, uav_id: str,
+                  keys_dir: str | None = None) -> NodeSecurity:
+    """The codec (#8) and the TLS + ACL options (#9) of ``role``, or a one-line error.
+    The relay listening as the router presents the router certificate and enforces the
+    flight's access control; every node connects with its own role's certificate."""
+    from common.acl import router_acl
+
+    codec = codec_from_args(args, role, uav_id, keys_dir)
+    if not uses_tls(args):
+        if not args.insecure:
+            print(f"[{role}] WARNING: --no-tls: links are plain TCP without access control; "
+                  "anyone who reaches the router can read every packet (packets are still "
+                  "signed and checked)", file=sys.stderr, flush=True)
+        return NodeSecurity(codec, zenoh_options(args))
+    keys = args.keys or keys_dir
+    assert keys is not None                         # codec_from_args refused it otherwise
+    listens = args.mode in ("router", "peer") and (args.listen or args._default_listen)
+    listen_role = "router" if role == "relay" else role
+    tls_listen = TlsFiles.of(keys, listen_role) if listens else None
+    served = [uav_id, *(u for u in getattr(args, "acl_uav", None) or [] if u != uav_id)]
+    acl = router_acl(served) if args.mode == "router" else None
+    tls = TlsFiles.of(keys, role)
+    print(f"[{role}] links: mutual TLS with the certificate {common_name(role, uav_id)} of "
+          f"{tls.ca}" + (f"; the router's access control admits the nodes of "
+                         f"{', '.join(served)} only" if acl else ""),
+          file=sys.stderr, flush=True)
+    return NodeSecurity(codec, zenoh_options(args, tls, tls_listen, acl))
+
+
+def control_endpoint(args: argparse.Namespace) -> list[str]:
+    """Where ``relay set|status`` dials: the relay's --listen, or the default address."""
+    return [args.listen[0] if args.listen else default_endpoint("tcp/127.0.0.1:7447",
+                                                                uses_tls(args))]
+
+
 def run_keys(args: argparse.Namespace) -> int:
-    """``cloudwing keys``: a fresh key directory for one flight."""
+    """``cloudwing keys``: a fresh key directory for one flight, or one node's share."""
     from common.transport import check_uav_id
 
-    fk: FlightKeys = generate(check_uav_id(args.uav_id))
-    files = write(fk, Path(args.out), force=args.force)
-    print(f"keys of flight {fk.flight_id:#x} for UAV '{fk.uav_id}' in {args.out}/:")
+    if args.for_role:
+        return _export(args)
+    out = Path(args.out)
+    fk, files = make_key_dir(out, check_uav_id(args.uav_id), tuple(args.host or ()),
+                             args.valid_days, force=args.force)
+    print(f"keys of flight {fk.flight_id:#x} for UAV '{fk.uav_id}' in {out}/:")
     for f in files:
-        print(f"  {f.name}")
-    print(f"give every node of this flight --keys {args.out}: the UAV and the Cloud read "
-          "flight.toml, link.key, hop.key and relay.key; the relay flight.toml, hop.key, "
-          "relay.key and operator.key; the operator (relay set|status) operator.key and "
-          "relay.key. link.key never needs to leave the UAV and the Cloud.")
+        print(f"  {f.relative_to(out)}")
+    for role in ROLES:
+        print("  " + describe(out, role))
+    print(f"every node of this flight takes --keys DIR. `cloudwing keys --from {out} --for "
+          "ROLE --out DIR` copies only what ROLE needs (uav, cloud, relay, operator) for "
+          "another host; tls/ca-key.pem issues certificates and never needs to leave this "
+          "machine.")
     return 0
+
+
+def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
+                 valid_days: float = 365.0, force: bool = False
+                 ) -> tuple[FlightKeys, list[Path]]:
+    """Packet keys (#8), certificates (#9) and Zenoh configs of one flight in ``out``."""
+    fk = generate(uav_id)
+    if (out / "tls").exists() and not force:
+        raise ConfigError(str(out / "tls"), "keys", "exists already; pass --force to replace "
+                          "the keys (every node of the flight must then get the new ones)")
+    files = write(fk, out, force=force)
+    files += write_pki(out, fk.uav_id, hosts, valid_days, ca_name=f"{fk.flight_id:x}")
+    files += write_zenoh_configs(out, fk.uav_id)
+    return fk, files
+
+
+# role -> files of the key directory it reads (relative paths)
+SHARE: dict[str, tuple[str, ...]] = {
+    "uav": ("flight.toml", "link.key", "hop.key", "relay.key", "tls/ca.pem", "tls/uav.pem",
+            "tls/uav-key.pem"),
+    "cloud": ("flight.toml", "link.key", "hop.key", "relay.key", "tls/ca.pem",
+              "tls/cloud.pem", "tls/cloud-key.pem"),
+    "relay": ("flight.toml", "hop.key", "relay.key", "operator.key", "tls/ca.pem",
+              "tls/relay.pem", "tls/relay-key.pem", "tls/router.pem", "tls/router-key.pem"),
+    "operator": ("flight.toml", "relay.key", "operator.key", "tls/ca.pem", "tls/operator.pem",
+                 "tls/operator-key.pem"),
+}
+
+
+def _export(args: argparse.Namespace) -> int:
+    import shutil
+
+    if not args.source:
+        raise ConfigError("command line", "--for", "needs --from DIR, the flight's key "
+                          "directory")
+    src, out = Path(args.source), Path(args.out)
+    missing = [f for f in SHARE[args.for_role] if not (src / f).is_file()]
+    if missing:
+        raise ConfigError(str(src / missing[0]), "keys", f"is missing (the {args.for_role} "
+                          "needs it); is --from a directory made by `cloudwing keys`?")
+    clash = [f for f in SHARE[args.for_role] if (out / f).exists()]
+    if clash and not args.force:
+        raise ConfigError(str(out / clash[0]), "keys", "exists already; pass --force")
+    (out / "tls").mkdir(parents=True, exist_ok=True)
+    for f in SHARE[args.for_role]:
+        shutil.copy2(src / f, out / f)
+    uav_id = load(src, "operator").uav_id
+    written = write_zenoh_configs(out, uav_id, (args.for_role,))
+    print(f"the {args.for_role}'s share of {src}/ in {out}/: "
+          + ", ".join([*SHARE[args.for_role], *(str(w.relative_to(out)) for w in written)]))
+    return 0
+
+
+def write_zenoh_configs(out: Path, uav_id: str,
+                        roles: tuple[str, ...] = ("uav", "cloud", "relay", "operator")
+                        ) -> list[Path]:
+    """Zenoh configs matching the keys, for ``--zenoh-config`` and for a real ``zenohd``:
+    ``zenoh/router.json5`` (TLS listener, mTLS, the flight's ACL) and one client config per
+    role.  The nodes build the same settings from ``--keys`` themselves; these files are
+    for other Zenoh tools and routers.  Paths in them are absolute."""
+    from common.acl import router_acl
+
+    d = out / "zenoh"
+    d.mkdir(parents=True, exist_ok=True)
+    tls_dir = (out / "tls").resolve()
+    files = []
+
+    def dump(name: str, conf: dict[str, Any], note: str) -> None:
+        p = d / name
+        p.write_text(f"// {note}\n// made by `cloudwing keys` for UAV '{uav_id}'; replace "
+                     "ROUTER_HOST with the router's address (a name in tls/router.pem)\n"
+                     + json.dumps(conf, indent=2) + "\n")
+        files.append(p)
+    base = {"scouting": {"multicast": {"enabled": False}},
+            "transport": {"link": {"tx": {"lease": 1000, "keep_alive": 4}}}}
+    if "relay" in roles:
+        tls = {"root_ca_certificate": str(tls_dir / "ca.pem"), "enable_mtls": True,
+               "listen_certificate": str(tls_dir / "router.pem"),
+               "listen_private_key": str(tls_dir / "router-key.pem")}
+        router = {"mode": "router", "listen": {"endpoints": ["tls/0.0.0.0:7447"]}, **base,
+                  "access_control": router_acl([uav_id])}
+        router["transport"] = {"link": {**base["transport"]["link"], "tls": tls}}
+        dump("router.json5", router, "the router of this flight: `zenohd -c router.json5`, "
+             "or `cloudwing relay --zenoh-config router.json5`")
+    for role in roles:
+        tls = {"root_ca_certificate": str(tls_dir / "ca.pem"), "enable_mtls": True,
+               "connect_certificate": str(tls_dir / f"{role}.pem"),
+               "connect_private_key": str(tls_dir / f"{role}-key.pem"),
+               "verify_name_on_connect": True}
+        client = {"mode": "client", "connect": {"endpoints": ["tls/ROUTER_HOST:7447"]}, **base}
+        client["transport"] = {"link": {**base["transport"]["link"], "tls": tls}}
+        dump(f"{role}.json5", client, f"a client with the {role}'s certificate")
+    return files

@@ -86,21 +86,27 @@ class Topology:
 
 def fly_across(topo: Topology, sc_argv: list[str], timing: str, run_dir: Path,
                uav_extra: list[str] | None = None, timeout_s: float = 300.0) -> int:
-    """Relay in its namespace (router on both links), Cloud and UAV in theirs."""
-    from deploy.launch.stack import spawn
+    """Relay in its namespace (router on both links), Cloud and UAV in theirs; mutual TLS
+    and the router's access control unless the flags say --insecure or --no-tls (the
+    router's certificate then names both of its addresses)."""
+    from deploy.launch.stack import endpoint, ensure_keys, secure_argv, spawn
 
+    secure = secure_argv([*sc_argv, *(uav_extra or [])])
+    if secure:
+        ensure_keys(run_dir, hosts=(RELAY_UAV_IP, RELAY_CLOUD_IP))
     relay = spawn("relay", [*sc_argv, "--timing", timing,
-                            "--listen", f"tcp/{RELAY_UAV_IP}:{PORT}",
-                            "--listen", f"tcp/{RELAY_CLOUD_IP}:{PORT}"], run_dir,
+                            "--listen", endpoint(RELAY_UAV_IP, PORT, secure),
+                            "--listen", endpoint(RELAY_CLOUD_IP, PORT, secure)], run_dir,
                   netns=topo.relay)
     nodes = [relay]
     try:
         _wait_in(topo.uav, RELAY_UAV_IP, PORT)
         cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect",
-                                f"tcp/{RELAY_CLOUD_IP}:{PORT}"], run_dir, netns=topo.cloud)
+                                endpoint(RELAY_CLOUD_IP, PORT, secure)], run_dir,
+                      netns=topo.cloud)
         nodes.append(cloud)
         uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect",
-                            f"tcp/{RELAY_UAV_IP}:{PORT}", *(uav_extra or [])], run_dir,
+                            endpoint(RELAY_UAV_IP, PORT, secure), *(uav_extra or [])], run_dir,
                     netns=topo.uav)
         nodes.append(uav)
         rc = uav.proc.wait(timeout_s)

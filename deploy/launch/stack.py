@@ -70,14 +70,24 @@ class Node:
             return None
 
 
-def ensure_keys(run_dir: Path, uav_id: str = "uav1") -> Path:
-    """The run's key directory (``run_dir/keys``), made fresh the first time it is asked."""
-    from common.auth import generate, write
+def ensure_keys(run_dir: Path, uav_id: str = "uav1", hosts: tuple[str, ...] = ()) -> Path:
+    """The run's key directory (``run_dir/keys``: packet keys, certificates with ``hosts``
+    in the router's, Zenoh configs), made fresh the first time it is asked."""
+    from deploy.cli.security import make_key_dir
 
     d = run_dir / "keys"
     if not (d / "flight.toml").exists():
-        write(generate(uav_id), d)
+        make_key_dir(d, uav_id, hosts)
     return d
+
+
+def secure_argv(argv: list[str]) -> bool:
+    """Whether nodes started with these flags use TLS (the default)."""
+    return not {"--insecure", "--no-tls"} & set(argv)
+
+
+def endpoint(host: str, port: int, secure: bool) -> str:
+    return f"{'tls' if secure else 'tcp'}/{host}:{port}"
 
 
 def _uav_id_of(argv: list[str]) -> str:
@@ -144,8 +154,10 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
                 uav_extra: list[str] | None = None, cloud_extra: list[str] | None = None,
                 relay_extra: list[str] | None = None, start_uav: bool = True,
                 uav_log: bool = True) -> Stack:
-    """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process."""
-    ep = f"tcp/127.0.0.1:{port}"
+    """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process; the
+    links are mutual TLS unless the flags say --insecure or --no-tls."""
+    ep = endpoint("127.0.0.1", port, secure_argv(
+        [*sc_argv, *(uav_extra or []), *(cloud_extra or []), *(relay_extra or [])]))
     st = Stack(run_dir)
     try:
         st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,

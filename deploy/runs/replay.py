@@ -79,8 +79,6 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
 
 
 def republish(log: FlightLog, args: argparse.Namespace) -> int:
-    from common.transport import ZenohNode, zenoh_options
-
     topics = args.topics or [t for t in SENT if t in log.raw]
     unknown = [t for t in topics if t not in log.raw]
     if unknown:
@@ -91,9 +89,8 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
     events = sorted((t_ns, topic, data) for topic in topics for t_ns, data in log.raw[topic])
     if not events:
         raise CloudwingError("nothing to replay")
-    # a replay loses nothing: its puts block rather than drop
-    node = ZenohNode("replay", args.uav_id or log.run.get("uav_id", "uav1"),
-                     replace(zenoh_options(args), block_puts=True)).open()
+    uav_id = args.uav_id or log.run.get("uav_id", "uav1")
+    sessions = _sessions(args, uav_id, topics)
     try:
         pubs = {}
         for topic in topics:
@@ -102,7 +99,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
                 parts = key.split("/")
                 parts[1] = args.uav_id
                 key = "/".join(parts)
-            pubs[topic] = node.publisher(key)
+            pubs[topic] = (sessions.get(_writer(topic)) or sessions[""]).publisher(key)
         time.sleep(0.5)            # let subscribers match before the first packet
         t0_rec, t0 = events[0][0], time.monotonic()
         span = (events[-1][0] - t0_rec) / 1e9 / args.speed
@@ -117,9 +114,42 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
             if i % 2000 == 0 and i:
                 print(f"  {i} / {len(events)}", file=sys.stderr)
     finally:
-        node.close()
+        for node in sessions.values():
+            node.close()
     print(json.dumps({"replayed": len(events), "topics": topics}))
     return 0
+
+
+def _writer(topic: str) -> str:
+    """The node whose keys a packet channel is written on (and whose certificate may)."""
+    return {"uav": "uav", "cloud": "cloud"}.get(topic.split("/")[1], "relay")
+
+
+def _sessions(args: argparse.Namespace, uav_id: str, topics: list[str]) -> dict[str, Any]:
+    """One plain session, or with --keys one TLS session per writer, each with that
+    node's certificate: the router's access control lets a certificate write only its
+    own node's keys, so a replay into a secure router needs all of them."""
+    from common.pki import TlsFiles
+    from common.transport import ZenohNode, zenoh_options
+
+    if args.insecure or args.no_tls:
+        return {"": ZenohNode("replay", uav_id,
+                              replace(zenoh_options(args), block_puts=True)).open()}
+    if not args.keys:
+        raise CloudwingError("replay: --keys DIR is needed to publish into a secure router "
+                             "(the certificates of the nodes whose packets are replayed), or "
+                             "--insecure / --no-tls for a plain TCP router")
+    out = {}
+    try:
+        for role in dict.fromkeys(_writer(t) for t in topics):
+            # a replay loses nothing: its puts block rather than drop
+            out[role] = ZenohNode(f"replay-{role}", uav_id, replace(
+                zenoh_options(args, TlsFiles.of(args.keys, role)), block_puts=True)).open()
+    except BaseException:
+        for node in out.values():
+            node.close()
+        raise
+    return out
 
 
 def run(args: argparse.Namespace) -> int:

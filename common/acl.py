@@ -1,0 +1,79 @@
+"""The router's access control, generated from the key layout of ``common/transport.py``.
+
+Default deny: a link may do only what its certificate's role needs for its own UAV
+(issue #9).  Zenoh checks every message where it enters the router (ingress) and where
+it leaves it towards a link (egress); a put or declaration that no rule allows is
+dropped silently, so a stranger learns nothing and reaches nobody.  A publisher sends
+only when it knows of a matching subscriber, so each writer is also told (egress
+``declare_subscriber``) of the subscribers on the keys it may write.  The router's own
+session (the relay, when it is the router) is not a link and is not filtered.
+
+    uav.<id>     put uav/tx/*;   subscribe and receive uav/rx/*;   its liveliness token
+    cloud.<id>   put cloud/tx/*; subscribe and receive cloud/rx/*; its liveliness token
+    relay        subscribe and receive */tx/*; put */rx/* and relay/events; serve
+                 relay/control (when the relay is a client of a separate router)
+    operator     query relay/control and receive the reply; watch relay/events
+    everyone     watch the flight's liveliness tokens (who is up), nothing else
+
+Every key is under ``cloudwing/<id>/``: nobody can read or write another UAV's keys.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from common.pki import common_name
+from common.transport import ROOT
+
+# role -> [(flow, messages, key suffixes under cloudwing/<id>/)]
+_LIVELINESS_WATCH = [("ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+                      ["alive/**"]),
+                     ("egress", ["liveliness_token", "reply"], ["alive/**"])]
+GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
+    "uav": [("ingress", ["put"], ["uav/tx/*"]),
+            ("egress", ["declare_subscriber"], ["uav/tx/*"]),
+            ("ingress", ["declare_subscriber"], ["uav/rx/*"]),
+            ("egress", ["put"], ["uav/rx/*"]),
+            ("ingress", ["liveliness_token"], ["alive/*/uav"]), *_LIVELINESS_WATCH],
+    "cloud": [("ingress", ["put"], ["cloud/tx/*"]),
+              ("egress", ["declare_subscriber"], ["cloud/tx/*"]),
+              ("ingress", ["declare_subscriber"], ["cloud/rx/*"]),
+              ("egress", ["put"], ["cloud/rx/*"]),
+              ("ingress", ["liveliness_token"], ["alive/*/cloud"]), *_LIVELINESS_WATCH],
+    "relay": [("ingress", ["declare_subscriber"], ["uav/tx/*", "cloud/tx/*"]),
+              ("egress", ["put"], ["uav/tx/*", "cloud/tx/*"]),
+              ("ingress", ["put"], ["uav/rx/*", "cloud/rx/*", "relay/events"]),
+              ("egress", ["declare_subscriber"], ["uav/rx/*", "cloud/rx/*", "relay/events"]),
+              ("ingress", ["declare_queryable", "reply"], ["relay/control"]),
+              ("egress", ["query"], ["relay/control"]),
+              ("ingress", ["liveliness_token"], ["alive/*/relay"]), *_LIVELINESS_WATCH],
+    "operator": [("ingress", ["query"], ["relay/control"]),
+                 ("egress", ["declare_queryable"], ["relay/control"]),
+                 ("egress", ["reply"], ["relay/control"]),
+                 ("ingress", ["declare_subscriber"], ["relay/events"]),
+                 ("egress", ["put"], ["relay/events"]), *_LIVELINESS_WATCH],
+}
+NODE_ROLES = ("uav", "cloud", "relay", "operator")
+
+
+def router_acl(uav_ids: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """The ``access_control`` section of the router's Zenoh config for these UAVs."""
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for uav_id in uav_ids:
+        for role in NODE_ROLES:
+            cn = common_name(role, uav_id)
+            subject = f"{cn}@{uav_id}"
+            if not any(s["id"] == subject for s in subjects):
+                subjects.append({"id": subject, "cert_common_names": [cn]})
+            ids = []
+            for i, (flow, messages, suffixes) in enumerate(GRANTS[role]):
+                rid = f"{role}-{uav_id}-{i}"
+                rules.append({"id": rid, "permission": "allow", "flows": [flow],
+                              "messages": messages,
+                              "key_exprs": [f"{ROOT}/{uav_id}/{s}" for s in suffixes]})
+                ids.append(rid)
+            policies.append({"id": f"{role}-{uav_id}", "rules": ids, "subjects": [subject]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
