@@ -43,62 +43,78 @@ def config(connect: str, ca: str, cert: str | None, key: str | None) -> zenoh.Co
     return c
 
 
-def run(args: argparse.Namespace, plan: list[dict[str, Any]]) -> dict[str, Any]:
-    def make() -> zenoh.Config:
-        return config(args.connect, args.ca, args.cert, args.key)
-    try:
-        session = zenoh.open(make())
-    except Exception:  # noqa: BLE001 - the refusal is the point; say why
-        return {"connected": False, "cause": tls_failure(make)}
-    got: dict[str, int] = {}
-    keep: list[Any] = []
-    replies: dict[str, int] = {}
-    sent: dict[str, int] = {}
-    try:
-        for st in plan:
-            if st["op"] == "subscribe":
-                got[st["name"]] = 0
+class Session:
+    """The intruder's one session: its subscriptions' counts, replies and puts."""
 
-                def on(_s: Any, n: str = st["name"]) -> None:
-                    got[n] += 1
-                # only what came through the router (not its own puts, looped back)
-                keep.append(session.declare_subscriber(st["key"], on,
-                                                       allowed_origin=zenoh.Locality.REMOTE))
-            elif st["op"] == "token":
-                keep.append(session.liveliness().declare_token(st["key"]))
-        if args.ready:
-            Path(args.ready).write_text("ready\n")
-        for st in plan:
-            if st["op"] == "wait":
-                end = time.monotonic() + 60
-                while got[st["name"]] < st["count"] and time.monotonic() < end:
-                    time.sleep(0.01)
-            elif st["op"] == "put":
-                pub = session.declare_publisher(st["key"], express=True,
-                                                congestion_control=zenoh.CongestionControl.BLOCK)
-                keep.append(pub)
-                time.sleep(0.2)                 # let routes settle
-                for i in range(st.get("count", 1)):
-                    pub.put(MARKER + i.to_bytes(4, "big"))
-                    time.sleep(0.001)
-                sent[st["name"]] = st.get("count", 1)
-            elif st["op"] == "query":
-                n = 0
-                for r in session.get(st["key"], payload=MARKER, timeout=2.0):
-                    n += r.ok is not None
-                replies[st["name"]] = n
-        time.sleep(args.hold_s)
-        end = time.monotonic() + 300
-        while args.until and not Path(args.until).exists() and time.monotonic() < end:
-            time.sleep(0.05)
-        return {"connected": True, "received": dict(got), "replies": replies, "sent": sent}
-    finally:
-        for k in reversed(keep):
+    def __init__(self, session: Any) -> None:
+        self.session = session
+        self.got: dict[str, int] = {}
+        self.replies: dict[str, int] = {}
+        self.sent: dict[str, int] = {}
+        self.keep: list[Any] = []
+
+    def declare(self, st: dict[str, Any]) -> None:
+        if st["op"] == "subscribe":
+            self.got[st["name"]] = 0
+
+            def on(_s: Any, n: str = st["name"]) -> None:
+                self.got[n] += 1
+            # only what came through the router (not its own puts, looped back)
+            self.keep.append(self.session.declare_subscriber(
+                st["key"], on, allowed_origin=zenoh.Locality.REMOTE))
+        elif st["op"] == "token":
+            self.keep.append(self.session.liveliness().declare_token(st["key"]))
+
+    def act(self, st: dict[str, Any]) -> None:
+        if st["op"] == "wait":
+            end = time.monotonic() + 60
+            while self.got[st["name"]] < st["count"] and time.monotonic() < end:
+                time.sleep(0.01)
+        elif st["op"] == "put":
+            pub = self.session.declare_publisher(
+                st["key"], express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.keep.append(pub)
+            time.sleep(0.2)                 # let routes settle
+            for i in range(st.get("count", 1)):
+                pub.put(MARKER + i.to_bytes(4, "big"))
+                time.sleep(0.001)
+            self.sent[st["name"]] = st.get("count", 1)
+        elif st["op"] == "query":
+            self.replies[st["name"]] = sum(
+                r.ok is not None
+                for r in self.session.get(st["key"], payload=MARKER, timeout=2.0))
+
+    def close(self) -> None:
+        for k in reversed(self.keep):
             try:
                 k.undeclare()
             except Exception:  # noqa: BLE001
                 pass
-        session.close()
+        self.session.close()
+
+
+def run(args: argparse.Namespace, plan: list[dict[str, Any]]) -> dict[str, Any]:
+    def make() -> zenoh.Config:
+        return config(args.connect, args.ca, args.cert, args.key)
+    try:
+        s = Session(zenoh.open(make()))
+    except Exception:  # noqa: BLE001 - the refusal is the point; say why
+        return {"connected": False, "cause": tls_failure(make)}
+    try:
+        for st in plan:
+            s.declare(st)
+        if args.ready:
+            Path(args.ready).write_text("ready\n")
+        for st in plan:
+            s.act(st)
+        time.sleep(args.hold_s)
+        end = time.monotonic() + 300
+        while args.until and not Path(args.until).exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        return {"connected": True, "received": dict(s.got), "replies": s.replies,
+                "sent": s.sent}
+    finally:
+        s.close()
 
 
 def main(argv: list[str] | None = None) -> int:
