@@ -8,8 +8,9 @@ messages each subscription received and how many replies each query got::
     python -m tests.intruder --connect tls/127.0.0.1:PORT --ca CA [--cert C --key K]
         --plan plan.json --out result.json [--ready FILE] [--hold-s S] [--until FILE]
 
-A step: ``{"name": N, "op": "subscribe" | "put" | "query" | "token", "key": KEY,
-"count": N}``.  Every put carries the marker ``INTRUDER`` so the test can look for it
+A step: ``{"name": N, "op": "subscribe" | "put" | "query" | "token" | "watch",
+"key": KEY, "count": N}`` (``watch``: count liveliness tokens appearing on KEY).
+Every put carries the marker ``INTRUDER`` so the test can look for it
 in the flight's recordings.  Subscriptions and tokens are declared first (then
 ``--ready`` is written); ``{"op": "wait", "name": SUB, "count": N}`` waits until a
 subscription has received N messages (up to 60 s) before the steps after it.
@@ -64,6 +65,14 @@ class Session:
                 st["key"], on, allowed_origin=zenoh.Locality.REMOTE))
         elif st["op"] == "token":
             self.keep.append(self.session.liveliness().declare_token(st["key"]))
+        elif st["op"] == "watch":               # liveliness tokens that appear on a key
+            self.got[st["name"]] = 0
+
+            def up(smp: Any, n: str = st["name"]) -> None:
+                if smp.kind == zenoh.SampleKind.PUT:
+                    self.got[n] += 1
+            self.keep.append(self.session.liveliness().declare_subscriber(
+                st["key"], up, history=True))
 
     def act(self, st: dict[str, Any]) -> None:
         if st["op"] == "wait":

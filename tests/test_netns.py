@@ -25,6 +25,8 @@ def _netns_available() -> None:
 
 
 def test_lockstep_across_three_namespaces_is_identical_to_sim(tmp_path):
+    """Mutual TLS and the router's access control on (the default), the router's
+    certificate naming its two addresses."""
     with Topology(f"t{os.getpid() % 100000}") as topo:
         assert not reachable(topo.cloud, UAV_IP, PORT), "the Cloud must not reach the UAV"
         assert not reachable(topo.uav, CLOUD_IP, PORT), "the UAV must not reach the Cloud"
@@ -35,6 +37,8 @@ def test_lockstep_across_three_namespaces_is_identical_to_sim(tmp_path):
         logs = "\n".join((tmp_path / f"{n}.log").read_text()[-2000:]
                          for n in ("uav", "cloud", "relay") if (tmp_path / f"{n}.log").exists())
         assert rc == 0, logs
+        for n in ("uav", "cloud", "relay"):
+            assert "mutual TLS" in (tmp_path / f"{n}.log").read_text(), n
         relay = json.loads((tmp_path / "relay.summary.json").read_text())
         sensor = relay["counts"]["sensor"]
         assert sensor["delivered"] + sensor["dropped"] == 1000    # every packet via the relay

@@ -139,7 +139,13 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
          "count": 50},
         {"name": "own_tx", "op": "put", "key": f"{u1}/uav/tx/sensors", "count": 50},
         {"name": "relay_ctl", "op": "query", "key": f"{u1}/relay/control"},
+        {"name": "tok_cloud", "op": "token", "key": f"{u1}/alive/f1f1/cloud"},
+        {"name": "tok_uav", "op": "token", "key": f"{u1}/alive/f1f1/uav"},
     ]
+    # the Cloud's certificate watching that flight's tokens: the UAV's may be held by the
+    # UAV's certificate, the Cloud's may not
+    f_plan = [{"name": "cloud", "op": "watch", "key": f"{u1}/alive/f1f1/cloud"},
+              {"name": "uav", "op": "watch", "key": f"{u1}/alive/f1f1/uav"}]
     e_plan = [{"name": "uav1", "op": "subscribe", "key": f"{u1}/**"},
               {"name": "all", "op": "subscribe", "key": "cloudwing/**"},
               {"name": "own_rx", "op": "subscribe", "key": "cloudwing/uav2/uav/rx/*"}]
@@ -151,10 +157,12 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
                               ready=str(tmp_path / "e.ready"), until=str(until))
         procs["d"] = intruder("d", ep, keys, "uav", tmp_path, d_plan,
                               ready=str(tmp_path / "d.ready"), until=str(until))
+        procs["f"] = intruder("f", ep, keys, "cloud", tmp_path, f_plan,
+                              ready=str(tmp_path / "f.ready"), until=str(until))
         end = time.monotonic() + 60
-        while not all((tmp_path / f"{n}.ready").exists() for n in "de"):
+        while not all((tmp_path / f"{n}.ready").exists() for n in "def"):
             assert time.monotonic() < end and all(p.poll() is None for p in procs.values()), \
-                [(tmp_path / f"{n}.log").read_text() for n in "de"]
+                [(tmp_path / f"{n}.log").read_text() for n in "def"]
             time.sleep(0.05)
         # the relay's certificate may write uav2's rx key: what E's subscriptions can see
         procs["g"] = intruder("g", ep, keys, "relay", tmp_path, g_plan)
@@ -171,8 +179,9 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
         st.stop()
     flight = collect(st, rc, traj)
     assert rc == 0, explain(flight)
-    d, e, g = res["d"], res["e"], res["g"]
-    assert d["connected"] and e["connected"] and g["connected"], res
+    d, e, f, g = res["d"], res["e"], res["f"], res["g"]
+    assert d["connected"] and e["connected"] and f["connected"] and g["connected"], res
+    assert f["received"] == {"cloud": 0, "uav": 1}, f
     assert d["received"]["own_rx"] > 1000, d           # its own key: the path works
     assert d["received"]["cloud_rx"] == 0 and d["received"]["cloud_tx"] == 0, d
     assert d["replies"] == {"relay_ctl": 0}, d

@@ -207,7 +207,8 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                    "as the processes allow, identical to `cloudwing sim`")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--insecure", action="store_true",
-                   help="fly without authentication (default: fresh keys in the run directory)")
+                   help="fly without authentication or TLS (default: fresh keys and "
+                   "certificates in the run directory)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.set_defaults(handler=_lazy("deploy.launch.stack", "run_demo"))
 

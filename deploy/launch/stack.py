@@ -210,8 +210,9 @@ def run_demo(args: argparse.Namespace) -> int:
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
     sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else [])
     if not args.insecure:
-        print(f"  fresh keys of this flight in {ensure_keys(run_dir)}/ (--insecure to fly "
-              "without authentication)", flush=True)
+        print(f"  fresh keys and certificates of this flight in {ensure_keys(run_dir)}/: "
+              "every packet signed, every link mutual TLS with the router's access control "
+              "(--insecure to fly without either)", flush=True)
     st = start_stack(sc_argv, args.timing, port, run_dir, uav_log=False)
     try:
         rc = st.the_uav().proc.wait()
