@@ -76,19 +76,28 @@ def write(fk: FlightKeys, out: Path, force: bool = False) -> list[Path]:
     return files
 
 
-def load(directory: str | Path, role: str) -> FlightKeys:
-    """The keys ``role`` needs from a directory made by ``cloudwing keys``."""
-    d = Path(directory)
+def flight_uav_id(directory: str | Path) -> str:
+    """The UAV id of a key directory (its ``flight.toml``), for tools that need no key."""
+    return _meta(Path(directory))[0]
+
+
+def _meta(d: Path) -> tuple[str, int]:
     meta = d / "flight.toml"
     if not meta.is_file():
         raise ConfigError(str(d), "flight.toml", "is missing: make the keys with "
                           "`cloudwing keys --out DIR` (or run with --insecure)")
     try:
         info = tomllib.loads(meta.read_text())
-        uav_id, flight_id = str(info["uav_id"]), int(info["flight_id"])
+        return str(info["uav_id"]), int(info["flight_id"])
     except (tomllib.TOMLDecodeError, KeyError, ValueError) as exc:
         raise ConfigError(str(meta), "flight.toml", f"is not a cloudwing key file ({exc})"
                           ) from None
+
+
+def load(directory: str | Path, role: str) -> FlightKeys:
+    """The keys ``role`` needs from a directory made by ``cloudwing keys``."""
+    d = Path(directory)
+    uav_id, flight_id = _meta(d)
     keys = {}
     for name in sorted(set(HOLDS[role].values())):
         p = d / f"{name}.key"

@@ -135,20 +135,26 @@ def _pem_cert(cert: x509.Certificate) -> bytes:
 
 def write_pki(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
               valid_days: float = DEFAULT_VALID_DAYS, *, now: dt.datetime | None = None,
-              roles: tuple[str, ...] = ROLES, ca_name: str = "") -> list[Path]:
-    """A fresh CA and one certificate per role in ``out/tls``; the files written.
-    ``ca_name`` tells two flights' CAs apart (the flight id), so a certificate of another
-    flight is reported as of an unknown CA."""
+              roles: tuple[str, ...] = ROLES, ca_name: str = "",
+              ca: tuple[ec.EllipticCurvePrivateKey, x509.Certificate] | None = None,
+              keep_ca_key: bool = True) -> list[Path]:
+    """A CA (fresh, or ``ca``) and one certificate per role in ``out/tls``; the files
+    written.  ``ca_name`` tells two flights' CAs apart (the flight id), so a certificate
+    of another flight is reported as of an unknown CA.  The CA's key is written only for
+    a fresh CA with ``keep_ca_key``."""
     if not valid_days > 0:
         raise ConfigError("command line", "--valid-days", f"must be > 0, got {valid_days}")
     now = now or dt.datetime.now(dt.UTC)
     start, end = now - dt.timedelta(minutes=5), now + dt.timedelta(days=valid_days)
     d = out / TLS_DIR
     d.mkdir(parents=True, exist_ok=True)
-    ca_key, ca_cert = make_ca(f"cloudwing CA {uav_id} {ca_name}".strip(), start, end)
-    files = [d / CA_CERT, d / CA_KEY]
+    fresh = ca is None
+    ca_key, ca_cert = ca or make_ca(f"cloudwing CA {uav_id} {ca_name}".strip(), start, end)
+    files = [d / CA_CERT]
     _write(files[0], _pem_cert(ca_cert), secret=False)
-    _write(files[1], _pem_key(ca_key), secret=True)
+    if fresh and keep_ca_key:
+        files.append(d / CA_KEY)
+        _write(files[1], _pem_key(ca_key), secret=True)
     names = tuple(dict.fromkeys((*DEFAULT_HOSTS, *hosts)))
     for role in roles:
         cn = common_name(role, uav_id)
@@ -173,18 +179,27 @@ def describe(directory: str | Path, role: str) -> str:
             f"{c.not_valid_after_utc:%Y-%m-%d}" + (f", names {names}" if names else ""))
 
 
-def reissue(directory: str | Path, role: str, uav_id: str, *, not_before: dt.datetime,
-            not_after: dt.datetime, hosts: tuple[str, ...] = ()) -> Path:
-    """A new certificate for ``role`` from the flight's CA (``tls/ca-key.pem``), e.g. to
-    renew one; the certificate file written (its key beside it)."""
+def load_ca(directory: str | Path
+            ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+    """The CA of a key directory made by ``cloudwing keys`` (its certificate and key)."""
     d = Path(directory) / TLS_DIR
     try:
         ca_key = serialization.load_pem_private_key((d / CA_KEY).read_bytes(), None)
         ca_cert = x509.load_pem_x509_certificate((d / CA_CERT).read_bytes())
     except (OSError, ValueError) as exc:
-        raise ConfigError(str(d / CA_KEY), TLS_DIR, f"cannot issue certificates ({exc})"
-                          ) from None
-    assert isinstance(ca_key, ec.EllipticCurvePrivateKey)
+        raise ConfigError(str(d / CA_KEY), TLS_DIR, "cannot issue certificates: the CA's "
+                          f"key is needed ({getattr(exc, 'strerror', None) or exc})") from None
+    if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
+        raise ConfigError(str(d / CA_KEY), TLS_DIR, "is not an EC private key")
+    return ca_key, ca_cert
+
+
+def reissue(directory: str | Path, role: str, uav_id: str, *, not_before: dt.datetime,
+            not_after: dt.datetime, hosts: tuple[str, ...] = ()) -> Path:
+    """A new certificate for ``role`` from the flight's CA (``tls/ca-key.pem``), e.g. to
+    renew one; the certificate file written (its key beside it)."""
+    d = Path(directory) / TLS_DIR
+    ca_key, ca_cert = load_ca(directory)
     cn = common_name(role, uav_id)
     names = tuple(dict.fromkeys((*DEFAULT_HOSTS, *hosts))) if role == "router" else (cn,)
     key, cert = issue(ca_key, ca_cert, cn, names, not_before, not_after)

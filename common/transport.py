@@ -69,9 +69,9 @@ def relay_events_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/relay/events"
 
 
-def check_uav_id(uav_id: str) -> str:
+def check_uav_id(uav_id: str, flag: str = "--uav-id") -> str:
     if not uav_id or any(c in uav_id for c in "/*$?# ") or len(uav_id) > 64:
-        raise ConfigError("command line", "--uav-id",
+        raise ConfigError("command line", flag,
                           f"must be a non-empty key chunk without / * $ ? # or spaces, "
                           f"got {uav_id!r}")
     return uav_id
@@ -136,9 +136,12 @@ class ZenohOptions:
 
     def _secure(self, conf: zenoh.Config) -> None:
         """TLS on every link, client certificates required, the router's ACL."""
+        if self.tls_listen is None:         # not the router: it listens nowhere, so no
+            conf.insert_json5("listen/endpoints", "[]")  # link can avoid the router's ACL
         for what, flag in (("listen", "--listen"), ("connect", "--connect")):
             eps = json.loads(conf.get_json(f"{what}/endpoints") or "[]")
-            for ep in eps if isinstance(eps, list) else []:
+            # a config file may key endpoints by mode: check every one of them
+            for ep in _flatten(eps):
                 if not str(ep).startswith("tls/"):
                     raise ConfigError("command line", flag, f"{ep}: this flight's links are "
                                       f"mutual TLS, use tls/{str(ep).split('/', 1)[-1]} "
@@ -157,6 +160,12 @@ class ZenohOptions:
         if self.acl is not None and conf.get_json("access_control/enabled") != "true":
             # (an access control of the user's own config file is kept as it is)
             conf.insert_json5("access_control", json.dumps(self.acl))
+
+
+def _flatten(eps: Any) -> list[Any]:
+    if isinstance(eps, dict):
+        return [e for v in eps.values() for e in _flatten(v)]
+    return list(eps) if isinstance(eps, list) else [eps] if eps else []
 
 
 @dataclass(frozen=True)
@@ -204,8 +213,10 @@ class ZenohNode:
             self.session = zenoh.open(conf)
         except Exception as exc:
             if self.options.secure:
-                raise ConfigError("tls", self.options.connect[0] if self.options.connect
-                                  else "listen", tls_failure(self.options.config)) from None
+                o = self.options
+                where = (o.listen if o.mode == "router" or not o.connect else o.connect)
+                raise ConfigError("tls", where[0] if where else "session",
+                                  tls_failure(o.config)) from None
             raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
         return self
 
@@ -291,7 +302,8 @@ TLS_CAUSES: tuple[tuple[str, str], ...] = (
      "dialled (make the keys with --host ADDRESS)"),
     ("NotValidYet", "a certificate is not valid yet (check the clocks)"),
     ("Connection refused", "nothing is listening there"),
-    ("Can not create a new TLS listener", "cannot listen with this certificate"),
+    ("Address already in use", "the address is in use (another router on that port?)"),
+    ("Can not create a new TLS listener", "cannot listen there with this certificate"),
 )
 
 

@@ -292,7 +292,12 @@ def test_the_demo_flies_secure_by_default_and_reports(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:] + out.stdout[-2000:]
     assert "fresh keys" in out.stdout and "flight summary" in out.stdout
     assert (tmp_path / "keys" / "link.key").exists()
-    assert "WARNING: --insecure" not in (tmp_path / "cloud.log").read_text()
+    assert (tmp_path / "keys" / "tls" / "uav.pem").exists()
+    # the CA's key issued the demo's certificates and was forgotten: no node's directory
+    assert not (tmp_path / "keys" / "tls" / "ca-key.pem").exists()
+    for node in ("cloud", "relay"):
+        log = (tmp_path / f"{node}.log").read_text()
+        assert "WARNING: --insecure" not in log and "mutual TLS" in log, node
     uav = json.loads((tmp_path / "uav.summary.json").read_text())
     rc = uav["received_control"]
     assert rc["total"] == sum(v for k, v in rc.items() if k != "total") > 0

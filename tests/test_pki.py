@@ -4,10 +4,11 @@ configs, the share of one node, and the one-line errors of a bad key directory."
 from __future__ import annotations
 
 import datetime as dt
-import fnmatch
 import json
+import re
 import stat
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -66,8 +67,12 @@ def test_the_access_control_denies_by_default_and_stays_under_each_uav():
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert subjects["uav.uav1@uav1"] == ["uav.uav1"]
 
+    def matches(key: str, pattern: str) -> bool:       # Zenoh's: * within one chunk
+        rx = re.escape(pattern).replace(r"\*\*", ".*").replace(r"\*", "[^/]*")
+        return re.fullmatch(rx, key) is not None
+
     def may(role: str, flow: str, msg: str, key: str) -> bool:
-        return any(f == flow and msg in m and any(fnmatch.fnmatch(key, k) for k in ks)
+        return any(f == flow and msg in m and any(matches(key, k) for k in ks)
                    for f, m, ks in GRANTS[role])
     # who may put where: only the relay on rx keys, each node on its own tx keys
     assert may("uav", "ingress", "put", "uav/tx/sensors")
@@ -75,8 +80,14 @@ def test_the_access_control_denies_by_default_and_stays_under_each_uav():
     assert not may("uav", "ingress", "put", "uav/rx/control")
     assert not may("cloud", "ingress", "put", "cloud/rx/sensors")
     assert may("relay", "ingress", "put", "uav/rx/control")
-    assert not any("query" in g[1] and g[0] == "ingress" for r in ("uav", "cloud")
-                   for g in GRANTS[r])
+    for role, grants in GRANTS.items():
+        for flow, messages, keys in grants:
+            if flow == "ingress" and "put" in messages and role != "relay":
+                assert not any("/rx/" in k or k.startswith("rx/") for k in keys), role
+            if flow == "ingress" and "query" in messages:
+                assert role == "operator" and keys == ["relay/control"], role
+    assert not may("uav", "ingress", "liveliness_token", "alive/f1/cloud")
+    assert may("uav", "ingress", "liveliness_token", "alive/f1/uav")
     assert may("operator", "ingress", "query", "relay/control")
 
 
@@ -92,11 +103,11 @@ def test_the_generated_configs_are_valid_zenoh_configs_and_match_the_keys(tmp_pa
             if v is not None and k.endswith(("certificate", "private_key")):
                 assert (d / "tls").resolve() in Path(v).parents, v
     router = zenoh.Config.from_file(str(d / "zenoh" / "router.json5"))
-    got, want = json.loads(router.get_json("access_control")), router_acl(["uav1"])
-    assert got["default_permission"] == "deny" and got["enabled"]
-    assert [r["id"] for r in got["rules"]] == [r["id"] for r in want["rules"]]
-    assert [(s["id"], s["cert_common_names"]) for s in got["subjects"]] == [
-        (s["id"], s["cert_common_names"]) for s in want["subjects"]]
+    def set_only(x: Any) -> Any:                   # Zenoh fills in unset fields as null
+        if isinstance(x, dict):
+            return {k: set_only(v) for k, v in x.items() if v is not None}
+        return [set_only(v) for v in x] if isinstance(x, list) else x
+    assert set_only(json.loads(router.get_json("access_control"))) == router_acl(["uav1"])
     # the nodes' own settings from --keys: TLS endpoints only
     opts = ZenohOptions(connect=("tcp/10.1.2.3:7447",), tls=TlsFiles.of(d, "uav"))
     with pytest.raises(ConfigError, match="use tls/10.1.2.3:7447"):
@@ -134,3 +145,27 @@ def test_a_key_directory_without_certificates_is_one_line_naming_the_file(tmp_pa
     notls = cloudwing("cloud", "--keys", str(d), "--max-ticks", "1", "--no-tls",
                       "--connect", "tcp/127.0.0.1:1")
     assert "WARNING: --no-tls" in notls.stderr and "cloud.pem" not in notls.stderr
+
+
+def test_a_node_with_keys_never_listens_or_dials_in_the_clear(tmp_path):
+    """Endpoints keyed by mode in a config file are checked too; a node with keys that is
+    not the router listens nowhere; peers (which link to each other past the router's
+    access control) are refused."""
+    d = tmp_path / "k"
+    assert cloudwing("keys", "--out", str(d)).returncode == 0
+    f = tmp_path / "modes.json5"
+    f.write_text('{connect: {endpoints: {client: ["tcp/127.0.0.1:1"]}}}')
+    opts = ZenohOptions(config_file=str(f), tls=TlsFiles.of(d, "uav"))
+    with pytest.raises(ConfigError, match="use tls/127.0.0.1:1"):
+        opts.config()
+    conf = ZenohOptions(connect=("tls/127.0.0.1:1",), tls=TlsFiles.of(d, "uav")).config()
+    assert json.loads(conf.get_json("listen/endpoints")) == []
+    peer = cloudwing("uav", "--keys", str(d), "--mode", "peer", "--duration-s", "1")
+    assert peer.returncode == 2 and "--mode" in peer.stderr and "Traceback" not in peer.stderr
+    for bad in (["--valid-days", "inf"], ["--valid-days", "0"], ["--host", "héllo/x"],
+                ["--host", ""], ["--host", "tls/1.2.3.4:7447"]):
+        out = cloudwing("keys", "--out", str(tmp_path / "bad"), *bad)
+        assert out.returncode == 2 and "Traceback" not in out.stderr, (bad, out.stderr)
+        assert not (tmp_path / "bad").exists(), bad          # nothing half-made
+    v6 = cloudwing("keys", "--out", str(tmp_path / "v6"), "--host", "[::1]")
+    assert v6.returncode == 0 and "names localhost, 127.0.0.1, ::1" in v6.stdout, v6.stdout

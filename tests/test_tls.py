@@ -71,14 +71,16 @@ def copy_keys(src: Path, dst: Path, role: str, uav_id: str, days: tuple[float, f
 def test_without_the_flights_certificate_nobody_connects_and_nodes_say_why(tmp_path):
     """No certificate, one of another CA, an expired one: no session, and Zenoh's reason;
     a node given such keys exits 2 with one line naming the cause; a wrong address too.
-    The operator's real certificate connects (the control)."""
+    The operator's real certificate connects (the control).  The router runs the config
+    `cloudwing keys` generated (zenoh/router.json5: TLS, mTLS, its access control)."""
     port = free_port()
+    keys, other = tmp_path / "keys", tmp_path / "other"
+    for d in (keys, other):
+        assert cloudwing("keys", "--out", str(d)).returncode == 0
     relay = spawn("relay", ["--profile", "lossless", "--timing", "realtime", "--no-record",
+                            "--zenoh-config", str(keys / "zenoh" / "router.json5"),
                             "--listen", f"tls/127.0.0.1:{port}",
                             "--listen", f"tls/127.0.0.2:{port}"], tmp_path)
-    keys = tmp_path / "keys"
-    other = tmp_path / "other"
-    assert cloudwing("keys", "--out", str(other)).returncode == 0
     expired = copy_keys(keys, tmp_path / "expired", "uav", "uav1", (-3, -1))
     ep = f"tls/127.0.0.1:{port}"
     try:
@@ -98,9 +100,9 @@ def test_without_the_flights_certificate_nobody_connects_and_nodes_say_why(tmp_p
             out = cloudwing("uav", "--duration-s", "1", "--no-record", "--keys", str(keys_dir),
                             "--connect", connect)
             assert out.returncode == 2, out.stderr
-            err = [ln for ln in out.stderr.splitlines() if "error" in ln]
-            assert len(err) == 1 and cause in err[0] and "Traceback" not in out.stderr, \
-                out.stderr
+            lines = out.stderr.strip().splitlines()     # its start-up line, then the error
+            assert len(lines) == 2 and "mutual TLS" in lines[0], out.stderr
+            assert lines[1].startswith("cloudwing uav: error: ") and cause in lines[1], lines
         plain = cloudwing("uav", "--duration-s", "1", "--no-record", "--keys", str(keys),
                           "--connect", f"tcp/127.0.0.1:{port}")
         assert plain.returncode == 2 and "use tls/127.0.0.1" in plain.stderr, plain.stderr
@@ -121,10 +123,13 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
     ep = f"tls/127.0.0.1:{port}"
     traj = tmp_path / "uav.npz"
     argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60"]
+    keys, uav2 = tmp_path / "keys", tmp_path / "uav2keys"
+    assert cloudwing("keys", "--out", str(keys)).returncode == 0
+    # another UAV's keys under the same CA, as for a router shared by several UAVs
+    out = cloudwing("keys", "--out", str(uav2), "--uav-id", "uav2", "--ca-from", str(keys))
+    assert out.returncode == 0, out.stderr
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)],
                      relay_extra=["--acl-uav", "uav2"], start_uav=False)
-    keys = tmp_path / "keys"
-    uav2 = copy_keys(keys, tmp_path / "uav2keys", "uav", "uav2", (0, 1))
     until = tmp_path / "flown"
     u1 = "cloudwing/uav1"
     d_plan = [

@@ -165,7 +165,8 @@ def _relay(sub: argparse._SubParsersAction) -> None:
     add_security_args(p)
     p.add_argument("--acl-uav", action="append", default=None, metavar="ID",
                    help="as the router, also admit the nodes of this UAV (repeatable; a router "
-                   "shared by several flights of one CA); default: --uav-id only")
+                   "shared by several flights of one CA, see `keys --ca-from`); default: "
+                   "--uav-id only")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
 
 
@@ -186,7 +187,11 @@ def _keys(sub: argparse._SubParsersAction) -> None:
                    help="an address clients dial to reach the router, put in its certificate "
                    "(repeatable; localhost and 127.0.0.1 are always in)")
     p.add_argument("--valid-days", type=float, default=365.0,
-                   help="certificate lifetime in days (default 365)")
+                   help="certificate lifetime in days, (0, 36500] (default 365)")
+    p.add_argument("--ca-from", default=None, metavar="DIR",
+                   help="issue the certificates from this key directory's CA instead of a "
+                   "new one: another UAV on a router shared with that flight (relay "
+                   "--acl-uav ID)")
     p.add_argument("--for", dest="for_role", choices=("uav", "cloud", "relay", "operator"),
                    default=None, help="copy one node's share of --from DIR into --out")
     p.add_argument("--from", dest="source", default=None, metavar="DIR",

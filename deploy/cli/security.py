@@ -9,17 +9,19 @@ the key layout (#9).  ``--no-tls`` keeps the signatures but uses plain TCP;
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.auth import FlightKeys, generate, load, write
+from common.auth import FlightKeys, flight_uav_id, generate, load, write
 from common.errors import ConfigError
 from common.packets import MAX_FLIGHT_ID, Codec
-from common.pki import ROLES, TlsFiles, common_name, describe, write_pki
+from common.pki import ROLES, TlsFiles, common_name, describe, load_ca, write_pki
 from common.transport import ZenohOptions, default_endpoint, zenoh_options
 
 KEYS_ENV = "CLOUDWING_KEYS"
@@ -94,10 +96,19 @@ def node_security(args: argparse.Namespace, role: str, uav_id: str,
         return NodeSecurity(codec, zenoh_options(args))
     keys = args.keys or keys_dir
     assert keys is not None                         # codec_from_args refused it otherwise
-    listens = args.mode in ("router", "peer") and (args.listen or args._default_listen)
+    modes = ("router", "client") if role == "relay" else ("client",)
+    if args.mode not in modes:
+        raise ConfigError("command line", "--mode", f"{args.mode}: with TLS the {role} is a "
+                          f"{' or '.join(modes)} of the router (peers would link to each other "
+                          "past the router's access control); --no-tls or --insecure for "
+                          "other set-ups")
+    from common.transport import check_uav_id
+
+    listens = args.mode == "router"
     listen_role = "router" if role == "relay" else role
     tls_listen = TlsFiles.of(keys, listen_role) if listens else None
-    served = [uav_id, *(u for u in getattr(args, "acl_uav", None) or [] if u != uav_id)]
+    served = [uav_id, *(check_uav_id(u, "--acl-uav") for u in getattr(args, "acl_uav", None)
+                        or [] if u != uav_id)]
     acl = router_acl(served) if args.mode == "router" else None
     tls = TlsFiles.of(keys, role)
     print(f"[{role}] links: mutual TLS with the certificate {common_name(role, uav_id)} of "
@@ -120,8 +131,13 @@ def run_keys(args: argparse.Namespace) -> int:
     if args.for_role:
         return _export(args)
     out = Path(args.out)
-    fk, files = make_key_dir(out, check_uav_id(args.uav_id), tuple(args.host or ()),
-                             args.valid_days, force=args.force)
+    hosts = tuple(check_host(h) for h in args.host or ())
+    if not (math.isfinite(args.valid_days) and 0 < args.valid_days <= MAX_VALID_DAYS):
+        raise ConfigError("command line", "--valid-days", f"must be in (0, {MAX_VALID_DAYS}], "
+                          f"got {args.valid_days}")
+    fk, files = make_key_dir(out, check_uav_id(args.uav_id), hosts, args.valid_days,
+                             force=args.force, ca_from=Path(args.ca_from) if args.ca_from
+                             else None)
     print(f"keys of flight {fk.flight_id:#x} for UAV '{fk.uav_id}' in {out}/:")
     for f in files:
         print(f"  {f.relative_to(out)}")
@@ -134,16 +150,44 @@ def run_keys(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_VALID_DAYS = 36500
+
+
+def check_host(host: str) -> str:
+    """A name or address for the router's certificate, as clients will dial it."""
+    h = host.strip().removeprefix("[").removesuffix("]")
+    try:
+        return str(ipaddress.ip_address(h))
+    except ValueError:
+        pass
+    try:
+        ascii_name = h.encode("idna").decode("ascii")
+    except UnicodeError:
+        ascii_name = ""
+    if not ascii_name or any(c in ascii_name for c in "/:@ *") or len(ascii_name) > 253:
+        raise ConfigError("command line", "--host", f"{host!r}: give a host name or an IP "
+                          "address as clients dial it (e.g. relay.example or 10.0.0.2), "
+                          "without a scheme or port")
+    return ascii_name
+
+
 def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
-                 valid_days: float = 365.0, force: bool = False
+                 valid_days: float = 365.0, force: bool = False, *,
+                 ca_from: Path | None = None, keep_ca_key: bool = True
                  ) -> tuple[FlightKeys, list[Path]]:
-    """Packet keys (#8), certificates (#9) and Zenoh configs of one flight in ``out``."""
+    """Packet keys (#8), certificates (#9) and Zenoh configs of one flight in ``out``.
+    ``ca_from``: issue the certificates from that directory's CA (another UAV on a router
+    shared with it) instead of a new one; ``keep_ca_key=False`` issues and forgets (the
+    demo's throw-away keys, so the directory every node reads holds no CA key)."""
     fk = generate(uav_id)
-    if (out / "tls").exists() and not force:
-        raise ConfigError(str(out / "tls"), "keys", "exists already; pass --force to replace "
+    ca = load_ca(ca_from) if ca_from is not None else None
+    clash = [p for p in (out / "tls", out / "flight.toml") if p.exists()]
+    if clash and not force:
+        raise ConfigError(str(clash[0]), "keys", "exists already; pass --force to replace "
                           "the keys (every node of the flight must then get the new ones)")
-    files = write(fk, out, force=force)
-    files += write_pki(out, fk.uav_id, hosts, valid_days, ca_name=f"{fk.flight_id:x}")
+    files = write(fk, out, force=True)
+    files += write_pki(out, fk.uav_id, hosts, valid_days, ca_name=f"{fk.flight_id:x}", ca=ca,
+                       keep_ca_key=keep_ca_key)
     files += write_zenoh_configs(out, fk.uav_id)
     return fk, files
 
@@ -168,6 +212,8 @@ def _export(args: argparse.Namespace) -> int:
         raise ConfigError("command line", "--for", "needs --from DIR, the flight's key "
                           "directory")
     src, out = Path(args.source), Path(args.out)
+    if src.resolve() == out.resolve():
+        raise ConfigError("command line", "--out", "must be another directory than --from")
     missing = [f for f in SHARE[args.for_role] if not (src / f).is_file()]
     if missing:
         raise ConfigError(str(src / missing[0]), "keys", f"is missing (the {args.for_role} "
@@ -178,7 +224,7 @@ def _export(args: argparse.Namespace) -> int:
     (out / "tls").mkdir(parents=True, exist_ok=True)
     for f in SHARE[args.for_role]:
         shutil.copy2(src / f, out / f)
-    uav_id = load(src, "operator").uav_id
+    uav_id = flight_uav_id(src)
     written = write_zenoh_configs(out, uav_id, (args.for_role,))
     print(f"the {args.for_role}'s share of {src}/ in {out}/: "
           + ", ".join([*SHARE[args.for_role], *(str(w.relative_to(out)) for w in written)]))

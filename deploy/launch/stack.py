@@ -77,7 +77,7 @@ def ensure_keys(run_dir: Path, uav_id: str = "uav1", hosts: tuple[str, ...] = ()
 
     d = run_dir / "keys"
     if not (d / "flight.toml").exists():
-        make_key_dir(d, uav_id, hosts)
+        make_key_dir(d, uav_id, hosts, keep_ca_key=False)   # issued, then forgotten
     return d
 
 
