@@ -74,6 +74,47 @@ def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     return ""
 
 
+FAILURE_CLASSES = ("pitch", "roll", "airspeed", "altitude", "final_window", "non_finite")
+
+
+def _first(flags: np.ndarray) -> int:
+    idx = np.flatnonzero(flags)
+    return int(idx[0]) if len(idx) else -1
+
+
+def failure_class(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
+                  airspeed: np.ndarray, trim_airspeed: float, Ts: float,
+                  s: StabilitySettings, last_step_tick: int = 0) -> tuple[str, int]:
+    """What failed first, and at which tick: ("", -1) for a flight that broke no bound.
+
+    The bounds of the stability definition, each at the first tick it is broken; the
+    earliest decides (a tie goes to the first of ``FAILURE_CLASSES``).  The final-window
+    rule counts only when no bound of the whole flight was broken.  A flight stopped
+    early broke one of them at or before its last tick (the stop envelope contains
+    them), so it is classified by the same rule."""
+    arrays = (h_err, theta, phi, airspeed)
+    bad = ~np.isfinite(h_err) | ~np.isfinite(theta) | ~np.isfinite(phi) | ~np.isfinite(airspeed)
+    with np.errstate(invalid="ignore"):
+        att = math.radians(s.max_attitude_deg)
+        lo, hi = s.airspeed_min_factor * trim_airspeed, s.airspeed_max_factor * trim_airspeed
+        firsts = {"pitch": _first(np.abs(theta) > att), "roll": _first(np.abs(phi) > att),
+                  "airspeed": _first((airspeed < lo) | (airspeed > hi)),
+                  "altitude": _first(np.abs(h_err) > s.max_altitude_error_m),
+                  "non_finite": _first(bad)}
+    broken = [(t, FAILURE_CLASSES.index(c), c) for c, t in firsts.items() if t >= 0]
+    if broken:
+        t, _, c = min(broken)
+        return c, t
+    n = min(len(a) for a in arrays)
+    w = int(round(s.settle_window_s / Ts))
+    start = max(n - w, last_step_tick + w)
+    if w > 0 and start < n:
+        over = np.abs(h_err[start:n]) > s.settle_error_m
+        if over.any():
+            return "final_window", start + _first(over)
+    return "", -1
+
+
 def last_step(h_ref: np.ndarray) -> int:
     """The tick of the reference's last change (0 if it never changes)."""
     steps = np.flatnonzero(np.diff(h_ref) != 0)
@@ -112,8 +153,13 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
     """Altitude RMSE, the largest error and the stability verdict of one flight."""
     err = h - h_ref
     finite = np.isfinite(err)
+    step = last_step(h_ref)
     why = stability_violation(err, theta, phi, airspeed, trim_airspeed, Ts, planned_ticks, s,
-                              last_step(h_ref), short)
+                              step, short)
+    cls, at = failure_class(err, theta, phi, airspeed, trim_airspeed, Ts, s, step) if why \
+        else ("", -1)
+    if why and not cls:      # stopped early inside every bound (only a foreign stop can)
+        cls = "stopped"
     return {
         "rmse_altitude_m": float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any()
         else float("nan"),
@@ -121,6 +167,9 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
         else float("nan"),
         "stable": not why,
         "unstable_reason": why,
+        "failure_class": cls,             # what failed first (FAILURE_CLASSES), "" if stable
+        "failure_tick": at,
+        "rmse_ticks": int(finite.sum()),  # the ticks the RMSE is over (fewer if stopped)
         "ticks": len(h),
         "planned_ticks": planned_ticks,
     }

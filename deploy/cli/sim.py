@@ -36,10 +36,13 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(m))
         return 0
-    print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m")
+    over = (f" (over the {m['rmse_ticks']} ticks flown)" if m["rmse_ticks"] < m["planned_ticks"]
+            else "")
+    print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m{over}")
     print(f"  max |altitude error|     {m['max_abs_altitude_error_m']:.3f} m")
     print(f"  stable                   {m['stable']}"
-          + (f"  ({m['unstable_reason']})" if m["unstable_reason"] else ""))
+          + (f"  ({m['unstable_reason']}; first failure: {m['failure_class']} at t = "
+             f"{m['failure_tick'] * sc.flight.Ts_s:.2f} s)" if m["unstable_reason"] else ""))
     print(f"  sensor drops             {m['sensor_drop_rate']:.1%} "
           f"(longest run {m['max_consecutive_drops_sensor']})")
     print(f"  actuator drops           {m['actuator_drop_rate']:.1%} "
