@@ -45,6 +45,10 @@ CLOSE_TIMEOUT_S = 4.0
 # interpreter's own exit could wait on the stuck Zenoh runtime
 SESSIONS_LEFT_OPEN: list[str] = []
 MAX_INBOX = 20_000          # arrivals waiting to be read; beyond, dropped and counted
+# set by the CLI: sessions are then closed by close_deferred() once the command has written
+# its summary and recording, so nothing the node measured depends on Zenoh's teardown
+DEFER_CLOSE: list[bool] = [False]
+_DEFERRED: list[tuple[str, Any, list[Any]]] = []
 
 
 def tx_key(uav_id: str, channel: str) -> str:
@@ -274,14 +278,51 @@ class ZenohNode:
 
     def close(self) -> None:
         if self.session is not None:
-            for obj in reversed(self._keep):
-                try:
-                    obj.undeclare()
-                except Exception:  # already gone with a dead link: nothing left to undeclare
-                    pass
-            self._keep.clear()
+            keep, self._keep = list(reversed(self._keep)), []
             session, self.session = self.session, None
-            _close_bounded(self.name, session)
+            if DEFER_CLOSE[0]:
+                _DEFERRED.append((self.name, session, keep))
+            else:
+                _close_bounded(self.name, session, keep)
+
+
+def close_deferred() -> None:
+    """Close the sessions whose close was deferred (see ``DEFER_CLOSE``)."""
+    while _DEFERRED:
+        _close_bounded(*_DEFERRED.pop())
+
+
+def _close_bounded(name: str, session: Any, declared: list[Any] | None = None) -> None:
+    """Undeclare what was declared and close the session, but give up after
+    CLOSE_TIMEOUT_S: with peers leaving at the same moment Zenoh's close (and an
+    undeclare) can block for its own ~10 s timeout (eclipse-zenoh/zenoh#2675), and a node
+    must still write its summary and finish its recording before a supervisor escalates
+    to SIGKILL."""
+    errors: list[str] = []
+
+    def run() -> None:
+        for obj in declared or ():
+            try:
+                obj.undeclare()
+            except Exception:  # already gone with a dead link: nothing left to undeclare
+                pass
+        try:
+            session.close()
+        except Exception as exc:
+            errors.append(str(exc))
+    t = threading.Thread(target=run, name=f"{name}-zenoh-close", daemon=True)
+    t0 = time.monotonic()
+    t.start()
+    t.join(CLOSE_TIMEOUT_S)
+    if t.is_alive():
+        SESSIONS_LEFT_OPEN.append(name)
+        print(f"[{name}] zenoh session did not close in {CLOSE_TIMEOUT_S:g} s; leaving it",
+              file=sys.stderr, flush=True)
+    elif errors:
+        print(f"[{name}] zenoh session close: {errors[0]}", file=sys.stderr, flush=True)
+    elif time.monotonic() - t0 > 1.0:
+        print(f"[{name}] zenoh session took {time.monotonic() - t0:.1f} s to close",
+              file=sys.stderr, flush=True)
 
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
@@ -337,33 +378,6 @@ def tls_failure(config: Callable[[], zenoh.Config]) -> str:
     lines = [ln for ln in text.splitlines() if " WARN " in ln or ln.startswith("open: ")]
     last = lines[-1].split(": ", 1)[-1] if lines else "no reason logged"
     return "could not be opened: " + re.sub(r"\s+at /\S+", "", last)
-
-
-def _close_bounded(name: str, session: Any) -> None:
-    """Close a session, but give up after CLOSE_TIMEOUT_S: with peers leaving at the same
-    moment Zenoh's close can block for its own ~10 s timeout (eclipse-zenoh/zenoh#2675),
-    and a node must still write its summary and finish its recording before a supervisor
-    escalates to SIGKILL."""
-    errors: list[str] = []
-
-    def run() -> None:
-        try:
-            session.close()
-        except Exception as exc:
-            errors.append(str(exc))
-    t = threading.Thread(target=run, name=f"{name}-zenoh-close", daemon=True)
-    t0 = time.monotonic()
-    t.start()
-    t.join(CLOSE_TIMEOUT_S)
-    if t.is_alive():
-        SESSIONS_LEFT_OPEN.append(name)
-        print(f"[{name}] zenoh session did not close in {CLOSE_TIMEOUT_S:g} s; leaving it",
-              file=sys.stderr, flush=True)
-    elif errors:
-        print(f"[{name}] zenoh session close: {errors[0]}", file=sys.stderr, flush=True)
-    elif time.monotonic() - t0 > 1.0:
-        print(f"[{name}] zenoh session took {time.monotonic() - t0:.1f} s to close",
-              file=sys.stderr, flush=True)
 
 
 def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,

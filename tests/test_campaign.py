@@ -144,6 +144,9 @@ def test_bad_campaign_input_is_one_line():
         assert r.returncode == 2 and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert parse_rates("0:0.8:0.05")[-1] == 0.8 and len(parse_rates("0:0.8:0.05")) == 17
+    empty = cloudwing("campaign", "fig2", "--rates", "0.3:0.1:0.1", "--out",
+                      "/tmp/cw-never")
+    assert empty.returncode == 2 and "the range is empty" in empty.stderr, empty.stderr
 
 
 @pytest.mark.zenoh

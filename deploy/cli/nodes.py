@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from common import transport
 from common.errors import ConfigError
 from common.transport import StopFlag, check_uav_id
 from deploy.cli.scenario_args import scenario_from_args
@@ -23,11 +24,27 @@ def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> int:
     return 0
 
 
+def _node(fn: Any) -> Any:
+    """Run a node command with its Zenoh sessions closed last: its summary and recording
+    are written first, so nothing it measured depends on Zenoh's teardown (a session
+    close can block, eclipse-zenoh/zenoh#2675, or fail)."""
+    def wrapped(args: argparse.Namespace) -> int:
+        transport.DEFER_CLOSE[0] = True
+        try:
+            return int(fn(args))
+        finally:
+            transport.close_deferred()
+            transport.DEFER_CLOSE[0] = False
+    wrapped.__doc__ = fn.__doc__
+    return wrapped
+
+
 def _check_fraction(name: str, v: float) -> None:
     if not 0.0 < v < 1.0:
         raise ConfigError("command line", name, f"must be a fraction of Ts in (0, 1), got {v}")
 
 
+@_node
 def run_uav(args: argparse.Namespace) -> int:
     from uav_node.node import UavNodeSettings, run
 
@@ -50,6 +67,7 @@ def run_uav(args: argparse.Namespace) -> int:
     return _finish(args, summary)
 
 
+@_node
 def run_cloud(args: argparse.Namespace) -> int:
     from cloud_node.node import CloudNodeSettings, run
 
@@ -67,6 +85,7 @@ def run_cloud(args: argparse.Namespace) -> int:
     return _finish(args, summary)
 
 
+@_node
 def run_relay(args: argparse.Namespace) -> int:
     from netem.profile import profile_path
     from netem.relay import RelayNodeSettings, run, send_control

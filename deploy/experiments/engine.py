@@ -412,6 +412,9 @@ def parse_rates(text: str) -> list[float]:
     except ValueError:
         raise CloudwingError(
             f"--rates: expected start:stop:step or a comma list, got {text!r}") from None
-    if not rates or any(not 0.0 <= r <= 1.0 for r in rates):
+    if not rates:
+        raise CloudwingError(f"--rates {text}: the range is empty (start:stop:step needs "
+                             "start <= stop)" if ":" in text else f"--rates {text!r}: no rate")
+    if any(not 0.0 <= r <= 1.0 for r in rates):
         raise CloudwingError(f"--rates: every rate must be in [0, 1], got {rates}")
     return rates
