@@ -115,6 +115,44 @@ def failure_class(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     return "", -1
 
 
+def _peak(x: np.ndarray, fn: Any) -> float:
+    return float(fn(x)) if len(x) and np.all(np.isfinite(x)) else float("nan")
+
+
+def peaks(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray, airspeed: np.ndarray,
+          Ts: float, s: StabilitySettings, last_step_tick: int = 0) -> dict[str, float]:
+    """The extremes every bound of a stability definition is judged on, so a campaign's
+    rows can be judged again under another definition (:func:`judge`) without flying
+    again; NaN when a value went non-finite."""
+    n = len(h_err)
+    w = int(round(s.settle_window_s / Ts))
+    start = max(n - w, last_step_tick + w)
+    tail = h_err[start:] if w > 0 and start < n else h_err[:0]
+    return {"peak_abs_theta_deg": math.degrees(_peak(np.abs(theta), np.max)),
+            "peak_abs_phi_deg": math.degrees(_peak(np.abs(phi), np.max)),
+            "min_airspeed_m_s": _peak(airspeed, np.min),
+            "max_airspeed_m_s": _peak(airspeed, np.max),
+            "final_window_error_m": _peak(np.abs(tail), np.max) if len(tail) else 0.0}
+
+
+def judge(row: dict[str, Any], max_attitude_deg: float, airspeed_m_s: tuple[float, float],
+          max_altitude_error_m: float, settle_error_m: float | None) -> bool:
+    """Stable under another definition, from a flight's :func:`peaks` (``settle_error_m``
+    None: no final-window rule).  A flight stopped early is unstable under any definition
+    inside the stop envelope."""
+    vals = [row.get(k) for k in ("peak_abs_theta_deg", "peak_abs_phi_deg", "min_airspeed_m_s",
+                                 "max_airspeed_m_s", "max_abs_altitude_error_m",
+                                 "final_window_error_m")]
+    if row.get("ticks", 0) < row.get("planned_ticks", 0) or any(
+            v is None or not math.isfinite(v) for v in vals):
+        return False
+    th, ph, va_lo, va_hi, h_err, tail = vals
+    return bool(th <= max_attitude_deg and ph <= max_attitude_deg
+                and airspeed_m_s[0] <= va_lo and va_hi <= airspeed_m_s[1]
+                and h_err <= max_altitude_error_m
+                and (settle_error_m is None or tail <= settle_error_m))
+
+
 def last_step(h_ref: np.ndarray) -> int:
     """The tick of the reference's last change (0 if it never changes)."""
     steps = np.flatnonzero(np.diff(h_ref) != 0)
@@ -160,7 +198,7 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
         else ("", -1)
     if why and not cls:      # stopped early inside every bound (only a foreign stop can)
         cls = "stopped"
-    return {
+    return {**peaks(err, theta, phi, airspeed, Ts, s, step),
         "rmse_altitude_m": float(np.sqrt(np.mean(err[finite] ** 2))) if finite.any()
         else float("nan"),
         "max_abs_altitude_error_m": float(np.max(np.abs(err[finite]))) if finite.any()

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from common.metrics import FAILURE_CLASSES, failure_class, tracking_metrics
+from common.metrics import FAILURE_CLASSES, failure_class, judge, tracking_metrics
 from common.scenario import StabilitySettings
 from tests.distributed import cloudwing
 
@@ -87,3 +87,39 @@ def test_sim_reports_the_class_of_a_real_failure():
     assert 0 <= m["failure_tick"] < m["ticks"] and m["rmse_ticks"] == m["ticks"]
     text = cloudwing("sim", "--controller", "lqg-hold", "--loss-rate", "0.75", "--seed", "1")
     assert f"first failure: {m['failure_class']}" in text.stdout, text.stdout
+
+
+@pytest.mark.slow
+def test_campaign_rows_judged_again_match_and_keep_their_class_when_re_flown(tmp_path):
+    """Rows of a small campaign: judged again from their peaks under the scenario's own
+    definition, every verdict is the flown one; the strict definition is never more
+    lenient on attitude; an unstable row re-flown with `cloudwing sim` has its class."""
+    from common.scenario import load_scenario
+    from deploy.experiments.engine import FlightSpec, Runner
+    from deploy.experiments.paper import definitions, failure_breakdown, sensitivity
+
+    specs = [FlightSpec("t", c, c, r, r, s) for c in ("mpc", "lqg-hold")
+             for r in (0.3, 0.7) for s in range(4)]
+    rows = Runner(workers=1).execute("t", specs, tmp_path / "t.jsonl")
+    sc = load_scenario("paper")
+    d = definitions(sc)
+    for r in rows:
+        assert judge(r, **d["reading"]) == r["stable"], r["key"]
+        assert bool(r["failure_class"]) == (not r["stable"])
+        if judge(r, **d["strict"]):
+            assert r["peak_abs_theta_deg"] <= 45.0 and r["peak_abs_phi_deg"] <= 45.0
+    bad = [r for r in rows if not r["stable"]]
+    assert bad, "no unstable flight at 70 %: the test would prove nothing"
+    fb = failure_breakdown(rows, ["mpc", "lqg-hold"])
+    assert sum(n for g in fb.values() for by in g.values() for n in by.values()) == len(bad)
+    sens = sensitivity(rows, ["mpc", "lqg-hold"], sc)
+    for g in ("mpc", "lqg-hold"):       # a laxer rule never gives an earlier threshold
+        ts = [sens["reading"][g][rule]["threshold"] or 2.0
+              for rule in ("first unstable seed", ">= 10 %", "majority")]
+        assert ts == sorted(ts), (g, ts)
+    r = bad[0]
+    out = cloudwing("sim", "--controller", r["controller"], "--sensor-loss-rate",
+                    str(r["sensor_loss"]), "--actuator-loss-rate", str(r["actuator_loss"]),
+                    "--seed", str(r["seed"]), "--json")
+    m = json.loads(out.stdout)
+    assert (m["failure_class"], m["failure_tick"]) == (r["failure_class"], r["failure_tick"])

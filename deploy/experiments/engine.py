@@ -129,7 +129,9 @@ def _row(spec: FlightSpec, table: dict[str, Any], m: dict[str, Any], wall: float
               "initial_pitch_offset_rad"):
         row[k] = f[k]
     for k in ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "unstable_reason",
-              "failure_class", "failure_tick", "rmse_ticks", "sensor_drop_rate",
+              "failure_class", "failure_tick", "rmse_ticks", "peak_abs_theta_deg",
+              "peak_abs_phi_deg", "min_airspeed_m_s", "max_airspeed_m_s",
+              "final_window_error_m", "sensor_drop_rate",
               "actuator_drop_rate", "max_consecutive_drops_sensor",
               "max_consecutive_drops_actuator", "ticks", "planned_ticks"):
         row[k] = m.get(k)

@@ -56,6 +56,35 @@ def fig2(summary: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
+CLASS_COLOURS = {"pitch": "tab:red", "roll": "tab:blue", "airspeed": "tab:orange",
+                 "altitude": "tab:green", "final_window": "tab:purple",
+                 "non_finite": "black", "stopped": "tab:gray", "unknown": "tab:gray"}
+
+
+def fig2_failures(summary: dict[str, Any], path: Path) -> Path:
+    """What failed first in the unstable flights: one panel per controller, a stacked bar
+    per rate (issue #12)."""
+    ctrls = summary["controllers"]
+    fig, axes = _plt().subplots(1, len(ctrls), figsize=(3.2 * len(ctrls), 3.6), sharey=True,
+                                squeeze=False)
+    rates = summary["rates"]
+    for ax, c in zip(axes[0], ctrls, strict=True):
+        by = summary.get("failures", {}).get(c, {})
+        bottom = np.zeros(len(rates))
+        for cls, colour in CLASS_COLOURS.items():
+            n = np.array([by.get(f"{r:.2f}", {}).get(cls, 0) for r in rates], float)
+            if n.any():
+                ax.bar(rates, n, width=0.035, bottom=bottom, color=colour, label=cls)
+                bottom += n
+        ax.set(title=c, xlabel="dropout rate", xlim=(min(rates) - 0.05, max(rates) + 0.05))
+        ax.grid(alpha=0.3, axis="y")
+        if bottom.any():
+            ax.legend(fontsize=7, loc="upper left")
+    axes[0][0].set_ylabel(f"unstable seeds (of {summary['seeds']})")
+    fig.suptitle("Fig. 2: what failed first in each unstable flight", fontsize=10)
+    return _save(fig, path)
+
+
 def fig3(summary: dict[str, Any], rows: Rows, path: Path) -> Path:
     """One panel per rate: every controller's altitude and the reference."""
     rates = summary["rates"]
@@ -139,7 +168,7 @@ def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path
     """The figures of campaign ``name``, written into ``out``."""
     path = out / f"{name}.png"
     if name == "fig2":
-        return [fig2(summary, path)]
+        return [fig2(summary, path), fig2_failures(summary, out / "fig2_failures.png")]
     if name == "fig3":
         return [fig3(summary, rows, path)]
     if name == "fig4":

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import CloudwingError
+from common.metrics import judge
 from common.scenario import CONTROLLERS, Scenario
 from deploy.experiments.engine import (
     FlightSpec,
@@ -275,6 +276,56 @@ def variant_specs(camp: VariantCampaign, cs: CampaignSettings, profile_dir: Path
     return out
 
 
+# ------------------------------------------------------------------------ definitions
+# the rules that turn a rate's unstable seeds into "the threshold" (issue #12): the first
+# rate with any unstable seed, with >= 10 % (cloudwing's reading), with a majority
+THRESHOLD_RULES = {"first unstable seed": 1e-9, ">= 10 %": 0.10, "majority": 0.5 + 1e-9}
+
+
+def definitions(sc: Scenario) -> dict[str, dict[str, Any]]:
+    """The stability definitions a campaign is judged under: cloudwing's reading (the
+    scenario's ``[stability]``) and a stricter second one (|theta|, |phi| < 45 deg, no
+    final-window rule, airspeed 8-35 m/s)."""
+    st, va = sc.stability, sc.flight.airspeed_mps
+    return {
+        "reading": {"max_attitude_deg": st.max_attitude_deg,
+                    "airspeed_m_s": (st.airspeed_min_factor * va, st.airspeed_max_factor * va),
+                    "max_altitude_error_m": st.max_altitude_error_m,
+                    "settle_error_m": st.settle_error_m if st.settle_window_s > 0 else None},
+        "strict": {"max_attitude_deg": 45.0, "airspeed_m_s": (8.0, 35.0),
+                   "max_altitude_error_m": st.max_altitude_error_m, "settle_error_m": None}}
+
+
+def sensitivity(rows: list[dict[str, Any]], groups: tuple[str, ...] | list[str],
+                sc: Scenario) -> dict[str, Any]:
+    """Thresholds of every group under every definition and threshold rule, judged again
+    from each flight's peaks (no flight is flown again)."""
+    out: dict[str, Any] = {}
+    for dname, d in definitions(sc).items():
+        judged = [{**r, "stable": judge(r, **d)} for r in rows]
+        for g in groups:
+            table = by_rate(judged, g, rate_of)
+            for rule, frac in THRESHOLD_RULES.items():
+                t = threshold(table, frac)
+                out.setdefault(dname, {}).setdefault(g, {})[rule] = {
+                    "threshold": t["threshold"], "ci_low": t["ci_low"],
+                    "ci_high": t["ci_high"]}
+            out[dname][g]["unstable"] = [row["unstable"] for row in table]
+    return out
+
+
+def failure_breakdown(rows: list[dict[str, Any]], groups: tuple[str, ...] | list[str]
+                      ) -> dict[str, dict[str, dict[str, int]]]:
+    """group -> rate -> failure class -> count of unstable flights."""
+    out: dict[str, dict[str, dict[str, int]]] = {}
+    for r in rows:
+        if r["group"] in groups and not r["stable"]:
+            cls = r.get("failure_class") or "unknown"
+            by = out.setdefault(r["group"], {}).setdefault(f"{rate_of(r):.2f}", {})
+            by[cls] = by.get(cls, 0) + 1
+    return out
+
+
 # ------------------------------------------------------------------------ summaries
 def summarise(cs: CampaignSettings, sc: Scenario, specs_: list[FlightSpec],
               rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -287,7 +338,8 @@ def summarise(cs: CampaignSettings, sc: Scenario, specs_: list[FlightSpec],
         tables = {c: by_rate(rows, c, rate_of) for c in cs.controllers}
         return {**base, "seeds": cs.seeds, "controllers": list(cs.controllers),
                 "thresholds": {c: threshold(tables[c]) for c in cs.controllers},
-                "tables": tables}
+                "tables": tables, "failures": failure_breakdown(rows, cs.controllers),
+                "sensitivity": sensitivity(rows, cs.controllers, sc)}
     if cs.name == "fig3":
         tracking = [{"rate": rate, "controller": r["controller"],
                      "rmse_altitude_m": r["rmse_altitude_m"], "stable": r["stable"]}

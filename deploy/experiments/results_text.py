@@ -115,6 +115,45 @@ def variants_table(s: Summary, camp: VariantCampaign) -> list[str]:
 
 
 # ------------------------------------------------------------------------ summary.md
+def failure_table(s: Summary) -> list[str]:
+    """What failed first, per controller and rate (only rates with unstable flights)."""
+    fb = s.get("failures", {})
+    md = ["| controller | rate | unstable | what failed first |", "|---|---|---|---|"]
+    for c in s["controllers"]:
+        for rate, by in sorted(fb.get(c, {}).items()):
+            what = ", ".join(f"{k} {n}" for k, n in sorted(by.items(), key=lambda x: -x[1]))
+            md.append(f"| {c} | {float(rate):.0%} | {sum(by.values())} | {what} |")
+    return md
+
+
+def sensitivity_table(s: Summary) -> list[str]:
+    """Thresholds under the two stability definitions and three threshold rules."""
+    sens = s.get("sensitivity", {})
+    rules = ("first unstable seed", ">= 10 %", "majority")
+    md = ["| controller | definition | " + " | ".join(rules) + " |",
+          "|---|---|" + "---|" * len(rules)]
+    for c in s["controllers"]:
+        for dname in ("reading", "strict"):
+            t = sens.get(dname, {}).get(c)
+            if t:
+                md.append(f"| {c} | {dname} | " + " | ".join(
+                    f"{_short(t[r]['threshold'])} [{_short(t[r]['ci_low'])}, "
+                    f"{_short(t[r]['ci_high'])}]" for r in rules) + " |")
+    return md
+
+
+def _short(r: float | None) -> str:
+    return "none" if r is None else f"{r:.0%}"
+
+
+SENSITIVITY_NOTE = ("*reading*: cloudwing's definition (the scenario's `[stability]`); "
+                    "*strict*: |θ|, |φ| < 45°, airspeed 8–35 m/s, no final-window rule. "
+                    "Rules: the first rate with any unstable seed, with ≥ 10 % of them, with "
+                    "a majority; 95 % bootstrap intervals in brackets (none: no rate in the range "
+                    "reaches it). Every flight is judged again from "
+                    "its recorded peaks, none is flown again.")
+
+
 def _fig2_md(s: Summary) -> list[str]:
     ctrls, th = s["controllers"], s["thresholds"]
     md = ["# Fig. 2: stability threshold against dropout rate", "",
@@ -128,7 +167,11 @@ def _fig2_md(s: Summary) -> list[str]:
         md.append(f"| {c} | {reading(c).label} | {_fmt_rate(t['threshold'])} | "
                   f"{_fmt_rate(t['ci_low'])} .. {_fmt_rate(t['ci_high'])} |")
     return md + ["", "Unstable seeds and median altitude RMSE of the stable ones:", "",
-                 *rate_table(s), "", "![fig2](fig2.png)"]
+                 *rate_table(s), "", "![fig2](fig2.png)", "",
+                 "What failed first in each unstable flight:", "", *failure_table(s), "",
+                 "![failures](fig2_failures.png)", "",
+                 "Thresholds under other definitions and rules:", "", SENSITIVITY_NOTE, "",
+                 *sensitivity_table(s)]
 
 
 def _fig3_md(s: Summary) -> list[str]:
@@ -241,7 +284,11 @@ def _fig2_section(f2: Summary) -> list[str]:
                      f"{_pct(t['ci_low'])} .. {_pct(t['ci_high'])} | {_paper_claim(c)} |")
     return lines + ["", *_fig2_verdicts(f2), "", "![Fig. 2](figures/fig2.png)", "",
                     "Unstable seeds and median altitude RMSE of the stable ones:", "",
-                    *rate_table(f2), "", ""]
+                    *rate_table(f2), "", "What failed first in each unstable flight "
+                    "(the stability bound broken first):", "", *failure_table(f2), "",
+                    "![failures](figures/fig2_failures.png)", "",
+                    "The thresholds under another definition of stable and other threshold "
+                    "rules:", "", SENSITIVITY_NOTE, "", *sensitivity_table(f2), "", ""]
 
 
 def _fig4_controller(f4: Summary) -> str:
