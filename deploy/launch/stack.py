@@ -48,16 +48,23 @@ class Node:
 
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL: the node closes its session on the first."""
+        sent = []
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
                               (signal.SIGKILL, 3.0)):
                 with contextlib.suppress(ProcessLookupError):
                     self.proc.send_signal(sig)
+                sent.append(sig.name)
                 try:
                     self.proc.wait(wait)
                     break
                 except subprocess.TimeoutExpired:
                     continue
+        if self._fh is not None and len(sent) > 1:    # it did not stop when asked: say so
+            self._fh.write(f"[launcher] {self.name} did not stop on SIGINT within "
+                           f"{timeout_s:g} s; sent {', '.join(sent)}; exit status "
+                           f"{self.proc.returncode}\n")
+            self._fh.flush()
         if self._fh is not None:
             self._fh.close()
             self._fh = None
