@@ -11,6 +11,9 @@ router listens with, whose subject-alternative names are the addresses clients d
 (``localhost``, ``127.0.0.1`` and every ``--host``).  The CA's private key is written
 beside the certificates for issuing more later; no node reads it, and
 ``cloudwing keys --for ROLE`` leaves it out.
+
+``cryptography`` is imported only where certificates are made or read: a node only
+hands Zenoh the paths (:class:`TlsFiles`), and a flying process loads no OpenSSL.
 """
 
 from __future__ import annotations
@@ -20,13 +23,13 @@ import ipaddress
 import os
 from dataclasses import dataclass
 from pathlib import Path
-
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+from typing import TYPE_CHECKING
 
 from common.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
 
 TLS_DIR = "tls"
 CA_CERT, CA_KEY = "ca.pem", "ca-key.pem"
@@ -62,11 +65,16 @@ class TlsFiles:
 
 
 def _name(cn: str) -> x509.Name:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
     return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "cloudwing"),
                       x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
 def _san(host: str) -> x509.GeneralName:
+    from cryptography import x509
+
     try:
         return x509.IPAddress(ipaddress.ip_address(host))
     except ValueError:
@@ -75,6 +83,10 @@ def _san(host: str) -> x509.GeneralName:
 
 def make_ca(cn: str, not_before: dt.datetime, not_after: dt.datetime
             ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+
     key = ec.generate_private_key(ec.SECP256R1())
     cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(_name(cn))
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
@@ -96,6 +108,11 @@ def issue(ca_key: ec.EllipticCurvePrivateKey, ca_cert: x509.Certificate, cn: str
           ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """A leaf certificate for client and server use; ``hosts`` become its SAN (a name
     is always needed: webpki ignores the common name when it checks a server)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
     key = ec.generate_private_key(ec.SECP256R1())
     cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca_cert.subject)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
@@ -125,11 +142,15 @@ def _write(path: Path, data: bytes, secret: bool) -> None:
 
 
 def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
     return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
 
 
 def _pem_cert(cert: x509.Certificate) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
     return cert.public_bytes(serialization.Encoding.PEM)
 
 
@@ -167,7 +188,10 @@ def write_pki(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
 
 
 def describe(directory: str | Path, role: str) -> str:
-    """Name, names and validity of a role's certificate, for ``cloudwing keys --show``."""
+    """Name, names and validity of a role's certificate, for ``cloudwing keys``."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
     c = x509.load_pem_x509_certificate((Path(directory) / TLS_DIR / f"{role}.pem").read_bytes())
     cn = c.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
     try:
@@ -182,6 +206,10 @@ def describe(directory: str | Path, role: str) -> str:
 def load_ca(directory: str | Path
             ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """The CA of a key directory made by ``cloudwing keys`` (its certificate and key)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
     d = Path(directory) / TLS_DIR
     try:
         ca_key = serialization.load_pem_private_key((d / CA_KEY).read_bytes(), None)

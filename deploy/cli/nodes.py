@@ -31,10 +31,10 @@ def _node(fn: Any) -> Any:
     are written first, so nothing it measured depends on Zenoh's teardown (a session
     close can block, eclipse-zenoh/zenoh#2675, or fail)."""
     def wrapped(args: argparse.Namespace) -> int:
-        # a node that does not stop on SIGINT is sent SIGTERM by its supervisor: say where
-        # every thread was (and on a fatal signal too), so a hang leaves its trace in the log
+        # a node that does not stop on SIGINT gets SIGUSR1 from its supervisor: say where
+        # every thread is (and on a fatal signal), so a hang leaves its trace in the log
         faulthandler.enable()
-        faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
         transport.DEFER_CLOSE[0] = True
         try:
             return int(fn(args))

@@ -59,6 +59,10 @@ class Node:
                     self.proc.wait(wait)
                     break
                 except subprocess.TimeoutExpired:
+                    if sig == signal.SIGINT:           # stuck: where? (the node's log)
+                        with contextlib.suppress(ProcessLookupError):
+                            self.proc.send_signal(signal.SIGUSR1)
+                        time.sleep(1.0)
                     continue
         if self._fh is not None and len(sent) > 1:    # it did not stop when asked: say so
             self._fh.write(f"[launcher] {self.name} did not stop on SIGINT within "
