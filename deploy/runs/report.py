@@ -140,8 +140,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"report of {args.target} ({', '.join(f.name for f in log.files)})")
     for k in ("scenario", "controller", "seed", "timing", "rmse_altitude_m",
-              "max_abs_altitude_error_m", "stable", "unstable_reason", "sensor_drop_rate",
-              "actuator_drop_rate", "max_consecutive_drops_sensor",
+              "max_abs_altitude_error_m", "stable", "unstable_reason", "failure_class",
+              "failure_tick", "rmse_ticks", "sensor_drop_rate", "actuator_drop_rate",
+              "max_consecutive_drops_sensor",
               "max_consecutive_drops_actuator", "buffer_length_in_use",
               "buffer_length_implied", "control_not_on_time", "uav_deadline_misses",
               "latency_sensor_to_actuator_us_p50", "latency_sensor_to_actuator_us_p99",
