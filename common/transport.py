@@ -180,6 +180,9 @@ class Arrival:
     data: Any
 
 
+STOP_ON_EOF = "CLOUDWING_STOP_ON_EOF"   # set by the launcher: EOF on stdin means stop
+
+
 class StopFlag:
     """Set by SIGINT/SIGTERM; the main loops poll it and leave through their finally."""
 
@@ -191,7 +194,20 @@ class StopFlag:
             self.event.set()
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        if os.environ.get(STOP_ON_EOF) == "1":
+            threading.Thread(target=self._watch_stdin, name="stop-on-eof", daemon=True).start()
         return self
+
+    def _watch_stdin(self) -> None:
+        """A launcher's second way to ask for a stop, independent of signal delivery: it
+        closes the node's stdin.  (Clean-clone test runs saw a lockstep Cloud whose main
+        loop kept polling while SIGINT and SIGTERM never set the flag; cause unknown.)"""
+        try:
+            while sys.stdin.buffer.read(4096):
+                pass
+        except (OSError, ValueError):
+            pass
+        self.event.set()
 
     @property
     def set(self) -> bool:

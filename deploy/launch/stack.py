@@ -49,6 +49,9 @@ class Node:
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL: the node closes its session on the first."""
         sent = []
+        if self.proc.stdin is not None:        # the first way to ask: EOF on its stdin
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
                               (signal.SIGKILL, 3.0)):
@@ -123,8 +126,12 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     fh = (run_dir / f"{name}.log").open("w") if log else None
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=fh if fh else None,
-                            env={**os.environ, **(env or {})}, start_new_session=True)
+    node_env = {**os.environ, **(env or {})}
+    if command in ("uav", "cloud", "relay"):
+        node_env["CLOUDWING_STOP_ON_EOF"] = "1"      # Node.stop closes stdin, then signals
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if command in ("uav", "cloud", "relay")
+                            else None, stdout=subprocess.DEVNULL, stderr=fh if fh else None,
+                            env=node_env, start_new_session=True)
     return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
 
 
