@@ -202,10 +202,10 @@ class StopFlag:
         """A launcher's second way to ask for a stop, independent of signal delivery: it
         closes the node's stdin.  (Clean-clone test runs saw a lockstep Cloud whose main
         loop kept polling while SIGINT and SIGTERM never set the flag; cause unknown.)"""
-        try:
-            while sys.stdin.buffer.read(4096):
+        try:           # the raw fd: a buffered reader's lock would block interpreter exit
+            while os.read(0, 4096):
                 pass
-        except (OSError, ValueError):
+        except OSError:
             pass
         self.event.set()
 
