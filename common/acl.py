@@ -29,17 +29,19 @@ from common.transport import ROOT
 _LIVELINESS_WATCH = [("ingress", ["declare_liveliness_subscriber", "liveliness_query"],
                       ["alive/**"]),
                      ("egress", ["liveliness_token", "reply"], ["alive/**"])]
+def _endpoint(node: str) -> list[tuple[str, list[str], list[str]]]:
+    """What the UAV or the Cloud may do: write its own tx keys (and hear of their
+    subscribers), subscribe to and receive its own rx keys, hold its own token."""
+    return [("ingress", ["put"], [f"{node}/tx/*"]),
+            ("egress", ["declare_subscriber"], [f"{node}/tx/*"]),
+            ("ingress", ["declare_subscriber"], [f"{node}/rx/*"]),
+            ("egress", ["put"], [f"{node}/rx/*"]),
+            ("ingress", ["liveliness_token"], [f"alive/*/{node}"]), *_LIVELINESS_WATCH]
+
+
 GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
-    "uav": [("ingress", ["put"], ["uav/tx/*"]),
-            ("egress", ["declare_subscriber"], ["uav/tx/*"]),
-            ("ingress", ["declare_subscriber"], ["uav/rx/*"]),
-            ("egress", ["put"], ["uav/rx/*"]),
-            ("ingress", ["liveliness_token"], ["alive/*/uav"]), *_LIVELINESS_WATCH],
-    "cloud": [("ingress", ["put"], ["cloud/tx/*"]),
-              ("egress", ["declare_subscriber"], ["cloud/tx/*"]),
-              ("ingress", ["declare_subscriber"], ["cloud/rx/*"]),
-              ("egress", ["put"], ["cloud/rx/*"]),
-              ("ingress", ["liveliness_token"], ["alive/*/cloud"]), *_LIVELINESS_WATCH],
+    "uav": _endpoint("uav"),
+    "cloud": _endpoint("cloud"),
     "relay": [("ingress", ["declare_subscriber"], ["uav/tx/*", "cloud/tx/*"]),
               ("egress", ["put"], ["uav/tx/*", "cloud/tx/*"]),
               ("ingress", ["put"], ["uav/rx/*", "cloud/rx/*", "relay/events"]),

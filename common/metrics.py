@@ -41,6 +41,15 @@ def run_lengths(flags: np.ndarray) -> list[int]:
     return out
 
 
+def final_window(n: int, Ts: float, s: StabilitySettings, last_step_tick: int) -> slice | None:
+    """The ticks the final-window rule judges: the last ``settle_window_s`` of a flight of
+    ``n`` ticks, starting no earlier than ``settle_window_s`` after the reference's last
+    step; None when there is nothing to judge."""
+    w = int(round(s.settle_window_s / Ts))
+    start = max(n - w, last_step_tick + w)
+    return slice(start, n) if w > 0 and start < n else None
+
+
 def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
                         airspeed: np.ndarray, trim_airspeed: float, Ts: float,
                         planned_ticks: int, s: StabilitySettings, last_step_tick: int = 0,
@@ -67,10 +76,9 @@ def stability_violation(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     err = np.abs(h_err)
     if np.max(err) > s.max_altitude_error_m:
         return f"altitude error reached {np.max(err):.1f} m"
-    w = int(round(s.settle_window_s / Ts))
-    start = max(n - w, last_step_tick + w)
-    if w > 0 and start < n and np.max(err[start:]) > s.settle_error_m:
-        return f"altitude error {np.max(err[start:]):.1f} m in the final {s.settle_window_s:g} s"
+    win = final_window(n, Ts, s, last_step_tick)
+    if win is not None and np.max(err[win]) > s.settle_error_m:
+        return f"altitude error {np.max(err[win]):.1f} m in the final {s.settle_window_s:g} s"
     return ""
 
 
@@ -105,13 +113,11 @@ def failure_class(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray,
     if broken:
         t, _, c = min(broken)
         return c, t
-    n = min(len(a) for a in arrays)
-    w = int(round(s.settle_window_s / Ts))
-    start = max(n - w, last_step_tick + w)
-    if w > 0 and start < n:
-        over = np.abs(h_err[start:n]) > s.settle_error_m
+    win = final_window(min(len(a) for a in arrays), Ts, s, last_step_tick)
+    if win is not None:
+        over = np.abs(h_err[win]) > s.settle_error_m
         if over.any():
-            return "final_window", start + _first(over)
+            return "final_window", win.start + _first(over)
     return "", -1
 
 
@@ -124,10 +130,8 @@ def peaks(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray, airspeed: np.nd
     """The extremes every bound of a stability definition is judged on, so a campaign's
     rows can be judged again under another definition (:func:`judge`) without flying
     again; NaN when a value went non-finite."""
-    n = len(h_err)
-    w = int(round(s.settle_window_s / Ts))
-    start = max(n - w, last_step_tick + w)
-    tail = h_err[start:] if w > 0 and start < n else h_err[:0]
+    win = final_window(len(h_err), Ts, s, last_step_tick)
+    tail = h_err[win] if win is not None else h_err[:0]
     return {"peak_abs_theta_deg": math.degrees(_peak(np.abs(theta), np.max)),
             "peak_abs_phi_deg": math.degrees(_peak(np.abs(phi), np.max)),
             "min_airspeed_m_s": _peak(airspeed, np.min),

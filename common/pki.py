@@ -53,9 +53,15 @@ class TlsFiles:
     role: str
 
     @staticmethod
-    def of(directory: str | Path, role: str) -> TlsFiles:
+    def of_paths(directory: str | Path, role: str) -> TlsFiles:
+        """Where ``role``'s files are in a key directory (not checked)."""
         d = Path(directory) / TLS_DIR
-        f = TlsFiles(d / CA_CERT, d / f"{role}.pem", d / f"{role}-key.pem", role)
+        return TlsFiles(d / CA_CERT, d / f"{role}.pem", d / f"{role}-key.pem", role)
+
+    @staticmethod
+    def of(directory: str | Path, role: str) -> TlsFiles:
+        """``role``'s files, or a one-line error naming the first one missing."""
+        f = TlsFiles.of_paths(directory, role)
         for p in (f.ca, f.cert, f.key):
             if not p.is_file():
                 raise ConfigError(str(p), TLS_DIR, f"is missing (the {role} needs it): make "

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.auth import FlightKeys, flight_uav_id, generate, load, write
+from common.auth import HOLDS, FlightKeys, flight_uav_id, generate, load, write
 from common.errors import ConfigError
 from common.packets import MAX_FLIGHT_ID, Codec
 from common.pki import ROLES, TlsFiles, common_name, describe, load_ca, write_pki
-from common.transport import ZenohOptions, default_endpoint, zenoh_options
+from common.transport import DEFAULT_PORT, ZenohOptions, default_endpoint, zenoh_options
 
 KEYS_ENV = "CLOUDWING_KEYS"
 
@@ -120,8 +120,8 @@ def node_security(args: argparse.Namespace, role: str, uav_id: str,
 
 def control_endpoint(args: argparse.Namespace) -> list[str]:
     """Where ``relay set|status`` dials: the relay's --listen, or the default address."""
-    return [args.listen[0] if args.listen else default_endpoint("tcp/127.0.0.1:7447",
-                                                                uses_tls(args))]
+    return [args.listen[0] if args.listen else default_endpoint(
+        f"tcp/127.0.0.1:{DEFAULT_PORT}", uses_tls(args))]
 
 
 def run_keys(args: argparse.Namespace) -> int:
@@ -192,17 +192,14 @@ def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
     return fk, files
 
 
-# role -> files of the key directory it reads (relative paths)
-SHARE: dict[str, tuple[str, ...]] = {
-    "uav": ("flight.toml", "link.key", "hop.key", "relay.key", "tls/ca.pem", "tls/uav.pem",
-            "tls/uav-key.pem"),
-    "cloud": ("flight.toml", "link.key", "hop.key", "relay.key", "tls/ca.pem",
-              "tls/cloud.pem", "tls/cloud-key.pem"),
-    "relay": ("flight.toml", "hop.key", "relay.key", "operator.key", "tls/ca.pem",
-              "tls/relay.pem", "tls/relay-key.pem", "tls/router.pem", "tls/router-key.pem"),
-    "operator": ("flight.toml", "relay.key", "operator.key", "tls/ca.pem", "tls/operator.pem",
-                 "tls/operator-key.pem"),
-}
+def share(role: str) -> tuple[str, ...]:
+    """The files of a key directory ``role`` reads (relative paths): its packet keys
+    (``common.auth.HOLDS``) and its TLS files (:meth:`TlsFiles.of`; the relay also the
+    router's, which it listens with)."""
+    roles = (role, "router") if role == "relay" else (role,)
+    tls = [TlsFiles.of_paths(Path(), r) for r in roles]
+    return ("flight.toml", *(f"{n}.key" for n in sorted(set(HOLDS[role].values()))),
+            *dict.fromkeys(str(p) for f in tls for p in (f.ca, f.cert, f.key)))
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -214,20 +211,20 @@ def _export(args: argparse.Namespace) -> int:
     src, out = Path(args.source), Path(args.out)
     if src.resolve() == out.resolve():
         raise ConfigError("command line", "--out", "must be another directory than --from")
-    missing = [f for f in SHARE[args.for_role] if not (src / f).is_file()]
+    missing = [f for f in share(args.for_role) if not (src / f).is_file()]
     if missing:
         raise ConfigError(str(src / missing[0]), "keys", f"is missing (the {args.for_role} "
                           "needs it); is --from a directory made by `cloudwing keys`?")
-    clash = [f for f in SHARE[args.for_role] if (out / f).exists()]
+    clash = [f for f in share(args.for_role) if (out / f).exists()]
     if clash and not args.force:
         raise ConfigError(str(out / clash[0]), "keys", "exists already; pass --force")
     (out / "tls").mkdir(parents=True, exist_ok=True)
-    for f in SHARE[args.for_role]:
+    for f in share(args.for_role):
         shutil.copy2(src / f, out / f)
     uav_id = flight_uav_id(src)
     written = write_zenoh_configs(out, uav_id, (args.for_role,))
     print(f"the {args.for_role}'s share of {src}/ in {out}/: "
-          + ", ".join([*SHARE[args.for_role], *(str(w.relative_to(out)) for w in written)]))
+          + ", ".join([*share(args.for_role), *(str(w.relative_to(out)) for w in written)]))
     return 0
 
 

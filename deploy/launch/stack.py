@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from common.errors import CloudwingError
+from common.transport import STOP_ON_EOF
 
 
 def free_port() -> int:
@@ -95,6 +96,9 @@ def ensure_keys(run_dir: Path, uav_id: str = "uav1", hosts: tuple[str, ...] = ()
     return d
 
 
+NODE_COMMANDS = ("uav", "cloud", "relay")   # the flying nodes (keys, recordings, stop on EOF)
+
+
 def secure_argv(argv: list[str]) -> bool:
     """Whether nodes started with these flags use TLS (the default)."""
     return not {"--insecure", "--no-tls"} & set(argv)
@@ -116,21 +120,21 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     default; :func:`ensure_keys`)."""
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
-    if command in ("uav", "cloud", "relay") and not {"--keys", "--insecure"} & set(argv):
+    node = command in NODE_COMMANDS
+    if node and not {"--keys", "--insecure"} & set(argv):
         argv = [*argv, "--keys", str(ensure_keys(run_dir, _uav_id_of(argv)))]
     summary = run_dir / f"{name}.summary.json"
-    if command in ("uav", "cloud", "relay") and not {"--out", "--mcap", "--no-record"} & set(
-            argv):
+    if node and not {"--out", "--mcap", "--no-record"} & set(argv):
         argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
     cmd = [sys.executable, "-m", "deploy.cli.main", command, *argv, "--summary", str(summary)]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     fh = (run_dir / f"{name}.log").open("w") if log else None
     node_env = {**os.environ, **(env or {})}
-    if command in ("uav", "cloud", "relay"):
-        node_env["CLOUDWING_STOP_ON_EOF"] = "1"      # Node.stop closes stdin, then signals
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if command in ("uav", "cloud", "relay")
-                            else None, stdout=subprocess.DEVNULL, stderr=fh if fh else None,
+    if node:
+        node_env[STOP_ON_EOF] = "1"                   # Node.stop closes stdin, then signals
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if node else None,
+                            stdout=subprocess.DEVNULL, stderr=fh if fh else None,
                             env=node_env, start_new_session=True)
     return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
 

@@ -90,7 +90,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
     if not events:
         raise CloudwingError("nothing to replay")
     uav_id = args.uav_id or log.run.get("uav_id", "uav1")
-    sessions = _sessions(args, uav_id, topics)
+    sessions = _sessions(args, uav_id, [log.keys[t] for t in topics])
     try:
         pubs = {}
         for topic in topics:
@@ -99,7 +99,7 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
                 parts = key.split("/")
                 parts[1] = args.uav_id
                 key = "/".join(parts)
-            pubs[topic] = (sessions.get(_writer(topic)) or sessions[""]).publisher(key)
+            pubs[topic] = (sessions.get(_writer(key)) or sessions[""]).publisher(key)
         time.sleep(0.5)            # let subscribers match before the first packet
         t0_rec, t0 = events[0][0], time.monotonic()
         span = (events[-1][0] - t0_rec) / 1e9 / args.speed
@@ -120,12 +120,14 @@ def republish(log: FlightLog, args: argparse.Namespace) -> int:
     return 0
 
 
-def _writer(topic: str) -> str:
-    """The node whose keys a packet channel is written on (and whose certificate may)."""
-    return {"uav": "uav", "cloud": "cloud"}.get(topic.split("/")[1], "relay")
+def _writer(key: str) -> str:
+    """The node that writes a Zenoh key (and whose certificate may): the UAV or the Cloud
+    its own tx keys, the relay every rx key (``common/transport.py``'s layout)."""
+    _root, _uav, node, direction, *_ = key.split("/")
+    return node if direction == "tx" else "relay"
 
 
-def _sessions(args: argparse.Namespace, uav_id: str, topics: list[str]) -> dict[str, Any]:
+def _sessions(args: argparse.Namespace, uav_id: str, keys: list[str]) -> dict[str, Any]:
     """One plain session, or with --keys one TLS session per writer, each with that
     node's certificate: the router's access control lets a certificate write only its
     own node's keys, so a replay into a secure router needs all of them."""
@@ -141,7 +143,7 @@ def _sessions(args: argparse.Namespace, uav_id: str, topics: list[str]) -> dict[
                              "--insecure / --no-tls for a plain TCP router")
     out = {}
     try:
-        for role in dict.fromkeys(_writer(t) for t in topics):
+        for role in dict.fromkeys(_writer(k) for k in keys):
             # a replay loses nothing: its puts block rather than drop
             out[role] = ZenohNode(f"replay-{role}", uav_id, replace(
                 zenoh_options(args, TlsFiles.of(args.keys, role)), block_puts=True)).open()
