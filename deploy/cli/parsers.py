@@ -58,11 +58,11 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-rate", type=float, default=None, metavar="P",
                    help="Bernoulli loss on both the sensor and the actuator channel, in "
                    "[0, 1] (default: the scenario's, 0 in paper; 0.3 in `demo`)")
-    for flag, what, default in (("sensor", "sensor packets", "the scenario's, 0 in paper"),
-                                ("actuator", "control packets", "the scenario's, 0 in paper"),
-                                ("ack", "ACKs", "0: the paper's ACKs are lossless")):
+    for flag, what, default in (("sensor", "sensor packets", ": the scenario's, 0 in paper"),
+                                ("actuator", "control packets", ": the scenario's, 0 in paper"),
+                                ("ack", "ACKs", " 0: the paper's ACKs are lossless")):
         p.add_argument(f"--{flag}-loss-rate", type=float, default=None, metavar="P",
-                       help=f"Bernoulli loss of {what}, in [0, 1] (default {default})")
+                       help=f"Bernoulli loss of {what}, in [0, 1] (default{default})")
     p.add_argument("--profile", default=None,
                    help="netem loss profile (packaged name or TOML path); overrides rates")
     p.add_argument("--seed", type=int, default=None,
