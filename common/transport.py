@@ -81,6 +81,13 @@ def check_uav_id(uav_id: str, flag: str = "--uav-id") -> str:
     return uav_id
 
 
+# Transport lease by timing.  A killed process's link closes at once (its socket does); the
+# lease only decides when a *silent* link counts as dead.  In lockstep, time is virtual:
+# a node starved of CPU for a second on a loaded machine must not lose its session (and
+# the packets in flight with it), which made lockstep flights differ from in-process ones.
+LEASE_MS = {"realtime": 1000, "lockstep": 10000}
+
+
 @dataclass(frozen=True)
 class ZenohOptions:
     mode: str = "client"
@@ -412,8 +419,10 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
                    help="a Zenoh config file; the flags above override its values")
     g.add_argument("--scouting", action="store_true",
                    help="enable multicast scouting (off by default)")
-    g.add_argument("--lease-ms", type=int, default=1000,
-                   help="transport lease: a dead link is noticed after about this (default 1000)")
+    g.add_argument("--lease-ms", type=int, default=None,
+                   help=f"transport lease: a silent link is declared dead after about this "
+                   f"(default {LEASE_MS['realtime']} in real time, {LEASE_MS['lockstep']} in "
+                   f"lockstep, where a loaded machine must not end a session mid-flight)")
     p.set_defaults(_default_listen=default_listen, _default_connect=default_connect)
 
 
@@ -431,10 +440,12 @@ def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles |
     connect = args.connect if args.connect is not None else (
         [default_endpoint(args._default_connect, secure)]
         if args._default_connect and not args.zenoh_config else [])
-    if args.lease_ms < 100:
-        raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {args.lease_ms}")
+    lease_ms = args.lease_ms if getattr(args, "lease_ms", None) is not None else \
+        LEASE_MS["lockstep" if getattr(args, "timing", None) == "lockstep" else "realtime"]
+    if lease_ms < 100:
+        raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {lease_ms}")
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
-                        lease_ms=args.lease_ms,
+                        lease_ms=lease_ms,
                         block_puts=getattr(args, "timing", None) == "lockstep",
                         tls=tls, tls_listen=tls_listen, acl=acl)

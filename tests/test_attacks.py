@@ -253,6 +253,6 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
         assert float(np.max(np.abs(got - ref))) == 0.0, seed
     ra = a.relay.result() if a.relay else None
     ua = a.uav.result()
-    assert ra is not None and ua is not None
+    assert ra is not None and ua is not None, explain(collect(a, rc_a, traj_a))
     assert ra["counts"]["sensor"].get("wrong_flight", 0) > 1000, ra["counts"]
     assert ua["received_control"].get("wrong_flight", 0) > 1000, ua["received_control"]

@@ -6,6 +6,7 @@ import argparse
 import faulthandler
 import json
 import signal
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,16 @@ def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> int:
         Path(args.summary).write_text(text + "\n")
     print(text, flush=True)
     return 0
+
+
+def _fly(args: argparse.Namespace, rec: Any, flight: Callable[[], dict[str, Any]]) -> int:
+    """Run the node's loop; its summary is written before the recording is finished, so
+    a supervisor that loses patience with a slow MCAP writer still gets the summary."""
+    try:
+        return _finish(args, flight())
+    finally:
+        if rec is not None:
+            rec.close()
 
 
 def _node(fn: Any) -> Any:
@@ -63,14 +74,13 @@ def run_uav(args: argparse.Namespace) -> int:
                         quiet=args.quiet)
     sec = node_security(args, "uav", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
-    try:
-        summary = run(sc, sc.network.seed, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
-    except TimeoutError as exc:
-        raise ConfigError("uav", "peers", str(exc)) from None
-    finally:
-        if rec is not None:
-            rec.close()
-    return _finish(args, summary)
+
+    def flight() -> dict[str, Any]:
+        try:
+            return run(sc, sc.network.seed, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
+        except TimeoutError as exc:
+            raise ConfigError("uav", "peers", str(exc)) from None
+    return _fly(args, rec, flight)
 
 
 @_node
@@ -83,12 +93,7 @@ def run_cloud(args: argparse.Namespace) -> int:
                           quiet=args.quiet)
     sec = node_security(args, "cloud", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
-    try:
-        summary = run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
-    finally:
-        if rec is not None:
-            rec.close()
-    return _finish(args, summary)
+    return _fly(args, rec, lambda: run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec))
 
 
 @_node
@@ -121,10 +126,5 @@ def run_relay(args: argparse.Namespace) -> int:
     profile = scenario_profile(sc)
     sec = node_security(args, "relay", uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "relay", sc, profile, args.timing, uav_id)
-    try:
-        summary = run(profile, sc.network.seed, sc.flight.Ts_s, sec.zenoh, s, sec.codec,
-                      StopFlag().install(), rec)
-    finally:
-        if rec is not None:
-            rec.close()
-    return _finish(args, summary)
+    return _fly(args, rec, lambda: run(profile, sc.network.seed, sc.flight.Ts_s, sec.zenoh, s,
+                                       sec.codec, StopFlag().install(), rec))
