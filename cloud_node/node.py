@@ -11,6 +11,7 @@ around :class:`cloud_node.cloud.Cloud`: the wire, deadlines and records.
 
 from __future__ import annotations
 
+import heapq
 import json
 import sys
 import time
@@ -48,6 +49,7 @@ class CloudNodeSettings:
     stall_timeout_s: float = 2.0      # lockstep
     max_ticks: int | None = None      # stop after this many ticks (default: run until stopped)
     quiet: bool = False
+    quiet_ids: bool = True            # a lone Cloud's messages do not name its UAV
 
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
@@ -56,24 +58,40 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-class CloudNode:
-    """The Cloud process of one UAV: a :class:`Cloud` between a Zenoh session and a clock."""
+@dataclass
+class Member:
+    """One UAV a Cloud process serves: its id, its packet codec and its recorder."""
+    uav_id: str
+    codec: Codec
+    rec: Recorder | None = None
+    flight_id: int | None = None       # its liveliness tokens' flight (default: codec's)
 
-    def __init__(self, sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, codec: Codec,
-                 stop: StopFlag | None = None, rec: Recorder | None = None) -> None:
-        self.sc, self.s, self.rec, self.codec = sc, s, rec, codec
-        self.stop = stop or StopFlag()
-        self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
-        warm = Cloud(self.design, sc, s.uav_id)    # load every compiled kernel before tick 0
-        warm.on_sensor(0, SensorPacket(s.uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
-        warm.on_ack(0, 0)
+
+class CloudFlight:
+    """The Cloud of one UAV as a state machine: a :class:`Cloud` between arrivals and a
+    clock, never blocking, so one process can serve a fleet.  Per tick k: ``sensor``
+    (wait for the sensor outcome or its deadline) -> ``on_sensor`` -> publish P(k) ->
+    ``ack`` (wait for the ACK outcome) -> ``on_ack``.  :meth:`advance` goes as far as the
+    arrivals allow and returns when it must next be woken (None: on an arrival)."""
+
+    def __init__(self, cloud_design: Any, sc: Scenario, s: CloudNodeSettings, m: Member,
+                 pub: Any, alive: dict[str, bool]) -> None:
+        self.sc, self.s, self.m, self.rec, self.codec = sc, s, m, m.rec, m.codec
+        self.uav_id, self.design, self.pub, self.alive = m.uav_id, cloud_design, pub, alive
         self.Ts_ns = int(round(sc.flight.Ts_s * 1e9))
         self.lockstep = s.timing == "lockstep"
         self.sensors, self.acks = TickInbox(), TickInbox()
         self.reset = False
-        self.k: int | None = None      # the tick being flown (None: not flying yet)
+        self.cloud: Cloud | None = None
+        self.phase = "start"            # start | sensor | ack
+        self.deadline: int | None = None   # monotonic ns the phase gives up at (None: unset)
+        self.scheduled: int | None = None  # the wake-up the process holds for this flight
+        self.k = 0
+        self.flying: int | None = None  # the tick being flown (None: not flying yet)
         self.jump_to: int | None = None  # secure: the UAV is far ahead; restart there
         self.flown_before = False
+        self.ticks_done = 0
+        self.pending: tuple[Any, ...] = ()   # the tick's sensor-side results, for its ACK
         # every arrival on the sensor and ACK keys lands in exactly one bucket
         self.rx: dict[str, dict[str, int]] = {"sensor": {}, "ack": {}}
         self.counts = {"sensor_received": 0, "sensor_deadline_misses": 0,
@@ -82,12 +100,12 @@ class CloudNode:
         self.one_way_us: list[float] = []
         self.step_us: list[float] = []
         self.base: int | None = None   # monotonic ns of tick 0's expected arrival (min seen)
-        self.node = ZenohNode("cloud", s.uav_id, zopts, codec.flight_id)
         self.t_log = 0
+        self.prefix = "" if s.quiet_ids else f"{self.uav_id}: "
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:
-            print(f"[cloud] {msg}", file=sys.stderr, flush=True)
+            print(f"[cloud] {self.prefix}{msg}", file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ the wire
     def count(self, channel: str, bucket: str, n: int = 1) -> None:
@@ -95,35 +113,34 @@ class CloudNode:
             box = self.rx[channel]
             box[bucket] = box.get(bucket, 0) + n
 
-    def pump(self, item: Any) -> None:
+    def pump(self, ch: str, item: Any) -> None:
         """One arrival: a liveliness change, or a packet into its inbox or a counter."""
-        if self.rec is not None and item.tag in ("sensor", "ack"):
-            self.rec.write("/cloud/rx/sensors" if item.tag == "sensor" else "/cloud/rx/ack",
+        if self.rec is not None and ch in ("sensor", "ack"):
+            self.rec.write("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
                            self.t_log if self.lockstep else item.t_wall_ns, item.data)
-        if item.tag == "alive":
+        if ch == "alive":
             node_name, up = item.data
             if node_name == "uav":
                 self.say("UAV is back" if up else "UAV gone: no more control packets")
                 self.reset = self.reset or not up
             return
-        ch = item.tag
         try:
             msg = self.codec.decode(item.data)
         except DecodeError as exc:
             self.count(ch, exc.reason)
             return
         want = SensorPacket if ch == "sensor" else AckPacket
-        if msg.uav_id != self.s.uav_id:
+        if msg.uav_id != self.uav_id:
             self.count(ch, "other_uav")
         elif not (isinstance(msg, want) or (isinstance(msg, RelayNotice)
                                             and msg.channel == ch)):
             self.count(ch, "unexpected")
-        elif self.k is not None and msg.tick > self.k + AHEAD_TICKS and self.codec.secure \
-                and isinstance(msg, SensorPacket):
+        elif self.flying is not None and msg.tick > self.flying + AHEAD_TICKS \
+                and self.codec.secure and isinstance(msg, SensorPacket):
             self.count(ch, "ahead")            # the UAV's own, far ahead: the Cloud is behind
             self.jump_to = max(self.jump_to or 0, msg.tick)
         elif not self.in_window(msg.tick, ch):
-            self.count(ch, "late" if self.k is not None and msg.tick <= self.k
+            self.count(ch, "late" if self.flying is not None and msg.tick <= self.flying
                        else "out_of_window")
         elif isinstance(msg, RelayNotice) and not self.lockstep:
             self.count(ch, "notice_not_lockstep")     # only a lockstep relay makes them
@@ -138,10 +155,10 @@ class CloudNode:
     def in_window(self, tick: int, ch: str) -> bool:
         """[k, k + AHEAD_TICKS] of the Cloud's own tick (a tick already taken is late);
         anything before it flies (the newest authenticated packet starts it)."""
-        if self.k is None:
+        if self.flying is None:
             return True
         done = (self.sensors if ch == "sensor" else self.acks).consumed
-        return max(self.k, done + 1) <= tick <= self.k + AHEAD_TICKS
+        return max(self.flying, done + 1) <= tick <= self.flying + AHEAD_TICKS
 
     def on_sensor_packet(self, msg: SensorPacket, item: Any) -> None:
         self.counts["sensor_received"] += 1
@@ -152,47 +169,77 @@ class CloudNode:
         if self.sensors.add_packet(msg.tick, msg) != "pending":
             self.count("sensor", "duplicate")
 
-    def wait(self, inbox: TickInbox, k: int, frac: float, miss_key: str) -> None:
-        """Until tick k's outcome on ``inbox`` is known or its deadline passes."""
-        if self.lockstep:
-            deadline = time.monotonic_ns() + int(self.s.stall_timeout_s * 1e9)
-        else:
-            deadline = (self.base or time.monotonic_ns()) + k * self.Ts_ns + int(
-                frac * self.Ts_ns)
-        while not inbox.resolved(k) and not self.stop.set:
-            if self.lockstep and not self.node.alive["uav"]:
-                return
-            left = deadline - time.monotonic_ns()
-            if left <= 0:
-                self.counts["stalls" if self.lockstep else miss_key] += 1
-                return
-            item = self.node.get(left / 1e9)
-            if item is not None:
-                self.pump(item)
+    # ------------------------------------------------------------------ the clock
+    def waiting(self, inbox: TickInbox, frac: float, miss_key: str, now: int) -> bool:
+        """Whether tick k's outcome on ``inbox`` is still to come: not known, its deadline
+        (set when the wait began) not passed, and (lockstep) the UAV still there."""
+        if inbox.resolved(self.k):
+            return False
+        if self.deadline is None:
+            self.deadline = now + int(self.s.stall_timeout_s * 1e9) if self.lockstep else (
+                (self.base or now) + self.k * self.Ts_ns + int(frac * self.Ts_ns))
+        if self.lockstep and not self.alive["uav"]:
+            return False
+        if now >= self.deadline:
+            self.counts["stalls" if self.lockstep else miss_key] += 1
+            return False
+        return True
 
-    def idle(self) -> None:
-        item = self.node.get(0.2)
-        if item is not None:
-            self.pump(item)
+    def advance(self, now: int) -> int | None:
+        """Fly as far as the arrivals allow; the monotonic ns to be woken at (None: when
+        something arrives)."""
+        s = self.s
+        while s.max_ticks is None or self.ticks_done < s.max_ticks:
+            if self.phase == "start":
+                if not self.start():
+                    return None
+            if self.phase == "sensor":
+                if self.waiting(self.sensors, s.sensor_deadline, "sensor_deadline_misses",
+                                now):
+                    return self.deadline
+                self.deadline = None
+                if self.lockstep and not self.alive["uav"] and not self.sensors.resolved(
+                        self.k):
+                    self.phase = "start"          # UAV gone: wait for it without publishing
+                    return None
+                if not self.on_sensor():
+                    continue                      # behind, or the UAV gone: no ACK to wait for
+            if self.phase == "ack":
+                if self.waiting(self.acks, s.ack_deadline, "ack_deadline_misses", now):
+                    return self.deadline
+                self.deadline = None
+                self.on_ack()
+            now = time.monotonic_ns()
+        return None
+
+    def start(self) -> bool:
+        """At a tick boundary: restart if the UAV went away or is far ahead; the first tick
+        is that of the newest sensor packet (or notice) seen.  False: not flying yet."""
+        if self.jump_to is not None:       # far behind the UAV: start again there
+            self.say(f"tick {self.k}: the UAV is at tick {self.jump_to}; restarting there")
+            self.restart()
+        if self.reset:
+            self.restart()
+        if self.cloud is None:
+            # the newest: an old packet replayed before the UAV's own cannot pin the Cloud
+            # in the past (and a secure Cloud jumps forward to the UAV's tick anyway)
+            seen = [*self.sensors.packets, *self.sensors.notices]
+            if not seen:
+                return False
+            self.k, self.cloud = max(seen), Cloud(self.design, self.sc, self.uav_id)
+            self.counts["restarts"] += int(self.flown_before)  # a new start only
+            self.flown_before = True
+            self.say(f"flying from tick {self.k}")
+        self.flying = self.k
+        self.phase = "sensor"
+        return True
 
     # ------------------------------------------------------------------ one tick
-    def first_tick(self) -> int | None:
-        """The tick to start flying from, once a sensor packet (or notice) has come."""
-        self.idle()
-        seen = [*self.sensors.packets, *self.sensors.notices]   # a lockstep notice counts too
-        # the newest: an old packet replayed before the UAV's own cannot pin the Cloud
-        # in the past (and a secure Cloud jumps forward to the UAV's tick anyway)
-        return max(seen) if seen and not self.reset else None
-
-    def tick(self, cloud: Cloud, k: int, pub: Any) -> bool:
-        """Fly tick k; False when it must wait (lockstep, the UAV is gone)."""
-        s, rec, sensors, acks = self.s, self.rec, self.sensors, self.acks
-        self.wait(sensors, k, s.sensor_deadline, "sensor_deadline_misses")
-        if self.stop.set:
-            return False
-        if self.lockstep and not self.node.alive["uav"] and not sensors.resolved(k):
-            self.idle()                       # UAV gone: wait for it without publishing
-            return False
+    def on_sensor(self) -> bool:
+        """The sensor half of tick k: the KFLN update, PID and MPC, P(k) out.  False when
+        no ACK is to be waited for (the tick is then finished here)."""
+        k, rec, sensors, cloud = self.k, self.rec, self.sensors, self.cloud
+        assert cloud is not None
         self.t_log = k * self.Ts_ns
         pkt = sensors.take(k)
         self.count("sensor", "used", pkt is not None)
@@ -205,70 +252,44 @@ class CloudNode:
         behind = sensors.newest > k + 1        # catching up after an outage: do not send
         t_ns = k * self.Ts_ns if self.lockstep else time.time_ns()
         raw = None
-        if self.node.alive["uav"] and not behind:
+        if self.alive["uav"] and not behind:
             raw = self.codec.encode(cloud.control_packet(ct, t_ns))
-            pub.put(raw)
+            self.pub.put(raw)
             self.counts["published"] += 1
         if rec is not None:
             telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
-        if not behind and self.node.alive["uav"]:
-            self.wait(acks, k, s.ack_deadline, "ack_deadline_misses")
+        self.pending = (t_ns, t1 - t0)
+        self.phase = "ack"
+        if behind or not self.alive["uav"]:
+            self.on_ack()
+            return False
+        return True
+
+    def on_ack(self) -> None:
+        """The ACK half of tick k: Bc (Algorithm 1), then the KFLN's prediction."""
+        k, acks, cloud = self.k, self.acks, self.cloud
+        assert cloud is not None
+        t_ns, sensor_s = self.pending
         ack = acks.take(k)
         self.count("ack", "used", ack is not None)
         self.count("ack", "late", len(acks.stale))
         acks.stale.clear()
         t2 = time.perf_counter()
         bt = cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
-        self.step_us.append((t1 - t0 + time.perf_counter() - t2) * 1e6)
-        if rec is not None:
-            rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
-        return True
+        self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
+        if self.rec is not None:
+            self.rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
+        self.k += 1
+        self.ticks_done += 1
+        self.phase = "start"
 
     def restart(self) -> None:
         """The UAV went away: the next sensor packet starts a fresh Cloud state."""
         for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
             self.count(ch, "discarded", len(box.packets) + len(box.stale))
         self.sensors, self.acks, self.reset, self.base = TickInbox(), TickInbox(), False, None
-        self.k = self.jump_to = None
-
-    def run(self) -> dict[str, Any]:
-        s, node = self.s, self.node.open()
-        cloud: Cloud | None = None
-        k = ticks_done = 0
-        try:
-            pub = node.publisher(tx_key(s.uav_id, "control"))
-            node.subscribe(rx_key(s.uav_id, "sensor"), "sensor")
-            node.subscribe(rx_key(s.uav_id, "ack"), "ack")
-            node.watch_alive(("uav", "relay"))
-            node.declare_alive()
-            self.say(f"{s.uav_id}: {s.timing}, controller {self.sc.controller}; "
-                     "waiting for sensors")
-            while not self.stop.set and (s.max_ticks is None or ticks_done < s.max_ticks):
-                if self.jump_to is not None:       # far behind the UAV: start again there
-                    self.say(f"tick {k}: the UAV is at tick {self.jump_to}; restarting there")
-                    self.restart()
-                    cloud = None
-                if self.reset:
-                    self.restart()
-                    cloud = None
-                if cloud is None:
-                    first = self.first_tick()
-                    if first is not None:
-                        k, cloud = first, Cloud(self.design, self.sc, s.uav_id)
-                        self.counts["restarts"] += int(self.flown_before)  # a new start only
-                        self.flown_before = True
-                        self.say(f"flying from tick {k}")
-                    continue
-                self.k = k
-                if self.tick(cloud, k, pub):
-                    k += 1
-                    ticks_done += 1
-        finally:
-            node.close()
-        summary = self.summary()
-        if self.rec is not None:           # every arrival's bucket, in the recording too
-            self.rec.add_metadata("received_cloud", {"json": json.dumps(summary["received"])})
-        return summary
+        self.flying = self.jump_to = None
+        self.cloud = None
 
     def received(self) -> dict[str, dict[str, int]]:
         """Every arrival on each key, by bucket (``pending``: unused when it stopped)."""
@@ -282,7 +303,7 @@ class CloudNode:
         return out
 
     def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"node": "cloud", "uav_id": self.s.uav_id,
+        out: dict[str, Any] = {"node": "cloud", "uav_id": self.uav_id,
                                "timing": self.s.timing, "ticks": len(self.mu_log),
                                **self.counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),
@@ -297,9 +318,92 @@ class CloudNode:
         if self.step_us:
             out["cloud_step_us_p50"] = _pct(self.step_us, 50)
             out["cloud_step_us_p99"] = _pct(self.step_us, 99)
+        if self.rec is not None:           # every arrival's bucket, in the recording too
+            self.rec.add_metadata("received_cloud", {"json": json.dumps(out["received"])})
         return out
+
+
+class CloudNode:
+    """One Cloud process: one Zenoh session, and a :class:`CloudFlight` per UAV it serves
+    (one, or a fleet's).  Arrivals go to their UAV's flight; a heap of deadlines wakes the
+    flights whose wait has run out."""
+
+    def __init__(self, sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
+                 members: list[Member], stop: StopFlag | None = None) -> None:
+        self.sc, self.s, self.members = sc, s, members
+        self.stop = stop or StopFlag()
+        self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
+        warm = Cloud(self.design, sc, members[0].uav_id)  # every compiled kernel, before tick 0
+        warm.on_sensor(0, SensorPacket(members[0].uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
+        warm.on_ack(0, 0)
+        first = members[0]
+        self.node = ZenohNode("cloud", first.uav_id, zopts, first.codec.flight_id)
+        self.flights: dict[str, CloudFlight] = {}
+
+    def say(self, msg: str) -> None:
+        if not self.s.quiet:
+            print(f"[cloud] {msg}", file=sys.stderr, flush=True)
+
+    def open(self) -> None:
+        node = self.node.open()
+        for m in self.members:
+            fid = m.codec.flight_id if m.flight_id is None else m.flight_id
+            pub = node.publisher(tx_key(m.uav_id, "control"))
+            node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor"))
+            node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))
+            alive = node.watch_alive(("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
+                                     tag=(m.uav_id, "alive"))
+            node.declare_alive(m.uav_id, fid)
+            self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive)
+        ids = ", ".join(m.uav_id for m in self.members[:5]) + (
+            f" and {len(self.members) - 5} more" if len(self.members) > 5 else "")
+        self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}; "
+                 "waiting for sensors")
+
+    def run(self) -> list[dict[str, Any]]:
+        s, flights = self.s, self.flights
+        wake: list[tuple[int, str]] = []          # (monotonic ns, uav): deadlines, lazily
+        try:
+            self.open()
+            for f in flights.values():
+                self._schedule(f, f.advance(time.monotonic_ns()), wake)
+            while not self.stop.set and not all(
+                    s.max_ticks is not None and f.ticks_done >= s.max_ticks
+                    for f in flights.values()):
+                now = time.monotonic_ns()
+                while wake and wake[0][0] <= now:   # waits that have run out
+                    at, uid = heapq.heappop(wake)
+                    f = flights[uid]
+                    if at == f.scheduled:
+                        f.scheduled = None
+                        self._schedule(f, f.advance(now), wake)
+                timeout = 0.2 if not wake else min(0.2, (wake[0][0] - now) / 1e9)
+                item = self.node.get(timeout)
+                if item is None:
+                    continue
+                uid, ch = item.tag
+                f = flights[uid]
+                f.pump(ch, item)
+                self._schedule(f, f.advance(time.monotonic_ns()), wake)
+        finally:
+            self.node.close()
+        return [f.summary() for f in flights.values()]
+
+    @staticmethod
+    def _schedule(f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:
+        """One heap entry per flight and deadline: arrivals cannot grow the heap."""
+        if at is not None and at != f.scheduled:
+            heapq.heappush(wake, (at, f.uav_id))
+            f.scheduled = at
 
 
 def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, codec: Codec,
         stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
-    return CloudNode(sc, zopts, s, codec, stop, rec).run()
+    """The Cloud of one UAV."""
+    return CloudNode(sc, zopts, s, [Member(s.uav_id, codec, rec)], stop).run()[0]
+
+
+def run_fleet(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, members: list[Member],
+              stop: StopFlag | None = None) -> list[dict[str, Any]]:
+    """One Cloud process for several UAVs: each summary as a lone Cloud's."""
+    return CloudNode(sc, zopts, s, members, stop).run()

@@ -181,12 +181,14 @@ def _flatten(eps: Any) -> list[Any]:
 
 @dataclass(frozen=True)
 class Arrival:
-    tag: str
+    tag: Any            # what the subscription was declared with (a name, or (uav, name))
     t_mono_ns: int
     t_wall_ns: int
     data: Any
 
 
+_WAKE = Arrival("wake", 0, 0, None)      # put by StopFlag.trip; ZenohNode.get drops it
+_OPEN_INBOXES: list[queue.SimpleQueue] = []   # of the open ZenohNodes, for StopFlag.trip
 STOP_ON_EOF = "CLOUDWING_STOP_ON_EOF"   # set by the launcher: EOF on stdin means stop
 
 
@@ -196,9 +198,19 @@ class StopFlag:
     def __init__(self) -> None:
         self.event = threading.Event()
 
+    def trip(self) -> None:
+        """Set the flag and wake every node blocked in :meth:`ZenohNode.get`.  The wake-up
+        is needed: CPython 3.11's ``SimpleQueue.get(timeout)``, interrupted by a signal
+        near the end of its timeout, computes a negative remainder and then waits with no
+        timeout at all; a lockstep Cloud with nothing arriving never returned from it, and
+        ignored SIGINT, SIGTERM and EOF alike (seen in clean-clone test runs)."""
+        self.event.set()
+        for q in list(_OPEN_INBOXES):
+            q.put(_WAKE)
+
     def install(self) -> StopFlag:
         def handler(signum: int, _frame: Any) -> None:
-            self.event.set()
+            self.trip()
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
         if os.environ.get(STOP_ON_EOF) == "1":
@@ -214,7 +226,7 @@ class StopFlag:
                 pass
         except OSError:
             pass
-        self.event.set()
+        self.trip()
 
     @property
     def set(self) -> bool:
@@ -231,6 +243,7 @@ class ZenohNode:
     session: Any = None
     inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
     alive: dict[str, bool] = field(default_factory=dict)
+    alive_of: dict[str, dict[str, bool]] = field(default_factory=dict)  # a fleet's UAVs
     inbox_full: dict[str, int] = field(default_factory=dict)   # arrivals dropped, by tag
     _keep: list[Any] = field(default_factory=list)
 
@@ -245,6 +258,7 @@ class ZenohNode:
                 raise ConfigError("tls", where[0] if where else "session",
                                   tls_failure(o.config)) from None
             raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
+        _OPEN_INBOXES.append(self.inbox)
         return self
 
     def publisher(self, key: str, block: bool | None = None) -> Any:
@@ -255,12 +269,13 @@ class ZenohNode:
         self._keep.append(pub)
         return pub
 
-    def subscribe(self, key: str, tag: str) -> None:
+    def subscribe(self, key: str, tag: Any) -> None:
         q = self.inbox
+        name = tag if isinstance(tag, str) else "/".join(map(str, tag))   # for the summary
 
         def on_sample(sample: Any) -> None:
             if q.qsize() >= MAX_INBOX:       # a flood cannot grow the node's memory
-                self.inbox_full[tag] = self.inbox_full.get(tag, 0) + 1
+                self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
                 return
             q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), sample.payload.to_bytes()))
         self._keep.append(self.session.declare_subscriber(key, on_sample))
@@ -272,34 +287,46 @@ class ZenohNode:
             q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), query))
         self._keep.append(self.session.declare_queryable(key, on_query))
 
-    def declare_alive(self) -> None:
-        self._keep.append(self.session.liveliness().declare_token(
-            alive_key(self.uav_id, self.name, self.flight_id)))
+    def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None) -> None:
+        """This node's token for its UAV, or (a fleet's Cloud or relay) for ``uav_id``."""
+        self._keep.append(self.session.liveliness().declare_token(alive_key(
+            uav_id or self.uav_id, self.name, self.flight_id if flight_id is None
+            else flight_id)))
 
     def watch_alive(self, nodes: tuple[str, ...],
-                    on_change: Callable[[str, bool], None] | None = None) -> None:
-        """Track the liveliness tokens of other nodes in ``self.alive``."""
+                    on_change: Callable[[str, bool], None] | None = None, *,
+                    uav_id: str | None = None, flight_id: int | None = None,
+                    tag: Any = "alive") -> dict[str, bool]:
+        """Track the liveliness tokens of other nodes of a UAV (this node's own, or
+        ``uav_id``'s in a fleet) in the dict returned (``self.alive`` for its own); each
+        change is also an arrival tagged ``tag``."""
+        alive = self.alive if uav_id is None else self.alive_of.setdefault(uav_id, {})
         for n in nodes:
-            self.alive[n] = False
+            alive[n] = False
 
         def on_sample(sample: Any) -> None:
             node = str(sample.key_expr).rsplit("/", 1)[-1]
-            if node in self.alive:
+            if node in alive:
                 up = sample.kind == zenoh.SampleKind.PUT
-                self.alive[node] = up
-                self.inbox.put(Arrival("alive", time.monotonic_ns(), time.time_ns(), (node, up)))
+                alive[node] = up
+                self.inbox.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), (node, up)))
                 if on_change is not None:
                     on_change(node, up)
         self._keep.append(self.session.liveliness().declare_subscriber(
-            alive_key(self.uav_id, "*", self.flight_id), on_sample, history=True))
+            alive_key(uav_id or self.uav_id, "*", self.flight_id if flight_id is None
+                      else flight_id), on_sample, history=True))
+        return alive
 
     def get(self, timeout_s: float) -> Arrival | None:
         try:
-            return self.inbox.get(timeout=max(0.0, timeout_s))
+            item = self.inbox.get(timeout=max(0.0, timeout_s))
         except queue.Empty:
             return None
+        return None if item is _WAKE else item
 
     def close(self) -> None:
+        if self.inbox in _OPEN_INBOXES:
+            _OPEN_INBOXES.remove(self.inbox)
         if self.session is not None:
             keep, self._keep = list(reversed(self._keep)), []
             session, self.session = self.session, None

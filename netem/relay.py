@@ -12,7 +12,7 @@ import heapq
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from common.errors import ConfigError
@@ -45,88 +45,130 @@ def _say(quiet: bool, msg: str) -> None:
         print(f"[relay] {msg}", file=sys.stderr, flush=True)
 
 
+@dataclass
+class Lane:
+    """What the relay holds for one UAV: its loss state, its keys and its outputs."""
+    core: RelayCore
+    rec: Recorder | None = None
+    pubs: dict[str, Any] = field(default_factory=dict)
+    events: Any = None
+    changes: list[dict[str, Any]] = field(default_factory=list)
+    refused: dict[str, int] = field(default_factory=dict)
+
+    def summary(self, timing: str) -> dict[str, Any]:
+        core = self.core
+        if self.rec is not None:           # every packet's outcome, in the recording too
+            self.rec.add_metadata("received_relay", {"json": json.dumps(
+                {c: dict(v) for c, v in core.counts.items()})})
+        return {"node": "relay", "uav_id": core.uav_id, "timing": timing,
+                "counts": {c: dict(v) for c, v in core.counts.items()},
+                "profile": core.profile.name, "profile_changes": self.changes,
+                "control_requests_refused": self.refused}
+
+
+@dataclass(frozen=True)
+class LaneSpec:
+    """One UAV the relay serves: its id, loss seed, codec and recorder."""
+    uav_id: str
+    seed: int
+    codec: Codec
+    rec: Recorder | None = None
+    profile: Profile | None = None       # default: the relay's
+
+
 def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
         codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None
         ) -> dict[str, Any]:
+    """The relay of one UAV."""
+    return run_fleet(profile, Ts_s, zopts, s, [LaneSpec(s.uav_id, seed, codec, rec)],
+                     stop)[0]
+
+
+def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
+              specs: list[LaneSpec], stop: StopFlag | None = None) -> list[dict[str, Any]]:
+    """One relay process for several UAVs, each through its own loss state and seed (so
+    each UAV's losses are those of a lone relay with its seed)."""
     stop = stop or StopFlag()
-    core = RelayCore(profile, seed, Ts_s, s.timing == "lockstep", s.uav_id, codec)
-    refused: dict[str, int] = {}
+    lockstep = s.timing == "lockstep"
+    lanes = {sp.uav_id: Lane(RelayCore(sp.profile or profile, sp.seed, Ts_s, lockstep,
+                                       sp.uav_id, sp.codec), sp.rec) for sp in specs}
     Ts_ns = int(round(Ts_s * 1e9))
-    node = ZenohNode("relay", s.uav_id, zopts, codec.flight_id).open()
-    heap: list[tuple[int, int, str, bytes]] = []
+    first = specs[0]
+    node = ZenohNode("relay", first.uav_id, zopts, first.codec.flight_id).open()
+    heap: list[tuple[int, int, str, str, bytes]] = []
     seq = 0
-    changes: list[dict[str, Any]] = []
     try:
-        pubs = {c: node.publisher(rx_key(s.uav_id, c)) for c in CHANNEL_NAMES}
-        events = node.publisher(relay_events_key(s.uav_id))
-        for c in CHANNEL_NAMES:
-            node.subscribe(tx_key(s.uav_id, c), c)
-        node.queryable(relay_control_key(s.uav_id), "control_query")
-        node.declare_alive()
-        _say(s.quiet, f"{s.uav_id}: {s.timing}, profile '{profile.name}', seed {seed}")
+        for uid, lane in lanes.items():
+            lane.pubs = {c: node.publisher(rx_key(uid, c)) for c in CHANNEL_NAMES}
+            lane.events = node.publisher(relay_events_key(uid))
+            for c in CHANNEL_NAMES:
+                node.subscribe(tx_key(uid, c), (uid, c))
+            node.queryable(relay_control_key(uid), (uid, "control_query"))
+            node.declare_alive(uid, lane.core.codec.flight_id)
+        ids = ", ".join(list(lanes)[:5]) + (f" and {len(lanes) - 5} more" if len(lanes) > 5
+                                            else "")
+        _say(s.quiet, f"{ids}: {s.timing}, profile '{profile.name}', seed "
+             + (f"{first.seed}" if len(specs) == 1 else f"{first.seed}.."
+                f"{specs[-1].seed}"))
         while not stop.set:
-            _release(heap, pubs, rec)
+            _release(heap, lanes)
             timeout = 0.1 if not heap else max(0.0, (heap[0][0] - time.monotonic_ns()) / 1e9)
             item = node.get(min(timeout, 0.1))
             if item is None:
                 continue
-            if item.tag == "control_query":
-                _answer(core, item, s, codec, changes, refused, events, rec)
+            uid, ch = item.tag
+            lane = lanes[uid]
+            if ch == "control_query":
+                _answer(lane, item, s)
                 continue
-            seq = _forward(core, item, Ts_ns, pubs, heap, seq, rec)
+            seq = _forward(lane, ch, item, Ts_ns, heap, seq)
     finally:
         node.close()
-    if rec is not None:                    # every packet's outcome, in the recording too
-        rec.add_metadata("received_relay", {"json": json.dumps(
-            {c: dict(v) for c, v in core.counts.items()})})
-    return {"node": "relay", "uav_id": s.uav_id, "timing": s.timing,
-            "counts": {c: dict(v) for c, v in core.counts.items()},
-            "profile": core.profile.name, "profile_changes": changes,
-            "control_requests_refused": refused}
+    return [lane.summary(s.timing) for lane in lanes.values()]
 
 
-def _release(heap: list, pubs: dict[str, Any], rec: Recorder | None) -> None:
+def _release(heap: list, lanes: dict[str, Lane]) -> None:
     """Put out the delayed packets that are due."""
     now = time.monotonic_ns()
     while heap and heap[0][0] <= now:
-        _, _, ch, data = heapq.heappop(heap)
-        pubs[ch].put(data)
-        if rec is not None:
-            rec.write(f"/relay/out/{ch}", time.time_ns(), data)
+        _, _, uid, ch, data = heapq.heappop(heap)
+        lane = lanes[uid]
+        lane.pubs[ch].put(data)
+        if lane.rec is not None:
+            lane.rec.write(f"/relay/out/{ch}", time.time_ns(), data)
 
 
-def _answer(core: RelayCore, item: Any, s: RelayNodeSettings, codec: Codec,
-            changes: list[dict[str, Any]], refused: dict[str, int], events: Any,
-            rec: Recorder | None) -> None:
+def _answer(lane: Lane, item: Any, s: RelayNodeSettings) -> None:
     """One request to the control endpoint, answered with the relay's signature."""
-    reply = _control(core, item.data, s, changes, refused)
+    core, rec = lane.core, lane.rec
+    reply = _control(core, item.data, s, lane.changes, lane.refused)
     if reply.ok and reply.message.startswith("profile"):
-        events.put(json.dumps(changes[-1]).encode())
+        lane.events.put(json.dumps(lane.changes[-1]).encode())
         if rec is not None:
-            rec.write("/relay/profile", changes[-1]["t_ns"], changes[-1])
+            rec.write("/relay/profile", lane.changes[-1]["t_ns"], lane.changes[-1])
     try:
-        item.data.reply(relay_control_key(s.uav_id), codec.encode(reply))
+        item.data.reply(relay_control_key(core.uav_id), core.codec.encode(reply))
     finally:
         item.data.drop()
 
 
-def _forward(core: RelayCore, item: Any, Ts_ns: int, pubs: dict[str, Any], heap: list,
-             seq: int, rec: Recorder | None) -> int:
+def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -> int:
     """One packet from a tx key through the loss profile; returns the heap's sequence."""
-    emits, decisions = core.process(item.tag, item.data, item.t_mono_ns)
+    core, rec = lane.core, lane.rec
+    emits, decisions = core.process(ch, item.data, item.t_mono_ns)
     t_log = item.t_wall_ns
     if rec is not None:
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
-        rec.write(f"/relay/in/{item.tag}", t_log, item.data)
+        rec.write(f"/relay/in/{ch}", t_log, item.data)
         for d in decisions:
             rec.write("/relay/decisions", t_log, d.as_dict())
     for e in emits:
         if e.due_ns > item.t_mono_ns:
             seq += 1
-            heapq.heappush(heap, (e.due_ns, seq, e.channel, e.data))
+            heapq.heappush(heap, (e.due_ns, seq, core.uav_id, e.channel, e.data))
         else:
-            pubs[e.channel].put(e.data)
+            lane.pubs[e.channel].put(e.data)
             if rec is not None:
                 rec.write(f"/relay/out/{e.channel}", t_log, e.data)
     return seq
@@ -141,7 +183,7 @@ def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
     asked = 0
 
     def reply(ok: bool, msg: str) -> RelayReply:
-        return RelayReply(s.uav_id, 0, asked, ok, msg, core.profile.name)
+        return RelayReply(core.uav_id, 0, asked, ok, msg, core.profile.name)
     payload = query.payload
     try:
         if payload is None:
@@ -199,4 +241,4 @@ def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
         node.close()
 
 
-__all__ = ["run", "send_control", "RelayNodeSettings", "Decision"]
+__all__ = ["run", "run_fleet", "send_control", "RelayNodeSettings", "LaneSpec", "Decision"]

@@ -75,14 +75,16 @@ def test_an_operator_request_is_taken_once_and_only_when_fresh():
 
 def test_an_arrival_at_the_cloud_is_counted_once():
     """A second copy of sensor k arriving after k was taken: `late`, not also `duplicate`."""
-    from cloud_node.node import CloudNode, CloudNodeSettings
+    from cloud_node.node import CloudFlight, CloudNodeSettings, Member
 
     sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
-    node = CloudNode(sc, ZenohOptions(), CloudNodeSettings(quiet=True), UAV)
-    node.k = 5
+    node = CloudFlight(None, sc, CloudNodeSettings(quiet=True), Member("uav1", UAV), None,
+                       {"uav": True, "relay": True})
+    node.flying = 5
 
     def arrive(raw: bytes) -> None:
-        node.pump(Arrival("sensor", time.monotonic_ns(), time.time_ns(), raw))
+        node.pump("sensor", Arrival(("uav1", "sensor"), time.monotonic_ns(), time.time_ns(),
+                                    raw))
     arrive(sensor(5))
     node.count("sensor", "used", node.sensors.take(5) is not None)    # as tick() does
     arrive(sensor(5))

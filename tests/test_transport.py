@@ -1,9 +1,13 @@
-"""The Zenoh edge's own logic that needs no network: bounded session close."""
+"""The Zenoh edge's own logic: bounded session close, a stop that wakes a waiting node."""
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 from common import transport
 
@@ -37,3 +41,39 @@ def test_a_failing_close_is_reported_and_a_quick_one_is_silent(monkeypatch, caps
     transport._close_bounded("cloud", s)
     assert s.closed.is_set() and capsys.readouterr().err == ""
     assert transport.SESSIONS_LEFT_OPEN == []
+
+
+_GET_LOOP = """
+import os, random, signal, sys, threading, time
+from common.transport import StopFlag, ZenohNode, ZenohOptions
+stop = StopFlag().install()
+node = ZenohNode("probe", "uav1", ZenohOptions(mode="peer")).open()
+signal.signal(signal.SIGUSR2, lambda *a: None)     # a signal that only interrupts waits
+def kick():
+    while True:
+        time.sleep(random.uniform(0.0, 0.005))
+        os.kill(os.getpid(), signal.SIGUSR2)
+threading.Thread(target=kick, daemon=True).start()
+print("ready", flush=True)
+while not stop.set:
+    node.get(0.005)
+print("stopped", flush=True)
+os._exit(0)
+"""
+
+
+def test_a_node_blocked_in_get_stops_on_sigint_while_signals_interrupt_its_waits():
+    """CPython 3.11's SimpleQueue.get(timeout), interrupted by a signal at the end of its
+    timeout, waits forever; a stop must wake it (StopFlag.trip), or SIGINT is ignored."""
+    proc = subprocess.Popen([sys.executable, "-c", _GET_LOOP], stdout=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).parents[1])
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        time.sleep(5.0)                      # thousands of interrupted waits
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        assert "stopped" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
