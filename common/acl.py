@@ -58,8 +58,11 @@ GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
 NODE_ROLES = ("uav", "cloud", "relay", "operator")
 
 
-def router_acl(uav_ids: list[str] | tuple[str, ...]) -> dict[str, Any]:
-    """The ``access_control`` section of the router's Zenoh config for these UAVs."""
+def router_acl(uav_ids: list[str] | tuple[str, ...],
+               shared: dict[str, list[str]] | None = None) -> dict[str, Any]:
+    """The ``access_control`` section of the router's Zenoh config for these UAVs.
+    ``shared``: role -> certificate names that hold the role for *every* one of them (a
+    fleet's Cloud shards ``cloud.fleet``, its lab emulator ``uav.fleet``; issue #10)."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -68,7 +71,8 @@ def router_acl(uav_ids: list[str] | tuple[str, ...]) -> dict[str, Any]:
             cn = common_name(role, uav_id)
             subject = f"{cn}@{uav_id}"
             if not any(s["id"] == subject for s in subjects):
-                subjects.append({"id": subject, "cert_common_names": [cn]})
+                subjects.append({"id": subject, "cert_common_names": [
+                    cn, *((shared or {}).get(role, []))]})
             ids = []
             for i, (flow, messages, suffixes) in enumerate(GRANTS[role]):
                 rid = f"{role}-{uav_id}-{i}"

@@ -83,8 +83,80 @@ def run_uav(args: argparse.Namespace) -> int:
     return _fly(args, rec, flight)
 
 
+def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
+                     seeds: dict[str, int]) -> dict[str, Any]:
+    """One recording per UAV a fleet process serves, in ``--out``/<id>/<node>.mcap beside
+    that UAV's own: each UAV's directory is then a lone flight's run directory, which
+    ``report`` and ``replay`` read unchanged."""
+    import dataclasses
+
+    from deploy.runs.rundir import default_run_dir
+
+    if getattr(args, "no_record", False):
+        return {}
+    if getattr(args, "mcap", None):
+        raise ConfigError("command line", "--mcap", "names one file; a fleet process records "
+                          "one per UAV: use --out DIR")
+    base = Path(args.out) if args.out else default_run_dir()
+    out = {}
+    for u, i in seeds.items():
+        sc_u = dataclasses.replace(sc, network=dataclasses.replace(
+            sc.network, seed=sc.network.seed + i))
+        where = argparse.Namespace(out=str(base / u), mcap=None, no_record=False)
+        out[u] = recorder_for(where, node, sc_u, profile, args.timing, u)
+    return out
+
+
+def _finish_fleet(args: argparse.Namespace, summaries: list[dict[str, Any]]) -> int:
+    return _finish(args, {"node": summaries[0]["node"] if summaries else "", "fleet": summaries})
+
+
 @_node
+def run_cloud_fleet(args: argparse.Namespace) -> int:
+    """``cloudwing cloud --fleet DIR``: one Cloud process for the fleet's UAVs."""
+    from cloud_node.node import CloudNodeSettings, Member, run_fleet
+    from deploy.cli.fleet_keys import fleet_security
+
+    sc = scenario_from_args(args)
+    s = CloudNodeSettings(timing=args.timing, stall_timeout_s=args.stall_timeout_s,
+                          max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False)
+    sec = fleet_security(args, "cloud")
+    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc), sec.seeds)
+    members = [Member(u, c, recs.get(u)) for u, c in sec.codecs.items()]
+    try:
+        return _finish_fleet(args, run_fleet(sc, sec.zenoh, s, members, StopFlag().install()))
+    finally:
+        for r in recs.values():
+            r.close()
+
+
+@_node
+def run_relay_fleet(args: argparse.Namespace) -> int:
+    """``cloudwing relay --fleet DIR``: one relay for the fleet, UAV i with seed + i."""
+    from deploy.cli.fleet_keys import fleet_security
+    from netem.relay import LaneSpec, RelayNodeSettings, run_fleet
+
+    sc = scenario_from_args(args)
+    profile = scenario_profile(sc)
+    sec = fleet_security(args, "relay")
+    recs = _fleet_recorders(args, "relay", sc, profile, sec.seeds)
+    specs = [LaneSpec(u, sc.network.seed + sec.seeds[u], c, recs.get(u))
+             for u, c in sec.codecs.items()]
+    s = RelayNodeSettings(timing=args.timing, quiet=args.quiet)
+    try:
+        return _finish_fleet(args, run_fleet(profile, sc.flight.Ts_s, sec.zenoh, s, specs,
+                                             StopFlag().install()))
+    finally:
+        for r in recs.values():
+            r.close()
+
+
 def run_cloud(args: argparse.Namespace) -> int:
+    return run_cloud_fleet(args) if args.fleet else _run_cloud(args)
+
+
+@_node
+def _run_cloud(args: argparse.Namespace) -> int:
     from cloud_node.node import CloudNodeSettings, run
 
     sc = scenario_from_args(args)
@@ -96,8 +168,14 @@ def run_cloud(args: argparse.Namespace) -> int:
     return _fly(args, rec, lambda: run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec))
 
 
-@_node
 def run_relay(args: argparse.Namespace) -> int:
+    if args.fleet and args.action == "run":
+        return run_relay_fleet(args)
+    return _run_relay(args)
+
+
+@_node
+def _run_relay(args: argparse.Namespace) -> int:
     from netem.profile import profile_path
     from netem.relay import RelayNodeSettings, run, send_control
 

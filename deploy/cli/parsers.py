@@ -141,7 +141,17 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: treat a tick's packet as lost after this (faults only; "
                    "default 2)")
     add_security_args(p)
+    _fleet_args(p, "serve")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
+
+
+def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
+    g = p.add_argument_group("fleet (issue #10)")
+    g.add_argument("--fleet", default=None, metavar="DIR",
+                   help=f"{verb} every UAV of this fleet key directory (`cloudwing keys "
+                   "--fleet N`) in one process; UAV i (from 0) has seed --seed + i")
+    g.add_argument("--uavs", default=None, metavar="ID,ID,...",
+                   help="with --fleet: only these UAVs of it")
 
 
 @register
@@ -163,6 +173,7 @@ def _relay(sub: argparse._SubParsersAction) -> None:
                    help="as the router, also admit the nodes of this UAV (repeatable; a router "
                    "shared by several flights of one CA, see `keys --ca-from`); default: "
                    "--uav-id only")
+    _fleet_args(p, "relay for")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
 
 
@@ -193,7 +204,36 @@ def _keys(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from", dest="source", default=None, metavar="DIR",
                    help="with --for: the flight's key directory")
     p.add_argument("--force", action="store_true", help="replace keys already in DIR")
+    p.add_argument("--fleet", type=int, default=None, metavar="N",
+                   help="the keys of a fleet of N UAVs (uav1 .. uavN): one flight's "
+                   "directory per UAV under one CA, and the fleet-wide certificates of its "
+                   "Cloud shards, relay and emulator (see deploy/cli/fleet_keys.py)")
     p.set_defaults(handler=_lazy("deploy.cli.security", "run_keys"))
+
+
+@register
+def _fleet(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fleet", help="relay + one Cloud process + N UAV processes: a fleet",
+                       description="Fly a fleet on this host: one relay and one Cloud process "
+                       "serve N UAV processes (uav1 .. uavN, UAV i with seed --seed + i), with "
+                       "fresh fleet keys; prints a per-UAV table and writes fleet.json and "
+                       "fleet.csv. In lockstep every UAV's flight is bit for bit `cloudwing "
+                       "sim` with its seed.")
+    add_scenario_args(p)
+    p.add_argument("--uavs", type=int, default=3, help="fleet size (default 3)")
+    p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime: wall-clock Ts (default); lockstep: virtual time")
+    p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
+    p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
+    p.add_argument("--no-record", action="store_true", help="no MCAP recordings")
+    p.add_argument("--timeout-s", type=float, default=1800.0,
+                   help="give up if the fleet has not landed after this (default 1800)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--insecure", action="store_true",
+                   help="fly without authentication or TLS")
+    g.add_argument("--no-tls", action="store_true",
+                   help="signed packets over plain TCP (no TLS, no access control)")
+    p.set_defaults(handler=_lazy("deploy.launch.fleet", "run_fleet"))
 
 
 @register

@@ -121,7 +121,7 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
     node = command in NODE_COMMANDS
-    if node and not {"--keys", "--insecure"} & set(argv):
+    if node and not {"--keys", "--insecure", "--fleet"} & set(argv):
         argv = [*argv, "--keys", str(ensure_keys(run_dir, _uav_id_of(argv)))]
     summary = run_dir / f"{name}.summary.json"
     if node and not {"--out", "--mcap", "--no-record"} & set(argv):

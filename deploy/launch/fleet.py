@@ -1,0 +1,202 @@
+"""``cloudwing fleet``: a relay, one Cloud process and N UAV processes of a fleet on one
+host (issue #10), with a progress line and a per-UAV summary.
+
+Every UAV i (from 0) flies the scenario with seed ``--seed + i``; in lockstep each flight
+is bit for bit the ``cloudwing sim`` flight of that seed.  The run directory holds the
+fleet's keys (``keys/``), one directory per UAV (``<id>/``: its recordings from all three
+processes, its logs, its summaries: a lone flight's run directory for ``report``) and the
+fleet's summary (``fleet.json``, ``fleet.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from common.errors import CloudwingError, ConfigError
+from deploy.launch.stack import (
+    Node,
+    endpoint,
+    free_port,
+    scenario_argv,
+    spawn,
+    wait_port,
+)
+from deploy.runs.rundir import default_run_dir
+
+COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
+           "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "stalls",
+           "safe_mode_ticks", "ticks")
+MAX_LAUNCHED = 64          # UAV processes one host launches (a UAV process is ~100 MiB)
+
+
+def _security_argv(args: argparse.Namespace) -> list[str]:
+    return ["--insecure"] if args.insecure else (["--no-tls"] if args.no_tls else [])
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    from deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
+    from deploy.cli.scenario_args import scenario_from_args
+
+    sc = scenario_from_args(args)                 # refuse bad input before starting anything
+    if not 1 <= args.uavs <= MAX_LAUNCHED:
+        raise ConfigError("command line", "--uavs", f"must be in [1, {MAX_LAUNCHED}] (one "
+                          f"process per UAV on this host), got {args.uavs}")
+    ids = fleet_ids(args.uavs)
+    run_dir = Path(args.out) if args.out else default_run_dir()
+    keys = run_dir / "keys"
+    if (keys / "fleet.toml").exists():
+        raise ConfigError(str(run_dir), "--out", "holds a fleet run already; choose another")
+    make_fleet_dir(keys, ids, keep_ca_key=False)   # issued, then the CA's key forgotten
+    secure = not (args.insecure or args.no_tls)
+    port = args.port or free_port()
+    ep = endpoint("127.0.0.1", port, secure)
+    base = [a for a in scenario_argv(args) if a]
+    seed0 = sc.network.seed
+    common = [*base, "--timing", args.timing, *_security_argv(args), "--quiet"]
+    rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
+    print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
+          f"{seed0 + len(ids) - 1}), one relay, one Cloud process; {args.timing}, "
+          f"{sc.flight.duration_s:g} s, on 127.0.0.1:{port}; "
+          f"{'mutual TLS + signed packets' if secure else 'NOT secure'}; in {run_dir}/",
+          flush=True)
+    nodes: list[Node] = []
+    uavs: dict[str, Node] = {}
+    t0 = time.monotonic()
+    try:
+        relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec], run_dir)
+        nodes.append(relay)
+        try:
+            wait_port("127.0.0.1", port)
+        except CloudwingError:
+            raise CloudwingError(f"the relay did not start; see {relay.log}") from None
+        cloud = spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec], run_dir)
+        nodes.append(cloud)
+        for i, u in enumerate(ids):
+            d = run_dir / u
+            argv = [*_with_seed(common, seed0 + i), "--uav-id", u, "--connect", ep,
+                    "--trajectory", str(d / "uav.npz"),
+                    *(["--keys", str(keys / u)] if not args.insecure else []),
+                    *(["--no-record"] if args.no_record else ["--out", str(d)])]
+            uavs[u] = spawn("uav", argv, d)
+        rcs = _wait(uavs, args.timeout_s, t0)
+    except KeyboardInterrupt:
+        print("interrupted: stopping the fleet", file=sys.stderr)
+        rcs = {u: 130 for u in uavs}
+    finally:
+        time.sleep(0.3)
+        for n in [*uavs.values(), *reversed(nodes)]:
+            n.stop()
+    rows = _rows(ids, uavs, nodes, seed0)
+    _write(run_dir, rows, args, time.monotonic() - t0)
+    print_fleet(rows)
+    failed = [u for u, rc in rcs.items() if rc != 0]
+    if failed:
+        print(f"{len(failed)} UAV process(es) failed: {', '.join(failed[:10])}; see "
+              f"{run_dir}/<id>/uav.log", file=sys.stderr)
+        return 1
+    print(f"\nper-UAV run directories {run_dir}/<id>/ (cloudwing report {run_dir}/{ids[0]}); "
+          f"fleet.json, fleet.csv")
+    return 0
+
+
+def _with_seed(argv: list[str], seed: int) -> list[str]:
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a == "--seed":
+            skip = True
+            continue
+        out.append(a)
+    return [*out, "--seed", str(seed)]
+
+
+def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
+    """Until every UAV process has ended, with a progress line every few seconds."""
+    rcs: dict[str, int] = {}
+    last = 0.0
+    end = time.monotonic() + timeout_s
+    while len(rcs) < len(uavs):
+        for u, n in uavs.items():
+            if u not in rcs and n.proc.poll() is not None:
+                rcs[u] = n.proc.returncode
+        now = time.monotonic()
+        if now - last >= 5.0 or len(rcs) == len(uavs):
+            bad = sum(1 for rc in rcs.values() if rc != 0)
+            print(f"[fleet] {now - t0:5.0f} s: {len(rcs)}/{len(uavs)} UAVs done"
+                  + (f", {bad} failed" if bad else ""), flush=True)
+            last = now
+        if now > end:
+            raise CloudwingError(f"the fleet did not finish within {timeout_s:g} s")
+        time.sleep(0.2)
+    return rcs
+
+
+def _rows(ids: list[str], uavs: dict[str, Node], nodes: list[Node], seed0: int
+          ) -> list[dict[str, Any]]:
+    cloud = {s["uav_id"]: s for s in ((nodes[1].result() or {}).get("fleet", [])
+                                      if len(nodes) > 1 else [])}
+    rows = []
+    for i, u in enumerate(ids):
+        r = uavs[u].result() if u in uavs else None
+        row: dict[str, Any] = {"uav_id": u, "seed": seed0 + i}
+        if r is not None:
+            row.update({c: r.get(c) for c in COLUMNS if c in r})
+        row["sensor_drop_rate"] = cloud.get(u, {}).get("sensor_drop_rate")
+        row["stalls"] = r.get("stalls") if r else None
+        rows.append(row)
+    return rows
+
+
+def _write(run_dir: Path, rows: list[dict[str, Any]], args: argparse.Namespace,
+           wall_s: float) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "fleet.json").write_text(json.dumps(
+        {"uavs": rows, "aggregate": aggregate(rows), "timing": args.timing,
+         "wall_s": wall_s}, indent=2) + "\n")
+    with (run_dir / "fleet.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: r.get(c) for c in COLUMNS})
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    flown = [r for r in rows if r.get("rmse_altitude_m") is not None]
+    rmse = [r["rmse_altitude_m"] for r in flown]
+    return {"uavs": len(rows), "flown": len(flown),
+            "stable": sum(1 for r in flown if r.get("stable")),
+            "rmse_altitude_m_median": statistics.median(rmse) if rmse else None,
+            "rmse_altitude_m_max": max(rmse) if rmse else None,
+            "deadline_misses": sum(r.get("deadline_misses") or 0 for r in flown),
+            "safe_mode_ticks": sum(r.get("safe_mode_ticks") or 0 for r in flown),
+            "ticks": sum(r.get("ticks") or 0 for r in flown)}
+
+
+def _f(v: Any, spec: str) -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def print_fleet(rows: list[dict[str, Any]]) -> None:
+    print(f"\n{'UAV':<8} {'seed':>5} {'stable':>6} {'RMSE m':>7} {'ctl drop':>8} "
+          f"{'sen drop':>8} {'missed':>6} {'stalls':>6} {'safe':>5}")
+    for r in rows:
+        print(f"{r['uav_id']:<8} {r['seed']:>5} {_f(r.get('stable'), ''):>6} "
+              f"{_f(r.get('rmse_altitude_m'), '.2f'):>7} "
+              f"{_f(r.get('actuator_drop_rate'), '.1%'):>8} "
+              f"{_f(r.get('sensor_drop_rate'), '.1%'):>8} "
+              f"{_f(r.get('deadline_misses'), 'd'):>6} {_f(r.get('stalls'), 'd'):>6} "
+              f"{_f(r.get('safe_mode_ticks'), 'd'):>5}")
+    a = aggregate(rows)
+    print(f"fleet: {a['flown']}/{a['uavs']} flown, {a['stable']} stable; RMSE median "
+          f"{_f(a['rmse_altitude_m_median'], '.2f')} m, max {_f(a['rmse_altitude_m_max'], '.2f')}"
+          f" m; deadline misses {a['deadline_misses']} of {a['ticks']} ticks; safe-mode "
+          f"ticks {a['safe_mode_ticks']}")
