@@ -363,8 +363,10 @@ class CloudNode:
     def run(self) -> list[dict[str, Any]]:
         s, flights = self.s, self.flights
         wake: list[tuple[int, str]] = []          # (monotonic ns, uav): deadlines, lazily
+        cpu0 = None
         try:
             self.open()
+            cpu0 = time.process_time()
             for f in flights.values():
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
             while not self.stop.set and not all(
@@ -387,7 +389,10 @@ class CloudNode:
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
         finally:
             self.node.close()
-        return [f.summary() for f in flights.values()]
+        out = [f.summary() for f in flights.values()]
+        if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
+            out[0]["process_cpu_s"] = time.process_time() - cpu0
+        return out
 
     @staticmethod
     def _schedule(f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:

@@ -101,6 +101,9 @@ class ZenohOptions:
     # buffers are for); BLOCK in lockstep and for tools (exactness, not timeliness: a
     # lost relay notice once stalled a lockstep tick on a loaded machine)
     block_puts: bool = False
+    # express: each put leaves at once in its own frame; a fleet process turns it off so
+    # Zenoh batches what is queued (about 8x less CPU per message, issue #10's figures)
+    express: bool = True
     # issue #9: mutual TLS with the flight's CA; ``tls`` is the certificate this node
     # presents when it connects, ``tls_listen`` the one it listens with (the router's);
     # ``acl`` the router's access control (common/acl.py)
@@ -262,10 +265,12 @@ class ZenohNode:
         return self
 
     def publisher(self, key: str, block: bool | None = None) -> Any:
-        """Express (no batching delay); congestion control from the options unless given."""
+        """Express unless the options say batch; congestion control from the options unless
+        given."""
         block = self.options.block_puts if block is None else block
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(key, express=True, congestion_control=cc)
+        pub = self.session.declare_publisher(key, express=self.options.express,
+                                             congestion_control=cc)
         self._keep.append(pub)
         return pub
 

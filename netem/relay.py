@@ -97,6 +97,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     node = ZenohNode("relay", first.uav_id, zopts, first.codec.flight_id).open()
     heap: list[tuple[int, int, str, str, bytes]] = []
     seq = 0
+    cpu0 = time.process_time()
     try:
         for uid, lane in lanes.items():
             lane.pubs = {c: node.publisher(rx_key(uid, c)) for c in CHANNEL_NAMES}
@@ -124,7 +125,9 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
             seq = _forward(lane, ch, item, Ts_ns, heap, seq)
     finally:
         node.close()
-    return [lane.summary(s.timing) for lane in lanes.values()]
+    out = [lane.summary(s.timing) for lane in lanes.values()]
+    out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)
+    return out
 
 
 def _release(heap: list, lanes: dict[str, Lane]) -> None:

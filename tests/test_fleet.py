@@ -40,6 +40,22 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert "mutual TLS" in (out / "cloud.log").read_text()
 
 
+def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path):
+    """`uav --fleet`: four front-ends in one process, one session, one clock."""
+    out = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", "4",
+                          "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "10",
+                          "--profile", "bernoulli30", "--seed", "7", "--out", str(out),
+                          "--no-record"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    uavs = json.loads((out / "uavs1.summary.json").read_text())["fleet"]
+    assert [u["uav_id"] for u in uavs] == ["uav1", "uav2", "uav3", "uav4"]
+    for i, u in enumerate(uavs):
+        assert u["ticks"] == 500 and u["stalls"] == 0, u
+        got = dict(np.load(out / "trajectories" / f"{u['uav_id']}.npz"))["state"]
+        assert float(np.max(np.abs(got - sim_states("bernoulli30", 7 + i, 10.0)))) == 0.0
+
+
 def test_fleet_keys_share_one_ca_and_the_acl_admits_the_fleet_certificates(tmp_path):
     make_fleet_dir(tmp_path, fleet_ids(3), keep_ca_key=False)
     assert load_fleet(tmp_path) == ["uav1", "uav2", "uav3"]

@@ -87,6 +87,8 @@ class UavNode:
             "control_received": 0, "control_on_time": 0, "deadline_misses": 0, "stalls": 0,
             "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
         self.node = ZenohNode("uav", s.uav_id, zopts, codec.flight_id)
+        self.alive = self.node.alive   # the Cloud's and relay's tokens (a fleet's: per UAV)
+        self.finished = False          # a fleet member that stopped (left the envelope)
         self.t_log = 0                 # log time of the tick being flown (virtual in lockstep)
         self.t0 = 0                    # monotonic ns of tick 0
         self.pacing = False            # lockstep with nobody to wait on: the clock drives
@@ -135,7 +137,7 @@ class UavNode:
                 self.count("duplicate")
 
     def peers_up(self) -> bool:
-        return self.node.alive["cloud"] and self.node.alive["relay"]
+        return self.alive["cloud"] and self.alive["relay"]
 
     def wait_for_peers(self) -> None:
         """Until relay and Cloud are alive; arrivals meanwhile are kept, not dropped."""
@@ -201,19 +203,33 @@ class UavNode:
     # ------------------------------------------------------------------ one tick
     def tick(self, k: int, pub_s: Any, pub_a: Any) -> bool:
         """Fly tick k; False when the flight must stop (it left the envelope)."""
-        uav, rec = self.uav, self.rec
-        uav.cloud_lost = not self.node.alive["cloud"]
+        self.look_for_cloud(k)
+        t_k = self.pace(k)
+        sent = self.begin(k, pub_s)
+        self.await_control(k, t_k)
+        return self.finish(k, sent, pub_a)
+
+    def look_for_cloud(self, k: int) -> None:
+        uav = self.uav
+        uav.cloud_lost = not self.alive["cloud"]
         if uav.cloud_lost != self.was_lost:
             self.say(f"tick {k}: Cloud {'gone' if uav.cloud_lost else 'back'}")
             self.was_lost = uav.cloud_lost
-        t_k = self.pace(k)
+
+    def begin(self, k: int, pub_s: Any) -> int:
+        """Tick k's sample: y(k) sensed, signed and sent; the monotonic ns it left."""
+        self.k = k
         t_ns = self.t_log = self.now_ns(k)
-        raw = self.codec.encode(uav.sense(k, t_ns))
+        raw = self.codec.encode(self.uav.sense(k, t_ns))
         pub_s.put(raw)
-        if rec is not None:
-            rec.write("/uav/tx/sensors", t_ns, raw)
-        sent = time.monotonic_ns()
-        self.await_control(k, t_k)
+        if self.rec is not None:
+            self.rec.write("/uav/tx/sensors", t_ns, raw)
+        return time.monotonic_ns()
+
+    def finish(self, k: int, sent: int, pub_a: Any) -> bool:
+        """Tick k's actuation: every control packet that came into Ba, the ACK out, the
+        records; False when the flight must stop (it left the envelope)."""
+        uav, rec = self.uav, self.rec
         arrived = self.control.take_all(k)
         latency = float("nan")
         for pkt, t_arr in arrived:
@@ -322,7 +338,7 @@ class UavNode:
             "deadline_miss_rate": self.counts["deadline_misses"] / max(self.record.n, 1),
             "received_control": self.received(),
             "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
-            "inbox_full": dict(self.node.inbox_full),
+            "inbox_full": dict(self.node.inbox_full) if self.node is not None else {},
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))

@@ -104,6 +104,12 @@ class FleetSecurity:
     seeds: dict[str, int]               # UAV id -> its index in the fleet (seed offset)
 
 
+def _batched(z: ZenohOptions, args: argparse.Namespace) -> ZenohOptions:
+    import dataclasses
+
+    return dataclasses.replace(z, express=not getattr(args, "batch", False))
+
+
 def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
     """Codecs of every UAV a fleet process serves, and its TLS + ACL options: the
     fleet-wide certificate of ``role``; the relay as router admits the whole fleet."""
@@ -124,7 +130,7 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
         if not args.insecure:
             print(f"[{role}] WARNING: --no-tls: links are plain TCP without access control",
                   file=sys.stderr, flush=True)
-        return FleetSecurity(codecs, zenoh_options(args), seeds)
+        return FleetSecurity(codecs, _batched(zenoh_options(args), args), seeds)
     modes = ("router", "client") if role == "relay" else ("client",)
     if args.mode not in modes:
         raise ConfigError("command line", "--mode", f"{args.mode}: with TLS the {role} is a "
@@ -136,5 +142,5 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
     print(f"[{role}] links: mutual TLS with the fleet certificate of {tls.ca}"
           + (f"; the router admits the {len(every)} UAVs of the fleet only" if acl else ""),
           file=sys.stderr, flush=True)
-    return FleetSecurity(codecs, zenoh_options(args, tls, TlsFiles.of(fleet, "router")
-                                               if router else None, acl), seeds)
+    return FleetSecurity(codecs, _batched(zenoh_options(
+        args, tls, TlsFiles.of(fleet, "router") if router else None, acl), args), seeds)

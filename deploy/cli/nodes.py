@@ -62,7 +62,7 @@ def _check_fraction(name: str, v: float) -> None:
 
 
 @_node
-def run_uav(args: argparse.Namespace) -> int:
+def _run_uav(args: argparse.Namespace) -> int:
     from uav_node.node import UavNodeSettings, run
 
     sc = scenario_from_args(args)
@@ -149,6 +149,41 @@ def run_relay_fleet(args: argparse.Namespace) -> int:
     finally:
         for r in recs.values():
             r.close()
+
+
+@_node
+def run_uav_fleet(args: argparse.Namespace) -> int:
+    """``cloudwing uav --fleet DIR``: the fleet's UAV front-ends in one process (a lab's
+    emulator; UAV i with seed + i)."""
+    from deploy.cli.fleet_keys import fleet_security
+    from uav_node.fleet import UavMember, run_fleet
+    from uav_node.node import UavNodeSettings
+
+    sc = scenario_from_args(args)
+    _check_fraction("--actuation-deadline", args.actuation_deadline)
+    s = UavNodeSettings(timing=args.timing, actuation_deadline=args.actuation_deadline,
+                        stall_timeout_s=args.stall_timeout_s,
+                        wait_for_peers_s=args.wait_for_peers_s, quiet=args.quiet)
+    sec = fleet_security(args, "uav")
+    traj = Path(args.trajectory) if args.trajectory else None
+    if traj is not None:
+        traj.mkdir(parents=True, exist_ok=True)
+    recs = _fleet_recorders(args, "uav", sc, scenario_profile(sc), sec.seeds)
+    members = [UavMember(u, sc.network.seed + sec.seeds[u], c, recs.get(u),
+                         str(traj / f"{u}.npz") if traj else None)
+               for u, c in sec.codecs.items()]
+    try:
+        summaries = run_fleet(sc, sec.zenoh, s, members, StopFlag().install())
+    except TimeoutError as exc:
+        raise ConfigError("uav", "peers", str(exc)) from None
+    finally:
+        for r in recs.values():
+            r.close()
+    return _finish_fleet(args, summaries)
+
+
+def run_uav(args: argparse.Namespace) -> int:
+    return run_uav_fleet(args) if args.fleet else _run_uav(args)
 
 
 def run_cloud(args: argparse.Namespace) -> int:

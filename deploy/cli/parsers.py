@@ -122,6 +122,7 @@ def _uav(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait-for-peers-s", type=float, default=30.0,
                    help="wait this long for the relay and Cloud before the first tick")
     add_security_args(p)
+    _fleet_args(p, "emulate")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_uav"))
 
 
@@ -149,9 +150,13 @@ def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
     g = p.add_argument_group("fleet (issue #10)")
     g.add_argument("--fleet", default=None, metavar="DIR",
                    help=f"{verb} every UAV of this fleet key directory (`cloudwing keys "
-                   "--fleet N`) in one process; UAV i (from 0) has seed --seed + i")
+                   "--fleet N`) in one process; UAV i (from 0) has seed --seed + i; "
+                   "recordings go to --out/<id>/ (uav: --trajectory is then a directory)")
     g.add_argument("--uavs", default=None, metavar="ID,ID,...",
                    help="with --fleet: only these UAVs of it")
+    g.add_argument("--batch", action="store_true",
+                   help="with --fleet: publish without Zenoh's express flag, so what is "
+                   "queued leaves in batches (less CPU per packet, a little more latency)")
 
 
 @register
@@ -221,11 +226,20 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
                        "sim` with its seed.")
     add_scenario_args(p)
     p.add_argument("--uavs", type=int, default=3, help="fleet size (default 3)")
+    p.add_argument("--uav-procs", type=int, default=0, metavar="P",
+                   help="UAV processes: P = --uavs is one per UAV, fewer are emulators of "
+                   "many UAVs each (default: one per UAV up to 8 UAVs, else 1)")
+    p.add_argument("--emulate", action="store_true",
+                   help="run the UAVs in emulator processes (`uav --fleet`) even when there "
+                   "are as many processes as UAVs")
     p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime: wall-clock Ts (default); lockstep: virtual time")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.add_argument("--no-record", action="store_true", help="no MCAP recordings")
+    p.add_argument("--express", action="store_true",
+                   help="the fleet processes publish with Zenoh's express flag (default: "
+                   "batched, less CPU per packet)")
     p.add_argument("--timeout-s", type=float, default=1800.0,
                    help="give up if the fleet has not landed after this (default 1800)")
     g = p.add_mutually_exclusive_group()

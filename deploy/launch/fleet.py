@@ -31,7 +31,7 @@ from deploy.launch.stack import (
 from deploy.runs.rundir import default_run_dir
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
-           "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "stalls",
+           "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
            "safe_mode_ticks", "ticks")
 MAX_LAUNCHED = 64          # UAV processes one host launches (a UAV process is ~100 MiB)
 
@@ -45,10 +45,11 @@ def run_fleet(args: argparse.Namespace) -> int:
     from deploy.cli.scenario_args import scenario_from_args
 
     sc = scenario_from_args(args)                 # refuse bad input before starting anything
-    if not 1 <= args.uavs <= MAX_LAUNCHED:
-        raise ConfigError("command line", "--uavs", f"must be in [1, {MAX_LAUNCHED}] (one "
-                          f"process per UAV on this host), got {args.uavs}")
     ids = fleet_ids(args.uavs)
+    procs = args.uav_procs or (len(ids) if len(ids) <= 8 else 1)
+    if not 1 <= procs <= min(MAX_LAUNCHED, len(ids)):
+        raise ConfigError("command line", "--uav-procs", f"must be in [1, "
+                          f"{min(MAX_LAUNCHED, len(ids))}], got {procs}")
     run_dir = Path(args.out) if args.out else default_run_dir()
     keys = run_dir / "keys"
     if (keys / "fleet.toml").exists():
@@ -60,6 +61,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     base = [a for a in scenario_argv(args) if a]
     seed0 = sc.network.seed
     common = [*base, "--timing", args.timing, *_security_argv(args), "--quiet"]
+    batch = [] if args.express else ["--batch"]
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
           f"{seed0 + len(ids) - 1}), one relay, one Cloud process; {args.timing}, "
@@ -70,21 +72,29 @@ def run_fleet(args: argparse.Namespace) -> int:
     uavs: dict[str, Node] = {}
     t0 = time.monotonic()
     try:
-        relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec], run_dir)
+        relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch],
+                      run_dir)
         nodes.append(relay)
         try:
             wait_port("127.0.0.1", port)
         except CloudwingError:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
-        cloud = spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec], run_dir)
+        cloud = spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec, *batch],
+                      run_dir)
         nodes.append(cloud)
-        for i, u in enumerate(ids):
-            d = run_dir / u
-            argv = [*_with_seed(common, seed0 + i), "--uav-id", u, "--connect", ep,
-                    "--trajectory", str(d / "uav.npz"),
-                    *(["--keys", str(keys / u)] if not args.insecure else []),
-                    *(["--no-record"] if args.no_record else ["--out", str(d)])]
-            uavs[u] = spawn("uav", argv, d)
+        if procs == len(ids) and not args.emulate:   # one process per UAV, as on aircraft
+            for i, u in enumerate(ids):
+                d = run_dir / u
+                argv = [*_with_seed(common, seed0 + i), "--uav-id", u, "--connect", ep,
+                        "--trajectory", str(d / "uav.npz"),
+                        *(["--keys", str(keys / u)] if not args.insecure else []),
+                        *(["--no-record"] if args.no_record else ["--out", str(d)])]
+                uavs[u] = spawn("uav", argv, d)
+        else:                              # emulators: many UAVs per process
+            for j, part in enumerate(_split(ids, procs)):
+                argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
+                        ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch]
+                uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}")
         rcs = _wait(uavs, args.timeout_s, t0)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
@@ -106,6 +116,16 @@ def run_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split(ids: list[str], parts: int) -> list[list[str]]:
+    n, r = divmod(len(ids), parts)
+    out, i = [], 0
+    for j in range(parts):
+        size = n + (1 if j < r else 0)
+        out.append(ids[i:i + size])
+        i += size
+    return out
+
+
 def _with_seed(argv: list[str], seed: int) -> list[str]:
     out, skip = [], False
     for a in argv:
@@ -121,6 +141,7 @@ def _with_seed(argv: list[str], seed: int) -> list[str]:
 
 def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
     """Until every UAV process has ended, with a progress line every few seconds."""
+    what = "UAVs" if all(not u.startswith("uavs") for u in uavs) else "UAV processes"
     rcs: dict[str, int] = {}
     last = 0.0
     end = time.monotonic() + timeout_s
@@ -131,7 +152,7 @@ def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
         now = time.monotonic()
         if now - last >= 5.0 or len(rcs) == len(uavs):
             bad = sum(1 for rc in rcs.values() if rc != 0)
-            print(f"[fleet] {now - t0:5.0f} s: {len(rcs)}/{len(uavs)} UAVs done"
+            print(f"[fleet] {now - t0:5.0f} s: {len(rcs)}/{len(uavs)} {what} done"
                   + (f", {bad} failed" if bad else ""), flush=True)
             last = now
         if now > end:
@@ -140,18 +161,30 @@ def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
     return rcs
 
 
+def _by_uav(nodes: list[Node]) -> dict[str, dict[str, Any]]:
+    """Every UAV's summary from these processes' (a lone node's, or a fleet process's)."""
+    out = {}
+    for n in nodes:
+        r = n.result() or {}
+        for s in r.get("fleet", [r] if "uav_id" in r else []):
+            out[s["uav_id"]] = s
+    return out
+
+
 def _rows(ids: list[str], uavs: dict[str, Node], nodes: list[Node], seed0: int
           ) -> list[dict[str, Any]]:
-    cloud = {s["uav_id"]: s for s in ((nodes[1].result() or {}).get("fleet", [])
-                                      if len(nodes) > 1 else [])}
+    cloud, relay, flown = _by_uav(nodes[1:2]), _by_uav(nodes[:1]), _by_uav(list(uavs.values()))
     rows = []
     for i, u in enumerate(ids):
-        r = uavs[u].result() if u in uavs else None
+        r = flown.get(u)
         row: dict[str, Any] = {"uav_id": u, "seed": seed0 + i}
         if r is not None:
             row.update({c: r.get(c) for c in COLUMNS if c in r})
+            counts = relay.get(u, {}).get("counts", {}).get("control", {})
+            lost = counts.get("dropped", 0) + counts.get("corrupted", 0)
+            if r.get("timing") == "realtime":  # a miss the relay did not cause: late
+                row["late"] = max((r.get("deadline_misses") or 0) - lost, 0)
         row["sensor_drop_rate"] = cloud.get(u, {}).get("sensor_drop_rate")
-        row["stalls"] = r.get("stalls") if r else None
         rows.append(row)
     return rows
 
@@ -177,6 +210,7 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "rmse_altitude_m_median": statistics.median(rmse) if rmse else None,
             "rmse_altitude_m_max": max(rmse) if rmse else None,
             "deadline_misses": sum(r.get("deadline_misses") or 0 for r in flown),
+            "late": sum(r.get("late") or 0 for r in flown),
             "safe_mode_ticks": sum(r.get("safe_mode_ticks") or 0 for r in flown),
             "ticks": sum(r.get("ticks") or 0 for r in flown)}
 
@@ -186,17 +220,26 @@ def _f(v: Any, spec: str) -> str:
 
 
 def print_fleet(rows: list[dict[str, Any]]) -> None:
+    if len(rows) > 40:                     # a big fleet: the worst, the aggregate, the files
+        rows_shown = sorted(rows, key=lambda r: -(r.get("rmse_altitude_m") or float("inf")))
+        print(f"\nthe 20 UAVs of largest RMSE of {len(rows)} (all in fleet.csv):")
+        _table(rows_shown[:20])
+    else:
+        _table(rows)
+    a = aggregate(rows)
+    print(f"fleet: {a['flown']}/{a['uavs']} flown, {a['stable']} stable; RMSE median "
+          f"{_f(a['rmse_altitude_m_median'], '.2f')} m, max {_f(a['rmse_altitude_m_max'], '.2f')}"
+          f" m; deadline misses {a['deadline_misses']} of {a['ticks']} ticks (late, not lost "
+          f"by the relay: {a['late']}); safe-mode ticks {a['safe_mode_ticks']}")
+
+
+def _table(rows: list[dict[str, Any]]) -> None:
     print(f"\n{'UAV':<8} {'seed':>5} {'stable':>6} {'RMSE m':>7} {'ctl drop':>8} "
-          f"{'sen drop':>8} {'missed':>6} {'stalls':>6} {'safe':>5}")
+          f"{'sen drop':>8} {'missed':>6} {'late':>5} {'stalls':>6} {'safe':>5}")
     for r in rows:
         print(f"{r['uav_id']:<8} {r['seed']:>5} {_f(r.get('stable'), ''):>6} "
               f"{_f(r.get('rmse_altitude_m'), '.2f'):>7} "
               f"{_f(r.get('actuator_drop_rate'), '.1%'):>8} "
               f"{_f(r.get('sensor_drop_rate'), '.1%'):>8} "
-              f"{_f(r.get('deadline_misses'), 'd'):>6} {_f(r.get('stalls'), 'd'):>6} "
-              f"{_f(r.get('safe_mode_ticks'), 'd'):>5}")
-    a = aggregate(rows)
-    print(f"fleet: {a['flown']}/{a['uavs']} flown, {a['stable']} stable; RMSE median "
-          f"{_f(a['rmse_altitude_m_median'], '.2f')} m, max {_f(a['rmse_altitude_m_max'], '.2f')}"
-          f" m; deadline misses {a['deadline_misses']} of {a['ticks']} ticks; safe-mode "
-          f"ticks {a['safe_mode_ticks']}")
+              f"{_f(r.get('deadline_misses'), 'd'):>6} {_f(r.get('late'), 'd'):>5} "
+              f"{_f(r.get('stalls'), 'd'):>6} {_f(r.get('safe_mode_ticks'), 'd'):>5}")

@@ -1,0 +1,77 @@
+"""Fleet capacity (issue #10): CPU per UAV-tick of each process, and the real-time fleet.
+
+1. Lockstep (the two cores do not distort it): ``cloudwing fleet --uavs N --uav-procs 1
+   --timing lockstep --no-record`` for each N; each process reports its CPU while
+   serving; CPU us per UAV-tick = CPU / (N * ticks), and the capacity it implies at 50 Hz
+   (UAVs per core = Ts / cost).  Goal for the Cloud: <= 40 us per UAV-tick at N_c = 1.
+2. Real time: the whole stack on this host, the fraction of late ticks (deadline misses
+   the relay did not cause) per N.  Goal: >= 100 UAVs with <= 1 % late.
+Medians over ``--repeats``.  Run: ``python -m bench.bench_fleet [--sizes 1 10 50]
+[--realtime 10 20 30] [--nc 1 5] [--duration-s 10] [--repeats 1]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+
+
+def fly(n: int, timing: str, duration_s: float, nc: int) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "run"
+        cmd = [sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", str(n),
+               "--uav-procs", "1", "--emulate", "--timing", timing, "--duration-s", str(duration_s),
+               "--profile", "lossless", "--no-record", "--out", str(out),
+               "--set", f"mpc.Nc={nc}"]
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600)
+        if res.returncode != 0:
+            raise RuntimeError(res.stdout[-1500:] + res.stderr[-1500:])
+        fleet = json.loads((out / "fleet.json").read_text())
+        cpu = {}
+        for node, f in (("relay", "relay"), ("cloud", "cloud"), ("uav", "uavs1")):
+            s = json.loads((out / f"{f}.summary.json").read_text())["fleet"]
+            cpu[node] = s[0].get("process_cpu_s")
+        return {"fleet": fleet, "cpu": cpu}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 50])
+    ap.add_argument("--realtime", type=int, nargs="*", default=[10, 20, 30])
+    ap.add_argument("--nc", type=int, nargs="+", default=[1])
+    ap.add_argument("--duration-s", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=1)
+    a = ap.parse_args(argv)
+    ticks = int(round(a.duration_s / 0.02))
+    print(f"lockstep, {a.duration_s:g} s flights ({ticks} ticks), CPU us per UAV-tick "
+          f"(median of {a.repeats}); UAVs per core at 50 Hz = 20000 us / cost")
+    print(f"{'N_c':>3} {'UAVs':>5} {'cloud us':>9} {'relay us':>9} {'uav us':>8} "
+          f"{'cloud UAVs/core':>16}")
+    for nc in a.nc:
+        for n in a.sizes:
+            runs = [fly(n, "lockstep", a.duration_s, nc) for _ in range(a.repeats)]
+            us = {k: statistics.median(r["cpu"][k] * 1e6 / (n * ticks) for r in runs)
+                  for k in ("cloud", "relay", "uav")}
+            print(f"{nc:>3} {n:>5} {us['cloud']:>9.0f} {us['relay']:>9.0f} {us['uav']:>8.0f} "
+                  f"{20000 / us['cloud']:>16.0f}", flush=True)
+    if a.realtime:
+        print(f"\nreal time, {a.duration_s:g} s, lossless, relay + Cloud + one UAV emulator on "
+              "this host: late ticks (deadline misses the relay did not cause)")
+        for n in a.realtime:
+            late = []
+            for _ in range(a.repeats):
+                agg = fly(n, "realtime", a.duration_s, a.nc[0])["fleet"]["aggregate"]
+                late.append(agg["late"] / max(agg["ticks"], 1))
+            print(f"  {n:>4} UAVs: {statistics.median(late):6.1%} late", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
