@@ -50,6 +50,11 @@ class CloudNodeSettings:
     max_ticks: int | None = None      # stop after this many ticks (default: run until stopped)
     quiet: bool = False
     quiet_ids: bool = True            # a lone Cloud's messages do not name its UAV
+    # issue #10: a hot standby follows the same sensor packets and ACKs (its KFLN and Bc
+    # in step) without publishing, and takes over with epoch + 1 when the primary's
+    # liveliness token goes
+    standby: bool = False
+    epoch: int = 0                    # the epoch this Cloud commands with (the primary's)
 
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
@@ -102,6 +107,10 @@ class CloudFlight:
         self.base: int | None = None   # monotonic ns of tick 0's expected arrival (min seen)
         self.t_log = 0
         self.prefix = "" if s.quiet_ids else f"{self.uav_id}: "
+        self.epoch = s.epoch
+        self.commanding = not s.standby    # a standby publishes once it has taken over
+        self.unsent: Any = None            # (CloudTick, t_ns) of the tick awaiting its ACK
+        self.took_over_at: int | None = None
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:
@@ -123,6 +132,8 @@ class CloudFlight:
             if node_name == "uav":
                 self.say("UAV is back" if up else "UAV gone: no more control packets")
                 self.reset = self.reset or not up
+            elif node_name == "cloud" and not up and not self.commanding:
+                self.take_over()
             return
         try:
             msg = self.codec.decode(item.data)
@@ -252,10 +263,9 @@ class CloudFlight:
         behind = sensors.newest > k + 1        # catching up after an outage: do not send
         t_ns = k * self.Ts_ns if self.lockstep else time.time_ns()
         raw = None
-        if self.alive["uav"] and not behind:
-            raw = self.codec.encode(cloud.control_packet(ct, t_ns))
-            self.pub.put(raw)
-            self.counts["published"] += 1
+        self.unsent = (ct, t_ns)
+        if self.alive["uav"] and not behind and self.commanding:
+            raw = self.publish(ct, t_ns)
         if rec is not None:
             telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
         self.pending = (t_ns, t1 - t0)
@@ -264,6 +274,29 @@ class CloudFlight:
             self.on_ack()
             return False
         return True
+
+    def publish(self, ct: Any, t_ns: int) -> bytes:
+        assert self.cloud is not None
+        pkt = self.cloud.control_packet(ct, t_ns)
+        pkt.epoch = self.epoch
+        raw = self.codec.encode(pkt)
+        self.pub.put(raw)
+        self.counts["published"] += 1
+        self.unsent = None
+        return raw
+
+    def take_over(self) -> None:
+        """The primary is gone: command from now on, with a higher epoch, starting with
+        the tick whose ACK is awaited (its P(k) is computed already)."""
+        self.commanding, self.epoch = True, self.epoch + 1
+        self.took_over_at = self.k
+        self.say(f"tick {self.k}: the primary Cloud is gone; taking over with epoch "
+                 f"{self.epoch}")
+        if self.phase == "ack" and self.unsent is not None and self.alive["uav"]:
+            t_ns = self.unsent[1]
+            raw = self.publish(*self.unsent)
+            if self.rec is not None:
+                self.rec.write("/cloud/tx/control", t_ns, raw)
 
     def on_ack(self) -> None:
         """The ACK half of tick k: Bc (Algorithm 1), then the KFLN's prediction."""
@@ -279,6 +312,7 @@ class CloudFlight:
         self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
         if self.rec is not None:
             self.rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
+        self.unsent = None
         self.k += 1
         self.ticks_done += 1
         self.phase = "start"
@@ -305,6 +339,8 @@ class CloudFlight:
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"node": "cloud", "uav_id": self.uav_id,
                                "timing": self.s.timing, "ticks": len(self.mu_log),
+                               "standby": self.s.standby, "epoch": self.epoch,
+                               "took_over_at_tick": self.took_over_at,
                                **self.counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),
                                "decode_errors": {r: n for ch in self.rx.values()
@@ -337,7 +373,8 @@ class CloudNode:
         warm.on_sensor(0, SensorPacket(members[0].uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
         warm.on_ack(0, 0)
         first = members[0]
-        self.node = ZenohNode("cloud", first.uav_id, zopts, first.codec.flight_id)
+        self.node = ZenohNode("standby" if s.standby else "cloud", first.uav_id, zopts,
+                              first.codec.flight_id)
         self.flights: dict[str, CloudFlight] = {}
 
     def say(self, msg: str) -> None:
@@ -351,14 +388,16 @@ class CloudNode:
             pub = node.publisher(tx_key(m.uav_id, "control"))
             node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor"))
             node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))
-            alive = node.watch_alive(("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
+            alive = node.watch_alive(("uav", "relay", "cloud") if self.s.standby
+                                     else ("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
                                      tag=(m.uav_id, "alive"))
             node.declare_alive(m.uav_id, fid)
             self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive)
         ids = ", ".join(m.uav_id for m in self.members[:5]) + (
             f" and {len(self.members) - 5} more" if len(self.members) > 5 else "")
-        self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}; "
-                 "waiting for sensors")
+        self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}"
+                 + ("; hot standby (silent until the primary's token goes)"
+                    if self.s.standby else "") + "; waiting for sensors")
 
     def run(self) -> list[dict[str, Any]]:
         s, flights = self.s, self.flights

@@ -10,6 +10,7 @@ session (the relay, when it is the router) is not a link and is not filtered.
 
     uav.<id>     put uav/tx/*;   subscribe and receive uav/rx/*;   its liveliness token
     cloud.<id>   put cloud/tx/*; subscribe and receive cloud/rx/*; its liveliness token
+                 (``cloud``, or ``standby`` for a hot standby)
     relay        subscribe and receive */tx/*; put */rx/* and relay/events; serve
                  relay/control (when the relay is a client of a separate router)
     operator     query relay/control and receive the reply; watch relay/events
@@ -36,7 +37,11 @@ def _endpoint(node: str) -> list[tuple[str, list[str], list[str]]]:
             ("egress", ["declare_subscriber"], [f"{node}/tx/*"]),
             ("ingress", ["declare_subscriber"], [f"{node}/rx/*"]),
             ("egress", ["put"], [f"{node}/rx/*"]),
-            ("ingress", ["liveliness_token"], [f"alive/*/{node}"]), *_LIVELINESS_WATCH]
+            ("ingress", ["liveliness_token"], [f"alive/*/{n}" for n in _TOKENS[node]]),
+            *_LIVELINESS_WATCH]
+
+
+_TOKENS = {"uav": ["uav"], "cloud": ["cloud", "standby"]}   # a Cloud may be the hot standby
 
 
 GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {

@@ -38,6 +38,7 @@ MAX_T_NS = 2**63 - 1
 MAX_FLIGHT_ID = 2**63 - 1
 MAX_PACKET_BYTES = 64 * 1024
 MAX_SEQUENCE = 256
+MAX_EPOCH = 2**31 - 1
 K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_CONTROL, K_RELAY_REPLY = 1, 2, 3, 4, 5, 6
 _CRC = struct.Struct(">I")
 
@@ -116,19 +117,26 @@ class ControlPacket:
     t_ns: int
     seq_t_ns: tuple[int, ...]          # timestamp of each row
     u: np.ndarray                      # (rows, 4) float64; never modified once built
+    # issue #10: which Cloud sent it; the UAV follows the highest authenticated epoch, so
+    # a standby that takes over (epoch + 1) and a primary never interleave.  Epoch 0 (a
+    # lone Cloud) is not on the wire: such packets are byte for byte as before.
+    epoch: int = 0
 
     def body(self) -> list[Any]:
-        return [list(self.seq_t_ns), np.asarray(self.u, dtype=float).tolist()]
+        b = [list(self.seq_t_ns), np.asarray(self.u, dtype=float).tolist()]
+        return [*b, int(self.epoch)] if self.epoch else b
 
     @classmethod
     def from_body(cls, h: Header, b: list[Any]) -> ControlPacket:
-        if len(b) != 2 or not isinstance(b[0], list) or not isinstance(b[1], list):
+        if len(b) not in (2, 3) or not isinstance(b[0], list) or not isinstance(b[1], list):
             raise DecodeError("bad_field", "control body")
-        T, rows = b
+        T, rows = b[0], b[1]
+        epoch = _int(b[2], "epoch", 1, MAX_EPOCH) if len(b) == 3 else 0
         if not (1 <= len(rows) <= MAX_SEQUENCE) or len(T) != len(rows):
             raise DecodeError("bad_field", "control sequence length")
         u = np.array([_floats(r, 4, "u row") for r in rows])
-        return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0, MAX_T_NS) for t in T), u)
+        return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0, MAX_T_NS) for t in T), u,
+                   epoch)
 
     @classmethod
     def from_array(cls, uav_id: str, tick: int, t_ns: int, Ts_ns: int,
@@ -139,7 +147,8 @@ class ControlPacket:
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, ControlPacket) and self.uav_id == other.uav_id
                 and self.tick == other.tick and self.t_ns == other.t_ns
-                and self.seq_t_ns == other.seq_t_ns and np.array_equal(self.u, other.u))
+                and self.seq_t_ns == other.seq_t_ns and np.array_equal(self.u, other.u)
+                and self.epoch == other.epoch)
 
 
 @dataclass(slots=True)

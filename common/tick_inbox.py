@@ -62,3 +62,12 @@ class TickInbox:
             del self.notices[t]
         self.consumed = max(self.consumed, k)
         return out
+
+    def discard(self, drop: Any) -> int:
+        """Forget the held packets for which ``drop(packet)`` is true; how many."""
+        gone = [t for t, p in self.packets.items() if drop(p)]
+        for t in gone:
+            del self.packets[t]
+        n = len(self.stale)
+        self.stale = [p for p in self.stale if not drop(p)]
+        return len(gone) + n - len(self.stale)

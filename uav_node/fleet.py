@@ -59,7 +59,7 @@ class UavFleet:
             fid = m.codec.flight_id
             self.pubs[u] = (node.publisher(tx_key(u, "sensor")), node.publisher(tx_key(u, "ack")))
             node.subscribe(rx_key(u, "control"), (u, "control"))
-            m.alive = node.watch_alive(("cloud", "relay"), uav_id=u, flight_id=fid,
+            m.alive = node.watch_alive(("cloud", "relay", "standby"), uav_id=u, flight_id=fid,
                                        tag=(u, "alive"))
             node.declare_alive(u, fid)
 

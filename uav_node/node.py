@@ -89,6 +89,8 @@ class UavNode:
         self.node = ZenohNode("uav", s.uav_id, zopts, codec.flight_id)
         self.alive = self.node.alive   # the Cloud's and relay's tokens (a fleet's: per UAV)
         self.finished = False          # a fleet member that stopped (left the envelope)
+        self.epoch = 0                 # the highest authenticated Cloud epoch seen
+        self.epochs: dict[int, dict[str, int]] = {}   # epoch -> ticks its packets were taken
         self.t_log = 0                 # log time of the tick being flown (virtual in lockstep)
         self.t0 = 0                    # monotonic ns of tick 0
         self.pacing = False            # lockstep with nobody to wait on: the clock drives
@@ -131,13 +133,24 @@ class UavNode:
             self.counts["notices"] += 1
             self.count("notice")
             self.control.add_notice(msg.tick, msg.reason)
+        elif msg.epoch < self.epoch:
+            self.count("old_epoch")                    # a Cloud superseded by a newer one
         else:
+            if msg.epoch > self.epoch:                 # a standby took over (issue #10)
+                self.epoch = msg.epoch
+                for _ in range(self.control.discard(lambda p: p[0].epoch < msg.epoch)):
+                    self.count("superseded")
+                self.say(f"tick {self.k}: commanded by the Cloud of epoch {msg.epoch} now")
             self.counts["control_received"] += 1
             if self.control.add_packet(msg.tick, (msg, item.t_mono_ns)) == "duplicate":
                 self.count("duplicate")
 
     def peers_up(self) -> bool:
-        return self.alive["cloud"] and self.alive["relay"]
+        return self.cloud_up() and self.alive["relay"]
+
+    def cloud_up(self) -> bool:
+        """A Cloud is there: the primary, or a hot standby (issue #10)."""
+        return self.alive["cloud"] or self.alive.get("standby", False)
 
     def wait_for_peers(self) -> None:
         """Until relay and Cloud are alive; arrivals meanwhile are kept, not dropped."""
@@ -211,7 +224,7 @@ class UavNode:
 
     def look_for_cloud(self, k: int) -> None:
         uav = self.uav
-        uav.cloud_lost = not self.alive["cloud"]
+        uav.cloud_lost = not self.cloud_up()
         if uav.cloud_lost != self.was_lost:
             self.say(f"tick {k}: Cloud {'gone' if uav.cloud_lost else 'back'}")
             self.was_lost = uav.cloud_lost
@@ -262,6 +275,9 @@ class UavNode:
             if pkt.tick > best:
                 best = pkt.tick
                 self.count("used" if pkt.tick == k else "used_late")
+                e = self.epochs.setdefault(pkt.epoch, {"first_tick": k, "last_tick": k,
+                                                       "used": 0})
+                e["last_tick"], e["used"] = k, e["used"] + 1
             else:
                 self.count("displaced")
 
@@ -300,7 +316,7 @@ class UavNode:
             pub_s = node.publisher(tx_key(s.uav_id, "sensor"))
             pub_a = node.publisher(tx_key(s.uav_id, "ack"))
             node.subscribe(rx_key(s.uav_id, "control"), "control")
-            node.watch_alive(("cloud", "relay"))
+            node.watch_alive(("cloud", "relay", "standby"))
             node.declare_alive()
             self.wait_for_peers()
             self.t0 = time.monotonic_ns()
@@ -337,6 +353,7 @@ class UavNode:
             "node": "uav", "uav_id": self.s.uav_id, "timing": self.s.timing, **self.counts,
             "deadline_miss_rate": self.counts["deadline_misses"] / max(self.record.n, 1),
             "received_control": self.received(),
+            "epochs": {str(e): v for e, v in sorted(self.epochs.items())},
             "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
             "inbox_full": dict(self.node.inbox_full) if self.node is not None else {},
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))

@@ -56,6 +56,15 @@ def _node(fn: Any) -> Any:
     return wrapped
 
 
+def _epoch(args: argparse.Namespace) -> int:
+    from common.packets import MAX_EPOCH
+
+    if not 0 <= args.epoch < MAX_EPOCH:
+        raise ConfigError("command line", "--epoch", f"must be in [0, {MAX_EPOCH}), got "
+                          f"{args.epoch}")
+    return int(args.epoch)
+
+
 def _check_fraction(name: str, v: float) -> None:
     if not 0.0 < v < 1.0:
         raise ConfigError("command line", name, f"must be a fraction of Ts in (0, 1), got {v}")
@@ -119,7 +128,8 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     s = CloudNodeSettings(timing=args.timing, stall_timeout_s=args.stall_timeout_s,
-                          max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False)
+                          max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False,
+                          standby=args.standby, epoch=_epoch(args))
     sec = fleet_security(args, "cloud")
     recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc), sec.seeds)
     members = [Member(u, c, recs.get(u)) for u, c in sec.codecs.items()]
@@ -197,7 +207,7 @@ def _run_cloud(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
-                          quiet=args.quiet)
+                          quiet=args.quiet, standby=args.standby, epoch=_epoch(args))
     sec = node_security(args, "cloud", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
     return _fly(args, rec, lambda: run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec))

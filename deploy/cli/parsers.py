@@ -142,6 +142,12 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: treat a tick's packet as lost after this (faults only; "
                    "default 2)")
     add_security_args(p)
+    p.add_argument("--standby", action="store_true",
+                   help="a hot standby: follow the same sensor packets and ACKs without "
+                   "publishing, and take over (epoch + 1) when the primary Cloud's token goes")
+    p.add_argument("--epoch", type=int, default=0,
+                   help="the epoch this Cloud commands with (a standby: the primary's); the "
+                   "UAV follows the highest it has seen (default 0)")
     _fleet_args(p, "serve")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
 
@@ -229,6 +235,9 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--uav-procs", type=int, default=0, metavar="P",
                    help="UAV processes: P = --uavs is one per UAV, fewer are emulators of "
                    "many UAVs each (default: one per UAV up to 8 UAVs, else 1)")
+    p.add_argument("--standby", action="store_true",
+                   help="also run a hot-standby Cloud process that takes over (epoch + 1) "
+                   "if the primary dies")
     p.add_argument("--emulate", action="store_true",
                    help="run the UAVs in emulator processes (`uav --fleet`) even when there "
                    "are as many processes as UAVs")

@@ -64,7 +64,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     batch = [] if args.express else ["--batch"]
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
-          f"{seed0 + len(ids) - 1}), one relay, one Cloud process; {args.timing}, "
+          f"{seed0 + len(ids) - 1}), one relay, one Cloud process"
+          f"{' and its hot standby' if args.standby else ''}; {args.timing}, "
           f"{sc.flight.duration_s:g} s, on 127.0.0.1:{port}; "
           f"{'mutual TLS + signed packets' if secure else 'NOT secure'}; in {run_dir}/",
           flush=True)
@@ -82,6 +83,10 @@ def run_fleet(args: argparse.Namespace) -> int:
         cloud = spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec, *batch],
                       run_dir)
         nodes.append(cloud)
+        if args.standby:                   # follows silently; takes over if cloud dies
+            nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep,
+                                         "--standby", "--no-record", *batch], run_dir,
+                               name="standby"))
         if procs == len(ids) and not args.emulate:   # one process per UAV, as on aircraft
             for i, u in enumerate(ids):
                 d = run_dir / u
@@ -101,7 +106,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         rcs = {u: 130 for u in uavs}
     finally:
         time.sleep(0.3)
-        for n in [*uavs.values(), *reversed(nodes)]:
+        for n in [*uavs.values(), *reversed(nodes)]:   # the standby before the primary
             n.stop()
     rows = _rows(ids, uavs, nodes, seed0)
     _write(run_dir, rows, args, time.monotonic() - t0)

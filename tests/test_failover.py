@@ -1,0 +1,111 @@
+"""Issue #10: a hot-standby Cloud takes over when the primary is SIGKILLed mid-flight
+(real processes, mutual TLS).  Exactly one Cloud commands at any tick: the UAV follows the
+highest authenticated epoch, and the recorded epochs of the packets it took never overlap."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.scenario import load_scenario
+from deploy.launch.stack import free_port, spawn, start_stack
+from tests.distributed import explain, wait_for_log
+from tests.test_distributed import sim_states
+
+ARGV = ["--profile", "bernoulli30", "--seed", "4"]
+
+
+def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str | None
+                     ) -> tuple[dict, dict, np.ndarray]:
+    port = free_port()
+    argv = [*ARGV, "--duration-s", str(duration)]
+    traj = tmp_path / "uav.npz"
+    st = start_stack(argv, timing, port, tmp_path, uav_extra=["--trajectory", str(traj)],
+                     start_uav=False)
+    ep = f"tls/127.0.0.1:{port}"
+    standby = spawn("cloud", [*argv, "--timing", timing, "--connect", ep, "--standby",
+                              "--keys", str(tmp_path / "keys")], tmp_path, name="standby")
+    try:
+        wait_for_log(standby, "hot standby")
+        time.sleep(1.0)
+        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect", ep, "--trajectory",
+                               str(traj)], tmp_path)
+        if kill_at:
+            wait_for_log(st.uav, kill_at)
+            assert st.cloud is not None
+            st.cloud.proc.send_signal(signal.SIGKILL)
+        rc = st.uav.proc.wait(240)
+    finally:
+        time.sleep(0.2)
+        standby.stop()
+        st.stop()
+    uav, sb = st.uav.result(), standby.result()
+    assert rc == 0 and uav is not None and sb is not None, explain(
+        {f"{n}_log": (tmp_path / f"{n}.log").read_text() for n in ("uav", "cloud", "relay")})
+    return uav, sb, dict(np.load(traj))["state"]
+
+
+def test_lockstep_failover_changes_nothing_in_the_flight(tmp_path):
+    uav, sb, state = fly_with_standby(tmp_path, "lockstep", 30.0, "t =  10.0 s")
+    e = uav["epochs"]
+    assert set(e) == {"0", "1"} and e["0"]["last_tick"] < e["1"]["first_tick"], e
+    assert sb["epoch"] == 1 and sb["took_over_at_tick"] is not None
+    assert uav["safe_mode_ticks"] == 0 and uav["stalls"] == 0
+    assert float(np.max(np.abs(state - sim_states("bernoulli30", 4, 30.0)))) == 0.0
+
+
+@pytest.mark.parametrize("kill", [True, False])
+def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
+    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0, "t =   5.0 s" if kill else None)
+    e = uav["epochs"]
+    n_b = load_scenario("paper").mpc.buffer_length or load_scenario("paper").mpc.Np
+    assert uav["safe_mode_ticks"] == 0, uav
+    if not kill:                      # a standby that never takes over sends nothing
+        assert set(e) == {"0"}, e
+        return
+    assert set(e) == {"0", "1"}, e
+    gap = e["1"]["first_tick"] - e["0"]["last_tick"]
+    assert 0 < gap <= n_b, e                          # never both, and Ba bridged the gap
+    assert sb["took_over_at_tick"] is not None and sb["published"] > 0
+    ref = uav["rmse_altitude_m"]
+    from deploy.inprocess.loop import fly
+
+    sc = load_scenario("paper").with_overrides(flight__duration_s=20.0,
+                                               network__profile="bernoulli30")
+    lone = fly(sc, seed=4).metrics["rmse_altitude_m"]
+    assert abs(ref - lone) <= 0.05 * lone, (ref, lone)
+
+
+def test_the_epoch_is_on_the_wire_only_when_set_and_the_uav_follows_the_highest():
+    from common.auth import generate
+    from common.packets import ControlPacket
+    from common.transport import Arrival, ZenohOptions
+    from uav_node.node import UavNode, UavNodeSettings
+
+    keys = generate("uav1")
+    cloud, uav_codec = keys.codec("cloud"), keys.codec("uav")
+
+    def ctl(tick: int, epoch: int) -> bytes:
+        p = ControlPacket.from_array("uav1", tick, tick * 20_000_000, 20_000_000,
+                                     np.zeros((3, 4)))
+        p.epoch = epoch
+        return cloud.encode(p)
+    assert uav_codec.decode(ctl(1, 0)).epoch == 0
+    assert uav_codec.decode(ctl(1, 7)).epoch == 7
+    assert len(ctl(1, 7)) > len(ctl(1, 0))            # epoch 0: the old bytes exactly
+    sc = load_scenario("paper").with_overrides(flight__duration_s=1.0)
+    node = UavNode(sc, 0, ZenohOptions(), UavNodeSettings(quiet=True), uav_codec)
+    node.k = 5
+
+    def arrive(raw: bytes) -> None:
+        node.pump(Arrival("control", time.monotonic_ns(), time.time_ns(), raw))
+    arrive(ctl(4, 0))                       # the primary's, held
+    arrive(ctl(5, 1))                       # the standby took over: the primary's goes
+    arrive(ctl(5, 0))                       # the primary again (partitioned, not dead)
+    assert node.epoch == 1
+    assert node.received() == {"superseded": 1, "old_epoch": 1, "pending": 1, "total": 3}
+    assert [p.epoch for p, _ in node.control.take_all(5)] == [1]
