@@ -95,6 +95,18 @@ def _absolute_sequence(u0: np.ndarray, lon: np.ndarray, lat: np.ndarray,
     return seq
 
 
+# issue #10: the scenario keys a flying Cloud may change (``cloudwing cloud set``): the MPC's
+# horizon and weights and the outer PIDs.  Everything else (the linear models, the KFLN,
+# N_B, limits) is the design the state (KFLN, Bc, Ba) was built with.
+IN_FLIGHT = ("mpc.Nc", "mpc.qy_theta", "mpc.r_du_elevator", "mpc.qy_phi", "mpc.qy_v",
+             "mpc.r_du_aileron", "mpc.r_du_rudder", "mpc.disturbance_term", "mpc.solver",
+             "mpc.osqp_eps", "outer.altitude.*", "outer.heading.*")
+
+
+def in_flight(key: str) -> bool:
+    return any(key == k or (k.endswith(".*") and key.startswith(k[:-1])) for k in IN_FLIGHT)
+
+
 class Cloud:
     """KFLN + PID + MPC/LQ + Bc for one UAV."""
 
@@ -138,6 +150,24 @@ class Cloud:
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
         self.resyncs = 0
+
+    # ---------------------------------------------------------- reconfiguration
+    def controllers(self, sc: Scenario) -> dict[str, object]:
+        """The controllers of ``sc`` (only :data:`IN_FLIGHT` keys may differ from the
+        flying scenario), built without touching this Cloud: off the control path."""
+        law = self.d.loss.law
+        return {"sc": sc, "use_d": sc.mpc.disturbance_term,
+                "pid_h": outer_pid(sc.outer.altitude, self.Ts),
+                "pid_psi": outer_pid(sc.outer.heading, self.Ts),
+                "mpc_lon": lon_mpc(self.d, sc.mpc) if law == "mpc" else None,
+                "mpc_lat": lat_mpc(self.d, sc.mpc) if law == "mpc" else None}
+
+    def switch(self, parts: dict[str, object]) -> None:
+        """Fly with :meth:`controllers`' output from the next ``on_sensor`` on; the KFLN,
+        PID integrators, Bc and the last input stay: no bump beyond what the new weights
+        ask (the MPC's rate limit still binds the first move)."""
+        for k, v in parts.items():
+            setattr(self, k, v)
 
     # ---------------------------------------------------------------- one tick
     def _resync(self, k: int, ba_tick: int, ba_index: int) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import heapq
 import json
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -37,7 +38,15 @@ from common.packets import (
 from common.recorder import Recorder
 from common.scenario import Scenario
 from common.tick_inbox import TickInbox
-from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from common.transport import (
+    Arrival,
+    StopFlag,
+    ZenohNode,
+    ZenohOptions,
+    cloud_control_key,
+    rx_key,
+    tx_key,
+)
 
 
 @dataclass(frozen=True)
@@ -80,7 +89,7 @@ class CloudFlight:
     arrivals allow and returns when it must next be woken (None: on an arrival)."""
 
     def __init__(self, cloud_design: Any, sc: Scenario, s: CloudNodeSettings, m: Member,
-                 pub: Any, alive: dict[str, bool]) -> None:
+                 pub: Any, alive: dict[str, bool], post: Any = None) -> None:
         self.sc, self.s, self.m, self.rec, self.codec = sc, s, m, m.rec, m.codec
         self.uav_id, self.design, self.pub, self.alive = m.uav_id, cloud_design, pub, alive
         self.Ts_ns = int(round(sc.flight.Ts_s * 1e9))
@@ -111,6 +120,11 @@ class CloudFlight:
         self.commanding = not s.standby    # a standby publishes once it has taken over
         self.unsent: Any = None            # (CloudTick, t_ns) of the tick awaiting its ACK
         self.took_over_at: int | None = None
+        self.post = post                   # puts an arrival in the process's inbox
+        self.last_request_ns = 0           # the operator's last request taken (no replays)
+        self.switch_at: tuple[int, dict[str, Any], dict[str, Any]] | None = None
+        self.reconfigs: list[dict[str, Any]] = []
+        self.refused: dict[str, int] = {}  # control requests refused, by reason
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:
@@ -127,13 +141,8 @@ class CloudFlight:
         if self.rec is not None and ch in ("sensor", "ack"):
             self.rec.write("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
                            self.t_log if self.lockstep else item.t_wall_ns, item.data)
-        if ch == "alive":
-            node_name, up = item.data
-            if node_name == "uav":
-                self.say("UAV is back" if up else "UAV gone: no more control packets")
-                self.reset = self.reset or not up
-            elif node_name == "cloud" and not up and not self.commanding:
-                self.take_over()
+        if ch not in ("sensor", "ack"):
+            self.event(ch, item.data)
             return
         try:
             msg = self.codec.decode(item.data)
@@ -162,6 +171,20 @@ class CloudFlight:
             self.on_sensor_packet(msg, item)
         elif self.acks.add_packet(msg.tick, msg) != "pending":
             self.count(ch, "duplicate")
+
+    def event(self, ch: str, data: Any) -> None:
+        """Not a packet: a liveliness change, an operator's request, built controllers."""
+        if ch == "control_query":
+            self.on_request(data)
+        elif ch == "built":
+            self.on_built(*data)
+        elif ch == "alive":
+            node_name, up = data
+            if node_name == "uav":
+                self.say("UAV is back" if up else "UAV gone: no more control packets")
+                self.reset = self.reset or not up
+            elif node_name == "cloud" and not up and not self.commanding:
+                self.take_over()
 
     def in_window(self, tick: int, ch: str) -> bool:
         """[k, k + AHEAD_TICKS] of the Cloud's own tick (a tick already taken is late);
@@ -223,6 +246,83 @@ class CloudFlight:
             now = time.monotonic_ns()
         return None
 
+    # ------------------------------------------------------- reconfiguration (#10)
+    def on_request(self, query: Any) -> None:
+        """``cloudwing cloud set``: a fresh request signed with the operator key, whose
+        keys may change in flight (:data:`cloud_node.cloud.IN_FLIGHT`); the new
+        controllers are built on a thread, off the control path, and switched in at a
+        tick boundary (``at_tick``, or the next one)."""
+        from cloud_node.cloud import in_flight
+        from common.errors import ConfigError
+        from common.packets import RelayReply, fresh_request
+
+        asked = 0
+
+        def reply(ok: bool, msg: str) -> None:
+            try:
+                query.reply(cloud_control_key(self.uav_id),
+                            self.codec.encode(RelayReply(self.uav_id, 0, asked, ok, msg)))
+            finally:
+                query.drop()
+        payload = query.payload
+        try:
+            req = fresh_request(self.codec, None if payload is None else payload.to_bytes(),
+                                self.last_request_ns, time.time_ns())
+            asked = self.last_request_ns = req.t_ns
+            body = json.loads(req.profile_toml) if req.command == "reconfigure" else None
+            if not isinstance(body, dict) or not isinstance(body.get("set"), dict):
+                return reply(False, f"unknown request {req.command!r} (reconfigure)")
+            changes, at = body["set"], body.get("at_tick")
+            bad = [k for k in changes if not in_flight(k)]
+            if bad:
+                return reply(False, f"{bad[0]} cannot change in flight (these can: "
+                             "mpc.Nc and the MPC weights, outer.altitude.*, outer.heading.*)")
+            if at is not None and (not isinstance(at, int) or at < 0):
+                return reply(False, f"at_tick must be a tick >= 0, got {at!r}")
+            sc = self.sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
+        except DecodeError as exc:
+            asked = exc.t_ns
+            self.refused[exc.reason] = self.refused.get(exc.reason, 0) + 1
+            return reply(False, f"refused: {exc} (requests must be fresh and signed with the "
+                         "operator key)")
+        except ConfigError as exc:
+            return reply(False, str(exc))
+        except ValueError as exc:            # the body is not JSON
+            return reply(False, f"refused: {exc}")
+        cloud = self.cloud or Cloud(self.design, sc, self.uav_id)
+        post, uid = self.post, self.uav_id
+
+        def build() -> None:          # OSQP setup and friends, off the control path
+            parts = cloud.controllers(sc)
+            post(Arrival((uid, "built"), time.monotonic_ns(), time.time_ns(),
+                         (parts, changes, at, reply)))
+        threading.Thread(target=build, name=f"reconfigure-{uid}", daemon=True).start()
+
+    def on_built(self, parts: dict[str, Any], changes: dict[str, Any], at: int | None,
+                 reply: Any) -> None:
+        k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
+        tick = max(k, at) if at is not None else k
+        self.switch_at = (tick, parts, changes)
+        reply(True, f"{', '.join(f'{a}={b}' for a, b in changes.items())} in force from tick "
+              f"{tick}")
+
+    def maybe_switch(self) -> None:
+        """At tick k's boundary: switch in the new controllers if their tick has come."""
+        if self.switch_at is None or self.switch_at[0] > self.k:
+            return
+        tick, parts, changes = self.switch_at
+        self.switch_at = None
+        if self.cloud is not None:
+            self.cloud.switch(parts)
+        self.sc = parts["sc"]
+        rec = {"tick": self.k, "set": changes}
+        self.reconfigs.append(rec)
+        if self.rec is not None:
+            self.rec.write("/cloud/reconfig", self.k * self.Ts_ns if self.lockstep
+                           else time.time_ns(), rec)
+        self.say(f"tick {self.k}: reconfigured: "
+                 + ", ".join(f"{a}={b}" for a, b in changes.items()))
+
     def start(self) -> bool:
         """At a tick boundary: restart if the UAV went away or is far ahead; the first tick
         is that of the newest sensor packet (or notice) seen.  False: not flying yet."""
@@ -242,6 +342,7 @@ class CloudFlight:
             self.flown_before = True
             self.say(f"flying from tick {self.k}")
         self.flying = self.k
+        self.maybe_switch()
         self.phase = "sensor"
         return True
 
@@ -341,6 +442,8 @@ class CloudFlight:
                                "timing": self.s.timing, "ticks": len(self.mu_log),
                                "standby": self.s.standby, "epoch": self.epoch,
                                "took_over_at_tick": self.took_over_at,
+                               "reconfigurations": self.reconfigs,
+                               "control_requests_refused": self.refused,
                                **self.counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),
                                "decode_errors": {r: n for ch in self.rx.values()
@@ -392,7 +495,9 @@ class CloudNode:
                                      else ("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
                                      tag=(m.uav_id, "alive"))
             node.declare_alive(m.uav_id, fid)
-            self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive)
+            node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
+            self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive,
+                                                 node.inbox.put)
         ids = ", ".join(m.uav_id for m in self.members[:5]) + (
             f" and {len(self.members) - 5} more" if len(self.members) > 5 else "")
         self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}"

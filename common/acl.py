@@ -13,7 +13,9 @@ session (the relay, when it is the router) is not a link and is not filtered.
                  (``cloud``, or ``standby`` for a hot standby)
     relay        subscribe and receive */tx/*; put */rx/* and relay/events; serve
                  relay/control (when the relay is a client of a separate router)
-    operator     query relay/control and receive the reply; watch relay/events
+    operator     query relay/control and cloud/control, receive the replies; watch
+                 relay/events
+    cloud.<id>   also: serve cloud/control (``cloudwing cloud set``, issue #10)
     everyone     watch the flight's liveliness tokens (who is up), nothing else
 
 Every key is under ``cloudwing/<id>/``: nobody can read or write another UAV's keys.
@@ -46,7 +48,9 @@ _TOKENS = {"uav": ["uav"], "cloud": ["cloud", "standby"]}   # a Cloud may be the
 
 GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
     "uav": _endpoint("uav"),
-    "cloud": _endpoint("cloud"),
+    "cloud": [*_endpoint("cloud"),
+              ("ingress", ["declare_queryable", "reply"], ["cloud/control"]),
+              ("egress", ["query"], ["cloud/control"])],
     "relay": [("ingress", ["declare_subscriber"], ["uav/tx/*", "cloud/tx/*"]),
               ("egress", ["put"], ["uav/tx/*", "cloud/tx/*"]),
               ("ingress", ["put"], ["uav/rx/*", "cloud/rx/*", "relay/events"]),
@@ -54,9 +58,9 @@ GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
               ("ingress", ["declare_queryable", "reply"], ["relay/control"]),
               ("egress", ["query"], ["relay/control"]),
               ("ingress", ["liveliness_token"], ["alive/*/relay"]), *_LIVELINESS_WATCH],
-    "operator": [("ingress", ["query"], ["relay/control"]),
-                 ("egress", ["declare_queryable"], ["relay/control"]),
-                 ("egress", ["reply"], ["relay/control"]),
+    "operator": [("ingress", ["query"], ["relay/control", "cloud/control"]),
+                 ("egress", ["declare_queryable"], ["relay/control", "cloud/control"]),
+                 ("egress", ["reply"], ["relay/control", "cloud/control"]),
                  ("ingress", ["declare_subscriber"], ["relay/events"]),
                  ("egress", ["put"], ["relay/events"]), *_LIVELINESS_WATCH],
 }

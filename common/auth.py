@@ -9,7 +9,8 @@ link.  Four secrets, 32 random bytes each:
 - ``hop``: a second tag on what crosses the relay (UAV, Cloud, relay), so the relay
   drops a stranger's packets instead of turning them into lockstep notices;
 - ``relay``: the relay's lockstep notices and its replies to the operator;
-- ``operator``: requests to the relay's control endpoint (``cloudwing relay set``).
+- ``operator``: requests to the relay's and the Cloud's control endpoints (``cloudwing
+  relay set``, ``cloudwing cloud set``); the Cloud answers under the relay key it holds.
 
 The relay holds no link key: it can lose, delay, duplicate, reorder and corrupt packets,
 but not forge or alter one undetected.  ``flight.toml`` (not secret) names the UAV and a
@@ -31,7 +32,8 @@ KEY_NAMES = ("link", "hop", "relay", "operator")
 # role -> {sender role whose packets it signs or verifies (or "hop"): key name}
 HOLDS: dict[str, dict[str, str]] = {
     "uav": {"uav": "link", "cloud": "link", "relay": "relay", "hop": "hop"},
-    "cloud": {"uav": "link", "cloud": "link", "relay": "relay", "hop": "hop"},
+    "cloud": {"uav": "link", "cloud": "link", "relay": "relay", "hop": "hop",
+              "operator": "operator"},   # `cloudwing cloud set` requests (issue #10)
     "relay": {"relay": "relay", "operator": "operator", "hop": "hop"},
     "operator": {"operator": "operator", "relay": "relay"},
 }

@@ -108,6 +108,11 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
         "bc_index": _int("element given to the KFLN"),
         "u_kf": _vec(INPUTS, "u_KF(k), the input the KFLN predicts with")},
         "controller buffer Bc (Algorithm 1)")),
+    "/cloud/reconfig": ("cloud", _obj({
+        "tick": _int("the first tick flown with the new settings"),
+        "set": {"type": "object", "description": "the scenario keys changed, and their "
+                "new values"}},
+        "a live reconfiguration (`cloudwing cloud set`, issue #10)")),
     "/relay/decisions": ("relay", _obj({
         "tick": _int(), "channel": {"type": "string", "enum": ["sensor", "control", "ack"]},
         "outcome": {"type": "string", "description": "delivered, dropped, corrupted, delayed, "

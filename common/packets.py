@@ -46,6 +46,7 @@ _CRC = struct.Struct(">I")
 
 class DecodeError(CloudwingError, ValueError):
     """Bytes that are not a message this version understands; ``reason`` is counted."""
+    t_ns = 0                  # a refused request's own time (fresh_request), else 0
 
     def __init__(self, reason: str, detail: str = "") -> None:
         self.reason = reason
@@ -413,3 +414,22 @@ class Codec:
                               f"{ROLES.get(link)}")
         if flight != self.flight_id:
             raise DecodeError("wrong_flight", f"{flight:#x} != {self.flight_id:#x}")
+
+
+FRESH_S = 30.0          # an operator request older or newer than this is refused
+
+
+def fresh_request(codec: Codec, raw: bytes | None, last_ns: int, now_ns: int) -> RelayControl:
+    """An operator's request to the relay or the Cloud: only one signed with the operator
+    key, its time within FRESH_S of the receiver's clock and later than the last one taken
+    (``last_ns``), so a captured request cannot be replayed; else a DecodeError."""
+    if raw is None:
+        raise DecodeError("too_short", "empty request")
+    req = codec.decode(raw)
+    if abs(now_ns - req.t_ns) > FRESH_S * 1e9 or req.t_ns <= last_ns:
+        exc = DecodeError("stale", "a request that is not fresh (replayed?)")
+        exc.t_ns = req.t_ns           # the refusal names the request it answers
+        raise exc
+    if not isinstance(req, RelayControl):
+        raise DecodeError("bad_kind", "not a control request")
+    return req

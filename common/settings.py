@@ -181,3 +181,17 @@ def set_dotted(table: dict[str, Any], key: str, value: Any, sep: str = ".") -> N
         node = node.setdefault(part, {})
     node[last] = value
 
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``section.key=value`` pairs (TOML value syntax) as a nested table."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError("--set", item, "must look like section.key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw            # a bare word: take it as a string
+        set_dotted(out, key.strip(), value)
+    return out

@@ -69,6 +69,10 @@ def relay_control_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/relay/control"
 
 
+def cloud_control_key(uav_id: str) -> str:
+    return f"{ROOT}/{uav_id}/cloud/control"
+
+
 def relay_events_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/relay/events"
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from common.errors import ConfigError
-from common.packets import Codec, DecodeError, RelayControl, RelayReply
+from common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
 from common.recorder import Recorder
 from common.transport import (
     StopFlag,
@@ -29,8 +29,6 @@ from common.transport import (
 )
 from netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from netem.relay_core import Decision, RelayCore
-
-FRESH_S = 30.0          # an operator request older or newer than this is refused
 
 
 @dataclass(frozen=True)
@@ -189,21 +187,15 @@ def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
         return RelayReply(core.uav_id, 0, asked, ok, msg, core.profile.name)
     payload = query.payload
     try:
-        if payload is None:
-            raise DecodeError("too_short", "empty request")
-        req = core.codec.decode(payload.to_bytes())
-        asked = req.t_ns
-        now = time.time_ns()
-        if abs(now - req.t_ns) > FRESH_S * 1e9 or req.t_ns <= core.last_request_ns:
-            raise DecodeError("stale", "a request that is not fresh (replayed?)")
-        core.last_request_ns = req.t_ns
+        req = fresh_request(core.codec, None if payload is None else payload.to_bytes(),
+                            core.last_request_ns, time.time_ns())
+        asked = core.last_request_ns = req.t_ns
     except DecodeError as exc:
+        asked = exc.t_ns
         refused[exc.reason] = refused.get(exc.reason, 0) + 1
         _say(s.quiet, f"refused a control request ({exc.reason})")
         return reply(False, f"refused: {exc} (requests must be fresh and signed with the "
                      "operator key)")
-    if not isinstance(req, RelayControl):
-        return reply(False, "not a relay control request")
     if req.command == "status":
         return reply(True, "status: " + json.dumps({c: dict(v) for c, v in core.counts.items()}))
     if req.command != "set_profile":
@@ -222,14 +214,17 @@ def _control(core: RelayCore, query: Any, s: RelayNodeSettings,
 
 
 def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
-                 profile_toml: str = "", timeout_s: float = 5.0) -> RelayReply:
-    """Client side of ``cloudwing relay set|status``: signed with the operator key; only a
-    reply signed by the relay is believed."""
+                 profile_toml: str = "", timeout_s: float = 5.0, key: str | None = None,
+                 who: str = "relay") -> RelayReply:
+    """Client side of ``cloudwing relay set|status`` (and ``cloud set``: ``key`` its
+    control key): signed with the operator key; only a reply signed under the relay key
+    is believed."""
     node = ZenohNode("relayctl", uav_id, zopts).open()
     try:
         asked = time.time_ns()
         req = codec.encode(RelayControl(uav_id, 0, asked, command, profile_toml))
-        replies = node.session.get(relay_control_key(uav_id), payload=req, timeout=timeout_s)
+        replies = node.session.get(key or relay_control_key(uav_id), payload=req,
+                                   timeout=timeout_s)
         for r in replies:
             if r.ok is not None:
                 try:
@@ -238,7 +233,7 @@ def send_control(zopts: ZenohOptions, uav_id: str, command: str, codec: Codec,
                     continue
                 if isinstance(msg, RelayReply) and msg.t_ns == asked:   # to this request
                     return msg
-        raise ConfigError("relay", uav_id, f"did not answer within {timeout_s:g} s (is a relay "
+        raise ConfigError(who, uav_id, f"did not answer within {timeout_s:g} s (is a {who} "
                           f"for this UAV running and reachable?)")
     finally:
         node.close()

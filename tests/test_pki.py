@@ -85,10 +85,14 @@ def test_the_access_control_denies_by_default_and_stays_under_each_uav():
             if flow == "ingress" and "put" in messages and role != "relay":
                 assert not any("/rx/" in k or k.startswith("rx/") for k in keys), role
             if flow == "ingress" and "query" in messages:
-                assert role == "operator" and keys == ["relay/control"], role
+                assert role == "operator" and keys == ["relay/control", "cloud/control"], role
     assert not may("uav", "ingress", "liveliness_token", "alive/f1/cloud")
     assert may("uav", "ingress", "liveliness_token", "alive/f1/uav")
     assert may("operator", "ingress", "query", "relay/control")
+    assert may("cloud", "ingress", "declare_queryable", "cloud/control")   # cloud set (#10)
+    assert not may("uav", "ingress", "declare_queryable", "cloud/control")
+    assert may("cloud", "ingress", "liveliness_token", "alive/f1/standby")
+    assert not may("uav", "ingress", "liveliness_token", "alive/f1/standby")
 
 
 def test_the_generated_configs_are_valid_zenoh_configs_and_match_the_keys(tmp_path):

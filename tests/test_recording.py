@@ -70,7 +70,7 @@ def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
         rec = {"uav": uav, "cloud": cloud, "relay": relay}[owner]
         assert topic in rec, f"{topic} missing from {owner}.mcap"
     for topic, (owner, _) in SIGNALS.items():
-        if topic != "/relay/profile":
+        if topic not in ("/relay/profile", "/cloud/reconfig"):   # only when asked for
             assert topic in {"uav": uav, "cloud": cloud, "relay": relay}[owner], topic
     assert json.loads((lockstep_run / "scenario.json").read_text())["name"] == "paper"
     assert json.loads((lockstep_run / "profile.json").read_text())["name"] == "bernoulli30"

@@ -197,7 +197,36 @@ def run_uav(args: argparse.Namespace) -> int:
 
 
 def run_cloud(args: argparse.Namespace) -> int:
+    if args.action == "set":
+        return cloud_set(args)
     return run_cloud_fleet(args) if args.fleet else _run_cloud(args)
+
+
+def cloud_set(args: argparse.Namespace) -> int:
+    """``cloudwing cloud set --set KEY=VALUE ...``: change a flying Cloud (issue #10)."""
+    from common.settings import parse_set
+    from common.transport import cloud_control_key
+    from netem.relay import send_control
+
+    if not args.set:
+        raise ConfigError("command line", "--set", "is required for `cloud set` (e.g. --set "
+                          "mpc.Nc=5)")
+    changes = {}
+    for item in args.set:
+        key = item.split("=", 1)[0].strip()
+        table: Any = parse_set([item])
+        for part in key.split("."):
+            table = table[part]
+        changes[key] = table
+    uav_id = check_uav_id(args.uav_id)
+    if args.mode == "router":
+        args.mode = "client"
+    sec = node_security(args, "operator", uav_id)
+    body = json.dumps({"set": changes, "at_tick": args.at_tick})
+    reply = send_control(sec.zenoh, uav_id, "reconfigure", sec.codec, body,
+                         key=cloud_control_key(uav_id), who="Cloud")
+    print(reply.message)
+    return 0 if reply.ok else 2
 
 
 @_node

@@ -130,9 +130,13 @@ def _uav(sub: argparse._SubParsersAction) -> None:
 def _cloud(sub: argparse._SubParsersAction) -> None:
     from common.transport import add_zenoh_args
 
-    p = sub.add_parser("cloud", help="run the Cloud node (KFLN, PID, MPC, Bc)",
+    p = sub.add_parser("cloud", help="run the Cloud node (KFLN, PID, MPC, Bc), or change one",
                        description="The Cloud's control stack as its own process, "
-                       "event-driven by the sensor packets the relay delivers.")
+                       "event-driven by the sensor packets the relay delivers. `cloudwing "
+                       "cloud set --set mpc.Nc=5 [--at-tick K]` changes a flying Cloud: the "
+                       "MPC's horizon and weights and the outer PIDs, switched at a tick "
+                       "boundary, signed with the operator key, recorded (/cloud/reconfig).")
+    p.add_argument("action", nargs="?", choices=("run", "set"), default="run")
     add_scenario_args(p)
     _node_common(p)
     add_zenoh_args(p)
@@ -145,6 +149,9 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--standby", action="store_true",
                    help="a hot standby: follow the same sensor packets and ACKs without "
                    "publishing, and take over (epoch + 1) when the primary Cloud's token goes")
+    p.add_argument("--at-tick", type=int, default=None, metavar="K",
+                   help="cloud set: switch at this tick (default: the next tick boundary; "
+                   "give it when a hot standby must switch in step)")
     p.add_argument("--epoch", type=int, default=0,
                    help="the epoch this Cloud commands with (a standby: the primary's); the "
                    "UAV follows the highest it has seen (default 0)")

@@ -3,33 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import tomllib
 from typing import Any
 
 from common.errors import ConfigError
 from common.scenario import Scenario, load_scenario
-from common.settings import merge, set_dotted
+from common.settings import merge, parse_set
 
 
 def _rate(name: str, v: float | None) -> float | None:
     if v is not None and not (0.0 <= v <= 1.0):
         raise ConfigError("command line", name, f"must be a probability in [0, 1], got {v}")
     return v
-
-
-def parse_set(items: list[str]) -> dict[str, Any]:
-    """``section.key=value`` pairs (TOML value syntax) as a nested table."""
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError("--set", item, "must look like section.key=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw            # a bare word: take it as a string
-        set_dotted(out, key.strip(), value)
-    return out
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:

@@ -157,7 +157,7 @@ def _sessions(args: argparse.Namespace, uav_id: str, keys: list[str]) -> dict[st
 def run(args: argparse.Namespace) -> int:
     log = load(args.target)
     if args.rerun_cloud:
-        from deploy.cli.scenario_args import parse_set
+        from common.settings import parse_set
 
         res = rerun_cloud(log, parse_set(args.set) if args.set else None)
         if args.json:

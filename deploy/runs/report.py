@@ -112,6 +112,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     # every arrival at each node, by bucket, as the nodes counted it (MCAP metadata)
     out["received"] = {node: json.loads(m["json"]) for node in ("uav", "cloud", "relay")
                        if (m := log.meta.get(f"received_{node}"))}
+    out["reconfigurations"] = log.signals.get("/cloud/reconfig", [])   # cloud set (#10)
     out["truncated_files"] = log.truncated
     out["scenario"] = sc.name
     out["controller"] = sc.controller
@@ -155,6 +156,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  relay decisions {m['relay_decisions']}")
     for node, buckets in m["received"].items():
         print(f"  received at the {node} (every arrival, by bucket) {buckets}")
+    for r in m.get("reconfigurations", []):
+        print(f"  reconfigured from tick {r['tick']}: "
+              + ", ".join(f"{a}={b}" for a, b in r["set"].items()))
     if "plots" in m:
         print(f"  plots in {out_dir}/: {', '.join(Path(p).name for p in m['plots'])}")
     return 0

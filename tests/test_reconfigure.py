@@ -1,0 +1,87 @@
+"""Issue #10: `cloudwing cloud set` changes a flying Cloud (real processes, mutual TLS, the
+operator's signed request): the control sequences change from the switch tick on and not
+before, with no elevator step beyond the servo's rate limit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cloud_node.design import design
+from common.airframe import load_named_airframe
+from common.recorder import iter_file
+from common.scenario import load_scenario
+from deploy.launch.stack import free_port, start_stack
+from tests.distributed import cloudwing, explain, wait_for_log
+
+ROOT = Path(__file__).parents[1]
+SWITCH = 600
+
+
+def sequences(mcap: Path) -> dict[int, list]:
+    out = {}
+    for topic, _, _, data, _ in iter_file(mcap):
+        if topic == "/cloud/mpc":
+            m = json.loads(data)
+            out[m["tick"]] = m["sequence"]
+    return out
+
+
+def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path):
+    port = free_port()
+    argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "20"]
+    traj = tmp_path / "uav.npz"
+    st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
+    try:
+        wait_for_log(st.uav, "t =   5.0 s")
+        r = subprocess.run([sys.executable, "-m", "deploy.cli.main", "cloud", "set", "--set",
+                            "mpc.Nc=5", "--at-tick", str(SWITCH), "--keys",
+                            str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}"],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert r.returncode == 0 and f"from tick {SWITCH}" in r.stdout, r.stdout + r.stderr
+        rc = st.the_uav().proc.wait(240)
+    finally:
+        time.sleep(0.2)
+        st.stop()
+    assert rc == 0, explain({f"{n}_log": (tmp_path / f"{n}.log").read_text()
+                             for n in ("uav", "cloud", "relay")})
+    ref_mcap = tmp_path / "ref.mcap"
+    assert cloudwing("sim", *argv, "--mcap", str(ref_mcap), "--json").returncode == 0
+    got, ref = sequences(tmp_path / "cloud.mcap"), sequences(ref_mcap)
+    assert all(got[k] == ref[k] for k in range(SWITCH)), "changed before the switch"
+    assert got[SWITCH] != ref[SWITCH], "not changed at the switch tick"
+    assert (st.cloud.result() or {})["reconfigurations"] == [
+        {"tick": SWITCH, "set": {"mpc.Nc": 5}}]
+    sc = load_scenario("paper")
+    d = design(load_named_airframe(sc.flight.airframe), sc)
+    elev = dict(np.load(traj))["elevator_cmd_rad"]
+    assert float(np.max(np.abs(np.diff(elev)))) <= d.du_max_rad * (1 + 1e-9)
+    rep = cloudwing("report", str(tmp_path), "--no-plots")
+    assert f"reconfigured from tick {SWITCH}: mpc.Nc=5" in rep.stdout, rep.stdout
+
+
+def test_a_key_that_cannot_change_in_flight_is_refused(tmp_path):
+    port = free_port()
+    st = start_stack(["--profile", "lossless", "--duration-s", "10"], "realtime", port,
+                     tmp_path)
+    try:
+        wait_for_log(st.uav, "t =   5.0 s")
+        r = cloudwing("cloud", "set", "--set", "mpc.Np=20", "--keys", str(tmp_path / "keys"),
+                      "--connect", f"tls/127.0.0.1:{port}")
+        assert r.returncode == 2 and "cannot change in flight" in r.stdout, r.stdout + r.stderr
+        r = cloudwing("cloud", "set", "--set", "mpc.Nc=500", "--keys", str(tmp_path / "keys"),
+                      "--connect", f"tls/127.0.0.1:{port}")
+        assert r.returncode == 2 and "Nc" in r.stdout, r.stdout + r.stderr
+        other = tmp_path / "other"
+        assert cloudwing("keys", "--out", str(other)).returncode == 0
+        r = cloudwing("cloud", "set", "--set", "mpc.Nc=5", "--keys", str(other), "--connect",
+                      f"tls/127.0.0.1:{port}")
+        assert r.returncode != 0                     # another flight's CA: not even a link
+    finally:
+        st.stop()
+    assert (st.cloud.result() or {})["reconfigurations"] == []
