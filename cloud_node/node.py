@@ -79,6 +79,7 @@ class Member:
     codec: Codec
     rec: Recorder | None = None
     flight_id: int | None = None       # its liveliness tokens' flight (default: codec's)
+    standby: bool = False              # this process is the UAV's hot standby (shards)
 
 
 class CloudFlight:
@@ -117,7 +118,8 @@ class CloudFlight:
         self.t_log = 0
         self.prefix = "" if s.quiet_ids else f"{self.uav_id}: "
         self.epoch = s.epoch
-        self.commanding = not s.standby    # a standby publishes once it has taken over
+        self.standby = s.standby or m.standby
+        self.commanding = not self.standby   # a standby publishes once it has taken over
         self.unsent: Any = None            # (CloudTick, t_ns) of the tick awaiting its ACK
         self.took_over_at: int | None = None
         self.post = post                   # puts an arrival in the process's inbox
@@ -440,7 +442,7 @@ class CloudFlight:
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"node": "cloud", "uav_id": self.uav_id,
                                "timing": self.s.timing, "ticks": len(self.mu_log),
-                               "standby": self.s.standby, "epoch": self.epoch,
+                               "standby": self.standby, "epoch": self.epoch,
                                "took_over_at_tick": self.took_over_at,
                                "reconfigurations": self.reconfigs,
                                "control_requests_refused": self.refused,
@@ -491,13 +493,19 @@ class CloudNode:
             pub = node.publisher(tx_key(m.uav_id, "control"))
             node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor"))
             node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))
-            alive = node.watch_alive(("uav", "relay", "cloud") if self.s.standby
+            standby = self.s.standby or m.standby
+            alive = node.watch_alive(("uav", "relay", "cloud") if standby
                                      else ("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
                                      tag=(m.uav_id, "alive"))
-            node.declare_alive(m.uav_id, fid)
             node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
             self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive,
                                                  node.inbox.put)
+        # the tokens last: a UAV starts when it sees one, and every subscriber of the
+        # process must exist by then (a sensor packet of tick 0 had no route yet)
+        for m in self.members:
+            node.declare_alive(m.uav_id, m.codec.flight_id if m.flight_id is None
+                               else m.flight_id, "standby" if self.flights[m.uav_id].standby
+                               else "cloud")
         ids = ", ".join(m.uav_id for m in self.members[:5]) + (
             f" and {len(self.members) - 5} more" if len(self.members) > 5 else "")
         self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}"

@@ -296,10 +296,12 @@ class ZenohNode:
             q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), query))
         self._keep.append(self.session.declare_queryable(key, on_query))
 
-    def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None) -> None:
-        """This node's token for its UAV, or (a fleet's Cloud or relay) for ``uav_id``."""
+    def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None,
+                      name: str | None = None) -> None:
+        """This node's token for its UAV, or (a fleet's Cloud or relay) for ``uav_id``;
+        ``name``: the role it holds there (a shard: ``cloud`` or ``standby``)."""
         self._keep.append(self.session.liveliness().declare_token(alive_key(
-            uav_id or self.uav_id, self.name, self.flight_id if flight_id is None
+            uav_id or self.uav_id, name or self.name, self.flight_id if flight_id is None
             else flight_id)))
 
     def watch_alive(self, nodes: tuple[str, ...],

@@ -103,6 +103,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
             for c in CHANNEL_NAMES:
                 node.subscribe(tx_key(uid, c), (uid, c))
             node.queryable(relay_control_key(uid), (uid, "control_query"))
+        for uid, lane in lanes.items():       # tokens after every subscriber (routes first)
             node.declare_alive(uid, lane.core.codec.flight_id)
         ids = ", ".join(list(lanes)[:5]) + (f" and {len(lanes) - 5} more" if len(lanes) > 5
                                             else "")

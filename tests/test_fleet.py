@@ -73,3 +73,71 @@ def test_fleet_keys_share_one_ca_and_the_acl_admits_the_fleet_certificates(tmp_p
         make_fleet_dir(tmp_path / "x", ["fleet"])
     with pytest.raises(ConfigError, match="exists already"):
         make_fleet_dir(tmp_path, fleet_ids(2))
+
+
+def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_path):
+    """Three Cloud shards; each UAV's primary and standby by rendezvous hashing.  Shard 2
+    is SIGKILLed mid-flight: its UAVs move to their standbys at a tick boundary (epoch 1),
+    the others do not move, nobody enters safe mode, and every flight is still its sim."""
+    import signal
+    import time
+
+    from cloud_node.shards import assignment, shard_names
+    from deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+
+    keys = tmp_path / "keys"
+    ids = fleet_ids(6)
+    make_fleet_dir(keys, ids, keep_ca_key=False)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "20", "--timing",
+          "lockstep", "--no-record"]
+    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    try:
+        wait_port("127.0.0.1", port)
+        for i in (1, 2, 3):
+            nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep,
+                                         "--shards", "3", "--shard", str(i)], tmp_path,
+                               name=f"shard{i}"))
+        for n in nodes[1:]:
+            wait_for_log(n, "waiting for sensors")
+        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
+                            str(tmp_path / "traj")], tmp_path, name="uavs")
+        wait_for_log(uav, "t =   5.0 s")
+        nodes[2].proc.send_signal(signal.SIGKILL)
+        assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
+    finally:
+        time.sleep(0.2)
+        for n in reversed(nodes):
+            n.stop()
+    moved = {u for u, standby in assignment(ids, shard_names(3), "shard2").items()
+             if not standby}
+    assert moved and len(moved) < len(ids)
+    for i, u in enumerate(json.loads((tmp_path / "uavs.summary.json").read_text())["fleet"]):
+        assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
+        e = u["epochs"]
+        assert set(e) == ({"0", "1"} if u["uav_id"] in moved else {"0"}), (u["uav_id"], e)
+        if u["uav_id"] in moved:
+            assert e["0"]["last_tick"] < e["1"]["first_tick"], e
+        got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
+        assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 20.0)))) == 0.0
+
+
+def test_rendezvous_gives_every_uav_one_primary_and_one_standby_and_moves_few():
+    from cloud_node.shards import assignment, shard_names
+
+    ids = fleet_ids(300)
+    for n in (1, 2, 5):
+        names = shard_names(n)
+        per = {s: assignment(ids, names, s) for s in names}
+        for u in ids:
+            roles = [per[s][u] for s in names if u in per[s]]
+            assert sorted(roles) == ([False] if n == 1 else [False, True]), (u, roles)
+        if n == 5:                                  # about a fifth each
+            counts = [sum(1 for sb in per[s].values() if not sb) for s in names]
+            assert all(30 <= c <= 90 for c in counts), counts
+    five, six = shard_names(5), shard_names(6)
+    prim5 = {u for u, sb in assignment(ids, five, "shard1").items() if not sb}
+    prim6 = {u for u, sb in assignment(ids, six, "shard1").items() if not sb}
+    assert prim6 <= prim5          # adding a shard only takes UAVs away, never reshuffles

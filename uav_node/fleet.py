@@ -61,7 +61,8 @@ class UavFleet:
             node.subscribe(rx_key(u, "control"), (u, "control"))
             m.alive = node.watch_alive(("cloud", "relay", "standby"), uav_id=u, flight_id=fid,
                                        tag=(u, "alive"))
-            node.declare_alive(u, fid)
+        for u, m in self.members.items():     # tokens after every subscriber (routes first)
+            node.declare_alive(u, m.codec.flight_id)
 
     def route(self, item: Any) -> UavNode | None:
         uid, ch = item.tag
@@ -76,9 +77,9 @@ class UavFleet:
                  "Cloud")
         end = time.monotonic() + self.s.wait_for_peers_s
         early: list[Any] = []
-        while not all(m.peers_up() for m in self.members.values()) and not self.stop.set:
+        while not all(m.ready() for m in self.members.values()) and not self.stop.set:
             if time.monotonic() > end:
-                down = [u for u, m in self.members.items() if not m.peers_up()]
+                down = [u for u, m in self.members.items() if not m.ready()]
                 if self.lockstep:
                     raise TimeoutError(f"relay or Cloud of {len(down)} UAVs ({down[0]} ...) "
                                        f"not alive after {self.s.wait_for_peers_s} s")

@@ -148,6 +148,11 @@ class UavNode:
     def peers_up(self) -> bool:
         return self.cloud_up() and self.alive["relay"]
 
+    def ready(self) -> bool:
+        """Before the first tick: the relay and the *primary* Cloud (a standby's token
+        can come first, and the primary might not have subscribed yet)."""
+        return self.alive["cloud"] and self.alive["relay"]
+
     def cloud_up(self) -> bool:
         """A Cloud is there: the primary, or a hot standby (issue #10)."""
         return self.alive["cloud"] or self.alive.get("standby", False)
@@ -159,7 +164,7 @@ class UavNode:
                  f"seed {self.seed}; waiting for relay and Cloud")
         t_wait = time.monotonic() + s.wait_for_peers_s
         early: list[Any] = []
-        while not self.peers_up() and not self.stop.set:
+        while not self.ready() and not self.stop.set:
             if time.monotonic() > t_wait:
                 if self.lockstep:
                     raise TimeoutError(f"relay or Cloud not alive after {s.wait_for_peers_s} s")

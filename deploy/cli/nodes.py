@@ -131,13 +131,36 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
                           max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False,
                           standby=args.standby, epoch=_epoch(args))
     sec = fleet_security(args, "cloud")
-    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc), sec.seeds)
-    members = [Member(u, c, recs.get(u)) for u, c in sec.codecs.items()]
+    roles = _shard_roles(args, list(sec.codecs))
+    codecs = {u: c for u, c in sec.codecs.items() if u in roles}
+    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),
+                            {u: i for u, i in sec.seeds.items() if u in codecs and not roles[u]})
+    members = [Member(u, c, recs.get(u), standby=roles[u]) for u, c in codecs.items()]
     try:
         return _finish_fleet(args, run_fleet(sc, sec.zenoh, s, members, StopFlag().install()))
     finally:
         for r in recs.values():
             r.close()
+
+
+def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
+    """uav -> standby? for this Cloud process: every UAV as primary, or (--shard I
+    --shards S) its rendezvous share as primary and the next share as standby."""
+    if args.shards is None:
+        if args.shard is not None:
+            raise ConfigError("command line", "--shard", "needs --shards S")
+        return dict.fromkeys(ids, False)
+    from cloud_node.shards import assignment, shard_names
+
+    names = shard_names(args.shards)
+    if args.shard is None:
+        raise ConfigError("command line", "--shards", "needs --shard I (this process's, 1..S)")
+    me = f"shard{args.shard}"
+    roles = assignment(ids, names, me)
+    if not roles:
+        raise ConfigError("command line", "--shard", f"{me} serves none of the fleet's "
+                          f"{len(ids)} UAVs; fewer shards?")
+    return roles
 
 
 @_node

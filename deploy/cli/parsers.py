@@ -156,6 +156,11 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
                    help="the epoch this Cloud commands with (a standby: the primary's); the "
                    "UAV follows the highest it has seen (default 0)")
     _fleet_args(p, "serve")
+    p.add_argument("--shards", type=int, default=None, metavar="S",
+                   help="with --fleet: the fleet is served by S shard processes; each UAV's "
+                   "primary and hot standby are the first two by rendezvous hashing")
+    p.add_argument("--shard", type=int, default=None, metavar="I",
+                   help="with --shards: this process is shard I (1..S)")
     p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
 
 
@@ -245,6 +250,9 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--standby", action="store_true",
                    help="also run a hot-standby Cloud process that takes over (epoch + 1) "
                    "if the primary dies")
+    p.add_argument("--shards", type=int, default=None, metavar="S",
+                   help="S Cloud shard processes instead of one: each UAV's primary and hot "
+                   "standby are two of them, by rendezvous hashing")
     p.add_argument("--emulate", action="store_true",
                    help="run the UAVs in emulator processes (`uav --fleet`) even when there "
                    "are as many processes as UAVs")

@@ -32,7 +32,7 @@ from deploy.runs.rundir import default_run_dir
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
-           "safe_mode_ticks", "ticks")
+           "safe_mode_ticks", "handovers", "ticks")
 MAX_LAUNCHED = 64          # UAV processes one host launches (a UAV process is ~100 MiB)
 
 
@@ -67,7 +67,8 @@ def run_fleet(args: argparse.Namespace) -> int:
           f"{seed0 + len(ids) - 1}), one relay, one Cloud process"
           f"{' and its hot standby' if args.standby else ''}; {args.timing}, "
           f"{sc.flight.duration_s:g} s, on 127.0.0.1:{port}; "
-          f"{'mutual TLS + signed packets' if secure else 'NOT secure'}; in {run_dir}/",
+          f"{'mutual TLS + signed packets' if secure else 'NOT secure'}"
+          + (f"; {args.shards} Cloud shards" if args.shards else "") + f"; in {run_dir}/",
           flush=True)
     nodes: list[Node] = []
     uavs: dict[str, Node] = {}
@@ -80,9 +81,14 @@ def run_fleet(args: argparse.Namespace) -> int:
             wait_port("127.0.0.1", port)
         except CloudwingError:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
-        cloud = spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec, *batch],
-                      run_dir)
-        nodes.append(cloud)
+        if args.shards:                    # each UAV: a primary shard and a standby shard
+            for i in range(1, args.shards + 1):
+                nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep,
+                                             "--shards", str(args.shards), "--shard", str(i),
+                                             *rec, *batch], run_dir, name=f"shard{i}"))
+        else:
+            nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec,
+                                         *batch], run_dir))
         if args.standby:                   # follows silently; takes over if cloud dies
             nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep,
                                          "--standby", "--no-record", *batch], run_dir,
@@ -167,18 +173,23 @@ def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
 
 
 def _by_uav(nodes: list[Node]) -> dict[str, dict[str, Any]]:
-    """Every UAV's summary from these processes' (a lone node's, or a fleet process's)."""
-    out = {}
+    """Every UAV's summary from these processes' (a lone node's, or a fleet process's;
+    of a UAV's two Cloud shards, the one that commanded it last)."""
+    out: dict[str, dict[str, Any]] = {}
     for n in nodes:
         r = n.result() or {}
         for s in r.get("fleet", [r] if "uav_id" in r else []):
-            out[s["uav_id"]] = s
+            old = out.get(s["uav_id"])
+            if old is None or (s.get("standby") and s.get("took_over_at_tick") is not None) \
+                    or (old.get("standby") and old.get("took_over_at_tick") is None):
+                out[s["uav_id"]] = s
     return out
 
 
 def _rows(ids: list[str], uavs: dict[str, Node], nodes: list[Node], seed0: int
           ) -> list[dict[str, Any]]:
-    cloud, relay, flown = _by_uav(nodes[1:2]), _by_uav(nodes[:1]), _by_uav(list(uavs.values()))
+    cloud, relay = _by_uav([n for n in nodes[1:] if n.name != "standby"]), _by_uav(nodes[:1])
+    flown = _by_uav(list(uavs.values()))
     rows = []
     for i, u in enumerate(ids):
         r = flown.get(u)
@@ -190,6 +201,8 @@ def _rows(ids: list[str], uavs: dict[str, Node], nodes: list[Node], seed0: int
             if r.get("timing") == "realtime":  # a miss the relay did not cause: late
                 row["late"] = max((r.get("deadline_misses") or 0) - lost, 0)
         row["sensor_drop_rate"] = cloud.get(u, {}).get("sensor_drop_rate")
+        if r is not None and len(r.get("epochs", {})) > 1:   # a standby took over
+            row["handovers"] = len(r["epochs"]) - 1
         rows.append(row)
     return rows
 
