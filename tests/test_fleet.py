@@ -141,3 +141,35 @@ def test_rendezvous_gives_every_uav_one_primary_and_one_standby_and_moves_few():
     prim5 = {u for u, sb in assignment(ids, five, "shard1").items() if not sb}
     prim6 = {u for u, sb in assignment(ids, six, "shard1").items() if not sb}
     assert prim6 <= prim5          # adding a shard only takes UAVs away, never reshuffles
+
+
+def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
+    import time
+
+    from deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import cloudwing, wait_for_log
+
+    keys = tmp_path / "keys"
+    make_fleet_dir(keys, fleet_ids(3), keep_ca_key=False)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    relay = spawn("relay", ["--profile", "lossless", "--fleet", str(keys), "--listen", ep,
+                            "--no-record"], tmp_path)
+    try:
+        wait_port("127.0.0.1", port)
+        wait_for_log(relay, "profile 'lossless'")       # its lanes are declared
+        lossy = str(ROOT / "netem" / "profiles" / "bernoulli30.toml")
+        one = cloudwing("relay", "set", "--fleet", str(keys), "--uavs", "uav2", "--profile",
+                        lossy, "--connect", ep)
+        assert one.returncode == 0 and one.stdout.startswith("uav2: profile"), one.stdout
+        status = cloudwing("relay", "status", "--fleet", str(keys), "--connect", ep)
+        assert status.returncode == 0 and status.stdout.count("status:") == 3, status.stdout
+        every = cloudwing("relay", "set", "--fleet", str(keys), "--profile", lossy,
+                          "--connect", ep)
+        assert every.returncode == 0 and every.stdout.count("in force") == 3, every.stdout
+        time.sleep(0.2)
+    finally:
+        relay.stop()
+    lanes = {s["uav_id"]: s for s in json.loads((tmp_path / "relay.summary.json")
+                                                .read_text())["fleet"]}
+    assert [len(lanes[u]["profile_changes"]) for u in ("uav1", "uav2", "uav3")] == [1, 2, 1]

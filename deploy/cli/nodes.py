@@ -268,7 +268,34 @@ def _run_cloud(args: argparse.Namespace) -> int:
 def run_relay(args: argparse.Namespace) -> int:
     if args.fleet and args.action == "run":
         return run_relay_fleet(args)
+    if args.fleet:
+        return relay_control_fleet(args)
     return _run_relay(args)
+
+
+def relay_control_fleet(args: argparse.Namespace) -> int:
+    """``relay set|status --fleet DIR [--uavs ...]``: every UAV's lane of a fleet relay
+    (or those listed), each request signed with that UAV's operator key."""
+    from deploy.cli.fleet_keys import fleet_security
+    from netem.profile import load_profile, profile_path
+    from netem.relay import send_control
+
+    if args.mode == "router":
+        args.mode, args.listen = "client", []
+        args.connect = args.connect or control_endpoint(args)
+    text = ""
+    if args.action == "set":
+        if not args.profile:
+            raise ConfigError("command line", "--profile", "is required for `relay set`")
+        load_profile(args.profile)                      # refuse a bad file before sending
+        text = Path(profile_path(args.profile)).read_text()
+    sec = fleet_security(args, "operator")
+    failed = 0
+    for u, codec in sec.codecs.items():
+        reply = send_control(sec.zenoh, u, "set_profile" if text else "status", codec, text)
+        print(f"{u}: {reply.message}")
+        failed += not reply.ok
+    return 2 if failed else 0
 
 
 @_node
