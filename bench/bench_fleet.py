@@ -7,7 +7,8 @@
 2. Real time: the whole stack on this host, the fraction of late ticks (deadline misses
    the relay did not cause) per N.  Goal: >= 100 UAVs with <= 1 % late.
 Medians over ``--repeats``.  Run: ``python -m bench.bench_fleet [--sizes 1 10 50]
-[--realtime 10 20 30] [--nc 1 5] [--duration-s 10] [--repeats 1]``.
+[--realtime 10 20 30] [--nc 1 5] [--duration-s 10] [--repeats 1] [--plot FILE.png]``
+(the plot: CPU per UAV-tick of each process against the fleet size, per N_c).
 """
 
 from __future__ import annotations
@@ -48,7 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nc", type=int, nargs="+", default=[1])
     ap.add_argument("--duration-s", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--plot", default=None, metavar="FILE.png")
     a = ap.parse_args(argv)
+    table: dict[int, dict[int, dict[str, float]]] = {}
     ticks = int(round(a.duration_s / 0.02))
     print(f"lockstep, {a.duration_s:g} s flights ({ticks} ticks), CPU us per UAV-tick "
           f"(median of {a.repeats}); UAVs per core at 50 Hz = 20000 us / cost")
@@ -59,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             runs = [fly(n, "lockstep", a.duration_s, nc) for _ in range(a.repeats)]
             us = {k: statistics.median(r["cpu"][k] * 1e6 / (n * ticks) for r in runs)
                   for k in ("cloud", "relay", "uav")}
+            table.setdefault(nc, {})[n] = us
             print(f"{nc:>3} {n:>5} {us['cloud']:>9.0f} {us['relay']:>9.0f} {us['uav']:>8.0f} "
                   f"{20000 / us['cloud']:>16.0f}", flush=True)
     if a.realtime:
@@ -70,7 +74,32 @@ def main(argv: list[str] | None = None) -> int:
                 agg = fly(n, "realtime", a.duration_s, a.nc[0])["fleet"]["aggregate"]
                 late.append(agg["late"] / max(agg["ticks"], 1))
             print(f"  {n:>4} UAVs: {statistics.median(late):6.1%} late", flush=True)
+    if a.plot:
+        plot(table, a.plot)
+        print(f"\nplot: {a.plot}")
     return 0
+
+
+def plot(table: dict[int, dict[int, dict[str, float]]], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for nc, rows in table.items():
+        ns = sorted(rows)
+        for proc, style in (("cloud", "-o"), ("relay", "--s"), ("uav", ":^")):
+            ax.plot(ns, [rows[n][proc] for n in ns], style, label=f"{proc}, N_c = {nc}")
+    ax.axhline(40, color="k", lw=0.8)
+    ax.text(1, 44, "goal for the Cloud: 40 us (500 UAVs per core)", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("UAVs served by the process (lockstep)")
+    ax.set_ylabel("CPU per UAV-tick [us]")
+    ax.set_title("cloudwing fleet: CPU per UAV-tick of each process")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 if __name__ == "__main__":

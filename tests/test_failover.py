@@ -49,6 +49,8 @@ def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str 
     return uav, sb, dict(np.load(traj))["state"]
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_lockstep_failover_changes_nothing_in_the_flight(tmp_path):
     uav, sb, state = fly_with_standby(tmp_path, "lockstep", 30.0, "t =  10.0 s")
     e = uav["epochs"]
@@ -58,6 +60,8 @@ def test_lockstep_failover_changes_nothing_in_the_flight(tmp_path):
     assert float(np.max(np.abs(state - sim_states("bernoulli30", 4, 30.0)))) == 0.0
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 @pytest.mark.parametrize("kill", [True, False])
 def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
     uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0, "t =   5.0 s" if kill else None)

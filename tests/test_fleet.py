@@ -19,6 +19,8 @@ from tests.test_attacks import sim_states
 ROOT = Path(__file__).parents[1]
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     out = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", "3",
@@ -40,6 +42,8 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert "mutual TLS" in (out / "cloud.log").read_text()
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path):
     """`uav --fleet`: four front-ends in one process, one session, one clock."""
     out = tmp_path / "run"
@@ -75,6 +79,8 @@ def test_fleet_keys_share_one_ca_and_the_acl_admits_the_fleet_certificates(tmp_p
         make_fleet_dir(tmp_path, fleet_ids(2))
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_path):
     """Three Cloud shards; each UAV's primary and standby by rendezvous hashing.  Shard 2
     is SIGKILLed mid-flight: its UAVs move to their standbys at a tick boundary (epoch 1),
@@ -143,6 +149,8 @@ def test_rendezvous_gives_every_uav_one_primary_and_one_standby_and_moves_few():
     assert prim6 <= prim5          # adding a shard only takes UAVs away, never reshuffles
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
     import time
 

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cloud_node.design import design
 from common.airframe import load_named_airframe
@@ -20,6 +21,7 @@ from deploy.launch.stack import free_port, start_stack
 from tests.distributed import cloudwing, explain, wait_for_log
 
 ROOT = Path(__file__).parents[1]
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 SWITCH = 600
 
 

@@ -9,6 +9,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from common import transport
 
 
@@ -62,6 +64,8 @@ os._exit(0)
 """
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_a_node_blocked_in_get_stops_on_sigint_while_signals_interrupt_its_waits():
     """CPython 3.11's SimpleQueue.get(timeout), interrupted by a signal at the end of its
     timeout, waits forever; a stop must wake it (StopFlag.trip), or SIGINT is ignored."""

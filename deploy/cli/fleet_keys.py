@@ -32,6 +32,7 @@ from common.transport import ZenohOptions, check_uav_id, zenoh_options
 FLEET = "fleet"                 # the name in the fleet-wide certificates (cloud.fleet ...)
 FLEET_FILE = "fleet.toml"
 SHARED_ROLES = ("uav", "cloud", "relay", "router", "operator")
+SHARED_CNS = {"cloud": [f"cloud.{FLEET}"], "uav": [f"uav.{FLEET}"]}   # in every UAV's ACL
 MAX_FLEET = 10_000
 
 
@@ -46,7 +47,7 @@ def make_fleet_dir(out: Path, uav_ids: list[str], hosts: tuple[str, ...] = (),
                    keep_ca_key: bool = True, quiet: bool = True) -> Path:
     """Write a fleet's keys (layout above); ``keep_ca_key=False`` forgets the CA's key
     once every certificate is issued (a launcher's throw-away fleet)."""
-    from deploy.cli.security import make_key_dir
+    from deploy.cli.security import make_key_dir, write_zenoh_configs
 
     for u in uav_ids:
         check_uav_id(u)
@@ -65,6 +66,8 @@ def make_fleet_dir(out: Path, uav_ids: list[str], hosts: tuple[str, ...] = (),
             print(f"  keys of {i + 1}/{len(uav_ids)} UAVs", file=sys.stderr, flush=True)
     (out / FLEET_FILE).write_text("# the UAVs of this fleet; UAV i (from 0) flies seed + i\n"
                                   "uavs = [" + ", ".join(f'"{u}"' for u in uav_ids) + "]\n")
+    # the fleet's router for a real zenohd: every UAV's rules, the fleet certificates'
+    write_zenoh_configs(out, FLEET, ("uav", "cloud", "relay", "operator"), uav_ids, SHARED_CNS)
     if not keep_ca_key:
         (out / TLS_DIR / CA_KEY).unlink()
     return out
@@ -136,8 +139,7 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
         raise ConfigError("command line", "--mode", f"{args.mode}: with TLS the {role} is a "
                           f"{' or '.join(modes)} of the router")
     router = args.mode == "router"
-    acl = router_acl(every, {"cloud": [f"cloud.{FLEET}"], "uav": [f"uav.{FLEET}"]}) \
-        if router else None
+    acl = router_acl(every, SHARED_CNS) if router else None
     tls = TlsFiles.of(fleet, role)
     print(f"[{role}] links: mutual TLS with the fleet certificate of {tls.ca}"
           + (f"; the router admits the {len(every)} UAVs of the fleet only" if acl else ""),

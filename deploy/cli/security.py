@@ -239,8 +239,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def write_zenoh_configs(out: Path, uav_id: str,
-                        roles: tuple[str, ...] = ("uav", "cloud", "relay", "operator")
-                        ) -> list[Path]:
+                        roles: tuple[str, ...] = ("uav", "cloud", "relay", "operator"),
+                        fleet: list[str] | None = None,
+                        shared: dict[str, list[str]] | None = None) -> list[Path]:
     """Zenoh configs matching the keys, for ``--zenoh-config`` and for a real ``zenohd``:
     ``zenoh/router.json5`` (TLS listener, mTLS, the flight's ACL) and one client config per
     role.  The nodes build the same settings from ``--keys`` themselves; these files are
@@ -265,7 +266,7 @@ def write_zenoh_configs(out: Path, uav_id: str,
                "listen_certificate": str(tls_dir / "router.pem"),
                "listen_private_key": str(tls_dir / "router-key.pem")}
         router = {"mode": "router", "listen": {"endpoints": ["tls/0.0.0.0:7447"]}, **base,
-                  "access_control": router_acl([uav_id])}
+                  "access_control": router_acl(fleet or [uav_id], shared)}
         router["transport"] = {"link": {**base["transport"]["link"], "tls": tls}}
         dump("router.json5", router, "the router of this flight: `zenohd -c router.json5`, "
              "or `cloudwing relay --zenoh-config router.json5`")

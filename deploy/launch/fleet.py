@@ -117,14 +117,35 @@ def run_fleet(args: argparse.Namespace) -> int:
     rows = _rows(ids, uavs, nodes, seed0)
     _write(run_dir, rows, args, time.monotonic() - t0)
     print_fleet(rows)
+    files = _plots(run_dir, rows, uavs, args, sc.flight.Ts_s)
     failed = [u for u, rc in rcs.items() if rc != 0]
     if failed:
         print(f"{len(failed)} UAV process(es) failed: {', '.join(failed[:10])}; see "
               f"{run_dir}/<id>/uav.log", file=sys.stderr)
         return 1
     print(f"\nper-UAV run directories {run_dir}/<id>/ (cloudwing report {run_dir}/{ids[0]}); "
-          f"fleet.json, fleet.csv")
+          f"fleet.json, fleet.csv; plots: {', '.join(f.name for f in files)}")
     return 0
+
+
+def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
+           args: argparse.Namespace, Ts_s: float) -> list[Path]:
+    from deploy.runs.fleet_plots import fleet_plots
+
+    ids = [r["uav_id"] for r in rows]
+    flown = _by_uav(list(uavs.values()))
+    emulated = any(u.startswith("uavs") for u in uavs)
+    traj = {u: (run_dir / "trajectories" / f"{u}.npz") if emulated
+            else (run_dir / u / "uav.npz") for u in ids}
+    served: dict[str, list[str]] = {}
+    if args.shards:
+        from cloud_node.shards import ranking, shard_names
+
+        served = {u: ranking(u, shard_names(args.shards))[:2] for u in ids}
+    elif args.standby:
+        served = dict.fromkeys(ids, ["cloud", "standby"])
+    return fleet_plots(run_dir, rows, traj,
+                       {u: flown.get(u, {}).get("epochs", {}) for u in ids}, Ts_s, served)
 
 
 def _split(ids: list[str], parts: int) -> list[list[str]]:
