@@ -146,3 +146,21 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
           file=sys.stderr, flush=True)
     return FleetSecurity(codecs, _batched(zenoh_options(
         args, tls, TlsFiles.of(fleet, "router") if router else None, acl), args), seeds)
+
+
+def run_keys(args: argparse.Namespace) -> int:
+    """``cloudwing keys``: a fleet's keys with ``--fleet N``, else one flight's."""
+    from deploy.cli.security import check_host
+    from deploy.cli.security import run_keys as run_flight_keys
+
+    if args.fleet is None or args.for_role:
+        return run_flight_keys(args)
+    out = Path(args.out)
+    ids = fleet_ids(args.fleet)
+    make_fleet_dir(out, ids, tuple(check_host(h) for h in args.host or ()), args.valid_days,
+                   force=args.force, quiet=False)
+    print(f"keys of a fleet of {len(ids)} UAVs ({ids[0]} .. {ids[-1]}) in {out}/: "
+          f"fleet.toml, tls/ (the CA and the fleet-wide certificates), zenoh/ (a router "
+          f"config with the fleet's access control), one flight's key directory per UAV "
+          f"({out}/{ids[0]}/ ...)")
+    return 0

@@ -231,7 +231,7 @@ def _keys(sub: argparse._SubParsersAction) -> None:
                    help="the keys of a fleet of N UAVs (uav1 .. uavN): one flight's "
                    "directory per UAV under one CA, and the fleet-wide certificates of its "
                    "Cloud shards, relay and emulator (see deploy/cli/fleet_keys.py)")
-    p.set_defaults(handler=_lazy("deploy.cli.security", "run_keys"))
+    p.set_defaults(handler=_lazy("deploy.cli.fleet_keys", "run_keys"))
 
 
 @register

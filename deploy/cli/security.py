@@ -131,16 +131,6 @@ def run_keys(args: argparse.Namespace) -> int:
     if args.for_role:
         return _export(args)
     out = Path(args.out)
-    if args.fleet is not None:
-        from deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
-
-        ids = fleet_ids(args.fleet)
-        make_fleet_dir(out, ids, tuple(check_host(h) for h in args.host or ()),
-                       args.valid_days, force=args.force, quiet=False)
-        print(f"keys of a fleet of {len(ids)} UAVs ({ids[0]} .. {ids[-1]}) in {out}/: "
-              f"fleet.toml, tls/ (the CA and the fleet-wide certificates), one flight's "
-              f"key directory per UAV ({out}/{ids[0]}/ ...)")
-        return 0
     hosts = tuple(check_host(h) for h in args.host or ())
     if not (math.isfinite(args.valid_days) and 0 < args.valid_days <= MAX_VALID_DAYS):
         raise ConfigError("command line", "--valid-days", f"must be in (0, {MAX_VALID_DAYS}], "
