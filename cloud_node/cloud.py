@@ -110,7 +110,8 @@ def in_flight(key: str) -> bool:
 class Cloud:
     """KFLN + PID + MPC/LQ + Bc for one UAV."""
 
-    def __init__(self, d: CloudDesign, sc: Scenario, uav_id: str = "uav1") -> None:
+    def __init__(self, d: CloudDesign, sc: Scenario, uav_id: str = "uav1",
+                 seed: int | None = None) -> None:
         self.d, self.sc, self.uav_id = d, sc, uav_id
         self.Ts = sc.flight.Ts_s
         self.Ts_ns = int(round(self.Ts * 1e9))
@@ -144,7 +145,7 @@ class Cloud:
         self._theta0, self._phi0, self._h0 = d.trim.theta_rad, d.trim.phi_rad, d.trim.altitude_m
         self.psi_ref = (d.trim.psi_rad if sc.reference.heading_deg is None
                         else math.radians(sc.reference.heading_deg))
-        self.altitude_ref = AltitudeReference(sc)
+        self.altitude_ref = AltitudeReference(sc, seed)   # the UAV's seed: its own steps
         self._seq = np.tile(d.u0, (d.N_B, 1))
         self._y_lon, self._y_lat = np.zeros(3), np.zeros(3)
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)

@@ -80,6 +80,7 @@ class Member:
     rec: Recorder | None = None
     flight_id: int | None = None       # its liveliness tokens' flight (default: codec's)
     standby: bool = False              # this process is the UAV's hot standby (shards)
+    seed: int | None = None            # the UAV's seed (its reference variation); None: sc's
 
 
 class CloudFlight:
@@ -291,7 +292,7 @@ class CloudFlight:
             return reply(False, str(exc))
         except ValueError as exc:            # the body is not JSON
             return reply(False, f"refused: {exc}")
-        cloud = self.cloud or Cloud(self.design, sc, self.uav_id)
+        cloud = self.cloud or Cloud(self.design, sc, self.uav_id, self.m.seed)
         post, uid = self.post, self.uav_id
 
         def build() -> None:          # OSQP setup and friends, off the control path
@@ -339,7 +340,8 @@ class CloudFlight:
             seen = [*self.sensors.packets, *self.sensors.notices]
             if not seen:
                 return False
-            self.k, self.cloud = max(seen), Cloud(self.design, self.sc, self.uav_id)
+            self.k, self.cloud = max(seen), Cloud(self.design, self.sc, self.uav_id,
+                                                  self.m.seed)
             self.counts["restarts"] += int(self.flown_before)  # a new start only
             self.flown_before = True
             self.say(f"flying from tick {self.k}")

@@ -54,6 +54,14 @@ class ReferenceSettings:
         [100.0, 110.0, 90.0, 100.0], "altitude reference from each time on (doublet of 10 m)")
     heading_deg: float | None = setting(None, "heading to hold; none = the trim heading",
                                         min=-360.0, max=360.0)
+    # issue #10: a fleet whose UAVs do not all fly the same doublet (each UAV's variation
+    # comes from its own seed, so `cloudwing sim --seed S` flies the fleet's UAV of seed S)
+    vary_m: float = setting(0.0, "move every altitude step after the first by a uniform "
+                            "draw in [-vary_m, vary_m] from the flight's seed", min=0.0,
+                            max=1000.0)
+    vary_s: float = setting(0.0, "move every step time after 0 by a uniform draw in "
+                            "[-vary_s, vary_s] from the flight's seed (order kept)", min=0.0,
+                            max=3600.0)
 
     def validate(self, source: str, prefix: str) -> None:
         t = self.altitude_times_s

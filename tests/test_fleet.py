@@ -45,19 +45,25 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
 @pytest.mark.zenoh
 @pytest.mark.slow
 def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path):
-    """`uav --fleet`: four front-ends in one process, one session, one clock."""
+    """`uav --fleet`: four front-ends in one process, one session, one clock; each UAV's
+    altitude steps moved by its own seed (reference.vary_m), as `sim --seed` moves them."""
     out = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", "4",
-                          "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "10",
+                          "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "12",
                           "--profile", "bernoulli30", "--seed", "7", "--out", str(out),
-                          "--no-record"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+                          "--set", "reference.vary_m=5", "--no-record"],
+                         capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     uavs = json.loads((out / "uavs1.summary.json").read_text())["fleet"]
     assert [u["uav_id"] for u in uavs] == ["uav1", "uav2", "uav3", "uav4"]
+    steps = set()
     for i, u in enumerate(uavs):
-        assert u["ticks"] == 500 and u["stalls"] == 0, u
-        got = dict(np.load(out / "trajectories" / f"{u['uav_id']}.npz"))["state"]
-        assert float(np.max(np.abs(got - sim_states("bernoulli30", 7 + i, 10.0)))) == 0.0
+        assert u["ticks"] == 600 and u["stalls"] == 0, u
+        d = dict(np.load(out / "trajectories" / f"{u['uav_id']}.npz"))
+        ref = sim_states("bernoulli30", 7 + i, 12.0, reference__vary_m=5.0)
+        assert float(np.max(np.abs(d["state"] - ref))) == 0.0
+        steps.add(float(d["h_ref_m"][-1]))
+    assert len(steps) == 4                         # four different doublets
 
 
 def test_fleet_keys_share_one_ca_and_the_acl_admits_the_fleet_certificates(tmp_path):

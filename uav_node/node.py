@@ -73,7 +73,7 @@ class UavNode:
         warm = UavFrontEnd(af, sc, seed, s.uav_id)   # load every compiled kernel before tick 0
         warm.act(0, [], warm.sense(0, 0).t_ns)
         warm.advance()
-        self.href = AltitudeReference(sc)
+        self.href = AltitudeReference(sc, seed)
         self.Ts = sc.flight.Ts_s
         self.Ts_ns = int(round(self.Ts * 1e9))
         self.lockstep = s.timing == "lockstep"

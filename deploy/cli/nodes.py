@@ -135,7 +135,8 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
     codecs = {u: c for u, c in sec.codecs.items() if u in roles}
     recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),
                             {u: i for u, i in sec.seeds.items() if u in codecs and not roles[u]})
-    members = [Member(u, c, recs.get(u), standby=roles[u]) for u, c in codecs.items()]
+    members = [Member(u, c, recs.get(u), standby=roles[u],
+                      seed=sc.network.seed + sec.seeds[u]) for u, c in codecs.items()]
     try:
         return _finish_fleet(args, run_fleet(sc, sec.zenoh, s, members, StopFlag().install()))
     finally:

@@ -48,7 +48,7 @@ def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None,
                 uav_id: str = "uav1") -> tuple[UavFrontEnd, Cloud]:
     """The two halves of a flight, exactly as the distributed nodes build them."""
     af = af or load_named_airframe(sc.flight.airframe)
-    return UavFrontEnd(af, sc, seed, uav_id), Cloud(DESIGNS.get(af, sc), sc, uav_id)
+    return UavFrontEnd(af, sc, seed, uav_id), Cloud(DESIGNS.get(af, sc), sc, uav_id, seed)
 
 
 def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
