@@ -40,6 +40,15 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
     assert all(c["ticks"] == 1000 and c["published"] > 0 for c in cloud)
     assert "mutual TLS" in (out / "cloud.log").read_text()
+    run = [sys.executable, "-m", "deploy.cli.main"]
+    rep = subprocess.run([*run, "report", str(out), "--json"], capture_output=True,
+                         text=True, timeout=120, cwd=ROOT)
+    rows = json.loads(rep.stdout)["fleet"]
+    assert [r["uav_id"] for r in rows] == ["uav1", "uav2", "uav3"]
+    assert [r["rmse_altitude_m"] for r in rows] == [r["rmse_altitude_m"] for r in fleet["uavs"]]
+    again = subprocess.run([*run, "replay", "--rerun-cloud", str(out)], capture_output=True,
+                           text=True, timeout=300, cwd=ROOT)
+    assert again.returncode == 0 and "3/3 UAVs' Clouds identical" in again.stdout, again.stdout
 
 
 @pytest.mark.zenoh

@@ -18,6 +18,7 @@ import json
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -154,7 +155,41 @@ def _sessions(args: argparse.Namespace, uav_id: str, keys: list[str]) -> dict[st
     return out
 
 
+def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
+    """``replay --rerun-cloud`` of a fleet run: every UAV's Cloud re-run from its own
+    recordings; exit 1 if any differs."""
+    from common.settings import parse_set
+
+    if not args.rerun_cloud:
+        raise CloudwingError(f"{args.target} is a fleet run: republish one UAV's recordings "
+                             f"(cloudwing replay {Path(args.target) / 'uav1'}), or re-run "
+                             "every UAV's Cloud with --rerun-cloud")
+    if not members:
+        raise CloudwingError(f"{args.target}: a fleet run without recordings")
+    results = {}
+    for d in members:
+        res = rerun_cloud(load(d), parse_set(args.set) if args.set else None)
+        results[d.name] = res
+        if not args.json:
+            print(f"  {d.name:<8} ticks {res['first_tick']}..{res['last_tick']}: "
+                  + ("identical" if res["identical"] else
+                     f"{res['differing_ticks']} ticks differ (first {res['first_differing_tick']},"
+                     f" max |diff| {res['max_abs_diff']:.3e})"), flush=True)
+    same = all(r["identical"] for r in results.values())
+    if args.json:
+        print(json.dumps({"fleet": results}))
+    else:
+        print(f"fleet: {sum(r['identical'] for r in results.values())}/{len(results)} UAVs' "
+              "Clouds identical")
+    return 0 if same else 1
+
+
 def run(args: argparse.Namespace) -> int:
+    from deploy.runs.rundir import fleet_members
+
+    members = fleet_members(args.target)
+    if members is not None:
+        return run_fleet(args, members)
     log = load(args.target)
     if args.rerun_cloud:
         from common.settings import parse_set

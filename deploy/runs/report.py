@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from cloud_node.design import loss_strategy
+from common.errors import CloudwingError
 from common.metrics import flight_metrics, run_lengths, tracking_metrics
 from common.packets import DecodeError, SensorPacket, parse
 from deploy.runs.flightlog import FlightLog, load
@@ -127,7 +128,44 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
+    """A fleet run: every UAV's metrics from its own directory, and the fleet's."""
+    if not members:
+        raise CloudwingError(f"{args.target}: a fleet run without recordings (flown with "
+                             "--no-record?); its fleet.json and fleet.csv are all there is")
+    rows = []
+    for d in members:
+        m = compute(load(d))
+        rows.append({"uav_id": d.name, **{k: m.get(k) for k in (
+            "seed", "rmse_altitude_m", "stable", "failure_class", "actuator_drop_rate",
+            "sensor_drop_rate", "uav_deadline_misses", "ticks")},
+            "reconfigurations": m.get("reconfigurations", [])})
+    if args.json:
+        print(json.dumps({"fleet": rows}))
+        return 0
+    print(f"report of the fleet run {args.target} ({len(rows)} UAVs; `cloudwing report "
+          f"{Path(args.target) / rows[0]['uav_id']}` for one UAV's plots)")
+    print(f"  {'UAV':<8} {'RMSE m':>7} {'stable':>6} {'ctl drop':>8} {'sen drop':>8} "
+          f"{'late':>5} {'ticks':>6}  reconfigured")
+    for r in rows:
+        rc = "; ".join(f"tick {c['tick']}: " + ", ".join(f"{a}={b}" for a, b in
+                                                         c["set"].items())
+                       for c in r["reconfigurations"])
+        print(f"  {r['uav_id']:<8} {_fmt(r['rmse_altitude_m']):>7} {_fmt(r['stable']):>6} "
+              f"{_fmt(r['actuator_drop_rate']):>8} {_fmt(r['sensor_drop_rate']):>8} "
+              f"{_fmt(r['uav_deadline_misses']):>5} {_fmt(r['ticks']):>6}  {rc}")
+    rmse = [r["rmse_altitude_m"] for r in rows if r["rmse_altitude_m"] is not None]
+    print(f"  fleet: {sum(1 for r in rows if r['stable'])}/{len(rows)} stable, RMSE median "
+          f"{_fmt(float(np.median(rmse)) if rmse else None)} m")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    from deploy.runs.rundir import fleet_members
+
+    members = fleet_members(args.target)
+    if members is not None:
+        return run_fleet(args, members)
     log = load(args.target)
     m = compute(log)
     src = Path(args.target)

@@ -58,3 +58,13 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
                                                      sc.network.seed, uav_id))
     register(rec, node, uav_id)
     return rec
+
+
+def fleet_members(target: str | Path) -> list[Path] | None:
+    """The per-UAV run directories of a fleet run (``cloudwing fleet``'s ``--out``), or
+    None when ``target`` is not one."""
+    p = Path(target)
+    if not (p.is_dir() and (p / "fleet.json").is_file()):
+        return None
+    return sorted((d for d in p.iterdir() if d.is_dir() and any(d.glob("*.mcap"))),
+                  key=lambda d: (len(d.name), d.name))
