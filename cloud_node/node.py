@@ -67,6 +67,9 @@ class CloudNodeSettings:
 
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
+# a standby acts on the primary's absence only after this, and only if it still sees the
+# UAV and the relay: its own link's loss takes every token away at once (issue #10 review)
+TAKEOVER_GRACE_NS = 100_000_000
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
@@ -123,9 +126,11 @@ class CloudFlight:
         self.commanding = not self.standby   # a standby publishes once it has taken over
         self.unsent: Any = None            # (CloudTick, t_ns) of the tick awaiting its ACK
         self.took_over_at: int | None = None
+        self.takeover_at: int | None = None  # monotonic ns to check the primary's absence
         self.post = post                   # puts an arrival in the process's inbox
         self.last_request_ns = 0           # the operator's last request taken (no replays)
         self.switch_at: tuple[int, dict[str, Any], dict[str, Any]] | None = None
+        self.building = False              # a change's controllers are being built
         self.reconfigs: list[dict[str, Any]] = []
         self.refused: dict[str, int] = {}  # control requests refused, by reason
 
@@ -186,8 +191,8 @@ class CloudFlight:
             if node_name == "uav":
                 self.say("UAV is back" if up else "UAV gone: no more control packets")
                 self.reset = self.reset or not up
-            elif node_name == "cloud" and not up and not self.commanding:
-                self.take_over()
+            elif node_name == "cloud" and not self.commanding:
+                self.takeover_at = None if up else time.monotonic_ns() + TAKEOVER_GRACE_NS
 
     def in_window(self, tick: int, ch: str) -> bool:
         """[k, k + AHEAD_TICKS] of the Cloud's own tick (a tick already taken is late);
@@ -225,6 +230,22 @@ class CloudFlight:
     def advance(self, now: int) -> int | None:
         """Fly as far as the arrivals allow; the monotonic ns to be woken at (None: when
         something arrives)."""
+        if self.takeover_at is not None and now >= self.takeover_at:
+            self.takeover_at = None
+            self.consider_takeover()
+        at = self.fly(now)
+        pending = self.takeover_at
+        return pending if at is None else at if pending is None else min(at, pending)
+
+    def consider_takeover(self) -> None:
+        """The primary's token has been gone for TAKEOVER_GRACE_NS: take over only if this
+        standby still sees the UAV and the relay, i.e. it is the primary that went, not
+        this standby's own link (then every token goes at once)."""
+        if not self.commanding and not self.alive.get("cloud", False) and \
+                self.alive["uav"] and self.alive["relay"]:
+            self.take_over()
+
+    def fly(self, now: int) -> int | None:
         s = self.s
         while s.max_ticks is None or self.ticks_done < s.max_ticks:
             if self.phase == "start":
@@ -292,17 +313,28 @@ class CloudFlight:
             return reply(False, str(exc))
         except ValueError as exc:            # the body is not JSON
             return reply(False, f"refused: {exc}")
+        if self.switch_at is not None or self.building:
+            tick = self.switch_at[0] if self.switch_at is not None else "the next boundary"
+            return reply(False, f"a change is already scheduled (tick {tick}); send this one "
+                         "after it is in force")
         cloud = self.cloud or Cloud(self.design, sc, self.uav_id, self.m.seed)
         post, uid = self.post, self.uav_id
+        self.building = True
 
         def build() -> None:          # OSQP setup and friends, off the control path
-            parts = cloud.controllers(sc)
+            try:
+                parts: Any = cloud.controllers(sc)
+            except Exception as exc:  # the operator hears why, not a timeout
+                parts = f"{type(exc).__name__}: {exc}"
             post(Arrival((uid, "built"), time.monotonic_ns(), time.time_ns(),
                          (parts, changes, at, reply)))
         threading.Thread(target=build, name=f"reconfigure-{uid}", daemon=True).start()
 
-    def on_built(self, parts: dict[str, Any], changes: dict[str, Any], at: int | None,
+    def on_built(self, parts: dict[str, Any] | str, changes: dict[str, Any], at: int | None,
                  reply: Any) -> None:
+        self.building = False
+        if isinstance(parts, str):
+            return reply(False, f"the new controllers could not be built: {parts}")
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         tick = max(k, at) if at is not None else k
         self.switch_at = (tick, parts, changes)
@@ -347,6 +379,9 @@ class CloudFlight:
             self.say(f"flying from tick {self.k}")
         self.flying = self.k
         self.maybe_switch()
+        if not self.commanding and not self.alive.get("cloud", False) and \
+                self.takeover_at is None:     # flying, and no primary in sight: check soon
+            self.takeover_at = time.monotonic_ns() + TAKEOVER_GRACE_NS
         self.phase = "sensor"
         return True
 
@@ -501,7 +536,7 @@ class CloudNode:
                                      tag=(m.uav_id, "alive"))
             node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
             self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive,
-                                                 node.inbox.put)
+                                                 node.post)
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet)
         for m in self.members:

@@ -45,6 +45,9 @@ CLOSE_TIMEOUT_S = 4.0
 # interpreter's own exit could wait on the stuck Zenoh runtime
 SESSIONS_LEFT_OPEN: list[str] = []
 MAX_INBOX = 20_000          # arrivals waiting to be read; beyond, dropped and counted
+# a fleet process (tags (uav, name)): at most this many waiting per UAV, so a flood on one
+# UAV's keys cannot crowd out the others' packets (issue #10 review)
+PER_UAV_INBOX = 2_000
 # set by the CLI: sessions are then closed by close_deferred() once the command has written
 # its summary and recording, so nothing the node measured depends on Zenoh's teardown
 DEFER_CLOSE: list[bool] = [False]
@@ -253,6 +256,8 @@ class ZenohNode:
     alive_of: dict[str, dict[str, bool]] = field(default_factory=dict)  # a fleet's UAVs
     inbox_full: dict[str, int] = field(default_factory=dict)   # arrivals dropped, by tag
     _keep: list[Any] = field(default_factory=list)
+    _queued: dict[str, int] = field(default_factory=dict)   # a fleet's waiting, per UAV
+    _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def open(self) -> ZenohNode:
         conf = self.options.config()
@@ -278,22 +283,39 @@ class ZenohNode:
         self._keep.append(pub)
         return pub
 
+    def post(self, item: Arrival, capped: bool = False) -> bool:
+        """Into the inbox, unless it is full (``capped``: a packet or query, which a
+        stranger can send; liveliness and internal events always go in); False if
+        dropped.  A fleet's arrivals also count against their UAV's PER_UAV_INBOX."""
+        tag = item.tag
+        if capped and self.inbox.qsize() >= MAX_INBOX:  # a flood cannot grow the memory
+            return False
+        if isinstance(tag, tuple):
+            with self._lock:
+                n = self._queued.get(tag[0], 0)
+                if capped and n >= PER_UAV_INBOX:
+                    return False
+                self._queued[tag[0]] = n + 1
+        self.inbox.put(item)
+        return True
+
     def subscribe(self, key: str, tag: Any) -> None:
-        q = self.inbox
         name = tag if isinstance(tag, str) else "/".join(map(str, tag))   # for the summary
 
         def on_sample(sample: Any) -> None:
-            if q.qsize() >= MAX_INBOX:       # a flood cannot grow the node's memory
+            if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
+                                     sample.payload.to_bytes()), capped=True):
                 self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
-                return
-            q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), sample.payload.to_bytes()))
         self._keep.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(self, key: str, tag: str) -> None:
-        q = self.inbox
+    def queryable(self, key: str, tag: Any) -> None:
+        name = tag if isinstance(tag, str) else "/".join(map(str, tag))
 
         def on_query(query: Any) -> None:
-            q.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), query))
+            if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query),
+                             capped=True):
+                self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
+                query.drop()
         self._keep.append(self.session.declare_queryable(key, on_query))
 
     def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None,
@@ -320,7 +342,7 @@ class ZenohNode:
             if node in alive:
                 up = sample.kind == zenoh.SampleKind.PUT
                 alive[node] = up
-                self.inbox.put(Arrival(tag, time.monotonic_ns(), time.time_ns(), (node, up)))
+                self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), (node, up)))
                 if on_change is not None:
                     on_change(node, up)
         self._keep.append(self.session.liveliness().declare_subscriber(
@@ -333,7 +355,12 @@ class ZenohNode:
             item = self.inbox.get(timeout=max(0.0, timeout_s))
         except queue.Empty:
             return None
-        return None if item is _WAKE else item
+        if item is _WAKE:
+            return None
+        if isinstance(item.tag, tuple):
+            with self._lock:
+                self._queued[item.tag[0]] -= 1
+        return item
 
     def close(self) -> None:
         if self.inbox in _OPEN_INBOXES:

@@ -19,8 +19,8 @@ from tests.test_distributed import sim_states
 ARGV = ["--profile", "bernoulli30", "--seed", "4"]
 
 
-def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str | None
-                     ) -> tuple[dict, dict, np.ndarray]:
+def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str | None,
+                     pause_standby: bool = False) -> tuple[dict, dict, np.ndarray]:
     port = free_port()
     argv = [*ARGV, "--duration-s", str(duration)]
     traj = tmp_path / "uav.npz"
@@ -34,7 +34,12 @@ def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str 
         time.sleep(1.0)
         st.uav = spawn("uav", [*argv, "--timing", timing, "--connect", ep, "--trajectory",
                                str(traj)], tmp_path)
-        if kill_at:
+        if kill_at and pause_standby:     # the standby's own link goes quiet, not the primary
+            wait_for_log(st.uav, kill_at)
+            standby.proc.send_signal(signal.SIGSTOP)
+            time.sleep(3.0)                # > the 1 s lease: the router drops its session
+            standby.proc.send_signal(signal.SIGCONT)
+        elif kill_at:
             wait_for_log(st.uav, kill_at)
             assert st.cloud is not None
             st.cloud.proc.send_signal(signal.SIGKILL)
@@ -82,6 +87,18 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
                                                network__profile="bernoulli30")
     lone = fly(sc, seed=4).metrics["rmse_altitude_m"]
     assert abs(ref - lone) <= 0.05 * lone, (ref, lone)
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_a_standby_whose_own_link_drops_does_not_take_over(tmp_path):
+    """Paused past its lease, the standby sees every token go at once: that is its own
+    link, not the primary's death; the primary keeps command."""
+    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 15.0, "t =   5.0 s",
+                                  pause_standby=True)
+    assert set(uav["epochs"]) == {"0"}, uav["epochs"]
+    assert sb["took_over_at_tick"] is None and sb["published"] == 0, sb
+    assert uav["safe_mode_ticks"] == 0
 
 
 def test_the_epoch_is_on_the_wire_only_when_set_and_the_uav_follows_the_highest():

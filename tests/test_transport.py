@@ -81,3 +81,19 @@ def test_a_node_blocked_in_get_stops_on_sigint_while_signals_interrupt_its_waits
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_flood_on_one_uav_of_a_fleet_process_cannot_crowd_out_the_others():
+    node = transport.ZenohNode("cloud", "uav1", transport.ZenohOptions())
+
+    def arrive(uav: str) -> bool:
+        return node.post(transport.Arrival((uav, "sensor"), 0, 0, b""), capped=True)
+    assert all(arrive("uav1") for _ in range(transport.PER_UAV_INBOX))
+    assert not arrive("uav1")                          # uav1's share is full ...
+    assert arrive("uav2")                              # ... the others' is not
+    assert node.post(transport.Arrival(("uav1", "alive"), 0, 0, ("cloud", True)))  # events go in
+    got = node.get(0.0)
+    assert got is not None and got.tag == ("uav1", "sensor")
+    assert not arrive("uav1")                          # the event holds the freed slot
+    node.get(0.0)
+    assert arrive("uav1")

@@ -7,7 +7,9 @@ Layout of ``cloudwing keys --fleet N --out DIR``::
                              uav (uav.fleet: the lab's many-UAV emulator), relay, router,
                              operator
     DIR/<uav id>/            one flight's key directory per UAV (``cloudwing keys``): its
-                             own packet keys and flight id, certificates from the fleet's CA
+                             own packet keys and flight id, the certificates uav.<id> and
+                             cloud.<id> from the fleet's CA (no relay, router or operator
+                             one: those are fleet-wide, in DIR/tls/)
 
 A UAV flies with ``--keys DIR/<id>`` as any lone flight does.  The router's access control
 gives each UAV's rights to ``uav.<id>`` and the Cloud's to ``cloud.<id>`` *and*
@@ -36,9 +38,9 @@ SHARED_CNS = {"cloud": [f"cloud.{FLEET}"], "uav": [f"uav.{FLEET}"]}   # in every
 MAX_FLEET = 10_000
 
 
-def fleet_ids(n: int) -> list[str]:
+def fleet_ids(n: int, flag: str = "--fleet") -> list[str]:
     if not 1 <= n <= MAX_FLEET:
-        raise ConfigError("command line", "--fleet", f"must be in [1, {MAX_FLEET}], got {n}")
+        raise ConfigError("command line", flag, f"must be in [1, {MAX_FLEET}], got {n}")
     return [f"uav{i + 1}" for i in range(n)]
 
 
@@ -61,7 +63,10 @@ def make_fleet_dir(out: Path, uav_ids: list[str], hosts: tuple[str, ...] = (),
     write_pki(out, FLEET, hosts, valid_days, roles=SHARED_ROLES,
               ca_name=f"fleet {secrets.token_hex(8)}", keep_ca_key=True)
     for i, u in enumerate(uav_ids):
-        make_key_dir(out / u, u, hosts, valid_days, force=force, ca_from=out)
+        # only the UAV's and its own Cloud's certificates: the relay, router and operator
+        # ones are the fleet's (DIR/tls/), admitted for every UAV, and stay out of here
+        make_key_dir(out / u, u, hosts, valid_days, force=force, ca_from=out,
+                     roles=("uav", "cloud"))
         if not quiet and (i + 1) % 100 == 0:
             print(f"  keys of {i + 1}/{len(uav_ids)} UAVs", file=sys.stderr, flush=True)
     (out / FLEET_FILE).write_text("# the UAVs of this fleet; UAV i (from 0) flies seed + i\n"
@@ -93,6 +98,9 @@ def select(ids: list[str], wanted: str | None) -> list[str]:
     if not wanted:
         return ids
     want = [w.strip() for w in wanted.split(",") if w.strip()]
+    if not want:
+        raise ConfigError("command line", "--uavs", f"names no UAV (got {wanted!r}); give "
+                          "ids of the fleet separated by commas, e.g. uav1,uav3")
     unknown = [w for w in want if w not in ids]
     if unknown:
         raise ConfigError("command line", "--uavs", f"'{unknown[0]}' is not in the fleet "

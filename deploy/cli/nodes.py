@@ -153,6 +153,9 @@ def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
         return dict.fromkeys(ids, False)
     from cloud_node.shards import assignment, shard_names
 
+    if args.standby:
+        raise ConfigError("command line", "--standby", "and --shards exclude each other (a "
+                          "shard is already its UAVs' standby or primary)")
     names = shard_names(args.shards)
     if args.shard is None:
         raise ConfigError("command line", "--shards", "needs --shard I (this process's, 1..S)")
@@ -242,15 +245,25 @@ def cloud_set(args: argparse.Namespace) -> int:
         for part in key.split("."):
             table = table[part]
         changes[key] = table
-    uav_id = check_uav_id(args.uav_id)
     if args.mode == "router":
         args.mode = "client"
-    sec = node_security(args, "operator", uav_id)
     body = json.dumps({"set": changes, "at_tick": args.at_tick})
-    reply = send_control(sec.zenoh, uav_id, "reconfigure", sec.codec, body,
-                         key=cloud_control_key(uav_id), who="Cloud")
-    print(reply.message)
-    return 0 if reply.ok else 2
+    if args.fleet:                         # every UAV of the fleet (or --uavs), each its key
+        from deploy.cli.fleet_keys import fleet_security
+
+        fsec = fleet_security(args, "operator")
+        targets = [(u, fsec.zenoh, c) for u, c in fsec.codecs.items()]
+    else:
+        uav_id = check_uav_id(args.uav_id)
+        sec = node_security(args, "operator", uav_id)
+        targets = [(uav_id, sec.zenoh, sec.codec)]
+    failed = 0
+    for u, zopts, codec in targets:
+        reply = send_control(zopts, u, "reconfigure", codec, body, key=cloud_control_key(u),
+                             who="Cloud")
+        print(f"{u}: {reply.message}" if args.fleet else reply.message)
+        failed += not reply.ok
+    return 2 if failed else 0
 
 
 @_node
@@ -262,7 +275,8 @@ def _run_cloud(args: argparse.Namespace) -> int:
                           stall_timeout_s=args.stall_timeout_s, max_ticks=args.max_ticks,
                           quiet=args.quiet, standby=args.standby, epoch=_epoch(args))
     sec = node_security(args, "cloud", s.uav_id, sc.network.keys_dir)
-    rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id)
+    rec = recorder_for(args, "cloud", sc, scenario_profile(sc), args.timing, s.uav_id,
+                       stem="standby" if args.standby else None)
     return _fly(args, rec, lambda: run(sc, sec.zenoh, s, sec.codec, StopFlag().install(), rec))
 
 

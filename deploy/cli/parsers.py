@@ -244,7 +244,7 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
                        "sim` with its seed.")
     add_scenario_args(p)
     p.add_argument("--uavs", type=int, default=3, help="fleet size (default 3)")
-    p.add_argument("--uav-procs", type=int, default=0, metavar="P",
+    p.add_argument("--uav-procs", type=int, default=None, metavar="P",
                    help="UAV processes: P = --uavs is one per UAV, fewer are emulators of "
                    "many UAVs each (default: one per UAV up to 8 UAVs, else 1)")
     p.add_argument("--standby", action="store_true",

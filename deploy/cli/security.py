@@ -173,8 +173,8 @@ def check_host(host: str) -> str:
 
 def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
                  valid_days: float = 365.0, force: bool = False, *,
-                 ca_from: Path | None = None, keep_ca_key: bool = True
-                 ) -> tuple[FlightKeys, list[Path]]:
+                 ca_from: Path | None = None, keep_ca_key: bool = True,
+                 roles: tuple[str, ...] = ROLES) -> tuple[FlightKeys, list[Path]]:
     """Packet keys (#8), certificates (#9) and Zenoh configs of one flight in ``out``.
     ``ca_from``: issue the certificates from that directory's CA (another UAV on a router
     shared with it) instead of a new one; ``keep_ca_key=False`` issues and forgets (the
@@ -187,8 +187,9 @@ def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
                           "the keys (every node of the flight must then get the new ones)")
     files = write(fk, out, force=True)
     files += write_pki(out, fk.uav_id, hosts, valid_days, ca_name=f"{fk.flight_id:x}", ca=ca,
-                       keep_ca_key=keep_ca_key)
-    files += write_zenoh_configs(out, fk.uav_id)
+                       keep_ca_key=keep_ca_key, roles=roles)
+    files += write_zenoh_configs(out, fk.uav_id, tuple(
+        r for r in ("uav", "cloud", "relay", "operator") if r in roles))
     return fk, files
 
 

@@ -45,8 +45,11 @@ def run_fleet(args: argparse.Namespace) -> int:
     from deploy.cli.scenario_args import scenario_from_args
 
     sc = scenario_from_args(args)                 # refuse bad input before starting anything
-    ids = fleet_ids(args.uavs)
-    procs = args.uav_procs or (len(ids) if len(ids) <= 8 else 1)
+    ids = fleet_ids(args.uavs, "--uavs")
+    procs = args.uav_procs if args.uav_procs is not None else (
+        len(ids) if len(ids) <= 8 else 1)
+    if args.shards is not None:
+        _check_shards(args, ids)
     if not 1 <= procs <= min(MAX_LAUNCHED, len(ids)):
         raise ConfigError("command line", "--uav-procs", f"must be in [1, "
                           f"{min(MAX_LAUNCHED, len(ids))}], got {procs}")
@@ -60,15 +63,16 @@ def run_fleet(args: argparse.Namespace) -> int:
     ep = endpoint("127.0.0.1", port, secure)
     base = [a for a in scenario_argv(args) if a]
     seed0 = sc.network.seed
-    common = [*base, "--timing", args.timing, *_security_argv(args), "--quiet"]
+    loud = [*base, "--timing", args.timing, *_security_argv(args)]
+    common = [*loud, "--quiet"]
     batch = [] if args.express else ["--batch"]
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
-          f"{seed0 + len(ids) - 1}), one relay, one Cloud process"
-          f"{' and its hot standby' if args.standby else ''}; {args.timing}, "
+          f"{seed0 + len(ids) - 1}), one relay, "
+          + (f"{args.shards} Cloud shards" if args.shards else "one Cloud process"
+             + (" and its hot standby" if args.standby else "")) + f"; {args.timing}, "
           f"{sc.flight.duration_s:g} s, on 127.0.0.1:{port}; "
-          f"{'mutual TLS + signed packets' if secure else 'NOT secure'}"
-          + (f"; {args.shards} Cloud shards" if args.shards else "") + f"; in {run_dir}/",
+          f"{'mutual TLS + signed packets' if secure else 'NOT secure'}; in {run_dir}/",
           flush=True)
     nodes: list[Node] = []
     uavs: dict[str, Node] = {}
@@ -83,16 +87,18 @@ def run_fleet(args: argparse.Namespace) -> int:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
         if args.shards:                    # each UAV: a primary shard and a standby shard
             for i in range(1, args.shards + 1):
-                nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep,
+                nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
                                              "--shards", str(args.shards), "--shard", str(i),
                                              *rec, *batch], run_dir, name=f"shard{i}"))
         else:
-            nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep, *rec,
+            nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep, *rec,
                                          *batch], run_dir))
         if args.standby:                   # follows silently; takes over if cloud dies
-            nodes.append(spawn("cloud", [*common, "--fleet", str(keys), "--connect", ep,
+            nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
                                          "--standby", "--no-record", *batch], run_dir,
                                name="standby"))
+        for n in nodes[1:]:                # every Cloud subscribed (a standby in step from
+            _wait_ready(n)                 # the first tick) before any UAV starts
         if procs == len(ids) and not args.emulate:   # one process per UAV, as on aircraft
             for i, u in enumerate(ids):
                 d = run_dir / u
@@ -118,7 +124,9 @@ def run_fleet(args: argparse.Namespace) -> int:
     _write(run_dir, rows, args, time.monotonic() - t0)
     print_fleet(rows)
     files = _plots(run_dir, rows, uavs, args, sc.flight.Ts_s)
-    failed = [u for u, rc in rcs.items() if rc != 0]
+    failed = [u for u, rc in rcs.items() if rc != 0] + [
+        n.name for n in nodes if n.proc.returncode not in (0, None, -2, 130)
+        and n.result() is None]
     if failed:
         print(f"{len(failed)} UAV process(es) failed: {', '.join(failed[:10])}; see "
               f"{run_dir}/<id>/uav.log", file=sys.stderr)
@@ -146,6 +154,39 @@ def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
         served = dict.fromkeys(ids, ["cloud", "standby"])
     return fleet_plots(run_dir, rows, traj,
                        {u: flown.get(u, {}).get("epochs", {}) for u in ids}, Ts_s, served)
+
+
+def _wait_ready(n: Node, timeout_s: float = 120.0) -> None:
+    """Until a Cloud process says it is waiting for sensors (its subscribers declared)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        text = n.log.read_text() if n.log and n.log.exists() else ""
+        if "waiting for sensors" in text:
+            return
+        if n.proc.poll() is not None:
+            raise CloudwingError(f"the Cloud process {n.name} exited ({n.proc.returncode}): "
+                                 + (text.strip().splitlines() or ["no output"])[-1])
+        time.sleep(0.1)
+    raise CloudwingError(f"the Cloud process {n.name} did not start within {timeout_s:g} s; "
+                         f"see {n.log}")
+
+
+def _check_shards(args: argparse.Namespace, ids: list[str]) -> None:
+    from cloud_node.shards import assignment, shard_names
+
+    if args.standby:
+        raise ConfigError("command line", "--standby", "and --shards exclude each other: "
+                          "with shards every UAV already has a standby shard (two standbys "
+                          "would take over with the same epoch)")
+    if args.shards < 2:
+        raise ConfigError("command line", "--shards", f"must be >= 2 (each UAV gets a primary "
+                          f"and a standby shard), got {args.shards}; without --shards one "
+                          "Cloud process serves the fleet")
+    names = shard_names(args.shards)
+    idle = [s for s in names if not assignment(ids, names, s)]
+    if idle:
+        raise ConfigError("command line", "--shards", f"{len(idle)} of {args.shards} shards "
+                          f"would serve none of the {len(ids)} UAVs; use fewer shards")
 
 
 def _split(ids: list[str], parts: int) -> list[list[str]]:

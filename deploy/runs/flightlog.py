@@ -58,7 +58,9 @@ class FlightLog:
 def mcap_files(target: str | Path) -> list[Path]:
     p = Path(target)
     if p.is_dir():
-        files = sorted(p.glob("*.mcap"))
+        # a hot standby's recording is another Cloud of the same ticks: read it on its own
+        # (report RUN/standby.mcap), not merged with the primary's
+        files = sorted(f for f in p.glob("*.mcap") if f.name != "standby.mcap")
         if not files:
             raise CloudwingError(f"{p}: no .mcap files in this run directory")
         return files

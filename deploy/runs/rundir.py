@@ -41,8 +41,9 @@ def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> None:
 
 
 def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: str,
-                 uav_id: str) -> Recorder | None:
-    """The node's recorder from ``--out``/``--mcap``/``--no-record``."""
+                 uav_id: str, stem: str | None = None) -> Recorder | None:
+    """The node's recorder from ``--out``/``--mcap``/``--no-record``; ``stem`` names the
+    file (default the node: a hot standby's is ``standby.mcap``, beside ``cloud.mcap``)."""
     if getattr(args, "no_record", False):
         return None
     if getattr(args, "mcap", None):
@@ -50,7 +51,7 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         run_dir = path.parent
     else:
         run_dir = Path(args.out) if getattr(args, "out", None) else default_run_dir()
-        path = run_dir / f"{node}.mcap"
+        path = run_dir / f"{stem or node}.mcap"
     write_run_files(run_dir, sc, profile)
     from common.channels import register
 
