@@ -22,6 +22,7 @@ import os
 import queue
 import re
 import signal
+import socket
 import sys
 import tempfile
 import threading
@@ -111,6 +112,8 @@ class ZenohOptions:
     # express: each put leaves at once in its own frame; a fleet process turns it off so
     # Zenoh batches what is queued (about 8x less CPU per message, issue #10's figures)
     express: bool = True
+    # issue #11: a client started before its router waits this long for it (bounded)
+    wait_for_router_s: float = 0.0
     # issue #9: mutual TLS with the flight's CA; ``tls`` is the certificate this node
     # presents when it connects, ``tls_listen`` the one it listens with (the router's);
     # ``acl`` the router's access control (common/acl.py)
@@ -259,7 +262,34 @@ class ZenohNode:
     _queued: dict[str, int] = field(default_factory=dict)   # a fleet's waiting, per UAV
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
+    def wait_for_router(self) -> None:
+        """A client started before its router: wait (boundedly, saying for what) until one
+        of its connect endpoints accepts a TCP connection; then open as usual, which
+        reports the failure in one line if it is still not there."""
+        o = self.options
+        addrs = [a for a in (_host_port(ep) for ep in o.connect) if a is not None]
+        if o.mode == "router" or not addrs or o.wait_for_router_s <= 0:
+            return
+        end = time.monotonic() + o.wait_for_router_s
+        said = 0.0
+        while True:
+            for host, port in addrs:
+                try:
+                    socket.create_connection((host, port), timeout=0.5).close()
+                    return
+                except OSError:
+                    pass
+            now = time.monotonic()
+            if now >= end:
+                return
+            if now - said >= 5.0:
+                print(f"[{self.name}] waiting for the router at {', '.join(o.connect)} "
+                      f"(up to {end - now:.0f} s more)", file=sys.stderr, flush=True)
+                said = now
+            time.sleep(0.25)
+
     def open(self) -> ZenohNode:
+        self.wait_for_router()
         conf = self.options.config()
         try:
             self.session = zenoh.open(conf)
@@ -488,7 +518,22 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
                    help=f"transport lease: a silent link is declared dead after about this "
                    f"(default {LEASE_MS['realtime']} in real time, {LEASE_MS['lockstep']} in "
                    f"lockstep, where a loaded machine must not end a session mid-flight)")
+    g.add_argument("--wait-for-router-s", type=float, default=30.0, metavar="S",
+                   help="a client started before its router waits this long for it, saying "
+                   "so every 5 s (default 30; 0: fail at once)")
     p.set_defaults(_default_listen=default_listen, _default_connect=default_connect)
+
+
+def _host_port(ep: str) -> tuple[str, int] | None:
+    """(host, port) of a tcp/ or tls/ endpoint, else None."""
+    proto, _, rest = ep.partition("/")
+    if proto not in ("tcp", "tls") or ":" not in rest:
+        return None
+    host, _, port = rest.split("#", 1)[0].rpartition(":")
+    try:
+        return host.strip("[]"), int(port)
+    except ValueError:
+        return None
 
 
 def default_endpoint(ep: str, secure: bool) -> str:
@@ -512,5 +557,7 @@ def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles |
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
                         lease_ms=lease_ms,
+                        wait_for_router_s=max(0.0, float(getattr(args, "wait_for_router_s",
+                                                                 0.0) or 0.0)),
                         block_puts=getattr(args, "timing", None) == "lockstep",
                         tls=tls, tls_listen=tls_listen, acl=acl)

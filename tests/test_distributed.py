@@ -303,3 +303,27 @@ def test_the_demo_flies_secure_by_default_and_reports(tmp_path):
     assert rc["total"] == sum(v for k, v in rc.items() if k != "total") > 0
     assert set(rc) <= {"used", "used_late", "displaced", "total"}, rc  # nothing hostile
     assert (tmp_path / "report" / "altitude.png").exists()
+
+
+def test_a_node_started_before_its_router_waits_for_it_and_says_so(tmp_path):
+    """Issue #11: on several hosts the order of starting should not matter."""
+    from deploy.launch.stack import ensure_keys, free_port, spawn
+
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    keys = str(ensure_keys(tmp_path))
+    argv = ["--profile", "lossless", "--duration-s", "5", "--timing", "lockstep", "--keys",
+            keys, "--no-record"]
+    traj = tmp_path / "uav.npz"
+    uav = spawn("uav", [*argv, "--connect", ep, "--trajectory", str(traj)], tmp_path)
+    others = []
+    try:
+        wait_for_log(uav, "waiting for the router at " + ep)
+        others = [spawn("relay", [*argv, "--listen", ep], tmp_path),
+                  spawn("cloud", [*argv, "--connect", ep], tmp_path)]
+        assert uav.proc.wait(120) == 0, (tmp_path / "uav.log").read_text()[-2000:]
+    finally:
+        for n in [uav, *others]:
+            n.stop()
+    assert float(np.max(np.abs(dict(np.load(traj))["state"]
+                               - sim_states("lossless", 0, 5.0)))) == 0.0
