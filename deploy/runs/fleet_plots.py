@@ -14,19 +14,11 @@ def fleet_plots(run_dir: Path, rows: list[dict[str, Any]], trajectories: dict[st
                 served_by: dict[str, list[str]] | None = None) -> list[Path]:
     """``trajectories``: uav id -> its .npz (common.tick_record); ``epochs``: uav id -> its
     summary's ``epochs``; ``served_by``: uav id -> its Clouds by epoch (names)."""
-    import matplotlib
+    from deploy.runs.plots import saver
 
-    matplotlib.use("Agg")
+    files: list[Path] = []
+    save = saver(run_dir, files)      # before pyplot: it selects the Agg backend
     import matplotlib.pyplot as plt
-
-    files = []
-
-    def save(fig: Any, name: str) -> None:
-        p = run_dir / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        files.append(p)
 
     fig, ax = plt.subplots(figsize=(9, 4))
     for u, path in trajectories.items():

@@ -11,19 +11,12 @@ from common.airframe import load_named_airframe
 from deploy.runs.flightlog import FlightLog
 
 
-def plots(log: FlightLog, out_dir: Path, ticks: np.ndarray) -> list[Path]:
-    """PNG plots of a recorded flight into ``out_dir``; the files written."""
+def saver(out_dir: Path, files: list[Path]) -> Any:
+    """``save(fig, name)``: write a figure as PNG into ``out_dir``, close it, list it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t = ticks * log.scenario.flight.Ts_s
-    T = "/uav/truth"
-    act = load_named_airframe(log.scenario.flight.airframe).actuators
-    limits = (act.position_min_deg, act.position_max_deg)
-    files = []
 
     def save(fig: Any, name: str) -> None:
         p = out_dir / name
@@ -31,6 +24,20 @@ def plots(log: FlightLog, out_dir: Path, ticks: np.ndarray) -> list[Path]:
         fig.savefig(p, dpi=110)
         plt.close(fig)
         files.append(p)
+    return save
+
+
+def plots(log: FlightLog, out_dir: Path, ticks: np.ndarray) -> list[Path]:
+    """PNG plots of a recorded flight into ``out_dir``; the files written."""
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = ticks * log.scenario.flight.Ts_s
+    T = "/uav/truth"
+    act = load_named_airframe(log.scenario.flight.airframe).actuators
+    limits = (act.position_min_deg, act.position_max_deg)
+    files: list[Path] = []
+    save = saver(out_dir, files)
 
     title = f"{log.scenario.name}, {log.scenario.controller}, seed {log.run.get('seed', '?')}"
     fig, ax = plt.subplots(figsize=(9, 4))
