@@ -268,7 +268,7 @@ class ZenohNode:
         reports the failure in one line if it is still not there."""
         o = self.options
         addrs = [a for a in (_host_port(ep) for ep in o.connect) if a is not None]
-        if o.mode == "router" or not addrs or o.wait_for_router_s <= 0:
+        if o.mode != "client" or not addrs or o.wait_for_router_s <= 0:   # a peer needs none
             return
         end = time.monotonic() + o.wait_for_router_s
         said = 0.0
