@@ -11,6 +11,7 @@ around :class:`cloud_node.cloud.Cloud`: the wire, deadlines and records.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import json
 import sys
@@ -44,6 +45,7 @@ from common.transport import (
     ZenohNode,
     ZenohOptions,
     cloud_control_key,
+    listed,
     rx_key,
     tx_key,
 )
@@ -81,8 +83,7 @@ class Member:
     uav_id: str
     codec: Codec
     rec: Recorder | None = None
-    flight_id: int | None = None       # its liveliness tokens' flight (default: codec's)
-    standby: bool = False              # this process is the UAV's hot standby (shards)
+    standby: bool = False              # this process is the UAV's hot standby
     seed: int | None = None            # the UAV's seed (its reference variation); None: sc's
 
 
@@ -110,7 +111,9 @@ class CloudFlight:
         self.jump_to: int | None = None  # secure: the UAV is far ahead; restart there
         self.flown_before = False
         self.ticks_done = 0
-        self.pending: tuple[Any, ...] = ()   # the tick's sensor-side results, for its ACK
+        # the tick's sensor half, for its ACK half: (CloudTick, t_ns, seconds it took)
+        self.pending: tuple[Any, int, float] | None = None
+        self.sent = False                  # P(k) of the pending tick went out
         # every arrival on the sensor and ACK keys lands in exactly one bucket
         self.rx: dict[str, dict[str, int]] = {"sensor": {}, "ack": {}}
         self.counts = {"sensor_received": 0, "sensor_deadline_misses": 0,
@@ -122,9 +125,8 @@ class CloudFlight:
         self.t_log = 0
         self.prefix = "" if s.quiet_ids else f"{self.uav_id}: "
         self.epoch = s.epoch
-        self.standby = s.standby or m.standby
+        self.standby = m.standby
         self.commanding = not self.standby   # a standby publishes once it has taken over
-        self.unsent: Any = None            # (CloudTick, t_ns) of the tick awaiting its ACK
         self.took_over_at: int | None = None
         self.takeover_at: int | None = None  # monotonic ns to check the primary's absence
         self.post = post                   # puts an arrival in the process's inbox
@@ -345,7 +347,7 @@ class CloudFlight:
         """At tick k's boundary: switch in the new controllers if their tick has come."""
         if self.switch_at is None or self.switch_at[0] > self.k:
             return
-        tick, parts, changes = self.switch_at
+        _, parts, changes = self.switch_at
         self.switch_at = None
         if self.cloud is not None:
             self.cloud.switch(parts)
@@ -402,27 +404,26 @@ class CloudFlight:
         self.mu_log.append(ct.mu)
         behind = sensors.newest > k + 1        # catching up after an outage: do not send
         t_ns = k * self.Ts_ns if self.lockstep else time.time_ns()
-        raw = None
-        self.unsent = (ct, t_ns)
-        if self.alive["uav"] and not behind and self.commanding:
-            raw = self.publish(ct, t_ns)
+        self.pending, self.sent = (ct, t_ns, t1 - t0), False
+        raw = self.publish() if self.alive["uav"] and not behind and self.commanding else None
         if rec is not None:
             telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
-        self.pending = (t_ns, t1 - t0)
         self.phase = "ack"
         if behind or not self.alive["uav"]:
             self.on_ack()
             return False
         return True
 
-    def publish(self, ct: Any, t_ns: int) -> bytes:
-        assert self.cloud is not None
+    def publish(self) -> bytes:
+        """P(k) of the pending tick, with this Cloud's epoch."""
+        assert self.cloud is not None and self.pending is not None
+        ct, t_ns, _ = self.pending
         pkt = self.cloud.control_packet(ct, t_ns)
         pkt.epoch = self.epoch
         raw = self.codec.encode(pkt)
         self.pub.put(raw)
         self.counts["published"] += 1
-        self.unsent = None
+        self.sent = True
         return raw
 
     def take_over(self) -> None:
@@ -432,17 +433,17 @@ class CloudFlight:
         self.took_over_at = self.k
         self.say(f"tick {self.k}: the primary Cloud is gone; taking over with epoch "
                  f"{self.epoch}")
-        if self.phase == "ack" and self.unsent is not None and self.alive["uav"]:
-            t_ns = self.unsent[1]
-            raw = self.publish(*self.unsent)
+        if self.phase == "ack" and self.pending is not None and not self.sent \
+                and self.alive["uav"]:
+            raw = self.publish()
             if self.rec is not None:
-                self.rec.write("/cloud/tx/control", t_ns, raw)
+                self.rec.write("/cloud/tx/control", self.pending[1], raw)
 
     def on_ack(self) -> None:
         """The ACK half of tick k: Bc (Algorithm 1), then the KFLN's prediction."""
         k, acks, cloud = self.k, self.acks, self.cloud
-        assert cloud is not None
-        t_ns, sensor_s = self.pending
+        assert cloud is not None and self.pending is not None
+        _, t_ns, sensor_s = self.pending
         ack = acks.take(k)
         self.count("ack", "used", ack is not None)
         self.count("ack", "late", len(acks.stale))
@@ -452,7 +453,7 @@ class CloudFlight:
         self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
         if self.rec is not None:
             self.rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
-        self.unsent = None
+        self.pending = None
         self.k += 1
         self.ticks_done += 1
         self.phase = "start"
@@ -508,7 +509,8 @@ class CloudNode:
 
     def __init__(self, sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings,
                  members: list[Member], stop: StopFlag | None = None) -> None:
-        self.sc, self.s, self.members = sc, s, members
+        self.sc, self.s = sc, s
+        self.members = [dataclasses.replace(m, standby=m.standby or s.standby) for m in members]
         self.stop = stop or StopFlag()
         self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
         warm = Cloud(self.design, sc, members[0].uav_id)  # every compiled kernel, before tick 0
@@ -526,26 +528,21 @@ class CloudNode:
     def open(self) -> None:
         node = self.node.open()
         for m in self.members:
-            fid = m.codec.flight_id if m.flight_id is None else m.flight_id
             pub = node.publisher(tx_key(m.uav_id, "control"))
             node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor"))
             node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))
-            standby = self.s.standby or m.standby
-            alive = node.watch_alive(("uav", "relay", "cloud") if standby
-                                     else ("uav", "relay"), uav_id=m.uav_id, flight_id=fid,
-                                     tag=(m.uav_id, "alive"))
+            alive = node.watch_alive(("uav", "relay", "cloud") if m.standby
+                                     else ("uav", "relay"), uav_id=m.uav_id,
+                                     flight_id=m.codec.flight_id, tag=(m.uav_id, "alive"))
             node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
             self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive,
                                                  node.post)
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet)
         for m in self.members:
-            node.declare_alive(m.uav_id, m.codec.flight_id if m.flight_id is None
-                               else m.flight_id, "standby" if self.flights[m.uav_id].standby
-                               else "cloud")
-        ids = ", ".join(m.uav_id for m in self.members[:5]) + (
-            f" and {len(self.members) - 5} more" if len(self.members) > 5 else "")
-        self.say(f"{ids}: {self.s.timing}, controller {self.sc.controller}"
+            node.declare_alive(m.uav_id, m.codec.flight_id, "standby" if m.standby else "cloud")
+        self.say(f"{listed([m.uav_id for m in self.members])}: {self.s.timing}, controller "
+                 f"{self.sc.controller}"
                  + ("; hot standby (silent until the primary's token goes)"
                     if self.s.standby else "") + "; waiting for sensors")
 

@@ -81,6 +81,11 @@ def relay_events_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/relay/events"
 
 
+def listed(ids: list[str], most: int = 5) -> str:
+    """UAV ids for a log line: the first few, and how many more."""
+    return ", ".join(ids[:most]) + (f" and {len(ids) - most} more" if len(ids) > most else "")
+
+
 def check_uav_id(uav_id: str, flag: str = "--uav-id") -> str:
     if not uav_id or any(c in uav_id for c in "/*$?# ") or len(uav_id) > 64:
         raise ConfigError("command line", flag,
@@ -232,8 +237,7 @@ class StopFlag:
 
     def _watch_stdin(self) -> None:
         """A launcher's second way to ask for a stop, independent of signal delivery: it
-        closes the node's stdin.  (Clean-clone test runs saw a lockstep Cloud whose main
-        loop kept polling while SIGINT and SIGTERM never set the flag; cause unknown.)"""
+        closes the node's stdin."""
         try:           # the raw fd: a buffered reader's lock would block interpreter exit
             while os.read(0, 4096):
                 pass
@@ -256,7 +260,6 @@ class ZenohNode:
     session: Any = None
     inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
     alive: dict[str, bool] = field(default_factory=dict)
-    alive_of: dict[str, dict[str, bool]] = field(default_factory=dict)  # a fleet's UAVs
     inbox_full: dict[str, int] = field(default_factory=dict)   # arrivals dropped, by tag
     _keep: list[Any] = field(default_factory=list)
     _queued: dict[str, int] = field(default_factory=dict)   # a fleet's waiting, per UAV
@@ -316,35 +319,33 @@ class ZenohNode:
     def post(self, item: Arrival, capped: bool = False) -> bool:
         """Into the inbox, unless it is full (``capped``: a packet or query, which a
         stranger can send; liveliness and internal events always go in); False if
-        dropped.  A fleet's arrivals also count against their UAV's PER_UAV_INBOX."""
+        dropped, and counted in ``inbox_full``.  A fleet's arrivals also count against
+        their UAV's PER_UAV_INBOX."""
         tag = item.tag
-        if capped and self.inbox.qsize() >= MAX_INBOX:  # a flood cannot grow the memory
-            return False
-        if isinstance(tag, tuple):
+        full = capped and self.inbox.qsize() >= MAX_INBOX  # a flood cannot grow the memory
+        if not full and isinstance(tag, tuple):
             with self._lock:
                 n = self._queued.get(tag[0], 0)
-                if capped and n >= PER_UAV_INBOX:
-                    return False
-                self._queued[tag[0]] = n + 1
+                full = capped and n >= PER_UAV_INBOX
+                if not full:
+                    self._queued[tag[0]] = n + 1
+        if full:
+            name = tag if isinstance(tag, str) else "/".join(map(str, tag))
+            self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
+            return False
         self.inbox.put(item)
         return True
 
     def subscribe(self, key: str, tag: Any) -> None:
-        name = tag if isinstance(tag, str) else "/".join(map(str, tag))   # for the summary
-
         def on_sample(sample: Any) -> None:
-            if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
-                                     sample.payload.to_bytes()), capped=True):
-                self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
+            self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
+                              sample.payload.to_bytes()), capped=True)
         self._keep.append(self.session.declare_subscriber(key, on_sample))
 
     def queryable(self, key: str, tag: Any) -> None:
-        name = tag if isinstance(tag, str) else "/".join(map(str, tag))
-
         def on_query(query: Any) -> None:
             if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query),
                              capped=True):
-                self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
                 query.drop()
         self._keep.append(self.session.declare_queryable(key, on_query))
 
@@ -363,7 +364,7 @@ class ZenohNode:
         """Track the liveliness tokens of other nodes of a UAV (this node's own, or
         ``uav_id``'s in a fleet) in the dict returned (``self.alive`` for its own); each
         change is also an arrival tagged ``tag``."""
-        alive = self.alive if uav_id is None else self.alive_of.setdefault(uav_id, {})
+        alive: dict[str, bool] = self.alive if uav_id is None else {}
         for n in nodes:
             alive[n] = False
 
@@ -557,7 +558,7 @@ def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles |
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
                         lease_ms=lease_ms,
-                        wait_for_router_s=max(0.0, float(getattr(args, "wait_for_router_s",
-                                                                 0.0) or 0.0)),
+                        wait_for_router_s=max(0.0, getattr(args, "wait_for_router_s", 0.0)),
                         block_puts=getattr(args, "timing", None) == "lockstep",
+                        express=not getattr(args, "batch", False),   # fleet --batch
                         tls=tls, tls_listen=tls_listen, acl=acl)

@@ -22,6 +22,7 @@ from common.transport import (
     StopFlag,
     ZenohNode,
     ZenohOptions,
+    listed,
     relay_control_key,
     relay_events_key,
     rx_key,
@@ -55,11 +56,10 @@ class Lane:
 
     def summary(self, timing: str) -> dict[str, Any]:
         core = self.core
+        counts = {c: dict(v) for c, v in core.counts.items()}
         if self.rec is not None:           # every packet's outcome, in the recording too
-            self.rec.add_metadata("received_relay", {"json": json.dumps(
-                {c: dict(v) for c, v in core.counts.items()})})
-        return {"node": "relay", "uav_id": core.uav_id, "timing": timing,
-                "counts": {c: dict(v) for c, v in core.counts.items()},
+            self.rec.add_metadata("received_relay", {"json": json.dumps(counts)})
+        return {"node": "relay", "uav_id": core.uav_id, "timing": timing, "counts": counts,
                 "profile": core.profile.name, "profile_changes": self.changes,
                 "control_requests_refused": self.refused}
 
@@ -71,7 +71,6 @@ class LaneSpec:
     seed: int
     codec: Codec
     rec: Recorder | None = None
-    profile: Profile | None = None       # default: the relay's
 
 
 def run(profile: Profile, seed: int, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSettings,
@@ -88,7 +87,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     each UAV's losses are those of a lone relay with its seed)."""
     stop = stop or StopFlag()
     lockstep = s.timing == "lockstep"
-    lanes = {sp.uav_id: Lane(RelayCore(sp.profile or profile, sp.seed, Ts_s, lockstep,
+    lanes = {sp.uav_id: Lane(RelayCore(profile, sp.seed, Ts_s, lockstep,
                                        sp.uav_id, sp.codec), sp.rec) for sp in specs}
     Ts_ns = int(round(Ts_s * 1e9))
     first = specs[0]
@@ -105,9 +104,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
             node.queryable(relay_control_key(uid), (uid, "control_query"))
         for uid, lane in lanes.items():       # tokens after every subscriber (routes first)
             node.declare_alive(uid, lane.core.codec.flight_id)
-        ids = ", ".join(list(lanes)[:5]) + (f" and {len(lanes) - 5} more" if len(lanes) > 5
-                                            else "")
-        _say(s.quiet, f"{ids}: {s.timing}, profile '{profile.name}', seed "
+        _say(s.quiet, f"{listed(list(lanes))}: {s.timing}, profile '{profile.name}', seed "
              + (f"{first.seed}" if len(specs) == 1 else f"{first.seed}.."
                 f"{specs[-1].seed}"))
         while not stop.set:

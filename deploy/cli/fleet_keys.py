@@ -28,8 +28,8 @@ from pathlib import Path
 from common.auth import load
 from common.errors import ConfigError
 from common.packets import Codec
-from common.pki import CA_KEY, TLS_DIR, TlsFiles, write_pki
-from common.transport import ZenohOptions, check_uav_id, zenoh_options
+from common.pki import CA_KEY, TLS_DIR, write_pki
+from common.transport import ZenohOptions, check_uav_id
 
 FLEET = "fleet"                 # the name in the fleet-wide certificates (cloud.fleet ...)
 FLEET_FILE = "fleet.toml"
@@ -115,16 +115,10 @@ class FleetSecurity:
     seeds: dict[str, int]               # UAV id -> its index in the fleet (seed offset)
 
 
-def _batched(z: ZenohOptions, args: argparse.Namespace) -> ZenohOptions:
-    import dataclasses
-
-    return dataclasses.replace(z, express=not getattr(args, "batch", False))
-
-
 def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
     """Codecs of every UAV a fleet process serves, and its TLS + ACL options: the
     fleet-wide certificate of ``role``; the relay as router admits the whole fleet."""
-    from common.acl import router_acl
+    from deploy.cli.security import transport_options
 
     fleet = Path(args.fleet)
     every = load_fleet(fleet)
@@ -136,24 +130,8 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
         codecs = {u: Codec(0, None) for u in ids}
     else:
         codecs = {u: load(fleet / u, role).codec(role) for u in ids}
-    seeds = {u: index[u] for u in ids}
-    if args.insecure or args.no_tls:
-        if not args.insecure:
-            print(f"[{role}] WARNING: --no-tls: links are plain TCP without access control",
-                  file=sys.stderr, flush=True)
-        return FleetSecurity(codecs, _batched(zenoh_options(args), args), seeds)
-    modes = ("router", "client") if role == "relay" else ("client",)
-    if args.mode not in modes:
-        raise ConfigError("command line", "--mode", f"{args.mode}: with TLS the {role} is a "
-                          f"{' or '.join(modes)} of the router")
-    router = args.mode == "router"
-    acl = router_acl(every, SHARED_CNS) if router else None
-    tls = TlsFiles.of(fleet, role)
-    print(f"[{role}] links: mutual TLS with the fleet certificate of {tls.ca}"
-          + (f"; the router admits the {len(every)} UAVs of the fleet only" if acl else ""),
-          file=sys.stderr, flush=True)
-    return FleetSecurity(codecs, _batched(zenoh_options(
-        args, tls, TlsFiles.of(fleet, "router") if router else None, acl), args), seeds)
+    zopts = transport_options(args, role, fleet, every, "the fleet certificate", SHARED_CNS)
+    return FleetSecurity(codecs, zopts, {u: index[u] for u in ids})
 
 
 def run_keys(args: argparse.Namespace) -> int:

@@ -27,14 +27,18 @@ def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> int:
     return 0
 
 
-def _fly(args: argparse.Namespace, rec: Any, flight: Callable[[], dict[str, Any]]) -> int:
-    """Run the node's loop; its summary is written before the recording is finished, so
-    a supervisor that loses patience with a slow MCAP writer still gets the summary."""
+def _fly(args: argparse.Namespace, recs: Any, flight: Callable[[], dict[str, Any]]) -> int:
+    """Run the node's loop; its summary is written before its recordings (a recorder, a
+    list of them, or None) are finished, so a supervisor that loses patience with a slow
+    MCAP writer still gets the summary."""
     try:
         return _finish(args, flight())
+    except TimeoutError as exc:            # the UAV's wait for its peers
+        raise ConfigError("uav", "peers", str(exc)) from None
     finally:
-        if rec is not None:
-            rec.close()
+        for r in recs if isinstance(recs, list) else [recs]:
+            if r is not None:
+                r.close()
 
 
 def _node(fn: Any) -> Any:
@@ -84,21 +88,20 @@ def _run_uav(args: argparse.Namespace) -> int:
     sec = node_security(args, "uav", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
 
-    def flight() -> dict[str, Any]:
-        try:
-            return run(sc, sc.network.seed, sec.zenoh, s, sec.codec, StopFlag().install(), rec)
-        except TimeoutError as exc:
-            raise ConfigError("uav", "peers", str(exc)) from None
-    return _fly(args, rec, flight)
+    return _fly(args, rec, lambda: run(sc, sc.network.seed, sec.zenoh, s, sec.codec,
+                                       StopFlag().install(), rec))
+
+
+def _fleet_seeds(sc: Any, offsets: dict[str, int]) -> dict[str, int]:
+    """Each UAV's seed: the scenario's + its index in the fleet."""
+    return {u: sc.network.seed + i for u, i in offsets.items()}
 
 
 def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
                      seeds: dict[str, int]) -> dict[str, Any]:
-    """One recording per UAV a fleet process serves, in ``--out``/<id>/<node>.mcap beside
-    that UAV's own: each UAV's directory is then a lone flight's run directory, which
-    ``report`` and ``replay`` read unchanged."""
-    import dataclasses
-
+    """One recording per UAV a fleet process serves (``seeds``: theirs), in
+    ``--out``/<id>/<node>.mcap beside that UAV's own: each UAV's directory is then a lone
+    flight's run directory, which ``report`` and ``replay`` read unchanged."""
     from deploy.runs.rundir import default_run_dir
 
     if getattr(args, "no_record", False):
@@ -108,16 +111,15 @@ def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
                           "one per UAV: use --out DIR")
     base = Path(args.out) if args.out else default_run_dir()
     out = {}
-    for u, i in seeds.items():
-        sc_u = dataclasses.replace(sc, network=dataclasses.replace(
-            sc.network, seed=sc.network.seed + i))
+    for u, seed in seeds.items():
         where = argparse.Namespace(out=str(base / u), mcap=None, no_record=False)
-        out[u] = recorder_for(where, node, sc_u, profile, args.timing, u)
+        out[u] = recorder_for(where, node, sc.with_overrides(network__seed=seed), profile,
+                              args.timing, u)
     return out
 
 
-def _finish_fleet(args: argparse.Namespace, summaries: list[dict[str, Any]]) -> int:
-    return _finish(args, {"node": summaries[0]["node"] if summaries else "", "fleet": summaries})
+def _fleet_summary(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    return {"node": summaries[0]["node"] if summaries else "", "fleet": summaries}
 
 
 @_node
@@ -132,16 +134,13 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
                           standby=args.standby, epoch=_epoch(args))
     sec = fleet_security(args, "cloud")
     roles = _shard_roles(args, list(sec.codecs))
-    codecs = {u: c for u, c in sec.codecs.items() if u in roles}
-    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),
-                            {u: i for u, i in sec.seeds.items() if u in codecs and not roles[u]})
-    members = [Member(u, c, recs.get(u), standby=roles[u],
-                      seed=sc.network.seed + sec.seeds[u]) for u, c in codecs.items()]
-    try:
-        return _finish_fleet(args, run_fleet(sc, sec.zenoh, s, members, StopFlag().install()))
-    finally:
-        for r in recs.values():
-            r.close()
+    seeds = {u: seed for u, seed in _fleet_seeds(sc, sec.seeds).items() if u in roles}
+    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),   # primaries record
+                            {u: seed for u, seed in seeds.items() if not roles[u]})
+    members = [Member(u, sec.codecs[u], recs.get(u), standby=roles[u], seed=seed)
+               for u, seed in seeds.items()]
+    return _fly(args, list(recs.values()), lambda: _fleet_summary(
+        run_fleet(sc, sec.zenoh, s, members, StopFlag().install())))
 
 
 def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
@@ -176,16 +175,12 @@ def run_relay_fleet(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     profile = scenario_profile(sc)
     sec = fleet_security(args, "relay")
-    recs = _fleet_recorders(args, "relay", sc, profile, sec.seeds)
-    specs = [LaneSpec(u, sc.network.seed + sec.seeds[u], c, recs.get(u))
-             for u, c in sec.codecs.items()]
+    seeds = _fleet_seeds(sc, sec.seeds)
+    recs = _fleet_recorders(args, "relay", sc, profile, seeds)
+    specs = [LaneSpec(u, seeds[u], c, recs.get(u)) for u, c in sec.codecs.items()]
     s = RelayNodeSettings(timing=args.timing, quiet=args.quiet)
-    try:
-        return _finish_fleet(args, run_fleet(profile, sc.flight.Ts_s, sec.zenoh, s, specs,
-                                             StopFlag().install()))
-    finally:
-        for r in recs.values():
-            r.close()
+    return _fly(args, list(recs.values()), lambda: _fleet_summary(
+        run_fleet(profile, sc.flight.Ts_s, sec.zenoh, s, specs, StopFlag().install())))
 
 
 @_node
@@ -205,18 +200,12 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     traj = Path(args.trajectory) if args.trajectory else None
     if traj is not None:
         traj.mkdir(parents=True, exist_ok=True)
-    recs = _fleet_recorders(args, "uav", sc, scenario_profile(sc), sec.seeds)
-    members = [UavMember(u, sc.network.seed + sec.seeds[u], c, recs.get(u),
-                         str(traj / f"{u}.npz") if traj else None)
+    seeds = _fleet_seeds(sc, sec.seeds)
+    recs = _fleet_recorders(args, "uav", sc, scenario_profile(sc), seeds)
+    members = [UavMember(u, seeds[u], c, recs.get(u), str(traj / f"{u}.npz") if traj else None)
                for u, c in sec.codecs.items()]
-    try:
-        summaries = run_fleet(sc, sec.zenoh, s, members, StopFlag().install())
-    except TimeoutError as exc:
-        raise ConfigError("uav", "peers", str(exc)) from None
-    finally:
-        for r in recs.values():
-            r.close()
-    return _finish_fleet(args, summaries)
+    return _fly(args, list(recs.values()), lambda: _fleet_summary(
+        run_fleet(sc, sec.zenoh, s, members, StopFlag().install())))
 
 
 def run_uav(args: argparse.Namespace) -> int:
@@ -233,7 +222,6 @@ def cloud_set(args: argparse.Namespace) -> int:
     """``cloudwing cloud set --set KEY=VALUE ...``: change a flying Cloud (issue #10)."""
     from common.settings import parse_set
     from common.transport import cloud_control_key
-    from netem.relay import send_control
 
     if not args.set:
         raise ConfigError("command line", "--set", "is required for `cloud set` (e.g. --set "
@@ -245,10 +233,21 @@ def cloud_set(args: argparse.Namespace) -> int:
         for part in key.split("."):
             table = table[part]
         changes[key] = table
-    if args.mode == "router":
-        args.mode = "client"
-    body = json.dumps({"set": changes, "at_tick": args.at_tick})
-    if args.fleet:                         # every UAV of the fleet (or --uavs), each its key
+    return _operator(args, "reconfigure", json.dumps({"set": changes, "at_tick": args.at_tick}),
+                     cloud_control_key, "Cloud")
+
+
+def _operator(args: argparse.Namespace, command: str, body: str,
+              key: Callable[[str], str] | None = None, who: str = "relay") -> int:
+    """Send an operator request to one UAV's relay or Cloud, or (``--fleet``) to every UAV
+    of the fleet (or ``--uavs``), each signed with that UAV's operator key; print each
+    reply (prefixed with the UAV in a fleet); 2 if any refused."""
+    from netem.relay import send_control
+
+    if args.mode == "router":              # a control client talks to the running node
+        args.mode, args.listen = "client", []
+        args.connect = args.connect or control_endpoint(args)
+    if args.fleet:
         from deploy.cli.fleet_keys import fleet_security
 
         fsec = fleet_security(args, "operator")
@@ -259,8 +258,8 @@ def cloud_set(args: argparse.Namespace) -> int:
         targets = [(uav_id, sec.zenoh, sec.codec)]
     failed = 0
     for u, zopts, codec in targets:
-        reply = send_control(zopts, u, "reconfigure", codec, body, key=cloud_control_key(u),
-                             who="Cloud")
+        reply = send_control(zopts, u, command, codec, body, key=key(u) if key else None,
+                             who=who)
         print(f"{u}: {reply.message}" if args.fleet else reply.message)
         failed += not reply.ok
     return 2 if failed else 0
@@ -281,63 +280,30 @@ def _run_cloud(args: argparse.Namespace) -> int:
 
 
 def run_relay(args: argparse.Namespace) -> int:
-    if args.fleet and args.action == "run":
-        return run_relay_fleet(args)
-    if args.fleet:
-        return relay_control_fleet(args)
-    return _run_relay(args)
+    if args.action in ("set", "status"):
+        return relay_control(args)
+    return run_relay_fleet(args) if args.fleet else _run_relay(args)
 
 
-def relay_control_fleet(args: argparse.Namespace) -> int:
-    """``relay set|status --fleet DIR [--uavs ...]``: every UAV's lane of a fleet relay
-    (or those listed), each request signed with that UAV's operator key."""
-    from deploy.cli.fleet_keys import fleet_security
+def relay_control(args: argparse.Namespace) -> int:
+    """``relay set|status [--fleet DIR [--uavs ...]]``: a running relay's profile or
+    counters, of one UAV or of every UAV of a fleet relay."""
     from netem.profile import load_profile, profile_path
-    from netem.relay import send_control
 
-    if args.mode == "router":
-        args.mode, args.listen = "client", []
-        args.connect = args.connect or control_endpoint(args)
     text = ""
     if args.action == "set":
         if not args.profile:
             raise ConfigError("command line", "--profile", "is required for `relay set`")
         load_profile(args.profile)                      # refuse a bad file before sending
         text = Path(profile_path(args.profile)).read_text()
-    sec = fleet_security(args, "operator")
-    failed = 0
-    for u, codec in sec.codecs.items():
-        reply = send_control(sec.zenoh, u, "set_profile" if text else "status", codec, text)
-        print(f"{u}: {reply.message}")
-        failed += not reply.ok
-    return 2 if failed else 0
+    return _operator(args, "set_profile" if text else "status", text)
 
 
 @_node
 def _run_relay(args: argparse.Namespace) -> int:
-    from netem.profile import profile_path
-    from netem.relay import RelayNodeSettings, run, send_control
+    from netem.relay import RelayNodeSettings, run
 
     uav_id = check_uav_id(args.uav_id)
-    if args.action in ("set", "status"):
-        if args.mode == "router":          # a control client talks to the running relay
-            args.mode = "client"
-            args.connect = args.connect or control_endpoint(args)
-            args.listen = []
-        if args.action == "set":
-            if not args.profile:
-                raise ConfigError("command line", "--profile", "is required for `relay set`")
-            from netem.profile import load_profile
-
-            load_profile(args.profile)                  # refuse a bad file before sending
-            text = Path(profile_path(args.profile)).read_text()
-            sec = node_security(args, "operator", uav_id)
-            reply = send_control(sec.zenoh, uav_id, "set_profile", sec.codec, text)
-        else:
-            sec = node_security(args, "operator", uav_id)
-            reply = send_control(sec.zenoh, uav_id, "status", sec.codec)
-        print(reply.message)
-        return 0 if reply.ok else 2
     sc = scenario_from_args(args)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
     profile = scenario_profile(sc)

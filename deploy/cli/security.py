@@ -85,37 +85,46 @@ def node_security(args: argparse.Namespace, role: str, uav_id: str,
     """The codec (#8) and the TLS + ACL options (#9) of ``role``, or a one-line error.
     The relay listening as the router presents the router certificate and enforces the
     flight's access control; every node connects with its own role's certificate."""
+    codec = codec_from_args(args, role, uav_id, keys_dir)
+    from common.transport import check_uav_id
+
+    served = [uav_id, *(check_uav_id(u, "--acl-uav") for u in getattr(args, "acl_uav", None)
+                        or [] if u != uav_id)]
+    return NodeSecurity(codec, transport_options(args, role, args.keys or keys_dir, served,
+                                                 f"the certificate {common_name(role, uav_id)}"))
+
+
+def transport_options(args: argparse.Namespace, role: str, keys: str | Path | None,
+                      served: list[str], presents: str,
+                      shared: dict[str, list[str]] | None = None) -> ZenohOptions:
+    """The Zenoh options of ``role`` (#9): plain TCP with ``--no-tls``/``--insecure``
+    (said loudly), else mutual TLS with ``role``'s certificate in ``keys``; the relay as
+    the router listens with the router's and enforces the access control of ``served``
+    (``shared``: certificate names admitted for all of them, a fleet's)."""
     from common.acl import router_acl
 
-    codec = codec_from_args(args, role, uav_id, keys_dir)
     if not uses_tls(args):
         if not args.insecure:
             print(f"[{role}] WARNING: --no-tls: links are plain TCP without access control; "
                   "anyone who reaches the router can read every packet (packets are still "
                   "signed and checked)", file=sys.stderr, flush=True)
-        return NodeSecurity(codec, zenoh_options(args))
-    keys = args.keys or keys_dir
-    assert keys is not None                         # codec_from_args refused it otherwise
+        return zenoh_options(args)
+    assert keys is not None                         # the codec's loader refused it otherwise
     modes = ("router", "client") if role == "relay" else ("client",)
     if args.mode not in modes:
         raise ConfigError("command line", "--mode", f"{args.mode}: with TLS the {role} is a "
                           f"{' or '.join(modes)} of the router (peers would link to each other "
                           "past the router's access control); --no-tls or --insecure for "
                           "other set-ups")
-    from common.transport import check_uav_id
-
     listens = args.mode == "router"
-    listen_role = "router" if role == "relay" else role
-    tls_listen = TlsFiles.of(keys, listen_role) if listens else None
-    served = [uav_id, *(check_uav_id(u, "--acl-uav") for u in getattr(args, "acl_uav", None)
-                        or [] if u != uav_id)]
-    acl = router_acl(served) if args.mode == "router" else None
+    tls_listen = TlsFiles.of(keys, "router" if role == "relay" else role) if listens else None
+    acl = router_acl(served, shared) if listens else None
     tls = TlsFiles.of(keys, role)
-    print(f"[{role}] links: mutual TLS with the certificate {common_name(role, uav_id)} of "
-          f"{tls.ca}" + (f"; the router's access control admits the nodes of "
-                         f"{', '.join(served)} only" if acl else ""),
-          file=sys.stderr, flush=True)
-    return NodeSecurity(codec, zenoh_options(args, tls, tls_listen, acl))
+    print(f"[{role}] links: mutual TLS with {presents} of {tls.ca}"
+          + (f"; the router's access control admits the nodes of "
+             f"{', '.join(served[:5])}{' ...' if len(served) > 5 else ''} only" if acl
+             else ""), file=sys.stderr, flush=True)
+    return zenoh_options(args, tls, tls_listen, acl)
 
 
 def control_endpoint(args: argparse.Namespace) -> list[str]:

@@ -61,10 +61,11 @@ def run_fleet(args: argparse.Namespace) -> int:
     secure = not (args.insecure or args.no_tls)
     port = args.port or free_port()
     ep = endpoint("127.0.0.1", port, secure)
-    base = [a for a in scenario_argv(args) if a]
     seed0 = sc.network.seed
-    loud = [*base, "--timing", args.timing, *_security_argv(args)]
+    node_argv = ["--timing", args.timing, *_security_argv(args)]
+    loud = [*scenario_argv(args), *node_argv]
     common = [*loud, "--quiet"]
+    emulated = procs < len(ids) or args.emulate
     batch = [] if args.express else ["--batch"]
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
@@ -99,10 +100,12 @@ def run_fleet(args: argparse.Namespace) -> int:
                                name="standby"))
         for n in nodes[1:]:                # every Cloud subscribed (a standby in step from
             _wait_ready(n)                 # the first tick) before any UAV starts
-        if procs == len(ids) and not args.emulate:   # one process per UAV, as on aircraft
+        if not emulated:                   # one process per UAV, as on aircraft
             for i, u in enumerate(ids):
                 d = run_dir / u
-                argv = [*_with_seed(common, seed0 + i), "--uav-id", u, "--connect", ep,
+                own = argparse.Namespace(**{**vars(args), "seed": seed0 + i})
+                argv = [*scenario_argv(own), *node_argv, "--quiet", "--uav-id", u,
+                        "--connect", ep,
                         "--trajectory", str(d / "uav.npz"),
                         *(["--keys", str(keys / u)] if not args.insecure else []),
                         *(["--no-record"] if args.no_record else ["--out", str(d)])]
@@ -112,7 +115,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
                         ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch]
                 uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}")
-        rcs = _wait(uavs, args.timeout_s, t0)
+        rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs")
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
         rcs = {u: 130 for u in uavs}
@@ -123,7 +126,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     rows = _rows(ids, uavs, nodes, seed0)
     _write(run_dir, rows, args, time.monotonic() - t0)
     print_fleet(rows)
-    files = _plots(run_dir, rows, uavs, args, sc.flight.Ts_s)
+    files = _plots(run_dir, rows, uavs, args, sc.flight.Ts_s, emulated)
     failed = [u for u, rc in rcs.items() if rc != 0] + [
         n.name for n in nodes if n.proc.returncode not in (0, None, -2, 130)
         and n.result() is None]
@@ -137,12 +140,11 @@ def run_fleet(args: argparse.Namespace) -> int:
 
 
 def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
-           args: argparse.Namespace, Ts_s: float) -> list[Path]:
+           args: argparse.Namespace, Ts_s: float, emulated: bool) -> list[Path]:
     from deploy.runs.fleet_plots import fleet_plots
 
     ids = [r["uav_id"] for r in rows]
     flown = _by_uav(list(uavs.values()))
-    emulated = any(u.startswith("uavs") for u in uavs)
     traj = {u: (run_dir / "trajectories" / f"{u}.npz") if emulated
             else (run_dir / u / "uav.npz") for u in ids}
     served: dict[str, list[str]] = {}
@@ -199,22 +201,8 @@ def _split(ids: list[str], parts: int) -> list[list[str]]:
     return out
 
 
-def _with_seed(argv: list[str], seed: int) -> list[str]:
-    out, skip = [], False
-    for a in argv:
-        if skip:
-            skip = False
-            continue
-        if a == "--seed":
-            skip = True
-            continue
-        out.append(a)
-    return [*out, "--seed", str(seed)]
-
-
-def _wait(uavs: dict[str, Node], timeout_s: float, t0: float) -> dict[str, int]:
+def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str) -> dict[str, int]:
     """Until every UAV process has ended, with a progress line every few seconds."""
-    what = "UAVs" if all(not u.startswith("uavs") for u in uavs) else "UAV processes"
     rcs: dict[str, int] = {}
     last = 0.0
     end = time.monotonic() + timeout_s
