@@ -9,11 +9,19 @@ that is *meant* to alter flights, and say which and by how much in its commit) w
 Each flight is 15 s (the doublet's first step at 10 s included).  The set: every
 controller x N_c in {1, 5} x (every packaged netem profile, ACK loss 30 % without and
 with the Ba-report resync, and one Monte Carlo perturbation).
+
+The hashes are exact, and exact floating point differs between CPUs (the BLAS kernels and
+SIMD paths numpy and scipy pick for the design's matrix algebra): on a machine whose
+hash differs, a flight must match its *fingerprint* instead (``fingerprints.json.gz``:
+19 evenly spaced ticks, the mean and the largest magnitude of every hashed column) to
+``RTOL``.  Both are written by ``--write``; the fingerprints of a CPU other than the
+hashes' were computed on the same code (see the commit that added them).
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import hashlib
 import json
 import sys
@@ -23,6 +31,9 @@ from typing import Any
 import numpy as np
 
 HASHES = Path(__file__).with_name("hashes.json")
+FINGERPRINTS = Path(__file__).with_name("fingerprints.json.gz")
+RTOL = 1e-6         # fingerprint tolerance, relative to each column's largest magnitude
+SAMPLES = 19
 CONTROLLERS = ("mpc", "lqg-hold", "lqg-zero", "lqg-servo-hold", "lqg-servo-zero")
 PROFILES = ("lossless", "bernoulli30", "ge_bursty", "late_control", "wifi_jitter")
 DURATION_S = 15.0
@@ -74,6 +85,36 @@ def digest(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+def fingerprint(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """What a flight is compared on where its exact hash differs (another CPU)."""
+    out: dict[str, Any] = {}
+    for k in HASHED:
+        a = arrays[k].reshape(arrays[k].shape[0], -1)
+        idx = np.unique(np.linspace(0, a.shape[0] - 1, SAMPLES).round().astype(int))
+        out[k] = {"ticks": a.shape[0], "rows": a[idx].tolist(), "mean": a.mean(0).tolist(),
+                  "absmax": np.abs(a).max(0).tolist()}
+    return out
+
+
+def fingerprint_mismatch(got: dict[str, Any], want: dict[str, Any]) -> str:
+    """'' if ``got`` matches ``want`` to RTOL, else what differs first."""
+    for k in HASHED:
+        g, w = got[k], want[k]
+        if g["ticks"] != w["ticks"]:
+            return f"{k}: {g['ticks']} ticks, want {w['ticks']}"
+        scale = np.maximum(np.asarray(w["absmax"], float), 1e-12)
+        for part in ("rows", "mean", "absmax"):
+            d = np.abs(np.asarray(g[part], float) - np.asarray(w[part], float)) / scale
+            if not np.all(d <= RTOL):        # NaN-safe: a NaN difference fails
+                return f"{k}.{part}: relative difference {np.nanmax(d):.3g} > {RTOL:g}"
+    return ""
+
+
+def load_fingerprints() -> dict[str, Any]:
+    with gzip.open(FINGERPRINTS, "rt") as fh:
+        return json.load(fh)
+
+
 def compute(names: list[str] | None = None) -> dict[str, str]:
     out = {}
     for name, over in cases():
@@ -85,22 +126,33 @@ def compute(names: list[str] | None = None) -> dict[str, str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.golden.flights", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--write", action="store_true", help=f"write {HASHES.name}")
+    ap.add_argument("--write", action="store_true",
+                    help=f"write {HASHES.name} and {FINGERPRINTS.name}")
+    ap.add_argument("--fingerprints-only", action="store_true",
+                    help=f"with --write: write only {FINGERPRINTS.name} (keep the hashes)")
     args = ap.parse_args(argv)
-    got = {}
+    got, prints = {}, {}
     all_cases = cases()
     for i, (name, over) in enumerate(all_cases):
-        got[name] = digest(flight_arrays(over))
+        arrays = flight_arrays(over)
+        got[name], prints[name] = digest(arrays), fingerprint(arrays)
         print(f"[{i + 1}/{len(all_cases)}] {name} {got[name][:16]}", file=sys.stderr)
     if args.write:
-        HASHES.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
-        print(f"wrote {len(got)} hashes to {HASHES}")
+        if not args.fingerprints_only:
+            HASHES.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+        with gzip.open(FINGERPRINTS, "wt") as fh:
+            json.dump(prints, fh, sort_keys=True)
+        print(f"wrote {len(got)} fingerprints" + ("" if args.fingerprints_only else
+                                                  " and hashes"))
         return 0
-    want = json.loads(HASHES.read_text())
-    bad = [n for n in want if got.get(n) != want[n]]
-    print(f"{len(want) - len(bad)} of {len(want)} golden flights identical")
+    want, want_prints = json.loads(HASHES.read_text()), load_fingerprints()
+    exact = [n for n in want if got.get(n) == want[n]]
+    bad = [n for n in want if n not in exact
+           and fingerprint_mismatch(prints[n], want_prints[n])]
+    print(f"{len(exact)} of {len(want)} golden flights bit-identical, "
+          f"{len(want) - len(exact) - len(bad)} within the fingerprint tolerance")
     for n in bad:
-        print(f"  differs: {n}")
+        print(f"  differs: {n}: {fingerprint_mismatch(prints[n], want_prints[n])}")
     return 1 if bad else 0
 
 
