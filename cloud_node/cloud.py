@@ -128,11 +128,17 @@ class Cloud:
         self.pid_psi = outer_pid(sc.outer.heading, self.Ts)
         self.ps_h, self.ps_psi = PidState(), PidState()
         law = d.loss.law
+        # issue #14: with the lateral loop onboard the Cloud commands only the elevator;
+        # its packets carry trim aileron and rudder, which the UAV replaces with its own
+        self.lat_onboard = sc.lateral.placement == "onboard"
+        lat_here = not self.lat_onboard
         self.mpc_lon = lon_mpc(d, sc.mpc) if law == "mpc" else None
-        self.mpc_lat = lat_mpc(d, sc.mpc) if law == "mpc" else None
+        self.mpc_lat = lat_mpc(d, sc.mpc) if law == "mpc" and lat_here else None
         self.use_d = sc.mpc.disturbance_term
         self.lq_lon = lq_lon(d, sc.lqg, d.rho_lon) if d.rho_lon is not None else None
-        self.lq_lat = lq_lat(d, sc.lqg, d.rho_lat) if d.rho_lat is not None else None
+        self.lq_lat = (lq_lat(d, sc.lqg, d.rho_lat) if d.rho_lat is not None and lat_here
+                       else None)
+        self._lat_trim = np.zeros((d.N_B, 2))
         self.servo = lq_servo(d, sc.lqg, d.rho_servo) if d.rho_servo is not None else None
         self.xi = 0.0                               # the servo's altitude-error integral
         self.bc = ControllerBuffer(d.N_B, d.u0, sync_late=sc.network.bc_sync_late,
@@ -161,7 +167,8 @@ class Cloud:
                 "pid_h": outer_pid(sc.outer.altitude, self.Ts),
                 "pid_psi": outer_pid(sc.outer.heading, self.Ts),
                 "mpc_lon": lon_mpc(self.d, sc.mpc) if law == "mpc" else None,
-                "mpc_lat": lat_mpc(self.d, sc.mpc) if law == "mpc" else None}
+                "mpc_lat": lat_mpc(self.d, sc.mpc) if law == "mpc" and not self.lat_onboard
+                else None}
 
     def switch(self, parts: dict[str, object]) -> None:
         """Fly with :meth:`controllers`' output from the next ``on_sensor`` on; the KFLN,
@@ -209,13 +216,15 @@ class Cloud:
         u0 = d.u0
         r_lon, r_lat = self._r_lon, self._r_lat
         r_lon[0], r_lat[0] = theta_ref, phi_ref
-        if self.mpc_lon is not None and self.mpc_lat is not None:
+        if self.mpc_lon is not None:
             u_prev = self.u_kf - u0
             res_lon = self.mpc_lon.solve(x_lon[:LON_Z], u_prev[ELEV:AIL], r_lon,
                                          self.d_lon if self.use_d else self._zero1)
-            res_lat = self.mpc_lat.solve(x_lat, u_prev[AIL:THR], r_lat,
-                                         self.d_lat if self.use_d else self._zero2)
-            seq = self._seq = _absolute_sequence(u0, res_lon.u_seq, res_lat.u_seq, self.N_B)
+            lat = self._lat_trim
+            if self.mpc_lat is not None:
+                lat = self.mpc_lat.solve(x_lat, u_prev[AIL:THR], r_lat,
+                                         self.d_lat if self.use_d else self._zero2).u_seq
+            seq = self._seq = _absolute_sequence(u0, res_lon.u_seq, lat, self.N_B)
             return seq, res_lon.status
         seq = self._seq = np.empty((self.N_B, N_INPUTS))
         seq[:, THR] = u0[THR]                  # throttle held at trim
@@ -225,7 +234,7 @@ class Cloud:
             self.xi = self.servo.integrate(self.xi, x_lon, h_ref_dev)
         else:
             u_lon = self.lq_lon.control(x_lon[:LON_Z], r_lon)    # type: ignore[union-attr]
-        u_lat = self.lq_lat.control(x_lat, r_lat)                # type: ignore[union-attr]
+        u_lat = self._zero2 if self.lq_lat is None else self.lq_lat.control(x_lat, r_lat)
         seq[0, ELEV] = u0[ELEV] + u_lon[0]
         seq[0, AIL:THR] = u0[AIL:THR] + u_lat
         np.clip(seq[0, :THR], d.u_min_rad, d.u_max_rad, out=seq[0, :THR])  # the servo saturates
@@ -244,8 +253,10 @@ class Cloud:
         h_hat = self._h0 - float(x_lon[LON_Z])
         h_ref = self.altitude_ref(k)
         self.ps_h, theta_ref = self.pid_h.step(self.ps_h, h_ref - h_hat, h_hat)
-        self.ps_psi, phi_ref = self.pid_psi.step(
-            self.ps_psi, wrap_angle(self.psi_ref - self.psi_hat), self.psi_hat)
+        phi_ref = 0.0                                 # the UAV's own, when onboard
+        if not self.lat_onboard:
+            self.ps_psi, phi_ref = self.pid_psi.step(
+                self.ps_psi, wrap_angle(self.psi_ref - self.psi_hat), self.psi_hat)
         seq, status = self._inner(x_lon, x_lat, theta_ref, phi_ref, h_ref)
         return CloudTick(k, 0 if pkt is None else 1, seq, h_ref, h_hat,
                          self._theta0 + theta_ref, self._phi0 + phi_ref, self.psi_hat,

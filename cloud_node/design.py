@@ -21,7 +21,9 @@ from cloud_node.lqg import LqServo, LqTracker, match_rho, rise_time
 from cloud_node.mpc import Mpc
 from cloud_node.pid import Pid, PidState
 from common.airframe import Airframe
-from common.linearisation import LinearModel, linearise
+from common.errors import ConfigError
+from common.flight_model import ELEV, THETA, THR
+from common.linearisation import LON_Z, LinearModel, linearise
 from common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
 from common.trim import Trim, solve_trim
 
@@ -211,12 +213,47 @@ def _servo_rho(d: CloudDesign, alt: PidSettings, m: MpcSettings, lq: LqgSettings
 
 
 # ------------------------------------------------------------------- the design
+def printed_lon(af: Airframe, trim: Trim, lon: LinearModel) -> tuple[Trim, LinearModel]:
+    """Eq. (13) as printed (A_KF, B_KF) and Table II's longitudinal trim (theta, elevator,
+    throttle); the lateral trim stays the Cloud's own (the paper prints no lateral model).
+    The continuous matrices are the ZOH's logarithm, for completeness only."""
+    from scipy.linalg import logm
+
+    Ts = lon.Ts_s
+    if abs(Ts - 0.02) > 1e-12:
+        raise ConfigError("scenario", "design.lon_model",
+                          f"= eq13 is printed for Ts = 0.02 s, the flight has {Ts} s")
+    A = np.array(af.paper_A_KF, dtype=float)
+    B = np.array(af.paper_B_KF, dtype=float).reshape(-1, 1)
+    blk = np.zeros((5, 5))
+    blk[:4, :4], blk[:4, 4:], blk[4, 4] = A, B, 1.0
+    cont = np.real(logm(blk)) / Ts
+    t = af.trim_paper
+    state, surfaces = trim.state.copy(), trim.surfaces.copy()
+    state[THETA] = t["theta_rad"]
+    surfaces[ELEV], surfaces[THR] = t["elevator_rad"], t["throttle_nd"]
+    x0 = lon.x0.copy()
+    x0[2] = t["theta_rad"]
+    return (replace(trim, state=state, surfaces=surfaces),
+            replace(lon, A=A, B=B, Ac=cont[:4, :4], Bc=cont[:4, 4:], x0=x0,
+                    u0=surfaces[[ELEV]].copy()))
+
+
 def design(af: Airframe, sc: Scenario) -> CloudDesign:
-    """Trim and linearise the nominal airframe at the scenario's condition; gains."""
+    """Trim and linearise the nominal airframe at the scenario's condition (or take eq.
+    (13) as printed, ``design.lon_model``); gains."""
     f, act, loss = sc.flight, af.actuators, loss_strategy(sc)
     trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
                       gamma_rad=f.gamma_rad)
     lon, lat = linearise(af, trim, Ts_s=f.Ts_s, altitude_form="paper")
+    if sc.design.lon_model == "eq13":
+        trim, lon = printed_lon(af, trim, lon)
+    elif not sc.design.density_column:          # eq. (13)'s zeros in rows w, q, theta
+        A = lon.A.copy()
+        A[:LON_Z, LON_Z] = 0.0
+        Ac = lon.Ac.copy()
+        Ac[:LON_Z, LON_Z] = 0.0
+        lon = replace(lon, A=A, Ac=Ac)
     d = CloudDesign(trim=trim, lon=lon, lat=lat, u0=trim.surfaces.copy(), loss=loss,
                     u_min_rad=act.position_min_rad, u_max_rad=act.position_max_rad,
                     du_max_rad=act.rate_limit_rad_s * f.Ts_s if sc.mpc.du_constraint else None,
@@ -240,7 +277,7 @@ def design_key(af: Airframe, sc: Scenario) -> tuple:
     gains = () if law == "mpc" else (sc.mpc, sc.lqg, sc.outer.altitude if law == "lq-servo"
                                      else None)
     return (af.content_key(), f.airspeed_mps, f.trim_altitude_m, f.gamma_rad, f.Ts_s,
-            loss_strategy(sc), sc.mpc.du_constraint, gains)
+            loss_strategy(sc), sc.mpc.du_constraint, sc.design, gains)
 
 
 class DesignCache:

@@ -162,6 +162,27 @@ class MpcSettings:
 
 
 @dataclass(frozen=True)
+class DesignSettings:
+    """Which longitudinal model the Cloud designs from (issue #14's readings)."""
+    lon_model: str = setting("linearised", "READING: the Cloud's own trim and linearisation "
+                             "of the airframe, or eq. (13)'s printed A_KF, B_KF with Table "
+                             "II's longitudinal trim (theta, elevator, throttle)",
+                             choices=("linearised", "eq13"))
+    density_column: bool = setting(True, "READING: keep the linearisation's z column in "
+                                   "rows w, q, theta of A_KF (the density gradient; eq. (13) "
+                                   "prints 0 there, so eq13 has none either way)")
+
+
+@dataclass(frozen=True)
+class LateralSettings:
+    """Where the lateral loop (heading PID -> lateral MPC/LQ) runs; the paper is silent."""
+    placement: str = setting("cloud", "READING: 'cloud' = in the Cloud, through the lossy "
+                             "packets with the longitudinal inputs; 'onboard' = the same "
+                             "loop on the UAV, every tick from its own sensors (lossless)",
+                             choices=("cloud", "onboard"))
+
+
+@dataclass(frozen=True)
 class LqgSettings:
     match: str = setting("rise_time", "how rho is chosen: match the MPC's nominal rise time, "
                          "or the fixed values below", choices=("rise_time", "fixed"))
@@ -264,6 +285,8 @@ class Scenario:
     kfln: KflnSettings = field(default_factory=KflnSettings)
     outer: OuterLoopSettings = field(default_factory=OuterLoopSettings)
     mpc: MpcSettings = field(default_factory=MpcSettings)
+    design: DesignSettings = field(default_factory=DesignSettings)
+    lateral: LateralSettings = field(default_factory=LateralSettings)
     lqg: LqgSettings = field(default_factory=LqgSettings)
     network: NetworkSettings = field(default_factory=NetworkSettings)
     stability: StabilitySettings = field(default_factory=StabilitySettings)
@@ -286,10 +309,25 @@ def scenario_path(name_or_path: str) -> Path:
     return packaged_or_path(name_or_path, "scenarios", "scenario")
 
 
+def scenario_data(name_or_path: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A scenario file's table, on top of the one its ``extends = "NAME"`` names (so a
+    variant states only what it changes, and every other number keeps one source)."""
+    p = scenario_path(name_or_path)
+    data = load_toml(p)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(str(p), "extends", f"must be a scenario name or path, got {base!r}")
+    if str(p.resolve()) in _seen:
+        raise ConfigError(str(p), "extends", f"= {base!r} makes a circle")
+    return merge(scenario_data(base, (*_seen, str(p.resolve()))), data)
+
+
 def load_scenario(name_or_path: str = "paper", overrides: dict[str, Any] | None = None
                   ) -> Scenario:
     p = scenario_path(name_or_path)
-    data = load_toml(p)
+    data = scenario_data(name_or_path)
     if overrides:
         data = merge(data, overrides)
     return build(Scenario, data, str(p))

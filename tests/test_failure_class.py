@@ -87,6 +87,7 @@ def test_sim_reports_the_class_of_a_real_failure():
     assert 0 <= m["failure_tick"] < m["ticks"] and m["rmse_ticks"] == m["ticks"]
     text = cloudwing("sim", "--controller", "lqg-hold", "--loss-rate", "0.75", "--seed", "1")
     assert f"first failure: {m['failure_class']}" in text.stdout, text.stdout
+    assert f"(over {m['rmse_ticks']} of {m['planned_ticks']} ticks)" in text.stdout
 
 
 @pytest.mark.slow

@@ -21,6 +21,7 @@ from common.packets import Codec
 from common.recorder import Recorder
 from common.scenario import Scenario
 from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from uav_node.frontend import LateralFactory
 from uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
 
 
@@ -37,11 +38,13 @@ class UavFleet:
     """The members' :class:`UavNode` objects over one session and one clock."""
 
     def __init__(self, sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings,
-                 members: list[UavMember], stop: StopFlag | None = None) -> None:
+                 members: list[UavMember], stop: StopFlag | None = None,
+                 lateral: LateralFactory | None = None) -> None:
         self.sc, self.s, self.stop = sc, s, stop or StopFlag()
         self.lockstep = s.timing == "lockstep"
         self.members = {m.uav_id: UavNode(sc, m.seed, zopts, _member_settings(s, m),
-                                          m.codec, self.stop, m.rec) for m in members}
+                                          m.codec, self.stop, m.rec, lateral)
+                        for m in members}
         first = members[0]
         self.node = ZenohNode("uav", first.uav_id, zopts, first.codec.flight_id)
         self.pubs: dict[str, tuple[Any, Any]] = {}
@@ -195,5 +198,6 @@ def _member_settings(s: UavNodeSettings, m: UavMember) -> UavNodeSettings:
 
 
 def run_fleet(sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings, members: list[UavMember],
-              stop: StopFlag | None = None) -> list[dict[str, Any]]:
-    return UavFleet(sc, zopts, s, members, stop).run()
+              stop: StopFlag | None = None, lateral: LateralFactory | None = None
+              ) -> list[dict[str, Any]]:
+    return UavFleet(sc, zopts, s, members, stop, lateral).run()

@@ -14,12 +14,14 @@ theirs, so the time stamps come in as arguments.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Protocol
 
 import numpy as np
 
 from common.airframe import Airframe
-from common.flight_model import THETA, D
+from common.errors import ConfigError
+from common.flight_model import AIL, THETA, THR, D
 from common.packets import AckPacket, ControlPacket, SensorPacket
 from common.scenario import Scenario
 from common.trim import solve_trim
@@ -31,14 +33,32 @@ from uav_node.sensors import Sensors, noise_std
 SENSOR_SEED_STREAM = 0x5E750  # sensor noise draws from its own stream of the run seed
 
 
+class LateralLoop(Protocol):
+    """An onboard lateral loop (``lateral.placement = "onboard"``): its (aileron, rudder)
+    from y(k) and the input applied last tick.  ``cloud_node.lateral`` makes one."""
+
+    def command(self, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray: ...
+
+
+# what builds a UAV's onboard lateral loop from (airframe, scenario); given by the composer
+LateralFactory = Callable[[Airframe, Scenario], LateralLoop]
+
+
 class UavFrontEnd:
     """One aircraft.  It starts at the trim of the *nominal* airframe (as the paper's
     simulation starts from its trim), offset by the scenario's initial perturbations; the
     plant itself may carry the Monte Carlo mass and inertia factors."""
 
-    def __init__(self, af: Airframe, sc: Scenario, seed: int, uav_id: str = "uav1") -> None:
+    def __init__(self, af: Airframe, sc: Scenario, seed: int, uav_id: str = "uav1",
+                 lateral: LateralFactory | None = None) -> None:
         f = sc.flight
         self.uav_id = uav_id
+        self.lateral: LateralLoop | None = None
+        if sc.lateral.placement == "onboard":
+            if lateral is None:
+                raise ConfigError("scenario", "lateral.placement",
+                                  "= 'onboard' but this UAV was built without a lateral loop")
+            self.lateral = lateral(af, sc)
         trim = solve_trim(af, airspeed_m_s=f.airspeed_mps, altitude_m=f.trim_altitude_m,
                           gamma_rad=f.gamma_rad)
         self.plant = Plant.build(af.scaled(f.mass_scale, f.inertia_scale), f.Ts_s,
@@ -93,7 +113,12 @@ class UavFrontEnd:
             self.safe_mode = True
         if k - self.last_taken_tick >= self.link_loss_ticks:   # authenticated silence
             self.safe_mode = True
-        self.u_a = self.failsafe.command(self.y) if self.safe_mode else u
+        if self.safe_mode:
+            u = self.failsafe.command(self.y)
+        elif self.lateral is not None:           # the onboard loop flies aileron and rudder
+            u = u.copy()
+            u[AIL:THR] = self.lateral.command(self.y, self.u_a)
+        self.u_a = u
         return acked
 
     def advance(self) -> None:

@@ -40,7 +40,7 @@ from common.tick_inbox import TickInbox
 from common.tick_record import TickRecord
 from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
 from uav_node import telemetry
-from uav_node.frontend import UavFrontEnd
+from uav_node.frontend import LateralFactory, UavFrontEnd
 from uav_node.plant import N_PLANT
 
 OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overrun
@@ -64,13 +64,13 @@ class UavNode:
     """One flight of the UAV process: the front-end between a Zenoh session and a clock."""
 
     def __init__(self, sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings,
-                 codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None
-                 ) -> None:
+                 codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None,
+                 lateral: LateralFactory | None = None) -> None:
         self.sc, self.seed, self.s, self.rec, self.codec = sc, seed, s, rec, codec
         self.stop = stop or StopFlag()
         af = load_named_airframe(sc.flight.airframe)
-        self.uav = UavFrontEnd(af, sc, seed, s.uav_id)
-        warm = UavFrontEnd(af, sc, seed, s.uav_id)   # load every compiled kernel before tick 0
+        self.uav = UavFrontEnd(af, sc, seed, s.uav_id, lateral)
+        warm = UavFrontEnd(af, sc, seed, s.uav_id, lateral)   # compile every kernel first
         warm.act(0, [], warm.sense(0, 0).t_ns)
         warm.advance()
         self.href = AltitudeReference(sc, seed)
@@ -373,6 +373,7 @@ class UavNode:
 
 
 def run(sc: Scenario, seed: int, zopts: ZenohOptions, s: UavNodeSettings, codec: Codec,
-        stop: StopFlag | None = None, rec: Recorder | None = None) -> dict[str, Any]:
+        stop: StopFlag | None = None, rec: Recorder | None = None,
+        lateral: LateralFactory | None = None) -> dict[str, Any]:
     """Fly the scenario as the UAV process; returns the summary it also prints."""
-    return UavNode(sc, seed, zopts, s, codec, stop, rec).run()
+    return UavNode(sc, seed, zopts, s, codec, stop, rec, lateral).run()

@@ -76,6 +76,7 @@ def _check_fraction(name: str, v: float) -> None:
 
 @_node
 def _run_uav(args: argparse.Namespace) -> int:
+    from deploy.inprocess.loop import onboard_lateral
     from uav_node.node import UavNodeSettings, run
 
     sc = scenario_from_args(args)
@@ -89,7 +90,7 @@ def _run_uav(args: argparse.Namespace) -> int:
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
 
     return _fly(args, rec, lambda: run(sc, sc.network.seed, sec.zenoh, s, sec.codec,
-                                       StopFlag().install(), rec))
+                                       StopFlag().install(), rec, onboard_lateral))
 
 
 def _fleet_seeds(sc: Any, offsets: dict[str, int]) -> dict[str, int]:
@@ -188,6 +189,7 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     """``cloudwing uav --fleet DIR``: the fleet's UAV front-ends in one process (a lab's
     emulator; UAV i with seed + i)."""
     from deploy.cli.fleet_keys import fleet_security
+    from deploy.inprocess.loop import onboard_lateral
     from uav_node.fleet import UavMember, run_fleet
     from uav_node.node import UavNodeSettings
 
@@ -205,7 +207,7 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     members = [UavMember(u, seeds[u], c, recs.get(u), str(traj / f"{u}.npz") if traj else None)
                for u, c in sec.codecs.items()]
     return _fly(args, list(recs.values()), lambda: _fleet_summary(
-        run_fleet(sc, sec.zenoh, s, members, StopFlag().install())))
+        run_fleet(sc, sec.zenoh, s, members, StopFlag().install(), onboard_lateral)))
 
 
 def run_uav(args: argparse.Namespace) -> int:

@@ -340,11 +340,15 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
                        description="Run a campaign of flights in parallel (resumable) and write "
                        "CSV/JSON of every flight, PNG figures and a Markdown summary into "
                        "OUT/NAME/. `all` runs every campaign and regenerates docs/results.md.")
-    p.add_argument("name", choices=("fig2", "fig3", "fig4", "sensitivity", "beyond", "all"))
+    p.add_argument("name", choices=("fig2", "fig3", "fig4", "sensitivity", "beyond",
+                                     "readings", "all"),
+                   help="readings: the paper's claims under each reading (issue #14)")
     p.add_argument("--rates", default=None,
                    help="dropout rates: start:stop:step (inclusive) or a comma list")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per point (fig2: 20)")
-    p.add_argument("--runs", type=int, default=None, help="fig4: Monte Carlo runs per rate")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="seeds per point (fig2, readings: 20; sensitivity, beyond: 10)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="fig4, readings: Monte Carlo runs per rate (100)")
     p.add_argument("--seed", type=int, default=None, help="fig3: the seed flown")
     p.add_argument("--controllers", nargs="+", default=None, metavar="C",
                    help=f"controllers (choices: {', '.join(CONTROLLERS)})")

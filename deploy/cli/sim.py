@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(m))
         return 0
-    over = (f" (over the {m['rmse_ticks']} ticks flown)" if m["rmse_ticks"] < m["planned_ticks"]
-            else "")
+    over = (f" (over {m['rmse_ticks']} of {m['planned_ticks']} ticks)"
+            if m["rmse_ticks"] < m["planned_ticks"] or not m["stable"] else "")
     print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m{over}")
     print(f"  max |altitude error|     {m['max_abs_altitude_error_m']:.3f} m")
     print(f"  stable                   {m['stable']}"

@@ -1,4 +1,4 @@
-"""``cloudwing campaign fig2|fig3|fig4|sensitivity|beyond|all``: the paper's figures and more.
+"""``cloudwing campaign fig2|fig3|fig4|sensitivity|beyond|readings|all``: the paper's figures.
 
 Each campaign builds its flight list (:mod:`~deploy.experiments.paper`), flies it with
 :class:`~deploy.experiments.engine.Runner` (resumable), then writes into
@@ -19,7 +19,7 @@ from typing import Any
 
 from common.errors import CloudwingError
 from common.scenario import Scenario, load_scenario
-from deploy.experiments import figures, paper, results_text
+from deploy.experiments import figures, paper, readings, results_text
 from deploy.experiments.engine import Runner, load_meta, parse_rates, write_csv
 
 
@@ -66,9 +66,14 @@ def fly(cs: paper.CampaignSettings, sc: Scenario, runner: Runner, root: Path
     out = root / cs.name
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    specs = paper.specs(cs, sc, out)
-    rows = runner.execute(cs.name, specs, out / "flights.jsonl")
-    summary = paper.summarise(cs, sc, specs, rows)
+    if cs.name == "readings":
+        specs = readings.specs(cs, sc)
+        rows = runner.execute(cs.name, specs, out / "flights.jsonl")
+        summary = readings.summarise(cs, sc, rows, paper.summary_base(cs, sc))
+    else:
+        specs = paper.specs(cs, sc, out)
+        rows = runner.execute(cs.name, specs, out / "flights.jsonl")
+        summary = paper.summarise(cs, sc, specs, rows)
     summary["figures"] = [str(f) for f in figures.plot(cs.name, summary, rows, out)]
     wall = time.perf_counter() - t0
     write_csv(rows, out / "flights.csv")

@@ -69,16 +69,10 @@ def fig2_failures(summary: dict[str, Any], path: Path) -> Path:
                                 squeeze=False)
     rates = summary["rates"]
     for ax, c in zip(axes[0], ctrls, strict=True):
-        by = summary.get("failures", {}).get(c, {})
-        bottom = np.zeros(len(rates))
-        for cls, colour in CLASS_COLOURS.items():
-            n = np.array([by.get(f"{r:.2f}", {}).get(cls, 0) for r in rates], float)
-            if n.any():
-                ax.bar(rates, n, width=0.035, bottom=bottom, color=colour, label=cls)
-                bottom += n
+        any_ = _stacked_failures(ax, summary.get("failures", {}).get(c, {}), rates)
         ax.set(title=c, xlabel="dropout rate", xlim=(min(rates) - 0.05, max(rates) + 0.05))
         ax.grid(alpha=0.3, axis="y")
-        if bottom.any():
+        if any_:
             ax.legend(fontsize=7, loc="upper left")
     axes[0][0].set_ylabel(f"unstable seeds (of {summary['seeds']})")
     fig.suptitle("Fig. 2: what failed first in each unstable flight", fontsize=10)
@@ -164,6 +158,77 @@ def variants(summary: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
+def _stacked_failures(ax: Any, by: dict[str, dict[str, int]], rates: list[float]) -> bool:
+    """Stacked bars of failure classes per rate; True if any."""
+    bottom = np.zeros(len(rates))
+    for cls, colour in CLASS_COLOURS.items():
+        n = np.array([by.get(f"{r:.2f}", {}).get(cls, 0) for r in rates], float)
+        if n.any():
+            ax.bar(rates, n, width=0.035, bottom=bottom, color=colour, label=cls)
+            bottom += n
+    return bool(bottom.any())
+
+
+def readings(summary: dict[str, Any], path: Path) -> Path:
+    """One panel per reading: the unstable fraction of Fig. 2's two controllers against
+    the rate; a last panel: Fig. 4's unstable runs per reading beside the paper's."""
+    rs = summary["readings"]
+    ncol = 4
+    nrow = (len(rs) + 1 + ncol - 1) // ncol
+    fig, axes = _plt().subplots(nrow, ncol, figsize=(4.2 * ncol, 3.4 * nrow), squeeze=False)
+    flat = list(axes.ravel())
+    for ax, r in zip(flat, rs, strict=False):
+        for c in summary["controllers"]:
+            t = summary["tables"][f"{r['key']}/{c}"]
+            x = [row["rate"] for row in t]
+            f = [row["unstable_fraction"] for row in t]
+            err = [[fi - row["ci_low"] for fi, row in zip(f, t, strict=True)],
+                   [row["ci_high"] - fi for fi, row in zip(f, t, strict=True)]]
+            ax.errorbar(x, f, yerr=err, marker="o", ms=3, capsize=2, label=c)
+        ax.axhline(THRESHOLD_FRACTION, color="k", ls=":", lw=1)
+        ax.set(title=r["label"], xlabel="dropout rate", ylim=(-0.03, 1.03))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    for row_axes in axes:
+        row_axes[0].set_ylabel(f"unstable fraction ({summary['seeds']} seeds)")
+    ax = flat[len(rs)]
+    mc = summary["mc_rates"]
+    width = 0.8 / (len(rs) + 1)
+    for i, r in enumerate(rs):
+        t = summary["tables"][f"{r['key']}/mc"]
+        ax.bar(np.arange(len(mc)) + i * width, [row["unstable"] for row in t], width,
+               label=r["label"])
+    ax.bar(np.arange(len(mc)) + len(rs) * width, [n for _, n in PAPER.fig4_unstable], width,
+           color="k", label="paper")
+    ax.set_xticks(np.arange(len(mc)) + width * len(rs) / 2, [f"{x:.0%}" for x in mc])
+    ax.set(title=f"Fig. 4: unstable of {summary['runs']} Monte Carlo runs (mpc)",
+           xlabel="dropout rate")
+    ax.legend(fontsize=6, ncol=2)
+    ax.grid(alpha=0.3, axis="y")
+    for extra in flat[len(rs) + 1:]:
+        extra.axis("off")
+    fig.suptitle("The paper's Fig. 2 and Fig. 4 under each reading", fontsize=11)
+    return _save(fig, path)
+
+
+def readings_failures(summary: dict[str, Any], path: Path) -> Path:
+    """What failed first: a row per controller, a column per reading, stacked bars."""
+    rs, ctrls, rates = summary["readings"], summary["controllers"], summary["rates"]
+    fig, axes = _plt().subplots(len(ctrls), len(rs), figsize=(2.6 * len(rs), 2.8 * len(ctrls)),
+                                sharey=True, squeeze=False)
+    for i, c in enumerate(ctrls):
+        for j, r in enumerate(rs):
+            ax = axes[i][j]
+            if _stacked_failures(ax, summary["failures"].get(f"{r['key']}/{c}", {}), rates):
+                ax.legend(fontsize=6, loc="upper left")
+            ax.set(title=f"{c}, {r['label']}", xlim=(min(rates) - 0.05, max(rates) + 0.05))
+            ax.title.set_fontsize(8)
+            ax.grid(alpha=0.3, axis="y")
+        axes[i][0].set_ylabel(f"unstable of {summary['seeds']}")
+    fig.suptitle("What failed first in each unstable flight, per reading", fontsize=10)
+    return _save(fig, path)
+
+
 def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path]:
     """The figures of campaign ``name``, written into ``out``."""
     path = out / f"{name}.png"
@@ -173,4 +238,6 @@ def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path
         return [fig3(summary, rows, path)]
     if name == "fig4":
         return [fig4(summary, rows, path)]
+    if name == "readings":
+        return [readings(summary, path), readings_failures(summary, out / "readings_failures.png")]
     return [variants(summary, path)]

@@ -26,8 +26,9 @@ from deploy.experiments.engine import (
 )
 
 SCENARIO = "paper"                  # the scenario every campaign flies (its file's name)
-NAMES = ("fig2", "fig3", "fig4", "sensitivity", "beyond")
-ORDER_ALL = ("fig2", "fig4", "fig3", "sensitivity", "beyond")   # the order `all` runs them
+NAMES = ("fig2", "fig3", "fig4", "sensitivity", "beyond", "readings")
+# the order `all` runs them
+ORDER_ALL = ("fig2", "fig4", "fig3", "sensitivity", "beyond", "readings")
 
 
 # ------------------------------------------------------------------------ the paper
@@ -219,6 +220,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "fig4": {"rates": "0.45,0.5,0.55,0.6,0.65", "runs": 100, "controllers": ["mpc"]},
     "sensitivity": {"rates": "0,0.3,0.45,0.55,0.65,0.75", "seeds": 10},
     "beyond": {"rates": "0.3,0.45,0.55,0.65,0.75", "seeds": 10},
+    # issue #14: per reading, Fig. 2's two controllers at these rates and Fig. 4's runs
+    "readings": {"rates": "0.2:0.8:0.05", "seeds": 20, "runs": 100},
 }
 
 
@@ -327,13 +330,18 @@ def failure_breakdown(rows: list[dict[str, Any]], groups: tuple[str, ...] | list
 
 
 # ------------------------------------------------------------------------ summaries
+def summary_base(cs: CampaignSettings, sc: Scenario) -> dict[str, Any]:
+    """What every campaign's summary says of how it was flown."""
+    return {"rates": list(cs.rates), "scenario": cs.scenario,
+            "duration_s": cs.duration_s if cs.duration_s is not None else sc.flight.duration_s,
+            "stability": asdict(sc.stability)}
+
+
 def summarise(cs: CampaignSettings, sc: Scenario, specs_: list[FlightSpec],
               rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The numbers of a flown campaign: what its figure, summary.md and docs/results.md
     show, with the settings it was flown with."""
-    base = {"rates": list(cs.rates), "scenario": cs.scenario,
-            "duration_s": cs.duration_s if cs.duration_s is not None else sc.flight.duration_s,
-            "stability": asdict(sc.stability)}
+    base = summary_base(cs, sc)
     if cs.name == "fig2":
         tables = {c: by_rate(rows, c, rate_of) for c in cs.controllers}
         return {**base, "seeds": cs.seeds, "controllers": list(cs.controllers),

@@ -23,6 +23,7 @@ from typing import Any
 
 from common.errors import CloudwingError
 from common.scenario import Scenario, load_scenario
+from deploy.experiments import readings
 from deploy.experiments.engine import (
     MC_INITIAL_SPREAD,
     MC_SCALE_SPREAD,
@@ -210,6 +211,8 @@ def campaign_markdown(name: str, s: Summary, campaigns: Campaigns) -> str:
     ``workers`` besides what :func:`~deploy.experiments.paper.summarise` gave."""
     if name in campaigns:
         md = _variants_md(s, campaigns[name])
+    elif name == "readings":
+        md = ["# " + readings.markdown(s, "")[0].lstrip("# "), *readings.markdown(s, "")[1:]]
     else:
         md = {"fig2": _fig2_md, "fig3": _fig3_md, "fig4": _fig4_md}[name](s)
     md[1:1] = ["", f"{s['flights']} flights, computed in {s['compute_wall_s']:.0f} s of wall "
@@ -320,6 +323,8 @@ def _commands() -> list[str]:
             f"cloudwing campaign fig3 [--rates {f3['rates']}]",
             f"cloudwing campaign fig4 [--runs {f4['runs']}] [--rates {f4['rates']}]",
             f"cloudwing campaign sensitivity | beyond [--rates ...] [--seeds {sens['seeds']}]",
+            f"cloudwing campaign readings [--rates {DEFAULTS['readings']['rates']}] [--seeds "
+            f"{DEFAULTS['readings']['seeds']}] [--runs {DEFAULTS['readings']['runs']}]",
             "  options: --workers N (default: all cores), --dask tcp://HOST:8786, "
             "--over-zenoh, --out DIR",
             "```", "",
@@ -346,6 +351,8 @@ def results_markdown(root: Path, results: Mapping[str, Summary], walls: Mapping[
         if name in results:
             lines += [f"## {camp.title}", "", *variants_table(results[name], camp), "", "",
                       f"![{name}](figures/{name}.png)", ""]
+    if "readings" in results:
+        lines += readings.markdown(results["readings"], "figures/")
     lines += _commands()
     lines += ["## Discussion", ""] + discussion(results, sc, campaigns) + [""]
     return "\n".join(lines)

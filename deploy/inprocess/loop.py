@@ -16,6 +16,7 @@ from typing import Any
 from cloud_node import telemetry as cloud_telemetry
 from cloud_node.cloud import Cloud
 from cloud_node.design import DesignCache
+from cloud_node.lateral import OnboardLateral
 from common.airframe import Airframe, load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_VA
@@ -44,11 +45,18 @@ class Flight:
     link_counts: dict[str, dict[str, int]]
 
 
+def onboard_lateral(af: Airframe, sc: Scenario) -> OnboardLateral:
+    """The UAV's lateral loop when ``lateral.placement = "onboard"``: the Cloud's design's
+    lateral law (every UAV builder, in process or a node, is given this)."""
+    return OnboardLateral(DESIGNS.get(af, sc), sc)
+
+
 def build_nodes(sc: Scenario, seed: int, af: Airframe | None = None,
                 uav_id: str = "uav1") -> tuple[UavFrontEnd, Cloud]:
     """The two halves of a flight, exactly as the distributed nodes build them."""
     af = af or load_named_airframe(sc.flight.airframe)
-    return UavFrontEnd(af, sc, seed, uav_id), Cloud(DESIGNS.get(af, sc), sc, uav_id, seed)
+    return (UavFrontEnd(af, sc, seed, uav_id, onboard_lateral),
+            Cloud(DESIGNS.get(af, sc), sc, uav_id, seed))
 
 
 def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
