@@ -78,3 +78,29 @@ def test_a_bad_set_is_blamed_on_set_not_on_the_scenario_file():
     assert out.returncode == 2 and out.stderr.count("\n") == 1
     assert "--set: 'mpc.qy_thta' is not a known setting" in out.stderr
     assert "paper.toml" not in out.stderr
+
+
+@pytest.mark.parametrize("action,has,lacks", [
+    (("relay", "set"), ["--profile", "--keys", "--fleet"], ["--duration-s", "--seed",
+                                                             "--controller", "--mcap"]),
+    (("relay", "status"), ["--connect", "--keys"], ["--profile", "--duration-s", "--mcap"]),
+    (("cloud", "set"), ["--set", "--at-tick", "--keys"], ["--duration-s", "--standby"]),
+])
+def test_operator_actions_have_their_own_help(action, has, lacks):
+    """Issue #13: `relay set` and `relay status` printed the whole relay help with flight
+    flags; each operator action lists only what reaching its node needs."""
+    from deploy.cli.main import parse
+    from tests.distributed import cloudwing
+
+    out = cloudwing(*action, "--help")
+    assert out.returncode == 0 and f"cloudwing {action[0]} {action[1]}" in out.stdout
+    for flag in has:
+        assert flag in out.stdout, flag
+    for flag in lacks:
+        assert flag not in out.stdout, flag
+    required = {("relay", "set"): ["--profile", "p"], ("cloud", "set"): ["--set", "mpc.Nc=5"]
+                }.get(action, [])
+    bad = cloudwing(*action, *required, "--duration-s", "5")
+    assert bad.returncode == 2 and "unrecognized arguments: --duration-s" in bad.stderr
+    args = parse([*action, *required, "--keys", "K"])
+    assert args.action == action[1] and args.keys == "K" and args.mode  # node's defaults

@@ -27,9 +27,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The command line; an operator action (``relay set|status``, ``cloud set``) by its
+    own parser, on top of its node command's defaults."""
+    from deploy.cli.parsers import OPERATOR_ACTIONS, operator_parser
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    a = list(sys.argv[1:] if argv is None else argv)
+    if len(a) >= 2 and (a[0], a[1]) in OPERATOR_ACTIONS:
+        args = parser.parse_args(a[:1])
+        operator_parser(a[0], a[1]).parse_args(a[2:], namespace=args)
+        args.action = a[1]
+        return args
+    return parser.parse_args(a)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse(argv)
     try:
         rc = args.handler(args) or 0
     except CloudwingError as exc:

@@ -363,3 +363,55 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="campaigns", help="output root (default campaigns/)")
     p.add_argument("--results-dir", default="docs", help="all: where results.md goes")
     p.set_defaults(handler=_lazy("deploy.experiments.command"))
+
+
+# ------------------------------------------------------------- operator actions
+# `relay set|status` and `cloud set` talk to a running node: they get their own parser
+# (and help) with only what reaching and authenticating to that node needs; everything
+# else keeps the node command's defaults (main.parse).
+OPERATOR_ACTIONS = {
+    ("relay", "set"): "change the loss profile of a running relay (of one UAV, or with "
+                      "--fleet of every UAV of a fleet relay, or --uavs)",
+    ("relay", "status"): "print a running relay's counters (per UAV with --fleet)",
+    ("cloud", "set"): "change a flying Cloud: the MPC's horizon and weights and the outer "
+                      "PIDs, switched at a tick boundary, signed with the operator key, "
+                      "recorded (/cloud/reconfig)",
+}
+
+
+def operator_parser(command: str, action: str) -> argparse.ArgumentParser:
+    """The parser of one operator action (defaults suppressed: the node command's stay)."""
+    p = argparse.ArgumentParser(prog=f"cloudwing {command} {action}",
+                                description=OPERATOR_ACTIONS[(command, action)],
+                                argument_default=argparse.SUPPRESS)
+    if (command, action) == ("relay", "set"):
+        p.add_argument("--profile", required=True, metavar="PROFILE",
+                       help="the new netem profile: a packaged name (bernoulli30, ge_bursty, "
+                       "...) or a TOML file")
+    if command == "cloud":
+        p.add_argument("--set", action="append", required=True, metavar="SECTION.KEY=VALUE",
+                       help="a scenario key that may change in flight, e.g. mpc.Nc=5 "
+                       "(repeatable)")
+        p.add_argument("--at-tick", type=int, metavar="K",
+                       help="switch at this tick (default: the next tick boundary; give it "
+                       "when a hot standby must switch in step)")
+    g = p.add_argument_group("reaching the node")
+    g.add_argument("--uav-id", help="the UAV whose node to reach (default uav1)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="the router to dial (default: the relay's --listen, or "
+                   "127.0.0.1:7447)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="the running relay's --listen, when it is not the default")
+    g.add_argument("--zenoh-config", metavar="FILE.json5", help="a Zenoh config file")
+    g.add_argument("--wait-for-router-s", type=float, metavar="S",
+                   help="wait this long for the router (default 30)")
+    s = p.add_argument_group("authentication (docs/security.md)")
+    s.add_argument("--keys", metavar="DIR", help="the flight's key directory (the operator "
+                   "key signs the request; default: $CLOUDWING_KEYS)")
+    s.add_argument("--insecure", action="store_true", help="the node runs with --insecure")
+    s.add_argument("--no-tls", action="store_true", help="the node runs with --no-tls")
+    s.add_argument("--flight-id", type=int, metavar="N", help="override the flight id")
+    f = p.add_argument_group("fleet (issue #10)")
+    f.add_argument("--fleet", metavar="DIR", help="every UAV of this fleet key directory")
+    f.add_argument("--uavs", metavar="ID,ID,...", help="with --fleet: only these UAVs")
+    return p
