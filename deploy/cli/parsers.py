@@ -365,6 +365,18 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_lazy("deploy.experiments.command"))
 
 
+@register
+def _configs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("configs", help="list or copy the packaged configs (Zenoh, netns "
+                       "script, scenarios, loss profiles, airframe)",
+                       description="The files the README points at, from any install (a "
+                       "wheel keeps them inside the package): list them, or copy them into "
+                       "--out DIR to edit and deploy.")
+    p.add_argument("--out", default=None, metavar="DIR", help="copy them here")
+    p.add_argument("--force", action="store_true", help="replace files already in DIR")
+    p.set_defaults(handler=_lazy("deploy.cli.configs"))
+
+
 # ------------------------------------------------------------- operator actions
 # `relay set|status` and `cloud set` talk to a running node: they get their own parser
 # (and help) with only what reaching and authenticating to that node needs; everything

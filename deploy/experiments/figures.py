@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from deploy.experiments.engine import THRESHOLD_FRACTION
-from deploy.experiments.paper import PAPER, rate_of
+from deploy.experiments.paper import PAPER, VARIANT_CAMPAIGNS, VariantCampaign, rate_of
 
 Rows = list[dict[str, Any]]
 
@@ -145,16 +145,48 @@ def fig4(summary: dict[str, Any], rows: Rows, path: Path) -> Path:
     return _save(fig, path)
 
 
-def variants(summary: dict[str, Any], path: Path) -> Path:
-    """Unstable fraction against the rate, one line per variant."""
-    fig, ax = _plt().subplots(figsize=(10, 5))
-    for key in summary["variants"]:
-        t = summary["tables"][key]
-        ax.plot([r["rate"] for r in t], [r["unstable_fraction"] for r in t], marker="o", ms=3,
-                label=key)
-    ax.set(xlabel="dropout rate", ylabel="unstable fraction of seeds", title=summary["title"])
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+STYLES = {"mpc": "-", "lqg-hold": "--"}     # the controller by line style, the variant by colour
+
+
+def variants(summary: dict[str, Any], camp: VariantCampaign, path: Path) -> Path:
+    """Small multiples: one panel per kind of variant (few lines each, so every line is
+    told apart by colour and style); the unstable fraction against the rate, or for the
+    burst variants (one rate each) against the mean burst length."""
+    kinds = [k for k in dict.fromkeys(v.kind for v in camp.variants)
+             if any(v.key in summary["tables"] for v in camp.find(k))]
+    ncol = min(3, len(kinds))
+    nrow = (len(kinds) + ncol - 1) // ncol
+    fig, axes = _plt().subplots(nrow, ncol, figsize=(5.2 * ncol, 3.6 * nrow), squeeze=False)
+    flat = list(axes.ravel())
+    for ax, kind in zip(flat, kinds, strict=False):
+        vs = camp.find(kind)
+        if kind == "burst":
+            lines: dict[tuple[str, float], list[tuple[float, float]]] = {}
+            for v in vs:
+                t = summary["tables"].get(v.key, [])
+                if t and v.burst is not None:
+                    lines.setdefault((v.controller, v.burst.loss), []).append(
+                        (v.burst.mean_ticks, t[0]["unstable_fraction"]))
+            for i, ((ctrl, loss), pts) in enumerate(sorted(lines.items())):
+                x, y = zip(*sorted(pts), strict=True)
+                ax.plot(x, y, marker="o", ms=4, ls=STYLES.get(ctrl, ":"), color=f"C{i}",
+                        label=f"{ctrl}, mean loss {loss:.0%}")
+            ax.set(xlabel="mean burst length [ticks]")
+        else:
+            for i, v in enumerate(vs):
+                t = summary["tables"].get(v.key, [])
+                ax.plot([r["rate"] for r in t], [r["unstable_fraction"] for r in t],
+                        marker="o", ms=3, ls=STYLES.get(v.controller, ":"),
+                        color=f"C{i % 10}", label=f"{v.controller}: {v.label}")
+            ax.set(xlabel="dropout rate")
+        ax.set(title=vs[0].what if len({v.what for v in vs}) == 1 else kind.replace("_", " "),
+               ylabel="unstable fraction", ylim=(-0.03, 1.03))
+        ax.title.set_fontsize(9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for extra in flat[len(kinds):]:
+        extra.axis("off")
+    fig.suptitle(f"{summary['title']} ({summary['seeds']} seeds per point)", fontsize=11)
     return _save(fig, path)
 
 
@@ -240,4 +272,7 @@ def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path
         return [fig4(summary, rows, path)]
     if name == "readings":
         return [readings(summary, path), readings_failures(summary, out / "readings_failures.png")]
-    return [variants(summary, path)]
+    from common.scenario import load_scenario
+
+    camp = VARIANT_CAMPAIGNS[name](load_scenario(summary["scenario"]))
+    return [variants(summary, camp, path)]

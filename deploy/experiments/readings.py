@@ -136,6 +136,29 @@ CLAIMS = {   # claim key -> how the table names it
 }
 
 
+def _separate(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Two thresholds' 95 % intervals do not overlap ("none" sorts above every rate)."""
+    def key(x: float | None) -> float:
+        return 2.0 if x is None else x
+    return key(a["ci_high"]) < key(b["ci_low"]) or key(b["ci_high"]) < key(a["ci_low"])
+
+
+def seeds_to_separate(rows: list[dict[str, Any]], r: PaperReading, seeds: int,
+                      step: int = 5) -> int | None:
+    """The fewest seeds (the first n, in steps of ``step``) with which the mpc and
+    lqg-hold thresholds' intervals separate, and stay separate up to ``seeds``; None if
+    they do not with all of them."""
+    first = None
+    for n in [*range(step, seeds, step), seeds]:
+        t = [threshold(by_rate([x for x in rows if x["seed"] < n], r.group(c), rate_of))
+             for c in CONTROLLERS]
+        if _separate(*t):
+            first = n if first is None else first
+        else:
+            first = None
+    return first
+
+
 def summarise(cs: CampaignSettings, sc: Scenario, rows: list[dict[str, Any]],
               base: dict[str, Any]) -> dict[str, Any]:
     rs = paper_readings(sc)
@@ -151,7 +174,8 @@ def summarise(cs: CampaignSettings, sc: Scenario, rows: list[dict[str, Any]],
             "definitions": list(definitions(sc)), "claim_rule": CLAIM_RULE,
             "tables": tables, "thresholds": {g: threshold(tables[g]) for g in fig2_groups},
             "failures": failure_breakdown(rows, fig2_groups), "sensitivity": sens,
-            "claims": {r.key: claims(sens, rates, r, cs.runs, half) for r in rs}}
+            "claims": {r.key: claims(sens, rates, r, cs.runs, half) for r in rs},
+            "seeds_to_separate": {r.key: seeds_to_separate(rows, r, cs.seeds) for r in rs}}
 
 
 # ------------------------------------------------------------------------ text
@@ -215,13 +239,6 @@ def failures_table(s: dict[str, Any]) -> list[str]:
     return md
 
 
-def _separate(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    """Two thresholds' 95 % intervals do not overlap ("none" sorts above every rate)."""
-    def key(x: float | None) -> float:
-        return 2.0 if x is None else x
-    return key(a["ci_high"]) < key(b["ci_low"]) or key(b["ci_high"]) < key(a["ci_low"])
-
-
 def _classes(s: dict[str, Any], group: str, cls: str) -> tuple[int, int]:
     """(unstable flights whose first failure is ``cls``, all unstable) over every rate."""
     by = s["failures"].get(group, {}).values()
@@ -264,11 +281,14 @@ def discussion(s: dict[str, Any]) -> list[str]:
                        + ", ".join(f"{c} {_ci(th[f'{k}/{c}'])} (as read "
                                    f"{_ci(th[f'as-read/{c}'])})" for c in s["controllers"])
                        + ".")
-    sep = [rs[k]["label"] for k in rs
-           if _separate(th[f"{k}/mpc"], th[f"{k}/lqg-hold"])]
-    out.append(f"- **Seeds.** With {s['seeds']} seeds per rate the 95 % intervals of the mpc "
-               "and lqg-hold thresholds separate under "
-               + (", ".join(sep) if sep else "no reading") + "; elsewhere they overlap.")
+    took = s["seeds_to_separate"]
+    sep = [f"{rs[k]['label']} (from {n} seeds on)" for k, n in took.items() if n is not None]
+    out.append(f"- **Seeds.** The 95 % intervals of the mpc and lqg-hold thresholds, with "
+               f"the first 5, 10, ... {s['seeds']} seeds: they separate under "
+               + (", ".join(sep) if sep else "no reading")
+               + ("; under " + ", ".join(rs[k]["label"] for k, n in took.items() if n is None)
+                  + f" they still overlap with all {s['seeds']}." if None in took.values()
+                  else "."))
     if "recommended" in rs:
         mc = "/".join(str(row["unstable"]) for row in s["tables"]["recommended/mc"])
         out.append(f"- **recommended.toml**: mpc {_ci(th['recommended/mpc'])}, lqg-hold "

@@ -80,12 +80,19 @@ def plots(log: FlightLog, out_dir: Path, ticks: np.ndarray) -> list[Path]:
     ax.set(xlabel="time [s]", title="Dropped packets per channel", ylim=(0.4, 2.6))
     save(fig, "drops.png")
 
-    fig, ax = plt.subplots(figsize=(9, 3.2))
-    ax.step(t, log.series("/uav/actuators", "ba_index", ticks), where="post", label="Ba index")
-    ax.step(t, log.series("/cloud/bc", "bc_index", ticks), where="post", ls="--",
-            label="Bc index")
-    ax.set(xlabel="time [s]", ylabel="buffer element", title="Buffer index (0 = fresh packet)")
-    ax.legend()
-    ax.grid(alpha=0.3)
+    # Ba and Bc agree whenever the ACKs arrive, so one trace over the other hides it:
+    # each on its own axis, and their difference (non-zero only when out of step) below
+    ba = log.series("/uav/actuators", "ba_index", ticks)
+    bc = log.series("/cloud/bc", "bc_index", ticks)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 5.6), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 2, 1.2]})
+    axes[0].step(t, ba, where="post", color="tab:blue")
+    axes[1].step(t, bc, where="post", color="tab:orange")
+    axes[2].step(t, ba - bc, where="post", color="tab:red")
+    for ax, lab in zip(axes, ("Ba index (UAV)", "Bc index (Cloud)", "Ba - Bc"), strict=True):
+        ax.set_ylabel(lab, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Buffer index (0 = fresh packet); Ba - Bc is 0 while they agree")
+    axes[2].set_xlabel("time [s]")
     save(fig, "buffer.png")
     return files

@@ -1,0 +1,46 @@
+"""Issue #13: the configs the README points at reach a `pip install` user."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from deploy.cli.configs import packaged_files
+from tests.distributed import cloudwing
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_configs_copies_every_packaged_file_and_refuses_to_overwrite(tmp_path):
+    out = tmp_path / "cfg"
+    r = cloudwing("configs", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    for src, rel in packaged_files():
+        assert (out / rel).read_bytes() == src.read_bytes(), rel
+    for rel in ("zenoh/router.json5", "zenoh/client.json5", "netns-flight.sh",
+                "scenarios/paper.toml", "scenarios/recommended.toml", "profiles/lossless.toml",
+                "airframes/ultrastick25e.toml"):
+        assert (out / rel).is_file(), rel
+    assert os.access(out / "netns-flight.sh", os.X_OK)
+    again = cloudwing("configs", "--out", str(out))
+    assert again.returncode == 2 and "--force" in again.stderr and "Traceback" not in again.stderr
+    assert cloudwing("configs", "--out", str(out), "--force").returncode == 0
+    listing = cloudwing("configs")
+    assert listing.returncode == 0 and "zenoh/router.json5" in listing.stdout
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_the_configs(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q",
+                        "-w", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (wheel,) = tmp_path.glob("cloudwing-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for src, _ in packaged_files():
+        inside = src.resolve().relative_to(ROOT).as_posix()
+        assert inside in names, inside
