@@ -103,8 +103,21 @@ IN_FLIGHT = ("mpc.Nc", "mpc.qy_theta", "mpc.r_du_elevator", "mpc.qy_phi", "mpc.q
              "mpc.osqp_eps", "outer.altitude.*", "outer.heading.*")
 
 
+LATERAL_KEYS = ("mpc.qy_phi", "mpc.qy_v", "mpc.r_du_aileron", "mpc.r_du_rudder",
+                "outer.heading.*")    # what the onboard lateral loop owns (issue #14)
+
+
+def _matches(key: str, patterns: tuple[str, ...]) -> bool:
+    return any(key == k or (k.endswith(".*") and key.startswith(k[:-1])) for k in patterns)
+
+
 def in_flight(key: str) -> bool:
-    return any(key == k or (k.endswith(".*") and key.startswith(k[:-1])) for k in IN_FLIGHT)
+    return _matches(key, IN_FLIGHT)
+
+
+def lateral_key(key: str) -> bool:
+    """A key of the lateral loop: with the loop onboard, not the Cloud's to change."""
+    return _matches(key, LATERAL_KEYS)
 
 
 class Cloud:

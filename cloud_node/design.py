@@ -23,7 +23,7 @@ from cloud_node.pid import Pid, PidState
 from common.airframe import Airframe
 from common.errors import ConfigError
 from common.flight_model import ELEV, THETA, THR
-from common.linearisation import LON_Z, LinearModel, linearise
+from common.linearisation import LON_THETA, LON_Z, LinearModel, linearise
 from common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
 from common.trim import Trim, solve_trim
 
@@ -220,20 +220,30 @@ def printed_lon(af: Airframe, trim: Trim, lon: LinearModel) -> tuple[Trim, Linea
     from scipy.linalg import logm
 
     Ts = lon.Ts_s
-    if abs(Ts - 0.02) > 1e-12:
-        raise ConfigError("scenario", "design.lon_model",
-                          f"= eq13 is printed for Ts = 0.02 s, the flight has {Ts} s")
+    tt = af.trim_target
+    printed = {"Ts_s": (af.paper_Ts_s, Ts),
+               "airspeed": (tt.get("target_airspeed_m_s"), trim.airspeed_m_s),
+               "altitude": (tt.get("target_altitude_m"), trim.altitude_m),
+               "flight-path angle": (tt.get("target_flight_path_rad"), trim.gamma_rad)}
+    for what, (want, have) in printed.items():
+        if want is None or abs(want - have) > 1e-9:
+            raise ConfigError("scenario", "design.lon_model",
+                              f"= eq13 is printed for {what} {want}, this flight has {have}")
     A = np.array(af.paper_A_KF, dtype=float)
     B = np.array(af.paper_B_KF, dtype=float).reshape(-1, 1)
+    t = af.trim_paper
+    missing = [k for k in ("theta_rad", "elevator_rad", "throttle_nd") if k not in t]
+    if A.shape != (4, 4) or B.shape != (4, 1) or missing:
+        raise ConfigError(af.source, "trim_reference", "eq13 needs a 4x4 A_KF, 4 B_KF and "
+                          f"the paper trim's theta, elevator, throttle (missing {missing})")
     blk = np.zeros((5, 5))
     blk[:4, :4], blk[:4, 4:], blk[4, 4] = A, B, 1.0
     cont = np.real(logm(blk)) / Ts
-    t = af.trim_paper
     state, surfaces = trim.state.copy(), trim.surfaces.copy()
     state[THETA] = t["theta_rad"]
     surfaces[ELEV], surfaces[THR] = t["elevator_rad"], t["throttle_nd"]
     x0 = lon.x0.copy()
-    x0[2] = t["theta_rad"]
+    x0[LON_THETA] = t["theta_rad"]
     return (replace(trim, state=state, surfaces=surfaces),
             replace(lon, A=A, B=B, Ac=cont[:4, :4], Bc=cont[:4, 4:], x0=x0,
                     u0=surfaces[[ELEV]].copy()))

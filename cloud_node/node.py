@@ -278,7 +278,7 @@ class CloudFlight:
         keys may change in flight (:data:`cloud_node.cloud.IN_FLIGHT`); the new
         controllers are built on a thread, off the control path, and switched in at a
         tick boundary (``at_tick``, or the next one)."""
-        from cloud_node.cloud import in_flight
+        from cloud_node.cloud import in_flight, lateral_key
         from common.errors import ConfigError
         from common.packets import RelayReply, fresh_request
 
@@ -303,6 +303,10 @@ class CloudFlight:
             if bad:
                 return reply(False, f"{bad[0]} cannot change in flight (these can: "
                              "mpc.Nc and the MPC weights, outer.altitude.*, outer.heading.*)")
+            aboard = [k for k in changes if lateral_key(k)]
+            if aboard and self.sc.lateral.placement == "onboard":
+                return reply(False, f"{aboard[0]} belongs to the lateral loop, which flies "
+                             "onboard the UAV here (lateral.placement = onboard)")
             if at is not None and (not isinstance(at, int) or at < 0):
                 return reply(False, f"at_tick must be a tick >= 0, got {at!r}")
             sc = self.sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
@@ -542,7 +546,7 @@ class CloudNode:
         for m in self.members:
             node.declare_alive(m.uav_id, m.codec.flight_id, "standby" if m.standby else "cloud")
         self.say(f"{listed([m.uav_id for m in self.members])}: {self.s.timing}, controller "
-                 f"{self.sc.controller}"
+                 f"{self.sc.controller}, lateral loop {self.sc.lateral.placement}"
                  + ("; hot standby (silent until the primary's token goes)"
                     if self.s.standby else "") + "; waiting for sensors")
 

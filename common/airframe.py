@@ -185,6 +185,8 @@ class Airframe:
     paper_A_KF: tuple[tuple[float, ...], ...]
     paper_B_KF: tuple[float, ...]
     paper_C_KF: tuple[tuple[float, ...], ...]
+    trim_target: dict[str, float] = dataclasses.field(default_factory=dict)  # eq. (13)'s
+    paper_Ts_s: float = 0.0                                 # eq. (13)'s sample time
     source: str = ""
 
     def content_key(self) -> str:
@@ -284,6 +286,8 @@ def load_airframe(path: Path | str | None = None) -> Airframe:
                             f"must be a number > 0, got {gravity!r}")
     dl = _table(data, "trim_reference.discrete_longitudinal", source)
     trims: dict[str, dict[str, float]] = {}
+    target = {k: float(v) for k, v in _table(data, "trim_reference", source).items()
+              if isinstance(v, int | float) and not isinstance(v, bool)}
     for which in ("umn_saved", "paper"):
         tbl = _table(data, f"trim_reference.{which}", source)
         trims[which] = {k: float(v) for k, v in tbl.items() if isinstance(v, int | float)}
@@ -303,6 +307,8 @@ def load_airframe(path: Path | str | None = None) -> Airframe:
         paper_A_KF=_matrix(dl.get("A_KF"), source, "trim_reference.discrete_longitudinal.A_KF"),
         paper_B_KF=tuple(float(x) for x in np.ravel(np.asarray(dl.get("B_KF"), dtype=float))),
         paper_C_KF=_matrix(dl.get("C_KF"), source, "trim_reference.discrete_longitudinal.C_KF"),
+        trim_target=target,
+        paper_Ts_s=float(dl.get("Ts_s", 0.0)),
         source=source,
     )
 

@@ -321,7 +321,14 @@ def scenario_data(name_or_path: str, _seen: tuple[str, ...] = ()) -> dict[str, A
         raise ConfigError(str(p), "extends", f"must be a scenario name or path, got {base!r}")
     if str(p.resolve()) in _seen:
         raise ConfigError(str(p), "extends", f"= {base!r} makes a circle")
-    return merge(scenario_data(base, (*_seen, str(p.resolve()))), data)
+    beside = p.parent / base                 # a path is read beside the file that names it
+    target = str(beside) if Path(base).suffix == ".toml" and beside.exists() else base
+    try:
+        return merge(scenario_data(target, (*_seen, str(p.resolve()))), data)
+    except ConfigError as exc:
+        if exc.key in ("<file>", "<scenario>") and exc.source in (base, target):
+            raise ConfigError(str(p), "extends", f"= {base!r}: {exc.detail}") from None
+        raise
 
 
 def load_scenario(name_or_path: str = "paper", overrides: dict[str, Any] | None = None

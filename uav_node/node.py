@@ -161,7 +161,8 @@ class UavNode:
         """Until relay and Cloud are alive; arrivals meanwhile are kept, not dropped."""
         s = self.s
         self.say(f"{s.uav_id}: {s.timing}, {self.sc.ticks} ticks of {self.Ts * 1e3:.0f} ms, "
-                 f"seed {self.seed}; waiting for relay and Cloud")
+                 f"seed {self.seed}, lateral loop {self.sc.lateral.placement}; waiting for "
+                 "relay and Cloud")
         t_wait = time.monotonic() + s.wait_for_peers_s
         early: list[Any] = []
         while not self.ready() and not self.stop.set:

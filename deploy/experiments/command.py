@@ -40,6 +40,9 @@ def _check(args: argparse.Namespace) -> None:
         v = getattr(args, flag, None)
         if v is not None and v < 1:
             raise CloudwingError(f"--{flag} must be >= 1, got {v}")
+    if args.name == "readings" and (args.controllers or args.seed is not None):
+        raise CloudwingError("campaign readings flies mpc and lqg-hold (the paper's Fig. 2) "
+                             "at seeds 0..--seeds-1; --controllers and --seed do not apply")
     if args.duration_s is not None and not args.duration_s > 0:
         raise CloudwingError(f"--duration-s must be > 0, got {args.duration_s}")
 

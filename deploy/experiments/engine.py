@@ -157,7 +157,7 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
             "flight.mass_scale", "flight.inertia_scale", "flight.initial_altitude_offset_m",
             "flight.initial_pitch_offset_rad")})
     for k, v in extra.items():
-        argv += ["--set", f"{k}={json.dumps(v) if isinstance(v, str) else v}"]
+        argv += ["--set", f"{k}={json.dumps(v)}"]      # TOML: "s", true/false, numbers
     run_dir = work / f"zenoh-{hashlib.sha1(spec.key.encode()).hexdigest()[:12]}"
     t0 = time.perf_counter()
     quiet = ["--quiet", "--no-record"]

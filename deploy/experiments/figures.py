@@ -152,14 +152,19 @@ def variants(summary: dict[str, Any], camp: VariantCampaign, path: Path) -> Path
     """Small multiples: one panel per kind of variant (few lines each, so every line is
     told apart by colour and style); the unstable fraction against the rate, or for the
     burst variants (one rate each) against the mean burst length."""
-    kinds = [k for k in dict.fromkeys(v.kind for v in camp.variants)
-             if any(v.key in summary["tables"] for v in camp.find(k))]
-    ncol = min(3, len(kinds))
-    nrow = (len(kinds) + ncol - 1) // ncol
+    panels: list[tuple[str, list[Any]]] = []
+    for kind in dict.fromkeys(v.kind for v in camp.variants):
+        vs = [v for v in camp.find(kind) if v.key in summary["tables"]]
+        if len(vs) > 4 and kind != "burst":           # too many lines: one panel per controller
+            for c in dict.fromkeys(v.controller for v in vs):
+                panels.append((kind, [v for v in vs if v.controller == c]))
+        elif vs:
+            panels.append((kind, vs))
+    ncol = min(3, len(panels))
+    nrow = (len(panels) + ncol - 1) // ncol
     fig, axes = _plt().subplots(nrow, ncol, figsize=(5.2 * ncol, 3.6 * nrow), squeeze=False)
     flat = list(axes.ravel())
-    for ax, kind in zip(flat, kinds, strict=False):
-        vs = camp.find(kind)
+    for ax, (kind, vs) in zip(flat, panels, strict=False):
         if kind == "burst":
             lines: dict[tuple[str, float], list[tuple[float, float]]] = {}
             for v in vs:
@@ -173,18 +178,21 @@ def variants(summary: dict[str, Any], camp: VariantCampaign, path: Path) -> Path
                         label=f"{ctrl}, mean loss {loss:.0%}")
             ax.set(xlabel="mean burst length [ticks]")
         else:
-            for i, v in enumerate(vs):
-                t = summary["tables"].get(v.key, [])
+            for i, v in enumerate(vs):        # lines that coincide stay visible: each is
+                t = summary["tables"].get(v.key, [])    # thinner, with its own marker
                 ax.plot([r["rate"] for r in t], [r["unstable_fraction"] for r in t],
-                        marker="o", ms=3, ls=STYLES.get(v.controller, ":"),
-                        color=f"C{i % 10}", label=f"{v.controller}: {v.label}")
+                        marker="osD^v"[i % 5], ms=6 - i, lw=2.6 - 0.5 * i,
+                        ls=STYLES.get(v.controller, ":"), color=f"C{i % 10}",
+                        label=f"{v.controller}: {v.label}")
             ax.set(xlabel="dropout rate")
-        ax.set(title=vs[0].what if len({v.what for v in vs}) == 1 else kind.replace("_", " "),
+        ctrls = sorted({v.controller for v in vs})
+        what = vs[0].what if len({v.what for v in vs}) == 1 else kind.replace("_", " ")
+        ax.set(title=what + (f" ({ctrls[0]})" if len(ctrls) == 1 and len(panels) > 1 else ""),
                ylabel="unstable fraction", ylim=(-0.03, 1.03))
         ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    for extra in flat[len(kinds):]:
+    for extra in flat[len(panels):]:
         extra.axis("off")
     fig.suptitle(f"{summary['title']} ({summary['seeds']} seeds per point)", fontsize=11)
     return _save(fig, path)

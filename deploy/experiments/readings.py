@@ -14,10 +14,11 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from common.scenario import Scenario
-from deploy.experiments.engine import FlightSpec, by_rate, clopper_pearson, threshold
+from deploy.experiments.engine import FlightSpec, by_rate, threshold
 from deploy.experiments.paper import (
     PAPER,
     SCENARIO,
+    THRESHOLD_RULES,
     CampaignSettings,
     definitions,
     failure_breakdown,
@@ -27,7 +28,8 @@ from deploy.experiments.paper import (
 
 CONTROLLERS = ("mpc", "lqg-hold")     # the two lines of the paper's Fig. 2
 MC_CONTROLLER = "mpc"                 # the paper's Fig. 4
-CLAIM_RULE = ">= 10 %"                # the threshold rule the claims are judged with
+CLAIM_RULE = ">= 10 %"                # cloudwing's threshold rule (the claims: under each)
+RULES = tuple(THRESHOLD_RULES)          # the three threshold rules, in paper's order
 
 
 @dataclass(frozen=True)
@@ -99,40 +101,59 @@ def _rate(r: float | None) -> str:
     return "none" if r is None else f"{r:.0%}"
 
 
+def _mc_consistent(ours: int, runs: int, paper: int) -> bool:
+    """Our unstable count of ``runs`` and the paper's of its runs could come from one
+    rate: Fisher's exact test, p >= 0.05 (the paper's count is a sample too)."""
+    from scipy.stats import fisher_exact
+
+    n = PAPER.fig4_runs
+    return bool(fisher_exact([[ours, runs - ours], [paper, n - paper]])[1] >= 0.05)
+
+
 def claims(sens: dict[str, Any], rates: list[float], r: PaperReading, runs: int,
-           half_step: float) -> dict[str, dict[str, Any]]:
-    """definition -> claim -> {reproduces, shown}: the paper's three claims (and its
-    ordering) against one reading's flights, judged under each definition."""
+           rule: str = CLAIM_RULE) -> dict[str, dict[str, Any]]:
+    """definition -> claim -> {reproduces (None: not flown or inconclusive), shown}: the
+    paper's claims (and its ordering) against one reading's flights, judged under each
+    definition with the threshold ``rule``."""
     out: dict[str, dict[str, Any]] = {}
+    paper_from, paper_to, eps = PAPER.lqg_hold_unstable_from, PAPER.mpc_stable_to, 1e-9
+    at_or_above = [x for x in sorted(rates) if x >= paper_from - eps]
     for dname, groups in sens.items():
-        mpc = groups[r.group("mpc")][CLAIM_RULE]["threshold"]
-        hold = groups[r.group("lqg-hold")][CLAIM_RULE]["threshold"]
-        mc = groups[r.group("mc")]["unstable"]
-        paper_from, paper_to = PAPER.lqg_hold_unstable_from, PAPER.mpc_stable_to
-        lqg_ok = None if min(rates) > paper_from + half_step else (
-            hold is not None and abs(hold - paper_from) < half_step)
-        fits = [clopper_pearson(n, runs) for n in mc]
-        mc_ok = all(lo <= p / PAPER.fig4_runs <= hi
-                    for (lo, hi), (_, p) in zip(fits, PAPER.fig4_unstable, strict=True))
+        mpc = groups[r.group("mpc")][rule]["threshold"]
+        hold = groups[r.group("lqg-hold")][rule]["threshold"]
+        # "from 30 %": stable below it (a lower rate was flown) and unstable at the first
+        # rate flown at or above it
+        lqg_ok = (None if not at_or_above or min(rates) >= paper_from - eps
+                  else hold is not None and abs(hold - at_or_above[0]) < eps)
+        mpc_ok = (None if max(rates) < paper_to - eps
+                  else mpc is None or mpc > paper_to + eps)
+        order = (None if mpc is None and hold is None
+                 else hold is not None and (mpc is None or mpc > hold + eps))
+        mc = dict(zip(groups[r.group("mc")].get("rates", []),
+                      groups[r.group("mc")]["unstable"], strict=True))
+        counts = [mc.get(rate) for rate, _ in PAPER.fig4_unstable]
+        mc_ok = (None if None in counts else all(
+            _mc_consistent(n, runs, p) for n, (_, p) in zip(counts, PAPER.fig4_unstable,
+                                                           strict=True)))
         out[dname] = {
             "lqg_hold_from": _verdict(lqg_ok, _rate(hold)),
-            "mpc_stable_at": _verdict(mpc is None or mpc > paper_to, _rate(mpc)),
-            "ordering": _verdict(hold is not None and (mpc is None or mpc > hold),
-                                 f"{_rate(mpc)} vs {_rate(hold)}"),
-            "monte_carlo": _verdict(mc_ok, "/".join(str(n) for n in mc)),
+            "mpc_stable_at": _verdict(mpc_ok, _rate(mpc)),
+            "ordering": _verdict(order, f"{_rate(mpc)} vs {_rate(hold)}"),
+            "monte_carlo": _verdict(mc_ok, "/".join("-" if n is None else str(n)
+                                                    for n in counts)),
         }
     return out
 
 
 CLAIMS = {   # claim key -> how the table names it
     "lqg_hold_from": f"LQG hold-input unstable from {PAPER.lqg_hold_unstable_from:.0%} "
-                     f"(lqg-hold threshold, {CLAIM_RULE} rule)",
+                     "(lqg-hold's threshold is the first rate flown at or above it)",
     "mpc_stable_at": f"MPC stable at {PAPER.mpc_stable_to:.0%} (mpc threshold above it)",
     "ordering": "the integrated scheme outlasts LQG hold-input (mpc vs lqg-hold threshold)",
     "monte_carlo": "Monte Carlo " + "/".join(str(n) for _, n in PAPER.fig4_unstable)
                    + f" of {PAPER.fig4_runs} at "
                    + "/".join(f"{r:.0%}" for r, _ in PAPER.fig4_unstable)
-                   + " (each inside the 95 % interval of ours)",
+                   + " (each consistent with ours: Fisher's exact test, p >= 0.05)",
 }
 
 
@@ -167,21 +188,21 @@ def summarise(cs: CampaignSettings, sc: Scenario, rows: list[dict[str, Any]],
     tables = {g: by_rate(rows, g, rate_of) for g in groups}
     sens = sensitivity(rows, groups, sc)
     rates = sorted(cs.rates)
-    gaps = [b - a for a, b in zip(rates, rates[1:], strict=False) if b > a]
-    half = (min(gaps) / 2.0 if gaps else 0.0) + 1e-9
+    for g in groups:                          # the rates each group's counts are at
+        for dname in sens:
+            sens[dname][g]["rates"] = [row["rate"] for row in tables[g]]
     return {**base, "seeds": cs.seeds, "runs": cs.runs, "controllers": list(CONTROLLERS),
             "mc_rates": list(mc_rates()), "readings": [asdict(r) for r in rs],
             "definitions": list(definitions(sc)), "claim_rule": CLAIM_RULE,
             "tables": tables, "thresholds": {g: threshold(tables[g]) for g in fig2_groups},
             "failures": failure_breakdown(rows, fig2_groups), "sensitivity": sens,
-            "claims": {r.key: claims(sens, rates, r, cs.runs, half) for r in rs},
+            "claim_rules": list(RULES),
+            "claims": {r.key: {rule: claims(sens, rates, r, cs.runs, rule) for rule in RULES}
+                       for r in rs},
             "seeds_to_separate": {r.key: seeds_to_separate(rows, r, cs.seeds) for r in rs}}
 
 
 # ------------------------------------------------------------------------ text
-RULES = ("first unstable seed", ">= 10 %", "majority")
-
-
 def _yes(v: dict[str, Any]) -> str:
     ok = v["reproduces"]
     word = "not flown" if ok is None else ("**yes**" if ok else "no")
@@ -195,12 +216,16 @@ def _ci(t: dict[str, Any]) -> str:
 def claims_table(s: dict[str, Any]) -> list[str]:
     """The paper's claims (rows, under each definition) against every reading (columns)."""
     rs = s["readings"]
-    md = ["| paper's claim | definition | " + " | ".join(r["label"] for r in rs) + " |",
+    md = ["| paper's claim | definition, threshold rule | " + " | ".join(r["label"] for r in rs)
+          + " |",
           "|---|---|" + "---|" * len(rs)]
     for claim, text in CLAIMS.items():
+        rules = [CLAIM_RULE] if claim == "monte_carlo" else s["claim_rules"]
         for dname in s["definitions"]:
-            md.append(f"| {text} | {dname} | " + " | ".join(
-                _yes(s["claims"][r["key"]][dname][claim]) for r in rs) + " |")
+            for rule in rules:
+                label = dname if claim == "monte_carlo" else f"{dname}, {rule}"
+                md.append(f"| {text} | {label} | " + " | ".join(
+                    _yes(s["claims"][r["key"]][rule][dname][claim]) for r in rs) + " |")
     return md
 
 
@@ -260,13 +285,14 @@ def discussion(s: dict[str, Any]) -> list[str]:
                    f"the lateral loop in the Cloud, {_ci(th[f'onboard/{c}'])} onboard; of its "
                    f"unstable flights over all rates, {roll_a} of {all_a} failed first in "
                    f"roll in the Cloud, {roll_o} of {all_o} onboard.")
-    order = {k: s["claims"][k]["reading"]["ordering"]["reproduces"] for k in rs}
+    order = {k: s["claims"][k][CLAIM_RULE]["reading"]["ordering"]["reproduces"] for k in rs}
+    word = {True: "holds", False: "does not hold", None: "is undecided (neither fails)"}
     out.append("- **The paper's ordering** (the integrated scheme outlasts LQG hold-input) "
-               + ("holds" if order["as-read"] else "does not hold") + " as read and "
-               + ("holds" if order["onboard"] else "does not hold") + " with the lateral loop "
-               "onboard" + (": the placement changes it." if order["as-read"] != order["onboard"]
-                            else ": the placement does not change it."))
-    score = {k: sum(bool(v["reproduces"]) for v in s["claims"][k]["reading"].values())
+               f"{word[order['as-read']]} as read and {word[order['onboard']]} with the "
+               "lateral loop onboard" + (": the placement changes it."
+                                         if order["as-read"] != order["onboard"]
+                                         else ": the placement does not change it."))
+    score = {k: sum(bool(v["reproduces"]) for v in s["claims"][k][CLAIM_RULE]["reading"].values())
              for k in rs if k != "recommended"}
     best = max(score.values())
     top = [rs[k]["label"] for k, v in score.items() if v == best]
