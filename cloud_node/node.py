@@ -25,6 +25,7 @@ import numpy as np
 from cloud_node import telemetry
 from cloud_node.cloud import Cloud
 from cloud_node.design import design
+from common import wellknown
 from common.airframe import load_named_airframe
 from common.measurement import N_MEASUREMENTS
 from common.metrics import drop_metrics
@@ -136,9 +137,12 @@ class CloudFlight:
         self.reconfigs: list[dict[str, Any]] = []
         self.refused: dict[str, int] = {}  # control requests refused, by reason
 
-    def say(self, msg: str) -> None:
+    def say(self, msg: str, level: str = "info") -> None:
+        """Print a log line, and record it (``/log``, foxglove.Log) at the tick's log time."""
         if not self.s.quiet:
             print(f"[cloud] {self.prefix}{msg}", file=sys.stderr, flush=True)
+        wellknown.write_log(self.rec, self.t_log if self.lockstep else time.time_ns(),
+                            f"cloud {self.uav_id}", msg, level)
 
     # ------------------------------------------------------------------ the wire
     def count(self, channel: str, bucket: str, n: int = 1) -> None:

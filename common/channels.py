@@ -125,6 +125,17 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+# topic -> (recorded by, well-known schema, what it carries); protobuf (common/wellknown.py)
+WELL_KNOWN: dict[str, tuple[str, str, str]] = {
+    "/uav/location": ("uav", "foxglove.LocationFix", "the aircraft on a map: latitude and "
+                      "longitude from north/east about [view] origin, altitude = ground + h "
+                      "(every [view] every_ticks ticks)"),
+    "/uav/pose": ("uav", "foxglove.FrameTransform", "world (east-north-up at the origin) -> "
+                  "uav (forward-left-up body axes): the aircraft in 3D (same rate)"),
+    "/log": ("every node", "foxglove.Log", "the node's log lines, as it prints them"),
+}
+
+
 def markdown() -> str:
     lines = ["# MCAP channels", "",
              "Generated from `common/channels.py` (`python -m common.channels > "
@@ -140,6 +151,12 @@ def markdown() -> str:
              "| topic | node | Zenoh key | carries |", "|---|---|---|---|"]
     for t, (node, key, what) in RAW.items():
         lines.append(f"| `{t}` | {node} | `{key}` | {what} |")
+    lines += ["", "## Well-known schemas (message encoding `protobuf`, Foxglove's own)", "",
+              "What a map, a 3D view or a log panel needs, in the schemas Foxglove ships "
+              "(`common/wellknown.py`, encoded with the `foxglove-sdk` package).", "",
+              "| topic | node | schema | carries |", "|---|---|---|---|"]
+    for t, (node, schema_name, what) in WELL_KNOWN.items():
+        lines.append(f"| `{t}` | {node} | `{schema_name}` | {what} |")
     lines += ["", "## Signals (message encoding `json`, schema encoding `jsonschema`)", ""]
     for t, (node, schema) in SIGNALS.items():
         lines.append(f"### `{t}` ({node})")
@@ -165,6 +182,12 @@ def register(rec: Any, node: str, uav_id: str) -> None:
     for t, (owner, schema) in SIGNALS.items():
         if node in (owner, "all"):
             rec.signal(t, schema)
+    from common.wellknown import SCHEMAS
+
+    for t, (owner, name, _) in WELL_KNOWN.items():
+        if node in (owner, "all") or owner == "every node":
+            s = SCHEMAS[name]
+            rec.typed(t, name, s.encoding, s.data, s.encoding)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ from common.errors import CloudwingError
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
 _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
-K_RAW, K_JSON, K_MSG, K_META = 1, 2, 3, 4
+K_RAW, K_JSON, K_MSG, K_META, K_TYPED = 1, 2, 3, 4, 5
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
 MAX_PENDING = 16 * 1024 * 1024
@@ -54,8 +54,11 @@ class Recorder:
     def __init__(self, output: str | Path, node: str, *,
                  metadata: dict[str, dict[str, str]] | None = None,
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
-                 announce: bool = True) -> None:
+                 announce: bool = True, time_origin_ns: int = 0) -> None:
         self.node = node
+        # added to every log time: virtual times (k*Ts in lockstep) start at the flight's
+        # real start, not at 1970; 0 in real time, where log times are the wall clock
+        self.time_origin_ns = time_origin_ns
         self.path = Path(output)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         r, w = os.pipe()
@@ -101,12 +104,21 @@ class Recorder:
         self._ctl(K_JSON, {"id": self._ids[topic], "topic": topic, "schema": schema})
         return topic
 
+    def typed(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes,
+              message_encoding: str) -> str:
+        """A channel of a well-known schema (e.g. foxglove.LocationFix in protobuf)."""
+        self._ids[topic] = len(self._ids) + 1
+        self._ctl(K_TYPED, {"id": self._ids[topic], "topic": topic, "name": schema_name,
+                            "schema_encoding": schema_encoding, "schema": schema.hex(),
+                            "encoding": message_encoding})
+        return topic
+
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never blocks, never raises in the caller's loop."""
         if not isinstance(data, bytes | bytearray):
             data = orjson.dumps(data, option=_ORJ)
         buf = self._buf
-        buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns, len(data))
+        buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
         buf += data
         self.written += 1
         if len(buf) >= FLUSH_BYTES or time.monotonic() - self._last >= FLUSH_EVERY_S:
@@ -190,6 +202,9 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int) -> tuple
         elif kind == K_JSON:
             sid = w.register_schema(b["topic"], "jsonschema", json.dumps(b["schema"]).encode())
             ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
+        elif kind == K_TYPED:
+            sid = w.register_schema(b["name"], b["schema_encoding"], bytes.fromhex(b["schema"]))
+            ids[b["id"]] = w.register_channel(b["topic"], b["encoding"], sid)
         elif kind == K_META:
             w.add_metadata(b["name"], b["data"])
         pos = end

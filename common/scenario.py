@@ -183,6 +183,20 @@ class LateralSettings:
 
 
 @dataclass(frozen=True)
+class ViewSettings:
+    """Where the flight is drawn on a map, and how often (issue #13's well-known channels)."""
+    origin_lat_deg: float = setting(44.974, "latitude of the local frame's origin (north = "
+                                    "0): the University of Minnesota, home of the "
+                                    "UltraStick-25e model", min=-89.0, max=89.0)
+    origin_lon_deg: float = setting(-93.2277, "longitude of the origin", min=-180.0,
+                                    max=180.0)
+    origin_alt_m: float = setting(256.0, "ground altitude at the origin (h is above "
+                                  "ground, Table I)", min=-500.0, max=9000.0)
+    every_ticks: int = setting(5, "ticks between two /uav/location and /uav/pose messages "
+                               "(5: 10 Hz at Ts = 20 ms)", min=1, max=1000)
+
+
+@dataclass(frozen=True)
 class LqgSettings:
     match: str = setting("rise_time", "how rho is chosen: match the MPC's nominal rise time, "
                          "or the fixed values below", choices=("rise_time", "fixed"))
@@ -287,6 +301,7 @@ class Scenario:
     mpc: MpcSettings = field(default_factory=MpcSettings)
     design: DesignSettings = field(default_factory=DesignSettings)
     lateral: LateralSettings = field(default_factory=LateralSettings)
+    view: ViewSettings = field(default_factory=ViewSettings)
     lqg: LqgSettings = field(default_factory=LqgSettings)
     network: NetworkSettings = field(default_factory=NetworkSettings)
     stability: StabilitySettings = field(default_factory=StabilitySettings)

@@ -23,6 +23,7 @@ def test_configs_copies_every_packaged_file_and_refuses_to_overwrite(tmp_path):
     for src, rel in packaged_files():
         assert (out / rel).read_bytes() == src.read_bytes(), rel
     for rel in ("zenoh/router.json5", "zenoh/client.json5", "netns-flight.sh",
+                "foxglove/cloudwing.json",
                 "scenarios/paper.toml", "scenarios/recommended.toml", "profiles/lossless.toml",
                 "airframes/ultrastick25e.toml"):
         assert (out / rel).is_file(), rel

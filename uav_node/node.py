@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from common import wellknown
 from common.airframe import load_named_airframe
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_VA
@@ -96,9 +97,12 @@ class UavNode:
         self.pacing = False            # lockstep with nobody to wait on: the clock drives
         self.was_lost = False
 
-    def say(self, msg: str) -> None:
+    def say(self, msg: str, level: str = "info") -> None:
+        """Print a log line, and record it (``/log``, foxglove.Log) at the tick's log time."""
         if not self.s.quiet:
             print(f"[uav] {msg}", file=sys.stderr, flush=True)
+        wellknown.write_log(self.rec, self.t_log if self.lockstep else time.time_ns(),
+                            f"uav {self.s.uav_id}", msg, level)
 
     # ------------------------------------------------------------------ the wire
     def count(self, bucket: str) -> None:
@@ -264,7 +268,8 @@ class UavNode:
         h_ref = self.href(k)
         if rec is not None:
             telemetry.write_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
-                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency)
+                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
+                                 self.sc.view)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         if self.diverged(k):          # x(k), as the in-process loop checks it

@@ -6,10 +6,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from common import wellknown
 from common.channels import INPUTS, MEAS, STATE
 from common.flight_model import PHI, THETA, D
 from common.measurement import Y_PSI, Y_VA
 from common.recorder import Recorder
+from common.scenario import ViewSettings
 from common.tick_record import TickRecord
 from uav_node.frontend import UavFrontEnd
 from uav_node.plant import SERVO0
@@ -43,9 +45,16 @@ def actuators(k: int, uav: UavFrontEnd, acked: int, on_time: bool,
 
 
 def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
-               acked: int, h_ref: float, on_time: bool, latency_us: float) -> None:
-    """The ACK as sent and the UAV's signals of tick k (after ``act``)."""
+               acked: int, h_ref: float, on_time: bool, latency_us: float,
+               view: ViewSettings | None = None) -> None:
+    """The ACK as sent and the UAV's signals of tick k (after ``act``); every
+    ``view.every_ticks`` ticks the aircraft on the map and in 3D (well-known schemas)."""
     rec.write("/uav/tx/ack", t_ns, ack_raw)
     rec.write("/uav/truth", t_ns, truth(k, Ts, uav, h_ref))
     rec.write("/uav/sensors", t_ns, sensors(k, uav.y))
     rec.write("/uav/actuators", t_ns, actuators(k, uav, acked, on_time, latency_us))
+    if view is not None and k % view.every_ticks == 0:
+        t_abs = t_ns + getattr(rec, "time_origin_ns", 0)
+        origin = (view.origin_lat_deg, view.origin_lon_deg, view.origin_alt_m)
+        rec.write("/uav/location", t_ns, wellknown.location_fix(t_abs, uav.x, origin))
+        rec.write("/uav/pose", t_ns, wellknown.frame_transform(t_abs, uav.x))

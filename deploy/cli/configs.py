@@ -1,8 +1,8 @@
 """``cloudwing configs``: the packaged files a user edits or deploys, from any install.
 
-The README points at files in the source tree (Zenoh configs, the netns script, the
-scenarios, loss profiles and the airframe); a ``pip install`` has them only inside the
-package.  This lists them, or copies them into a directory to start from.
+The README points at files in the source tree (Zenoh configs, the Foxglove layout, the
+netns script, the scenarios, loss profiles and the airframe); a ``pip install`` has them
+only inside the package.  This lists them, or copies them into a directory to start from.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from common.errors import ConfigError
 
 # package -> (pattern, where it goes under --out)
 PACKAGED = (("deploy.launch", "zenoh/*.json5", "zenoh"), ("deploy.launch", "*.sh", "."),
+            ("deploy.foxglove", "*.json", "foxglove"),
             ("scenarios", "*.toml", "scenarios"), ("netem.profiles", "*.toml", "profiles"),
             ("common.airframes", "*.toml", "airframes"))
 
@@ -48,6 +49,6 @@ def run(args: argparse.Namespace) -> int:
     for src, rel in files:
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(src, out / rel)
-    print(f"wrote {len(files)} files into {out}/ (zenoh/, scenarios/, profiles/, airframes/, "
-          "netns-flight.sh)")
+    print(f"wrote {len(files)} files into {out}/ (zenoh/, foxglove/, scenarios/, profiles/, "
+          "airframes/, netns-flight.sh)")
     return 0

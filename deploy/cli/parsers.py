@@ -100,6 +100,9 @@ def _node_common(p: argparse.ArgumentParser) -> None:
                    "(default runs/<timestamp>)")
     g.add_argument("--mcap", default=None, metavar="FILE", help="record to this file instead")
     g.add_argument("--no-record", action="store_true", help="do not record")
+    g.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
+                   help="serve the node's recorded channels live to Foxglove on this port "
+                   "(host default 127.0.0.1; README, 'Watching a flight live')")
 
 
 @register
@@ -289,6 +292,9 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                    help="fly without authentication or TLS (default: fresh keys and "
                    "certificates in the run directory)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
+    p.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
+                   help="watch it live in Foxglove: the UAV's channels on PORT, the Cloud's "
+                   "on PORT+1 (e.g. 8765; README, 'Watching a flight live')")
     p.set_defaults(handler=_lazy("deploy.launch.stack", "run_demo"))
 
 

@@ -71,7 +71,8 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
     Ts = sc.flight.Ts_s
     Ts_ns = int(round(Ts * 1e9))
     link = MemoryLink(profile or scenario_profile(sc), seed, Ts)
-    tap = (RecorderTap(recorder, link, Ts, codec or Codec(0, None)) if recorder is not None
+    tap = (RecorderTap(recorder, link, Ts, codec or Codec(0, None), sc.view)
+           if recorder is not None
            else None)
     ticks = sc.ticks
     rec = TickRecord(ticks, Ts, N_PLANT)

@@ -12,6 +12,7 @@ from cloud_node import telemetry as cloud_telemetry
 from cloud_node.cloud import BcTick, CloudTick
 from common.packets import AckPacket, Codec, ControlPacket, SensorPacket
 from common.recorder import Recorder
+from common.scenario import ViewSettings
 from deploy.inprocess.link import MemoryLink
 from uav_node import telemetry as uav_telemetry
 from uav_node.frontend import UavFrontEnd
@@ -21,8 +22,10 @@ RX_TOPIC = {"sensor": "/cloud/rx/sensors", "control": "/uav/rx/control",
 
 
 class RecorderTap:
-    def __init__(self, rec: Recorder, link: MemoryLink, Ts: float, codec: Codec) -> None:
+    def __init__(self, rec: Recorder, link: MemoryLink, Ts: float, codec: Codec,
+                 view: ViewSettings | None = None) -> None:
         self.rec, self.link, self.Ts, self.encode = rec, link, Ts, codec.encode
+        self.view = view
         self.Ts_ns = int(round(Ts * 1e9))
         self._sent: dict[str, int] = {}
 
@@ -58,7 +61,7 @@ class RecorderTap:
         raw = self.encode(pkt)
         k = pkt.tick
         uav_telemetry.write_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
-                                 pkt.acked_tick, h_ref, on_time, float("nan"))
+                                 pkt.acked_tick, h_ref, on_time, float("nan"), self.view)
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:

@@ -235,7 +235,17 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"  fresh keys and certificates of this flight in {ensure_keys(run_dir)}/: "
               "every packet signed, every link mutual TLS with the router's access control "
               "(--insecure to fly without either)", flush=True)
-    st = start_stack(sc_argv, args.timing, port, run_dir, uav_log=False)
+    live: dict[str, list[str]] = {"uav_extra": [], "cloud_extra": []}
+    if args.live_view:
+        from common.live import parse_endpoint
+
+        host, lport = parse_endpoint(args.live_view)
+        live = {"uav_extra": ["--live-view", f"{host}:{lport}"],
+                "cloud_extra": ["--live-view", f"{host}:{lport + 1}"]}
+        print(f"  live view: the UAV on ws://{host}:{lport}, the Cloud on "
+              f"ws://{host}:{lport + 1} (Foxglove > Open connection > Foxglove WebSocket; "
+              "layout deploy/foxglove/cloudwing.json)", flush=True)
+    st = start_stack(sc_argv, args.timing, port, run_dir, uav_log=False, **live)
     try:
         rc = st.the_uav().proc.wait()
     except KeyboardInterrupt:

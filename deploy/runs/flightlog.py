@@ -83,6 +83,8 @@ def load(target: str | Path) -> FlightLog:
                 n += 1
                 if enc == "json":
                     signals[topic].append(json.loads(data))
+                elif enc != "msgpack":       # well-known schemas (map, 3D, logs): views only
+                    continue
                 else:
                     raw[topic].append((t_ns, data))
                     if "zenoh_key" in chmeta:

@@ -40,25 +40,59 @@ def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> None:
             p.write_text(json.dumps(table, indent=2) + "\n")
 
 
+ORIGIN_FILE = "time_origin_ns"
+
+
+def run_time_origin(run_dir: Path) -> int:
+    """The real time (ns) the virtual times of a lockstep run count from: the first node
+    to record in ``run_dir`` writes it, the others read it, so the nodes' logs line up."""
+    p = run_dir / ORIGIN_FILE
+    now = time.time_ns()
+    try:
+        with p.open("x") as fh:            # O_EXCL: exactly one node writes it
+            fh.write(f"{now}\n")
+        return now
+    except FileExistsError:
+        for _ in range(100):               # its writer may still be writing the line
+            text = p.read_text().strip()
+            if text.isdigit():
+                return int(text)
+            time.sleep(0.01)
+        return now
+
+
 def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: str,
-                 uav_id: str, stem: str | None = None) -> Recorder | None:
-    """The node's recorder from ``--out``/``--mcap``/``--no-record``; ``stem`` names the
-    file (default the node: a hot standby's is ``standby.mcap``, beside ``cloud.mcap``)."""
-    if getattr(args, "no_record", False):
+                 uav_id: str, stem: str | None = None) -> Any:
+    """The node's recorder from ``--out``/``--mcap``/``--no-record``, behind a live view
+    with ``--live-view`` (a :class:`common.live.Tee`); ``stem`` names the file (default
+    the node: a hot standby's is ``standby.mcap``, beside ``cloud.mcap``)."""
+    live_ep = getattr(args, "live_view", None)
+    record = not getattr(args, "no_record", False)
+    if not record and not live_ep:
         return None
-    if getattr(args, "mcap", None):
-        path = Path(args.mcap)
-        run_dir = path.parent
-    else:
-        run_dir = Path(args.out) if getattr(args, "out", None) else default_run_dir()
-        path = run_dir / f"{stem or node}.mcap"
-    write_run_files(run_dir, sc, profile)
+    rec = None
+    origin = 0 if timing == "realtime" else time.time_ns()
+    if record:
+        if getattr(args, "mcap", None):
+            path = Path(args.mcap)
+            run_dir = path.parent
+        else:
+            run_dir = Path(args.out) if getattr(args, "out", None) else default_run_dir()
+            path = run_dir / f"{stem or node}.mcap"
+        write_run_files(run_dir, sc, profile)
+        origin = 0 if timing == "realtime" else run_time_origin(run_dir)
+        meta = run_metadata(sc, profile, node, timing, sc.network.seed, uav_id)
+        meta["run"]["time_origin_ns"] = str(origin)
+        rec = Recorder(path, node, metadata=meta, time_origin_ns=origin)
     from common.channels import register
 
-    rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
-                                                     sc.network.seed, uav_id))
-    register(rec, node, uav_id)
-    return rec
+    out: Any = rec
+    if live_ep:
+        from common.live import LiveView, Tee
+
+        out = Tee(rec, LiveView(live_ep, node, origin))
+    register(out, node, uav_id)
+    return out
 
 
 def fleet_members(target: str | Path) -> list[Path] | None:
