@@ -148,6 +148,27 @@ def markdown() -> str:
              "sender's HMAC tag] | [hop tag] (`common/packets.py`, `docs/security.md`). "
              "At the end of its run each node adds the metadata record `received_<node>`: "
              "every arrival, by bucket.", "",
+             "Foxglove cannot read these bytes (a msgpack reader stops at the CRC with "
+             "\"extra data\"), so beside each packet channel the recorder's writer process "
+             "writes `<topic>/fields` (message encoding `json`): the same packet's fields, "
+             "CRC checked but its signature not verified (a recording is read without "
+             "keys): `kind` (SensorPacket, ControlPacket, AckPacket, RelayNotice, ...), "
+             "`bytes`, `signed`, `hop_tagged`, `flight_id`, `uav_id`, `tick`, `t_ns` and "
+             "the message's own fields (`y` by name, `u` as rows of elevator, aileron, "
+             "rudder, throttle); bytes that are not a packet (corrupted or foreign) give "
+             "`kind: unreadable` and the `error` the receiver counted. "
+             "`common.packets.readable` decodes one.", "",
+             "Wire layout, byte by byte:", "",
+             "| bytes | field |", "|---|---|",
+             "| 1 | version (2) |",
+             "| 1 | flags: bit 0 signed, bit 1 hop-tagged |",
+             "| n | msgpack array `[kind, uav_id, flight_id, tick, t_ns, *body]` (kind 1 "
+             "sensor: `y[11], ba_tick, ba_index, safe_mode`; 2 control: `seq_t_ns[N_B], "
+             "u[N_B][4][, epoch]`; 3 ACK: `acked_tick, ba_tick, ba_index, safe_mode`; 4 "
+             "relay notice; 5/6 relay control and reply) |",
+             "| 4 | CRC-32 (big-endian) of everything before it |",
+             "| 1 + 16 | signed: link id, then HMAC-SHA256 (truncated) by the sender's key |",
+             "| 16 | hop-tagged: HMAC-SHA256 (truncated) by the hop key |", "",
              "| topic | node | Zenoh key | carries |", "|---|---|---|---|"]
     for t, (node, key, what) in RAW.items():
         lines.append(f"| `{t}` | {node} | `{key}` | {what} |")

@@ -30,7 +30,7 @@ import msgpack
 import numpy as np
 
 from common.errors import CloudwingError
-from common.measurement import N_MEASUREMENTS
+from common.measurement import MEASUREMENT_NAMES, N_MEASUREMENTS
 
 SCHEMA_VERSION = 2
 MAX_TICK = 2**32 - 1          # 2.7 years at 50 Hz: no honest tick is larger
@@ -433,3 +433,47 @@ def fresh_request(codec: Codec, raw: bytes | None, last_ns: int, now_ns: int) ->
     if not isinstance(req, RelayControl):
         raise DecodeError("bad_kind", "not a control request")
     return req
+
+
+# the body fields of each kind, in wire order (what ``readable`` names them)
+_BODY_NAMES: dict[int, tuple[str, ...]] = {
+    K_SENSOR: ("y", "ba_tick", "ba_index", "safe_mode"),
+    K_CONTROL: ("seq_t_ns", "u", "epoch"),
+    K_ACK: ("acked_tick", "ba_tick", "ba_index", "safe_mode"),
+    K_NOTICE: ("channel", "reason"),
+    K_RELAY_CONTROL: ("command", "profile_toml"),
+    K_RELAY_REPLY: ("ok", "message", "profile_name"),
+}
+_KIND_NAMES = {K_SENSOR: "SensorPacket", K_CONTROL: "ControlPacket", K_ACK: "AckPacket",
+               K_NOTICE: "RelayNotice", K_RELAY_CONTROL: "RelayControl",
+               K_RELAY_REPLY: "RelayReply"}
+
+
+def readable(raw: bytes) -> dict[str, Any]:
+    """A packet's fields as plain JSON for a viewer (the ``<topic>/fields`` channels): the
+    frame's CRC checked and its msgpack unpacked, nothing validated and the signature *not*
+    verified (a recording is read without keys; the receiver's verdict is in its counts),
+    or why it could not be read (corrupted or foreign bytes).  Cheap: the recorder's writer
+    calls it for every packet."""
+    out: dict[str, Any] = {"bytes": len(raw)}
+    try:
+        head = _split(raw).head
+        obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
+    except DecodeError as exc:
+        out.update(kind="unreadable", error=exc.reason)
+        return out
+    except Exception:                   # msgpack raises several types for garbage
+        out.update(kind="unreadable", error="not_msgpack")
+        return out
+    names = _BODY_NAMES.get(obj[0]) if isinstance(obj, list) and len(obj) >= 5 else None
+    if names is None or isinstance(obj[0], bool):
+        out.update(kind="unreadable", error="bad_kind")
+        return out
+    out.update(kind=_KIND_NAMES[obj[0]], signed=bool(raw[1] & F_SIGNED),
+               hop_tagged=bool(raw[1] & F_HOP), uav_id=obj[1], flight_id=obj[2],
+               tick=obj[3], t_ns=obj[4])
+    out.update(zip(names, obj[5:], strict=False))
+    y = out.get("y")
+    if obj[0] == K_SENSOR and isinstance(y, list) and len(y) == len(MEASUREMENT_NAMES):
+        out["y"] = dict(zip(MEASUREMENT_NAMES, y, strict=True))     # by name, as /uav/sensors
+    return out

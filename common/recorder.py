@@ -173,8 +173,29 @@ _UNPACK_MSG = struct.Struct("<HqI").unpack_from
 _UNPACK_LEN = struct.Struct("<I").unpack_from
 
 
-def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int) -> tuple[int, int]:
-    """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence)."""
+# issue #13: beside every packet channel, its fields as JSON (``<topic>/fields``), decoded
+# here in the writer process, off the node's loop; the raw bytes stay as they travelled
+FIELDS_SUFFIX = "/fields"
+FIELDS_SCHEMA = {
+    "type": "object", "additionalProperties": True,
+    "description": "the packet's fields, decoded by the recorder (CRC checked, signature "
+                   "not verified); kind 'unreadable' with the error for bytes that are not "
+                   "a packet (corrupted or foreign)",
+    "properties": {"bytes": {"type": "integer"}, "kind": {"type": "string"},
+                   "error": {"type": "string"}, "signed": {"type": "boolean"},
+                   "hop_tagged": {"type": "boolean"}, "flight_id": {"type": "integer"},
+                   "uav_id": {"type": "string"}, "tick": {"type": "integer"},
+                   "t_ns": {"type": "integer"}},
+    "required": ["bytes", "kind"]}
+
+
+def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
+                  fields: dict[int, int] | None = None) -> tuple[int, int]:
+    """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence).
+    ``fields``: our channel id -> its ``/fields`` channel, for the packet channels."""
+    from common.packets import readable
+
+    fields = {} if fields is None else fields
     pos, n = 0, len(buf)
     add = w.add_message
     while pos < n:
@@ -187,8 +208,17 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int) -> tuple
             if end > n:
                 break
             seq += 1
-            add(ids[cid], log_time=t_ns, data=buf[pos + _MSG.size:end], publish_time=t_ns,
-                sequence=seq)
+            data = buf[pos + _MSG.size:end]
+            add(ids[cid], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
+            fid = fields.get(cid)
+            if fid is not None:
+                seq += 1
+                try:
+                    text = orjson.dumps(readable(bytes(data)))
+                except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
+                    text = orjson.dumps({"bytes": len(data), "kind": "unreadable",
+                                         "error": "not_json"})
+                add(fid, log_time=t_ns, data=text, publish_time=t_ns, sequence=seq)
             pos = end
             continue
         if pos + _CTL.size > n:
@@ -199,6 +229,9 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int) -> tuple
         b = json.loads(buf[pos + _CTL.size:end])
         if kind == K_RAW:
             ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0, {"zenoh_key": b["key"]})
+            sid = w.register_schema(b["topic"] + FIELDS_SUFFIX, "jsonschema",
+                                    json.dumps(FIELDS_SCHEMA).encode())
+            fields[b["id"]] = w.register_channel(b["topic"] + FIELDS_SUFFIX, "json", sid)
         elif kind == K_JSON:
             sid = w.register_schema(b["topic"], "jsonschema", json.dumps(b["schema"]).encode())
             ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
@@ -225,6 +258,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
         w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         w.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
         ids: dict[int, int] = {}
+        fields: dict[int, int] = {}
         last = time.monotonic()
         seq = 0
         buf = b""
@@ -242,7 +276,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
                 break
             dirty = True
             buf = buf + chunk if buf else chunk
-            pos, seq = _write_frames(w, buf, ids, seq)
+            pos, seq = _write_frames(w, buf, ids, seq, fields)
             buf = buf[pos:]
             now = time.monotonic()
             if now - last >= flush_every_s:

@@ -108,6 +108,7 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
     for logs, who in ((uav["/log"], "uav"), (cloud["/log"], "cloud")):
         assert logs and all(lg.name.startswith(who) and lg.message for _, lg in logs)
         assert all(abs(t / 1e9 - t_start) < 120 for t, _ in logs)
+    _every_hop_is_readable(tmp_path)
     # every panel of the layout has data in this run's recordings
     layout = json.loads(LAYOUT.read_text())
     signals = {**_json(tmp_path / "uav.mcap"), **_json(tmp_path / "cloud.mcap")}
@@ -126,6 +127,32 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
             assert uav[cfg["topicToRender"]] and cloud[cfg["topicToRender"]]
         else:
             raise AssertionError(f"a panel this test does not check: {pid}")
+
+
+def _every_hop_is_readable(run: Path) -> None:
+    """<topic>/fields beside each packet channel, one per packet, decoded by kind."""
+    kinds = {"/uav/tx/sensors": {"SensorPacket"}, "/cloud/tx/control": {"ControlPacket"},
+             "/uav/tx/ack": {"AckPacket"}, "/relay/in/control": {"ControlPacket"},
+             "/cloud/rx/sensors": {"SensorPacket", "RelayNotice"}}   # + lockstep notices
+    for f in ("uav", "cloud", "relay"):
+        with (run / f"{f}.mcap").open("rb") as fh:
+            summary = make_reader(fh).get_summary()
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        counts = summary.statistics.channel_message_counts
+        raw = [t for t, ch in topics.items() if ch.message_encoding == "msgpack"]
+        assert raw
+        for t in raw:
+            fields = topics[t + "/fields"]
+            assert fields.message_encoding == "json"
+            assert counts[fields.id] == counts[topics[t].id], t
+        decoded = _json(run / f"{f}.mcap")
+        for t, kind in kinds.items():
+            for m in decoded.get(t + "/fields", []):
+                assert m["kind"] in kind and m["uav_id"] == "uav1" and m["tick"] >= 0, (t, m)
+                if m["kind"] == "ControlPacket":
+                    assert len(m["u"][0]) == 4 and len(m["seq_t_ns"]) == len(m["u"])
+                if m["kind"] == "SensorPacket":
+                    assert m["signed"] and "h_m" in m["y"]
 
 
 def _field(msg: dict, dotted: str) -> float | None:

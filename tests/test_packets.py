@@ -140,3 +140,26 @@ def test_the_relay_checks_the_hop_tag_but_cannot_make_a_packet_the_uav_accepts()
     body[-16:] = hmac.new(KEYS.keys["hop"], bytes(body[:-16]), hashlib.sha256).digest()[:16]
     assert relay.decode_hop(bytes(body))[1] == FLIGHT          # ... the hop tag re-made
     assert _reason(uav, bytes(body)) == "bad_mac"              # the sender's tag fails
+
+
+def test_a_packet_is_readable_and_garbage_says_why():
+    """Issue #13: the /fields channels' decoder: every field by name, nothing verified;
+    bytes that are not a packet give the receiver's reason."""
+    import msgpack
+
+    from common.packets import readable
+
+    c = Codec(7, None)
+    s = readable(c.encode(SensorPacket("uav1", 3, 60, tuple(float(i) for i in range(11)),
+                                       2, 1, False)))
+    assert (s["kind"], s["tick"], s["flight_id"], s["ba_index"]) == ("SensorPacket", 3, 7, 1)
+    assert s["y"]["h_m"] == 6.0 and not s["signed"]
+    u = np.arange(8.0).reshape(2, 4)
+    ctl = readable(c.encode(ControlPacket.from_array("uav1", 4, 80, 20, u)))
+    assert ctl["kind"] == "ControlPacket" and ctl["u"] == u.tolist()
+    assert ctl["seq_t_ns"] == [80, 100]
+    good = c.encode(AckPacket("uav1", 5, 100, 5))
+    assert readable(good[:-1] + bytes([good[-1] ^ 1]))["error"] == "bad_crc"
+    assert readable(b"\x02\x00xx")["kind"] == "unreadable"
+    head = bytes([SCHEMA_VERSION, 0]) + msgpack.packb([99, "u", 0, 0, 0])
+    assert readable(head + zlib.crc32(head).to_bytes(4, "big"))["error"] == "bad_kind"
