@@ -301,6 +301,15 @@ def discussion(s: dict[str, Any]) -> list[str]:
                + ", ".join(f"{rs[k]['label']} {v}" for k, v in score.items())
                + f". The most: {', '.join(top)}"
                + (" (a tie: the claims do not single one out)." if len(top) > 1 else "."))
+    here, there = score.get("onboard", 0), score.get("as-read", 0)
+    roll, unstable = _classes(s, "as-read/lqg-hold", "roll")
+    out.append("- **Which placement the paper's figures most plausibly used:** "
+               + ("the lateral loop out of the loss (onboard)" if here > there else
+                  "the lateral loop in the Cloud" if there > here else "neither more than the "
+                  "other by the claims")
+               + f". With it in the Cloud {roll} of the {unstable} unstable LQG hold-input "
+               "flights fail first in roll, a failure the paper's altitude figures never show; "
+               f"onboard it reproduces {here} of the claims, in the Cloud {there}.")
     for k in ("eq13", "no-density"):
         if k in rs:
             out.append(f"- **{rs[k]['label']}** ({rs[k]['what']}): "
@@ -331,11 +340,13 @@ def markdown(s: dict[str, Any], figures: str) -> list[str]:
         "## The paper's claims under each reading", "",
         f"Per reading: {', '.join(s['controllers'])} at rates {rates[0]:.2f}..{rates[-1]:.2f}, "
         f"{s['seeds']} seeds each, and {s['runs']} Monte Carlo runs ({MC_CONTROLLER}) at "
-        + "/".join(f"{r:.0%}" for r in s["mc_rates"]) + ". A claim is judged with the "
-        f"{s['claim_rule']} threshold rule under each definition (*reading*: cloudwing's "
-        "`[stability]`; *strict*: |θ|, |φ| < 45°, airspeed 8–35 m/s, no final-window rule); "
-        "the Monte Carlo claim holds if each of the paper's counts lies inside the 95 % "
-        "Clopper-Pearson interval of ours.", "",
+        + "/".join(f"{r:.0%}" for r in s["mc_rates"]) + ". Every claim is judged under both "
+        "stability definitions (*reading*: cloudwing's `[stability]`; *strict*: |θ|, |φ| < "
+        "45°, airspeed 8–35 m/s, no final-window rule) and, where it rests on a threshold, "
+        "under the three threshold rules (the first rate with any unstable seed, with >= 10 % "
+        f"of them (cloudwing's, {s['claim_rule']}), with a majority); "
+        "the Monte Carlo claim holds if at every rate the paper's count and ours could come "
+        "from one rate (Fisher's exact test, p >= 0.05).", "",
         *claims_table(s), "",
         "Thresholds (cloudwing's definition, 95 % bootstrap intervals) and Monte Carlo counts:",
         "", *threshold_table(s), "", f"![readings]({figures}readings.png)", "",
