@@ -149,8 +149,10 @@ def markdown() -> str:
              "At the end of its run each node adds the metadata record `received_<node>`: "
              "every arrival, by bucket.", "",
              "Foxglove cannot read these bytes (a msgpack reader stops at the CRC with "
-             "\"extra data\"), so beside each packet channel the recorder's writer process "
-             "writes `<topic>/fields` (message encoding `json`): the same packet's fields, "
+             "\"extra data\"), so beside each packet channel of the UAV and the Cloud the "
+             "recorder's writer process writes `<topic>/fields` (message encoding `json`; "
+             "the relay's in/out copies are the same packets, and `/relay/decisions` says "
+             "what became of each): the same packet's fields, "
              "CRC checked but its signature not verified (a recording is read without "
              "keys): `kind` (SensorPacket, ControlPacket, AckPacket, RelayNotice, ...), "
              "`bytes`, `signed`, `hop_tagged`, `flight_id`, `uav_id`, `tick`, `t_ns` and "
@@ -199,7 +201,9 @@ def register(rec: Any, node: str, uav_id: str) -> None:
     """Declare the channels of ``node`` ("uav", "cloud", "relay" or "all") on a Recorder."""
     for t, (owner, key, _) in RAW.items():
         if node in (owner, "all"):
-            rec.raw(t, key.replace("<uav>", uav_id))
+            # the relay's copies are the endpoints' packets again (its decisions say what
+            # became of each): decoding them twice more would double the writers' work
+            rec.raw(t, key.replace("<uav>", uav_id), fields=owner != "relay")
     for t, (owner, schema) in SIGNALS.items():
         if node in (owner, "all"):
             rec.signal(t, schema)

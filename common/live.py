@@ -61,7 +61,7 @@ class LiveView:
         print(f"[{node}] live view: ws://{self.host}:{self.port} (Foxglove: Open connection "
               "> Foxglove WebSocket)", file=sys.stderr, flush=True)
 
-    def raw(self, topic: str, zenoh_key: str = "") -> str:
+    def raw(self, topic: str, zenoh_key: str = "", fields: bool = True) -> str:
         return topic                                  # bytes on the wire: the file's
 
     def signal(self, topic: str, schema: dict[str, Any]) -> str:
@@ -105,8 +105,8 @@ class Tee:
             getattr(self.rec, name)(*args)
         return getattr(self.live, name)(*args)
 
-    def raw(self, topic: str, zenoh_key: str = "") -> str:
-        return self._both("raw", topic, zenoh_key)
+    def raw(self, topic: str, zenoh_key: str = "", fields: bool = True) -> str:
+        return self._both("raw", topic, zenoh_key, fields)
 
     def signal(self, topic: str, schema: dict[str, Any]) -> str:
         return self._both("signal", topic, schema)

@@ -92,10 +92,12 @@ class Recorder:
         """An MCAP metadata record (e.g. a node's counters at the end of its run)."""
         self._ctl(K_META, {"name": name, "data": data})
 
-    def raw(self, topic: str, zenoh_key: str = "") -> str:
-        """A channel of packets as bytes on the wire (msgpack message encoding)."""
+    def raw(self, topic: str, zenoh_key: str = "", fields: bool = True) -> str:
+        """A channel of packets as bytes on the wire (msgpack message encoding), and with
+        ``fields`` its ``<topic>/fields`` (the packets decoded by the writer process)."""
         self._ids[topic] = len(self._ids) + 1
-        self._ctl(K_RAW, {"id": self._ids[topic], "topic": topic, "key": zenoh_key})
+        self._ctl(K_RAW, {"id": self._ids[topic], "topic": topic, "key": zenoh_key,
+                          "fields": fields})
         return topic
 
     def signal(self, topic: str, schema: dict[str, Any]) -> str:
@@ -193,8 +195,6 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
                   fields: dict[int, int] | None = None) -> tuple[int, int]:
     """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence).
     ``fields``: our channel id -> its ``/fields`` channel, for the packet channels."""
-    from common.packets import readable
-
     fields = {} if fields is None else fields
     pos, n = 0, len(buf)
     add = w.add_message
@@ -212,6 +212,7 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
             add(ids[cid], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
             fid = fields.get(cid)
             if fid is not None:
+                from common.packets import readable  # imported only by a writer that decodes
                 seq += 1
                 try:
                     text = orjson.dumps(readable(bytes(data)))
@@ -229,9 +230,10 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
         b = json.loads(buf[pos + _CTL.size:end])
         if kind == K_RAW:
             ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0, {"zenoh_key": b["key"]})
-            sid = w.register_schema(b["topic"] + FIELDS_SUFFIX, "jsonschema",
-                                    json.dumps(FIELDS_SCHEMA).encode())
-            fields[b["id"]] = w.register_channel(b["topic"] + FIELDS_SUFFIX, "json", sid)
+            if b.get("fields", True):
+                sid = w.register_schema(b["topic"] + FIELDS_SUFFIX, "jsonschema",
+                                        json.dumps(FIELDS_SCHEMA).encode())
+                fields[b["id"]] = w.register_channel(b["topic"] + FIELDS_SUFFIX, "json", sid)
         elif kind == K_JSON:
             sid = w.register_schema(b["topic"], "jsonschema", json.dumps(b["schema"]).encode())
             ids[b["id"]] = w.register_channel(b["topic"], "json", sid)

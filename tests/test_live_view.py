@@ -130,11 +130,12 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
 
 
 def _every_hop_is_readable(run: Path) -> None:
-    """<topic>/fields beside each packet channel, one per packet, decoded by kind."""
+    """<topic>/fields beside each packet channel of the UAV and the Cloud, one per packet,
+    decoded by kind."""
     kinds = {"/uav/tx/sensors": {"SensorPacket"}, "/cloud/tx/control": {"ControlPacket"},
-             "/uav/tx/ack": {"AckPacket"}, "/relay/in/control": {"ControlPacket"},
+             "/uav/tx/ack": {"AckPacket"}, "/uav/rx/control": {"ControlPacket", "RelayNotice"},
              "/cloud/rx/sensors": {"SensorPacket", "RelayNotice"}}   # + lockstep notices
-    for f in ("uav", "cloud", "relay"):
+    for f in ("uav", "cloud", "relay"):   # the relay's copies: the endpoints' packets again
         with (run / f"{f}.mcap").open("rb") as fh:
             summary = make_reader(fh).get_summary()
         topics = {ch.topic: ch for ch in summary.channels.values()}
@@ -142,6 +143,9 @@ def _every_hop_is_readable(run: Path) -> None:
         raw = [t for t, ch in topics.items() if ch.message_encoding == "msgpack"]
         assert raw
         for t in raw:
+            if f == "relay":
+                assert t + "/fields" not in topics
+                continue
             fields = topics[t + "/fields"]
             assert fields.message_encoding == "json"
             assert counts[fields.id] == counts[topics[t].id], t

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import CloudwingError
-from common.recorder import RecordingError, iter_file, read_metadata
+from common.recorder import FIELDS_SUFFIX, RecordingError, iter_file, read_metadata
 from common.scenario import Scenario
 from common.settings import build
 
@@ -82,6 +82,8 @@ def load(target: str | Path) -> FlightLog:
             for topic, enc, t_ns, data, chmeta in iter_file(f):
                 n += 1
                 if enc == "json":
+                    if topic.endswith(FIELDS_SUFFIX):   # packets decoded again: views only
+                        continue
                     signals[topic].append(json.loads(data))
                 elif enc != "msgpack":       # well-known schemas (map, 3D, logs): views only
                     continue
