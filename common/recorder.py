@@ -191,11 +191,37 @@ FIELDS_SCHEMA = {
     "required": ["bytes", "kind"]}
 
 
+# The /fields are decoded when the recording ends, not while the flight runs: decoding
+# every packet as it comes costs a 2-core machine a quarter of its lockstep speed and
+# ~1.4 ms of real-time p99 latency (bench.bench_distributed, measured).  Past this much
+# pending, they are decoded at once (a very long flight must not grow the writer).
+FIELDS_PENDING_MAX = 64 * 1024 * 1024
+
+
+def _write_fields(w: Writer, pending: list[tuple[int, int, bytes]], seq: int) -> int:
+    """The /fields messages of the packets in ``pending`` (emptied); the last sequence."""
+    from common.packets import readable  # imported only by a writer that decodes
+
+    for fid, t_ns, data in pending:
+        seq += 1
+        try:
+            text = orjson.dumps(readable(data))
+        except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
+            text = orjson.dumps({"bytes": len(data), "kind": "unreadable",
+                                 "error": "not_json"})
+        w.add_message(fid, log_time=t_ns, data=text, publish_time=t_ns, sequence=seq)
+    pending.clear()
+    return seq
+
+
 def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
-                  fields: dict[int, int] | None = None) -> tuple[int, int]:
+                  fields: dict[int, int] | None = None,
+                  pending: list[tuple[int, int, bytes]] | None = None) -> tuple[int, int]:
     """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence).
-    ``fields``: our channel id -> its ``/fields`` channel, for the packet channels."""
+    ``fields``: our channel id -> its ``/fields`` channel; the packets of those channels
+    are appended to ``pending`` for :func:`_write_fields` (decoded now if None)."""
     fields = {} if fields is None else fields
+    later: list[tuple[int, int, bytes]] = [] if pending is None else pending
     pos, n = 0, len(buf)
     add = w.add_message
     while pos < n:
@@ -212,14 +238,7 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
             add(ids[cid], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
             fid = fields.get(cid)
             if fid is not None:
-                from common.packets import readable  # imported only by a writer that decodes
-                seq += 1
-                try:
-                    text = orjson.dumps(readable(bytes(data)))
-                except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
-                    text = orjson.dumps({"bytes": len(data), "kind": "unreadable",
-                                         "error": "not_json"})
-                add(fid, log_time=t_ns, data=text, publish_time=t_ns, sequence=seq)
+                later.append((fid, t_ns, bytes(data)))
             pos = end
             continue
         if pos + _CTL.size > n:
@@ -243,6 +262,8 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
         elif kind == K_META:
             w.add_metadata(b["name"], b["data"])
         pos = end
+    if pending is None and later:
+        seq = _write_fields(w, later, seq)
     return pos, seq
 
 
@@ -261,6 +282,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
         w.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
         ids: dict[int, int] = {}
         fields: dict[int, int] = {}
+        pending: list[tuple[int, int, bytes]] = []
         last = time.monotonic()
         seq = 0
         buf = b""
@@ -278,13 +300,16 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
                 break
             dirty = True
             buf = buf + chunk if buf else chunk
-            pos, seq = _write_frames(w, buf, ids, seq, fields)
+            pos, seq = _write_frames(w, buf, ids, seq, fields, pending)
+            if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
+                seq = _write_fields(w, pending, seq)
             buf = buf[pos:]
             now = time.monotonic()
             if now - last >= flush_every_s:
                 w.flush()
                 dirty = False
                 last = now
+        _write_fields(w, pending, seq)          # the flight is over: decode its packets
         w.finish()
     return 0
 
