@@ -77,13 +77,11 @@ class LiveView:
             message_encoding=message_encoding, context=self.ctx)
         return topic
 
-    def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
+    def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """``data`` serialised (the :class:`Tee` does it once for the file and the view)."""
         ch = self.channels.get(topic)
-        if ch is None:
-            return
-        if not isinstance(data, bytes | bytearray):
-            data = orjson.dumps(data, option=_ORJ)
-        ch.log(bytes(data), log_time=log_time_ns + self.time_origin_ns)
+        if ch is not None:
+            ch.log(bytes(data), log_time=log_time_ns + self.time_origin_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         pass
@@ -98,7 +96,6 @@ class Tee:
     def __init__(self, rec: Any, live: LiveView) -> None:
         self.rec, self.live = rec, live
         self.time_origin_ns = live.time_origin_ns
-        self.path = getattr(rec, "path", None)
 
     def _both(self, name: str, *args: Any) -> str:
         if self.rec is not None:
@@ -133,6 +130,3 @@ class Tee:
                 self.rec.close()
         finally:
             self.live.close()
-
-    def __getattr__(self, name: str) -> Any:       # written, dropped, error ... of the file
-        return getattr(self.rec, name)

@@ -215,13 +215,11 @@ def _write_fields(w: Writer, pending: list[tuple[int, int, bytes]], seq: int) ->
 
 
 def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
-                  fields: dict[int, int] | None = None,
-                  pending: list[tuple[int, int, bytes]] | None = None) -> tuple[int, int]:
+                  fields: dict[int, int], pending: list[tuple[int, int, bytes]]
+                  ) -> tuple[int, int]:
     """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence).
     ``fields``: our channel id -> its ``/fields`` channel; the packets of those channels
-    are appended to ``pending`` for :func:`_write_fields` (decoded now if None)."""
-    fields = {} if fields is None else fields
-    later: list[tuple[int, int, bytes]] = [] if pending is None else pending
+    are appended to ``pending`` for :func:`_write_fields`."""
     pos, n = 0, len(buf)
     add = w.add_message
     while pos < n:
@@ -238,7 +236,7 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
             add(ids[cid], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
             fid = fields.get(cid)
             if fid is not None:
-                later.append((fid, t_ns, bytes(data)))
+                pending.append((fid, t_ns, bytes(data)))
             pos = end
             continue
         if pos + _CTL.size > n:
@@ -262,8 +260,6 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
         elif kind == K_META:
             w.add_metadata(b["name"], b["data"])
         pos = end
-    if pending is None and later:
-        seq = _write_fields(w, later, seq)
     return pos, seq
 
 

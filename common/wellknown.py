@@ -17,7 +17,6 @@ from foxglove import messages as fm
 
 from common.flight_model import PHI, PSI, THETA, D, E, N
 
-# Origin of the local frame (the scenario's [view] section; its default is this).
 WGS84_A = 6378137.0                  # semi-major axis [m]
 WGS84_E2 = 6.69437999014e-3          # first eccentricity squared
 

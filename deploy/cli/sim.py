@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from deploy.cli.scenario_args import scenario_from_args
 from deploy.inprocess import fly
@@ -22,12 +23,10 @@ def run(args: argparse.Namespace) -> int:
         from deploy.runs.rundir import run_metadata
         from netem.profile import scenario_profile
 
-        meta = run_metadata(sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed,
-                            "uav1")
-        origin = int(meta["run"]["started_ns"])     # virtual times from the real start
-        meta["run"]["time_origin_ns"] = str(origin)
-        rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=meta,
-                       time_origin_ns=origin)
+        origin = time.time_ns()                    # virtual times from the real start
+        rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
+            sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1", origin),
+            time_origin_ns=origin)
         register(rec, "all", "uav1")
     try:
         flight = fly(sc, recorder=rec)

@@ -314,7 +314,18 @@ def sensitivity(rows: list[dict[str, Any]], groups: tuple[str, ...] | list[str],
                     "threshold": t["threshold"], "ci_low": t["ci_low"],
                     "ci_high": t["ci_high"]}
             out[dname][g]["unstable"] = [row["unstable"] for row in table]
+            out[dname][g]["rates"] = [row["rate"] for row in table]
     return out
+
+
+def short_rate(r: float | None) -> str:
+    """A threshold as the tables print it: '65%', or 'none' when no rate reaches it."""
+    return "none" if r is None else f"{r:.0%}"
+
+
+def failure_cell(by: dict[str, int]) -> str:
+    """'pitch 9, final_window 9': one rate's failure classes, most frequent first."""
+    return ", ".join(f"{k} {n}" for k, n in sorted(by.items(), key=lambda x: -x[1]))
 
 
 def failure_breakdown(rows: list[dict[str, Any]], groups: tuple[str, ...] | list[str]

@@ -22,8 +22,10 @@ from deploy.experiments.paper import (
     CampaignSettings,
     definitions,
     failure_breakdown,
+    failure_cell,
     rate_of,
     sensitivity,
+    short_rate,
 )
 
 CONTROLLERS = ("mpc", "lqg-hold")     # the two lines of the paper's Fig. 2
@@ -97,10 +99,6 @@ def _verdict(ok: bool | None, shown: str) -> dict[str, Any]:
     return {"reproduces": ok, "shown": shown}
 
 
-def _rate(r: float | None) -> str:
-    return "none" if r is None else f"{r:.0%}"
-
-
 def _mc_consistent(ours: int, runs: int, paper: int) -> bool:
     """Our unstable count of ``runs`` and the paper's of its runs could come from one
     rate: Fisher's exact test, p >= 0.05 (the paper's count is a sample too)."""
@@ -136,9 +134,9 @@ def claims(sens: dict[str, Any], rates: list[float], r: PaperReading, runs: int,
             _mc_consistent(n, runs, p) for n, (_, p) in zip(counts, PAPER.fig4_unstable,
                                                            strict=True)))
         out[dname] = {
-            "lqg_hold_from": _verdict(lqg_ok, _rate(hold)),
-            "mpc_stable_at": _verdict(mpc_ok, _rate(mpc)),
-            "ordering": _verdict(order, f"{_rate(mpc)} vs {_rate(hold)}"),
+            "lqg_hold_from": _verdict(lqg_ok, short_rate(hold)),
+            "mpc_stable_at": _verdict(mpc_ok, short_rate(mpc)),
+            "ordering": _verdict(order, f"{short_rate(mpc)} vs {short_rate(hold)}"),
             "monte_carlo": _verdict(mc_ok, "/".join("-" if n is None else str(n)
                                                     for n in counts)),
         }
@@ -188,9 +186,6 @@ def summarise(cs: CampaignSettings, sc: Scenario, rows: list[dict[str, Any]],
     tables = {g: by_rate(rows, g, rate_of) for g in groups}
     sens = sensitivity(rows, groups, sc)
     rates = sorted(cs.rates)
-    for g in groups:                          # the rates each group's counts are at
-        for dname in sens:
-            sens[dname][g]["rates"] = [row["rate"] for row in tables[g]]
     return {**base, "seeds": cs.seeds, "runs": cs.runs, "controllers": list(CONTROLLERS),
             "mc_rates": list(mc_rates()), "readings": [asdict(r) for r in rs],
             "definitions": list(definitions(sc)), "claim_rule": CLAIM_RULE,
@@ -210,7 +205,7 @@ def _yes(v: dict[str, Any]) -> str:
 
 
 def _ci(t: dict[str, Any]) -> str:
-    return f"{_rate(t['threshold'])} [{_rate(t['ci_low'])}, {_rate(t['ci_high'])}]"
+    return f"{short_rate(t['threshold'])} [{short_rate(t['ci_low'])}, {short_rate(t['ci_high'])}]"
 
 
 def claims_table(s: dict[str, Any]) -> list[str]:
@@ -258,9 +253,8 @@ def failures_table(s: dict[str, Any]) -> list[str]:
     for r in s["readings"]:
         for c in s["controllers"]:
             for rate, by in sorted(s["failures"].get(f"{r['key']}/{c}", {}).items()):
-                what = ", ".join(f"{k} {n}" for k, n in sorted(by.items(), key=lambda x: -x[1]))
                 md.append(f"| {r['label']} | {c} | {float(rate):.0%} | {sum(by.values())} | "
-                          f"{what} |")
+                          f"{failure_cell(by)} |")
     return md
 
 

@@ -36,7 +36,9 @@ from deploy.experiments.paper import (
     SCENARIO,
     VARIANT_CAMPAIGNS,
     VariantCampaign,
+    failure_cell,
     reading,
+    short_rate,
 )
 
 Summary = dict[str, Any]
@@ -122,8 +124,7 @@ def failure_table(s: Summary) -> list[str]:
     md = ["| controller | rate | unstable | what failed first |", "|---|---|---|---|"]
     for c in s["controllers"]:
         for rate, by in sorted(fb.get(c, {}).items()):
-            what = ", ".join(f"{k} {n}" for k, n in sorted(by.items(), key=lambda x: -x[1]))
-            md.append(f"| {c} | {float(rate):.0%} | {sum(by.values())} | {what} |")
+            md.append(f"| {c} | {float(rate):.0%} | {sum(by.values())} | {failure_cell(by)} |")
     return md
 
 
@@ -138,13 +139,9 @@ def sensitivity_table(s: Summary) -> list[str]:
             t = sens.get(dname, {}).get(c)
             if t:
                 md.append(f"| {c} | {dname} | " + " | ".join(
-                    f"{_short(t[r]['threshold'])} [{_short(t[r]['ci_low'])}, "
-                    f"{_short(t[r]['ci_high'])}]" for r in rules) + " |")
+                    f"{short_rate(t[r]['threshold'])} [{short_rate(t[r]['ci_low'])}, "
+                    f"{short_rate(t[r]['ci_high'])}]" for r in rules) + " |")
     return md
-
-
-def _short(r: float | None) -> str:
-    return "none" if r is None else f"{r:.0%}"
 
 
 SENSITIVITY_NOTE = ("*reading*: cloudwing's definition (the scenario's `[stability]`); "

@@ -24,11 +24,13 @@ def default_run_dir() -> Path:
 
 
 def run_metadata(sc: Scenario, profile: Profile, node: str, timing: str, seed: int,
-                 uav_id: str) -> dict[str, dict[str, str]]:
+                 uav_id: str, time_origin_ns: int = 0) -> dict[str, dict[str, str]]:
+    """The metadata records of a node's file; ``time_origin_ns``: what its log times count
+    from (0: they are the wall clock)."""
     return {"scenario": {"json": json.dumps(scenario_table(sc))},
             "profile": {"json": json.dumps(profile.to_table())},
             "run": {"node": node, "timing": timing, "seed": str(seed), "uav_id": uav_id,
-                    "started_ns": str(time.time_ns())}}
+                    "started_ns": str(time.time_ns()), "time_origin_ns": str(time_origin_ns)}}
 
 
 def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> None:
@@ -81,9 +83,9 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
             path = run_dir / f"{stem or node}.mcap"
         write_run_files(run_dir, sc, profile)
         origin = 0 if timing == "realtime" else run_time_origin(run_dir)
-        meta = run_metadata(sc, profile, node, timing, sc.network.seed, uav_id)
-        meta["run"]["time_origin_ns"] = str(origin)
-        rec = Recorder(path, node, metadata=meta, time_origin_ns=origin)
+        rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
+                                                         sc.network.seed, uav_id, origin),
+                       time_origin_ns=origin)
     from common.channels import register
 
     out: Any = rec
