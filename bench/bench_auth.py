@@ -19,9 +19,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from common.auth import generate
-from common.measurement import N_MEASUREMENTS
-from common.packets import F_HOP, TAG_BYTES, Codec, ControlPacket, SensorPacket
+from cloudwing.common.auth import generate
+from cloudwing.common.measurement import N_MEASUREMENTS
+from cloudwing.common.packets import F_HOP, TAG_BYTES, Codec, ControlPacket, SensorPacket
 
 
 def per_call_us(fn: Callable[[], object], number: int, repeats: int) -> float:

@@ -20,8 +20,8 @@ LOSSY = {"network__sensor_loss_rate": 0.3, "network__actuator_loss_rate": 0.3}
 
 
 def cloud_step_times(overrides: dict) -> list[float]:
-    from common.scenario import load_scenario
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
 
     sc = load_scenario("paper").with_overrides(**LOSSY, **overrides)
     steps = fly(sc, stop_when_diverged=False).record.trimmed()["cloud_step_us"]
@@ -29,8 +29,8 @@ def cloud_step_times(overrides: dict) -> list[float]:
 
 
 def main() -> None:
-    from common.scenario import load_scenario
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
 
     for label, over in (("mpc Nc=1 (exact box QP)", {}),
                         ("mpc Nc=5 (OSQP)", {"mpc__Nc": 5}),

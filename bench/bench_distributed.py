@@ -20,7 +20,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from deploy.launch.stack import fly_stack
+from cloudwing.deploy.launch.stack import fly_stack
 
 MODES = {"tls": [], "tcp": ["--no-tls"], "insecure": ["--insecure"]}
 

@@ -27,7 +27,7 @@ ROOT = Path(__file__).parents[1]
 def fly(n: int, timing: str, duration_s: float, nc: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
-        cmd = [sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", str(n),
+        cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", "fleet", "--uavs", str(n),
                "--uav-procs", "1", "--emulate", "--timing", timing, "--duration-s", str(duration_s),
                "--profile", "lossless", "--no-record", "--out", str(out),
                "--set", f"mpc.Nc={nc}"]

@@ -21,8 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SNIPPET = """
 import statistics, time
-from common.scenario import load_scenario
-from deploy.inprocess import fly
+from cloudwing.common.scenario import load_scenario
+from cloudwing.deploy.inprocess import fly
 sc = load_scenario("paper").with_overrides(network__sensor_loss_rate=0.3,
                                            network__actuator_loss_rate=0.3)
 fly(sc)

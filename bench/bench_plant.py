@@ -16,11 +16,11 @@ from bench.common import median_rate
 
 
 def measure(steps: int, substeps: int) -> float:
-    from common.airframe import load_airframe
-    from common.scenario import FlightSettings
-    from common.trim import solve_trim
-    from uav_node.plant import Plant
-    from uav_node.sensors import Sensors
+    from cloudwing.common.airframe import load_airframe
+    from cloudwing.common.scenario import FlightSettings
+    from cloudwing.common.trim import solve_trim
+    from cloudwing.uav_node.plant import Plant
+    from cloudwing.uav_node.sensors import Sensors
 
     f = FlightSettings()             # the scenario defaults: 17 m/s, 100 m, Ts = 0.02 s
     af = load_airframe()

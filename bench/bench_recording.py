@@ -10,7 +10,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from deploy.launch.stack import fly_stack
+from cloudwing.deploy.launch.stack import fly_stack
 
 
 def flight(record: bool) -> tuple[float, int]:

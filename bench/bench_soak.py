@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.launch.stack import free_port, start_stack
+from cloudwing.deploy.launch.stack import free_port, start_stack
 
 
 def rss_kb(pid: int) -> float:

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from cloud_node.controller_buffer import ControllerBuffer
-from cloud_node.design import (
+from cloudwing.cloud_node.controller_buffer import ControllerBuffer
+from cloudwing.cloud_node.design import (
     CloudDesign,
     lat_mpc,
     lon_mpc,
@@ -28,16 +28,16 @@ from cloud_node.design import (
     lq_servo,
     outer_pid,
 )
-from cloud_node.kfln import Kfln, KflnState
-from cloud_node.pid import PidState
-from common.angles import wrap_angle
-from common.flight_model import AIL, ELEV, RUD, THR
-from common.linearisation import LAT_PHI, LAT_R, LON_Q, LON_THETA, LON_Z
-from common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
-from common.packets import ControlPacket, SensorPacket
-from common.reference import AltitudeReference
-from common.scenario import Scenario
-from common.smallmat import matvec
+from cloudwing.cloud_node.kfln import Kfln, KflnState
+from cloudwing.cloud_node.pid import PidState
+from cloudwing.common.angles import wrap_angle
+from cloudwing.common.flight_model import AIL, ELEV, RUD, THR
+from cloudwing.common.linearisation import LAT_PHI, LAT_R, LON_Q, LON_THETA, LON_Z
+from cloudwing.common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
+from cloudwing.common.packets import ControlPacket, SensorPacket
+from cloudwing.common.reference import AltitudeReference
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.smallmat import matvec
 
 N_INPUTS = 4     # a control packet's row: elevator, aileron, rudder [rad], throttle
 

@@ -17,15 +17,15 @@ from typing import Literal
 
 import numpy as np
 
-from cloud_node.lqg import LqServo, LqTracker, match_rho, rise_time
-from cloud_node.mpc import Mpc
-from cloud_node.pid import Pid, PidState
-from common.airframe import Airframe
-from common.errors import ConfigError
-from common.flight_model import ELEV, THETA, THR
-from common.linearisation import LON_THETA, LON_Z, LinearModel, linearise
-from common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
-from common.trim import Trim, solve_trim
+from cloudwing.cloud_node.lqg import LqServo, LqTracker, match_rho, rise_time
+from cloudwing.cloud_node.mpc import Mpc
+from cloudwing.cloud_node.pid import Pid, PidState
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.flight_model import ELEV, THETA, THR
+from cloudwing.common.linearisation import LON_THETA, LON_Z, LinearModel, linearise
+from cloudwing.common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
+from cloudwing.common.trim import Trim, solve_trim
 
 Law = Literal["mpc", "lq", "lq-servo"]
 Strategy = Literal["predictive", "hold", "zero"]

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from common.smallmat import (
+from cloudwing.common.smallmat import (
     add_matvec,
     add_mul,
     add_mul_abt,

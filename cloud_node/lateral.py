@@ -20,14 +20,14 @@ import math
 
 import numpy as np
 
-from cloud_node.design import CloudDesign, lat_mpc, lq_lat, outer_pid
-from cloud_node.kfln import Kfln
-from cloud_node.pid import PidState
-from common.angles import wrap_angle
-from common.flight_model import AIL, THR
-from common.linearisation import LAT_PHI
-from common.measurement import Y_P, Y_PHI, Y_PSI, Y_R
-from common.scenario import Scenario
+from cloudwing.cloud_node.design import CloudDesign, lat_mpc, lq_lat, outer_pid
+from cloudwing.cloud_node.kfln import Kfln
+from cloudwing.cloud_node.pid import PidState
+from cloudwing.common.angles import wrap_angle
+from cloudwing.common.flight_model import AIL, THR
+from cloudwing.common.linearisation import LAT_PHI
+from cloudwing.common.measurement import Y_P, Y_PHI, Y_PSI, Y_R
+from cloudwing.common.scenario import Scenario
 
 
 class OnboardLateral:

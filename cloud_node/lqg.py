@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import solve_discrete_are
 
-from common.smallmat import matvec
+from cloudwing.common.smallmat import matvec
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ import osqp
 import scipy.sparse as sp
 from numba import njit
 
-from common.smallmat import matvec, solve
+from cloudwing.common.smallmat import matvec, solve
 
 Solver = Literal["auto", "osqp", "closed_form"]
 

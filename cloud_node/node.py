@@ -22,14 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from cloud_node import telemetry
-from cloud_node.cloud import Cloud
-from cloud_node.design import design
-from common import wellknown
-from common.airframe import load_named_airframe
-from common.measurement import N_MEASUREMENTS
-from common.metrics import drop_metrics
-from common.packets import (
+from cloudwing.cloud_node import telemetry
+from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.design import design
+from cloudwing.common import wellknown
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.measurement import N_MEASUREMENTS
+from cloudwing.common.metrics import drop_metrics
+from cloudwing.common.packets import (
     DECODE_REASONS,
     AckPacket,
     Codec,
@@ -37,10 +37,10 @@ from common.packets import (
     RelayNotice,
     SensorPacket,
 )
-from common.recorder import Recorder
-from common.scenario import Scenario
-from common.tick_inbox import TickInbox
-from common.transport import (
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.tick_inbox import TickInbox
+from cloudwing.common.transport import (
     Arrival,
     StopFlag,
     ZenohNode,
@@ -282,9 +282,9 @@ class CloudFlight:
         keys may change in flight (:data:`cloud_node.cloud.IN_FLIGHT`); the new
         controllers are built on a thread, off the control path, and switched in at a
         tick boundary (``at_tick``, or the next one)."""
-        from cloud_node.cloud import in_flight, lateral_key
-        from common.errors import ConfigError
-        from common.packets import RelayReply, fresh_request
+        from cloudwing.cloud_node.cloud import in_flight, lateral_key
+        from cloudwing.common.errors import ConfigError
+        from cloudwing.common.packets import RelayReply, fresh_request
 
         asked = 0
 

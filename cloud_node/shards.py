@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 
-from common.errors import ConfigError
+from cloudwing.common.errors import ConfigError
 
 
 def shard_names(n: int) -> list[str]:

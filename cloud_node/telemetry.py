@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from cloud_node.cloud import BcTick, CloudTick
-from common.channels import INPUTS, LAT, LON
-from common.recorder import Recorder
-from common.tick_record import TickRecord
+from cloudwing.cloud_node.cloud import BcTick, CloudTick
+from cloudwing.common.channels import INPUTS, LAT, LON
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.tick_record import TickRecord
 
 
 def record_tick(rec: TickRecord, ct: CloudTick, bt: BcTick, step_us: float) -> None:

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.pki import common_name
-from common.transport import ROOT
+from cloudwing.common.pki import common_name
+from cloudwing.common.transport import ROOT
 
 # role -> [(flow, messages, key suffixes under cloudwing/<id>/)]
 _LIVELINESS_WATCH = [("ingress", ["declare_liveliness_subscriber", "liveliness_query"],

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import AirframeError, ConfigError
-from common.settings import build, load_toml, packaged_or_path, setting
+from cloudwing.common.errors import AirframeError, ConfigError
+from cloudwing.common.settings import build, load_toml, packaged_or_path, setting
 
 Vec3 = tuple[float, float, float]
 
@@ -243,13 +243,13 @@ def _matrix(value: Any, source: str, key: str) -> tuple[tuple[float, ...], ...]:
 
 
 def default_airframe_path() -> Path:
-    return Path(str(resources.files("common.airframes").joinpath("ultrastick25e.toml")))
+    return Path(str(resources.files("cloudwing.common.airframes").joinpath("ultrastick25e.toml")))
 
 
 def airframe_path(name_or_path: str) -> Path:
     """A packaged airframe by name (``ultrastick25e``) or a TOML path."""
     try:
-        return packaged_or_path(name_or_path, "common.airframes", "airframe")
+        return packaged_or_path(name_or_path, "cloudwing.common.airframes", "airframe")
     except ConfigError as exc:
         raise AirframeError(exc.source, "flight.airframe", str(exc).split("' ", 1)[-1]) from None
 

@@ -25,8 +25,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import ConfigError
-from common.packets import Codec
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.packets import Codec
 
 KEY_NAMES = ("link", "hop", "relay", "operator")
 # role -> {sender role whose packets it signs or verifies (or "hop"): key name}

@@ -1,6 +1,6 @@
 """Every MCAP channel cloudwing records, with its JSON Schema: the one place they are defined.
 
-``docs/channels.md`` is generated from this module (``python -m common.channels``) and a
+``docs/channels.md`` is generated from this module (``python -m cloudwing.common.channels``) and a
 test keeps it in step.  Raw channels carry packets exactly as bytes on the wire
 (message encoding ``msgpack``, CRC32 appended, see ``common/packets.py``); their
 ``zenoh_key`` metadata says which key they travelled on (``<uav>`` = the UAV id).
@@ -138,7 +138,7 @@ WELL_KNOWN: dict[str, tuple[str, str, str]] = {
 
 def markdown() -> str:
     lines = ["# MCAP channels", "",
-             "Generated from `common/channels.py` (`python -m common.channels > "
+             "Generated from `common/channels.py` (`python -m cloudwing.common.channels > "
              "docs/channels.md`). Every node writes `<node>.mcap` in the run directory; "
              "`cloudwing sim --mcap FILE` writes all of them into one file. Log time: integer "
              "nanoseconds (k·Ts in lockstep and in-process runs, wall clock in real time).",
@@ -161,7 +161,7 @@ def markdown() -> str:
              "the message's own fields (`y` by name, `u` as rows of elevator, aileron, "
              "rudder, throttle); bytes that are not a packet (corrupted or foreign) give "
              "`kind: unreadable` and the `error` the receiver counted. "
-             "`common.packets.readable` decodes one.", "",
+             "`cloudwing.common.packets.readable` decodes one.", "",
              "Wire layout, byte by byte:", "",
              "| bytes | field |", "|---|---|",
              "| 1 | version (2) |",
@@ -209,7 +209,7 @@ def register(rec: Any, node: str, uav_id: str) -> None:
     for t, (owner, schema) in SIGNALS.items():
         if node in (owner, "all"):
             rec.signal(t, schema)
-    from common.wellknown import SCHEMAS
+    from cloudwing.common.wellknown import SCHEMAS
 
     for t, (owner, name, _) in WELL_KNOWN.items():
         if node in (owner, "all") or owner == "every node":

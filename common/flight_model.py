@@ -19,9 +19,9 @@ import math
 import numpy as np
 from numba import njit
 
-from common.airframe import Airframe
-from common.atmosphere import density_kg_m3
-from common.errors import AirframeError
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.atmosphere import density_kg_m3
+from cloudwing.common.errors import AirframeError
 
 # state indices
 U, V, W, P, Q, R, PHI, THETA, PSI, N, E, D, OMEGA = range(13)

@@ -16,8 +16,8 @@ from typing import Literal
 import numpy as np
 from scipy.linalg import expm
 
-from common.airframe import Airframe
-from common.flight_model import (
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.flight_model import (
     AIL,
     ELEV,
     N_STATES,
@@ -33,7 +33,7 @@ from common.flight_model import (
     derivatives_py,
     pack_params,
 )
-from common.trim import Trim
+from cloudwing.common.trim import Trim
 
 AltitudeForm = Literal["paper", "full"]
 LON_STATES = (W, Q, THETA, D)

@@ -21,7 +21,7 @@ from typing import Any
 
 import orjson
 
-from common.errors import ConfigError
+from cloudwing.common.errors import ConfigError
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from common.scenario import StabilitySettings
+from cloudwing.common.scenario import StabilitySettings
 
 
 def longest_run(flags: np.ndarray) -> int:

@@ -29,8 +29,8 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-from common.errors import CloudwingError
-from common.measurement import MEASUREMENT_NAMES, N_MEASUREMENTS
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.measurement import MEASUREMENT_NAMES, N_MEASUREMENTS
 
 SCHEMA_VERSION = 2
 MAX_TICK = 2**32 - 1          # 2.7 years at 50 Hz: no honest tick is larger

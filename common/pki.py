@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from common.errors import ConfigError
+from cloudwing.common.errors import ConfigError
 
 if TYPE_CHECKING:
     from cryptography import x509

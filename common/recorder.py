@@ -36,7 +36,7 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
-from common.errors import CloudwingError
+from cloudwing.common.errors import CloudwingError
 
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
@@ -67,7 +67,7 @@ class Recorder:
         except OSError:
             pass
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "common.recorder", str(self.path), node,
+            [sys.executable, "-m", "cloudwing.common.recorder", str(self.path), node,
              str(flush_every_s), str(chunk_size)], stdin=r, close_fds=True)
         os.close(r)
         os.set_blocking(w, False)
@@ -200,7 +200,7 @@ FIELDS_PENDING_MAX = 64 * 1024 * 1024
 
 def _write_fields(w: Writer, pending: list[tuple[int, int, bytes]], seq: int) -> int:
     """The /fields messages of the packets in ``pending`` (emptied); the last sequence."""
-    from common.packets import readable  # imported only by a writer that decodes
+    from cloudwing.common.packets import readable  # imported only by a writer that decodes
 
     for fid, t_ns, data in pending:
         seq += 1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.scenario import Scenario
+from cloudwing.common.scenario import Scenario
 
 VARY_STREAM = 0x5EF   # the reference's own random stream of a seed (not the loss model's)
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from common.errors import ConfigError
-from common.settings import (
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.settings import (
     build,
     load_toml,
     merge,
@@ -321,7 +321,7 @@ class Scenario:
 
 def scenario_path(name_or_path: str) -> Path:
     """A packaged scenario by name (``paper``) or any TOML path."""
-    return packaged_or_path(name_or_path, "scenarios", "scenario")
+    return packaged_or_path(name_or_path, "cloudwing.scenarios", "scenario")
 
 
 def scenario_data(name_or_path: str, _seen: tuple[str, ...] = ()) -> dict[str, Any]:

@@ -16,7 +16,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from common.errors import ConfigError
+from cloudwing.common.errors import ConfigError
 
 T = TypeVar("T")
 

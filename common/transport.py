@@ -34,8 +34,8 @@ from typing import Any
 
 import zenoh
 
-from common.errors import ConfigError
-from common.pki import TlsFiles
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.pki import TlsFiles
 
 ROOT = "cloudwing"
 _TX = {"sensor": "uav/tx/sensors", "control": "cloud/tx/control", "ack": "uav/tx/ack"}

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import root
 
-from common.airframe import Airframe
-from common.errors import TrimError
-from common.flight_model import (
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.errors import TrimError
+from cloudwing.common.flight_model import (
     AIL,
     ELEV,
     N_STATES,

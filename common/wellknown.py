@@ -15,7 +15,7 @@ from typing import Any
 
 from foxglove import messages as fm
 
-from common.flight_model import PHI, PSI, THETA, D, E, N
+from cloudwing.common.flight_model import PHI, PSI, THETA, D, E, N
 
 WGS84_A = 6378137.0                  # semi-major axis [m]
 WGS84_E2 = 6.69437999014e-3          # first eccentricity squared

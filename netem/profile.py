@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.errors import ConfigError
-from common.scenario import Scenario
-from common.settings import build, load_toml, packaged_or_path, setting, to_table
-from netem.loss_models import (
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.settings import build, load_toml, packaged_or_path, setting, to_table
+from cloudwing.netem.loss_models import (
     CHANNELS,
     S_CORRUPT,
     S_DELAY,
@@ -156,7 +156,7 @@ def profile_from_rates(sensor: float, control: float, ack: float = 0.0) -> Profi
 
 def profile_path(name_or_path: str) -> Path:
     """A packaged profile by name (``bernoulli30``) or any TOML path."""
-    return packaged_or_path(name_or_path, "netem.profiles", "profile")
+    return packaged_or_path(name_or_path, "cloudwing.netem.profiles", "profile")
 
 
 def load_profile(name_or_path: str) -> Profile:

@@ -15,10 +15,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from common.errors import ConfigError
-from common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
-from common.recorder import Recorder
-from common.transport import (
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.transport import (
     StopFlag,
     ZenohNode,
     ZenohOptions,
@@ -28,8 +28,8 @@ from common.transport import (
     rx_key,
     tx_key,
 )
-from netem.profile import CHANNEL_NAMES, Profile, profile_from_text
-from netem.relay_core import Decision, RelayCore
+from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
+from cloudwing.netem.relay_core import Decision, RelayCore
 
 
 @dataclass(frozen=True)

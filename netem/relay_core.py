@@ -14,7 +14,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
-from common.packets import (
+from cloudwing.common.packets import (
     AckPacket,
     Codec,
     ControlPacket,
@@ -23,8 +23,8 @@ from common.packets import (
     SensorPacket,
     parse,
 )
-from netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
-from netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
+from cloudwing.netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
+from cloudwing.netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.auth import generate
-from common.packets import (
+from cloudwing.common.auth import generate
+from cloudwing.common.packets import (
     K_CONTROL,
     K_SENSOR,
     MAX_TICK,
@@ -39,7 +39,7 @@ from common.packets import (
     SensorPacket,
     parse,
 )
-from common.transport import ZenohNode, ZenohOptions, rx_key, tx_key
+from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key, tx_key
 
 KEYS = {"uav_rx": ("rx", "control"), "cloud_rx_sensor": ("rx", "sensor"),
         "cloud_rx_ack": ("rx", "ack"), "relay_control": ("tx", "control"),
@@ -117,7 +117,7 @@ class Attacker:
 
     def run(self, step: dict[str, Any]) -> int:
         if step["what"] == "alive":              # a liveliness token on the peer's key
-            from common.transport import alive_key
+            from cloudwing.common.transport import alive_key
             self.tokens.append(self.node.session.liveliness().declare_token(
                 alive_key(self.uav_id, step["node"], self.flight)))
             return 1

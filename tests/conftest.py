@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from common.airframe import Airframe, load_airframe
-from common.linearisation import LinearModel, linearise
-from common.trim import Trim, solve_trim
+from cloudwing.common.airframe import Airframe, load_airframe
+from cloudwing.common.linearisation import LinearModel, linearise
+from cloudwing.common.trim import Trim, solve_trim
 
 
 @pytest.fixture(scope="session")

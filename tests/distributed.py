@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from deploy.launch.stack import Node, Stack, fly_stack
+from cloudwing.deploy.launch.stack import Node, Stack, fly_stack
+from tests import CLI
 
 FLIGHT_TIMEOUT_S = 180.0
 
@@ -61,9 +62,8 @@ def explain(res: dict[str, Any]) -> str:
 
 def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None
               ) -> subprocess.CompletedProcess:
-    import sys
 
-    cmd = [sys.executable, "-m", "deploy.cli.main", *args]
+    cmd = [*CLI, *args]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
@@ -85,7 +85,7 @@ def can_make_netns() -> str:
 
 def flight_of(run_dir: Path) -> int:
     """The flight id of the keys the launcher made for a run (``run_dir/keys``)."""
-    from common.auth import load
+    from cloudwing.common.auth import load
 
     return load(run_dir / "keys", "operator").flight_id
 

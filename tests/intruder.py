@@ -27,7 +27,7 @@ from typing import Any
 
 import zenoh
 
-from common.transport import tls_failure
+from cloudwing.common.transport import tls_failure
 
 MARKER = b"INTRUDER"
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.airframe import default_airframe_path, load_airframe
-from common.errors import AirframeError
+from cloudwing.common.airframe import default_airframe_path, load_airframe
+from cloudwing.common.errors import AirframeError
 
 
 def edited(tmp_path: Path, pattern: str, repl: str) -> Path:

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.recorder import iter_file
-from deploy.launch.stack import free_port, spawn, start_stack
+from cloudwing.common.recorder import iter_file
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
+from tests import CLI
 from tests.distributed import cloudwing, collect, explain, wait_for_log
 from tests.test_distributed import sim_states
 
@@ -59,7 +60,7 @@ def recorded(path: Path, topic: str) -> int:
 
 
 def errors_of(buckets: dict) -> int:
-    from common.packets import DECODE_REASONS
+    from cloudwing.common.packets import DECODE_REASONS
 
     return sum(n for k, n in buckets.items() if k in DECODE_REASONS)
 
@@ -236,7 +237,7 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
                               "--timing", "lockstep", "--connect", ep, "--trajectory",
                               str(traj_a), "--no-tls"], a_dir)
         b_uav = spawn("uav", [*b_argv, "--trajectory", str(traj_b)], b_dir)
-        replay = subprocess.Popen([sys.executable, "-m", "deploy.cli.main", "replay",
+        replay = subprocess.Popen([*CLI, "replay",
                                    str(old), "--speed", "5", "--connect", ep, "--no-tls"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         rc_a, rc_b = a.uav.proc.wait(240), b_uav.proc.wait(240)

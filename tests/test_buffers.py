@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloud_node.controller_buffer import ControllerBuffer
-from uav_node.actuator_buffer import ActuatorBuffer
+from cloudwing.cloud_node.controller_buffer import ControllerBuffer
+from cloudwing.uav_node.actuator_buffer import ActuatorBuffer
 
 N_B = 4
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.scenario import load_scenario
-from deploy.experiments.engine import (
+from cloudwing.common.scenario import load_scenario
+from cloudwing.deploy.experiments.engine import (
     TRAJ_EVERY,
     FlightSpec,
     Runner,
@@ -22,13 +22,13 @@ from deploy.experiments.engine import (
     threshold,
     trajectory_step_s,
 )
-from deploy.experiments.paper import (
+from cloudwing.deploy.experiments.paper import (
     PAPER,
     VariantCampaign,
     beyond_campaign,
     sensitivity_campaign,
 )
-from deploy.experiments.results_text import results_markdown, stability_definition
+from cloudwing.deploy.experiments.results_text import results_markdown, stability_definition
 from tests.distributed import cloudwing
 
 METRICS = ("rmse_altitude_m", "max_abs_altitude_error_m", "stable", "sensor_drop_rate",

@@ -25,9 +25,9 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from common.auth import HOLDS, KEY_NAMES, FlightKeys
-from common.measurement import N_MEASUREMENTS
-from common.packets import (
+from cloudwing.common.auth import HOLDS, KEY_NAMES, FlightKeys
+from cloudwing.common.measurement import N_MEASUREMENTS
+from cloudwing.common.packets import (
     DECODE_REASONS,
     F_HOP,
     F_SIGNED,

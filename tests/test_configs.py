@@ -1,4 +1,5 @@
-"""Issue #13: the configs the README points at reach a `pip install` user."""
+"""Issue #13: the configs the README points at reach a `pip install` user, and the wheel
+installs one import package, ``cloudwing``, that collides with no other distribution."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.cli.configs import packaged_files
+from cloudwing.deploy.cli.configs import packaged_files
 from tests.distributed import cloudwing
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,5 +44,36 @@ def test_the_wheel_holds_the_configs(tmp_path):
     (wheel,) = tmp_path.glob("cloudwing-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for src, _ in packaged_files():
-        inside = src.resolve().relative_to(ROOT).as_posix()
+        inside = "cloudwing/" + src.resolve().relative_to(ROOT).as_posix()
         assert inside in names, inside
+    # one import package: nothing named common, deploy, scenarios ... at the top
+    assert {n.split("/")[0] for n in names} == {"cloudwing", "cloudwing-0.1.0.dist-info"}
+    assert "cloudwing/__init__.py" not in names       # a namespace package, no folder
+    entry = zipfile.ZipFile(wheel).read("cloudwing-0.1.0.dist-info/entry_points.txt").decode()
+    assert "cloudwing = cloudwing.deploy.cli.main:main" in entry
+    # the installed wheel, with the source tree and its editable install out of reach
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    probe = f"""
+import sys
+sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
+sys.path.insert(0, {str(site)!r})
+import importlib
+for name in ("common", "deploy", "scenarios", "netem", "uav_node", "cloud_node"):
+    try:
+        print("COLLIDES", importlib.import_module(name))
+    except ModuleNotFoundError:
+        pass
+import cloudwing.deploy.cli.main as m
+assert m.__file__.startswith({str(site)!r}), m.__file__
+sys.exit(m.main(sys.argv[1:]))
+"""
+    def run(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-c", probe, *argv], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300)
+    listing = run("configs")
+    assert listing.returncode == 0, listing.stderr[-2000:]
+    assert "COLLIDES" not in listing.stdout and "zenoh/router.json5" in listing.stdout
+    flight = run("sim", "--duration-s", "1", "--loss-rate", "0.3")
+    assert flight.returncode == 0, flight.stderr[-2000:]
+    assert "stable" in flight.stdout

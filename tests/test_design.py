@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from cloud_node.design import (
+from cloudwing.cloud_node.design import (
     CONTROLLER_LAWS,
     DesignCache,
     cascade_rise,
@@ -17,8 +17,8 @@ from cloud_node.design import (
     mpc_rise,
     servo_rise,
 )
-from common.airframe import load_named_airframe
-from common.scenario import CONTROLLERS, load_scenario
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.scenario import CONTROLLERS, load_scenario
 
 AF = load_named_airframe("ultrastick25e")
 
@@ -38,13 +38,13 @@ def test_buffer_length_is_the_strategy_s(controller: str, n_b: int) -> None:
 @pytest.mark.parametrize("controller", ["mpc", "lqg-servo-hold", "lqg-zero"])
 def test_the_report_states_the_buffer_the_cloud_used(controller: str, tmp_path) -> None:
     """Before #7 the report said 2 for lqg-servo-hold while the Cloud used 1."""
-    from common.channels import register
-    from common.recorder import Recorder
-    from deploy.inprocess import build_nodes, fly
-    from deploy.runs.flightlog import load
-    from deploy.runs.report import compute
-    from deploy.runs.rundir import run_metadata
-    from netem.profile import scenario_profile
+    from cloudwing.common.channels import register
+    from cloudwing.common.recorder import Recorder
+    from cloudwing.deploy.inprocess import build_nodes, fly
+    from cloudwing.deploy.runs.flightlog import load
+    from cloudwing.deploy.runs.report import compute
+    from cloudwing.deploy.runs.rundir import run_metadata
+    from cloudwing.netem.profile import scenario_profile
 
     sc = load_scenario("paper", {"controller": controller, "flight": {"duration_s": 1.0}})
     path = tmp_path / "flight.mcap"
@@ -108,7 +108,7 @@ def test_settings_the_design_does_not_read_share_it() -> None:
 
 
 def test_removed_limit_settings_point_to_the_airframe() -> None:
-    from common.errors import ConfigError
+    from cloudwing.common.errors import ConfigError
 
     with pytest.raises(ConfigError, match="actuators.position_min_deg"):
         load_scenario("paper", {"mpc": {"u_limit_deg": 20.0}})

@@ -8,12 +8,12 @@ import time
 import numpy as np
 import pytest
 
-from common.packets import Codec, ControlPacket, SensorPacket
-from common.scenario import load_scenario
-from common.transport import ZenohNode, ZenohOptions, rx_key
-from deploy.inprocess import fly
-from deploy.launch.stack import free_port, spawn, start_stack
-from netem.profile import ChannelFates, load_profile
+from cloudwing.common.packets import Codec, ControlPacket, SensorPacket
+from cloudwing.common.scenario import load_scenario
+from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key
+from cloudwing.deploy.inprocess import fly
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
+from cloudwing.netem.profile import ChannelFates, load_profile
 from tests.distributed import (
     cloudwing,
     collect,
@@ -307,7 +307,7 @@ def test_the_demo_flies_secure_by_default_and_reports(tmp_path):
 
 def test_a_node_started_before_its_router_waits_for_it_and_says_so(tmp_path):
     """Issue #11: on several hosts the order of starting should not matter."""
-    from deploy.launch.stack import ensure_keys, free_port, spawn
+    from cloudwing.deploy.launch.stack import ensure_keys, free_port, spawn
 
     port = free_port()
     ep = f"tls/127.0.0.1:{port}"

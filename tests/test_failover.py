@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.scenario import load_scenario
-from deploy.launch.stack import free_port, spawn, start_stack
+from cloudwing.common.scenario import load_scenario
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
 from tests.distributed import explain, wait_for_log
 from tests.test_distributed import sim_states
 
@@ -81,7 +81,7 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
     assert 0 < gap <= n_b, e                          # never both, and Ba bridged the gap
     assert sb["took_over_at_tick"] is not None and sb["published"] > 0
     ref = uav["rmse_altitude_m"]
-    from deploy.inprocess.loop import fly
+    from cloudwing.deploy.inprocess.loop import fly
 
     sc = load_scenario("paper").with_overrides(flight__duration_s=20.0,
                                                network__profile="bernoulli30")
@@ -102,10 +102,10 @@ def test_a_standby_whose_own_link_drops_does_not_take_over(tmp_path):
 
 
 def test_the_epoch_is_on_the_wire_only_when_set_and_the_uav_follows_the_highest():
-    from common.auth import generate
-    from common.packets import ControlPacket
-    from common.transport import Arrival, ZenohOptions
-    from uav_node.node import UavNode, UavNodeSettings
+    from cloudwing.common.auth import generate
+    from cloudwing.common.packets import ControlPacket
+    from cloudwing.common.transport import Arrival, ZenohOptions
+    from cloudwing.uav_node.node import UavNode, UavNodeSettings
 
     keys = generate("uav1")
     cloud, uav_codec = keys.codec("cloud"), keys.codec("uav")

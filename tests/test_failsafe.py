@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.airframe import load_named_airframe
-from common.flight_model import AIL, ELEV, PHI, THETA, THR, P, Q
-from common.measurement import N_MEASUREMENTS, Y_P, Y_PHI, Y_Q, Y_THETA
-from common.packets import ControlPacket
-from common.scenario import load_scenario
-from common.trim import solve_trim
-from uav_node.frontend import UavFrontEnd
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.flight_model import AIL, ELEV, PHI, THETA, THR, P, Q
+from cloudwing.common.measurement import N_MEASUREMENTS, Y_P, Y_PHI, Y_Q, Y_THETA
+from cloudwing.common.packets import ControlPacket
+from cloudwing.common.scenario import load_scenario
+from cloudwing.common.trim import solve_trim
+from cloudwing.uav_node.frontend import UavFrontEnd
 
 AF = load_named_airframe("ultrastick25e")
 TS_NS = 20_000_000

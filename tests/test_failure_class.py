@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from common.metrics import FAILURE_CLASSES, failure_class, judge, tracking_metrics
-from common.scenario import StabilitySettings
+from cloudwing.common.metrics import FAILURE_CLASSES, failure_class, judge, tracking_metrics
+from cloudwing.common.scenario import StabilitySettings
 from tests.distributed import cloudwing
 
 TS, N, VA = 0.02, 1500, 17.0
@@ -95,9 +95,9 @@ def test_campaign_rows_judged_again_match_and_keep_their_class_when_re_flown(tmp
     """Rows of a small campaign: judged again from their peaks under the scenario's own
     definition, every verdict is the flown one; the strict definition is never more
     lenient on attitude; an unstable row re-flown with `cloudwing sim` has its class."""
-    from common.scenario import load_scenario
-    from deploy.experiments.engine import FlightSpec, Runner
-    from deploy.experiments.paper import definitions, failure_breakdown, sensitivity
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.experiments.engine import FlightSpec, Runner
+    from cloudwing.deploy.experiments.paper import definitions, failure_breakdown, sensitivity
 
     specs = [FlightSpec("t", c, c, r, r, s) for c in ("mpc", "lqg-hold")
              for r in (0.3, 0.7) for s in range(4)]

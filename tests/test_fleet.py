@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from common.acl import router_acl
-from common.errors import ConfigError
-from deploy.cli.fleet_keys import fleet_ids, load_fleet, make_fleet_dir, select
+from cloudwing.common.acl import router_acl
+from cloudwing.common.errors import ConfigError
+from cloudwing.deploy.cli.fleet_keys import fleet_ids, load_fleet, make_fleet_dir, select
+from tests import CLI
 from tests.test_attacks import sim_states
 
 ROOT = Path(__file__).parents[1]
@@ -23,7 +23,7 @@ ROOT = Path(__file__).parents[1]
 @pytest.mark.slow
 def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     out = tmp_path / "run"
-    res = subprocess.run([sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", "3",
+    res = subprocess.run([*CLI, "fleet", "--uavs", "3",
                           "--timing", "lockstep", "--duration-s", "20", "--profile",
                           "bernoulli30", "--seed", "4", "--out", str(out)],
                          capture_output=True, text=True, timeout=600, cwd=ROOT)
@@ -40,7 +40,7 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
     assert all(c["ticks"] == 1000 and c["published"] > 0 for c in cloud)
     assert "mutual TLS" in (out / "cloud.log").read_text()
-    run = [sys.executable, "-m", "deploy.cli.main"]
+    run = [*CLI]
     rep = subprocess.run([*run, "report", str(out), "--json"], capture_output=True,
                          text=True, timeout=120, cwd=ROOT)
     rows = json.loads(rep.stdout)["fleet"]
@@ -57,7 +57,7 @@ def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path
     """`uav --fleet`: four front-ends in one process, one session, one clock; each UAV's
     altitude steps moved by its own seed (reference.vary_m), as `sim --seed` moves them."""
     out = tmp_path / "run"
-    res = subprocess.run([sys.executable, "-m", "deploy.cli.main", "fleet", "--uavs", "4",
+    res = subprocess.run([*CLI, "fleet", "--uavs", "4",
                           "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "12",
                           "--profile", "bernoulli30", "--seed", "7", "--out", str(out),
                           "--set", "reference.vary_m=5", "--no-record"],
@@ -103,8 +103,8 @@ def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_p
     import signal
     import time
 
-    from cloud_node.shards import assignment, shard_names
-    from deploy.launch.stack import free_port, spawn, wait_port
+    from cloudwing.cloud_node.shards import assignment, shard_names
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
     from tests.distributed import wait_for_log
 
     keys = tmp_path / "keys"
@@ -146,7 +146,7 @@ def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_p
 
 
 def test_rendezvous_gives_every_uav_one_primary_and_one_standby_and_moves_few():
-    from cloud_node.shards import assignment, shard_names
+    from cloudwing.cloud_node.shards import assignment, shard_names
 
     ids = fleet_ids(300)
     for n in (1, 2, 5):
@@ -169,7 +169,7 @@ def test_rendezvous_gives_every_uav_one_primary_and_one_standby_and_moves_few():
 def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
     import time
 
-    from deploy.launch.stack import free_port, spawn, wait_port
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
     from tests.distributed import cloudwing, wait_for_log
 
     keys = tmp_path / "keys"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from cloud_node.kfln import Kfln
+from cloudwing.cloud_node.kfln import Kfln
 
 Q_N = np.diag([5e-7, 5e-7, 5e-7, 1e-2])
 R_N = np.diag([5e-7, 5e-7, 1e-2])

@@ -16,11 +16,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from common.flight_model import PHI, PSI, THETA, D, E, N
-from common.live import parse_endpoint
-from common.scenario import load_scenario
-from common.wellknown import enu_quaternion, geodetic
-from deploy.launch.stack import free_port, start_stack
+from cloudwing.common.flight_model import PHI, PSI, THETA, D, E, N
+from cloudwing.common.live import parse_endpoint
+from cloudwing.common.scenario import load_scenario
+from cloudwing.common.wellknown import enu_quaternion, geodetic
+from cloudwing.deploy.launch.stack import free_port, start_stack
 from tests.distributed import fly_distributed
 from tests.foxglove_client import watch
 

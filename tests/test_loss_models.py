@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from netem.loss_models import CHANNELS, Bernoulli, GilbertElliott, uniform
+from cloudwing.netem.loss_models import CHANNELS, Bernoulli, GilbertElliott, uniform
 
 
 def test_uniform_is_pure_and_channels_are_independent():
@@ -33,7 +33,7 @@ def test_gilbert_elliott_is_reproducible_and_order_independent():
 
 
 def test_vectorised_draws_equal_the_scalar_ones_bit_for_bit():
-    from netem.loss_models import S_STATE, uniform_block
+    from cloudwing.netem.loss_models import S_STATE, uniform_block
 
     rng = np.random.default_rng(0)
     for _ in range(5):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.metrics import run_lengths
-from common.packets import Codec, RelayNotice, SensorPacket
-from netem.loss_models import Bernoulli, GilbertElliott
-from netem.profile import ChannelFates, ChannelSpec, LossSpec, Profile, load_profile
-from netem.relay_core import RelayCore
+from cloudwing.common.metrics import run_lengths
+from cloudwing.common.packets import Codec, RelayNotice, SensorPacket
+from cloudwing.netem.loss_models import Bernoulli, GilbertElliott
+from cloudwing.netem.profile import ChannelFates, ChannelSpec, LossSpec, Profile, load_profile
+from cloudwing.netem.relay_core import RelayCore
 
 CODEC = Codec(0, None)
 encode, decode = CODEC.encode, CODEC.decode

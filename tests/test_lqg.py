@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
-from cloud_node.lqg import LqServo, LqTracker, dlqr, match_rho, rise_time, steady_state_map
+from cloudwing.cloud_node.lqg import (
+    LqServo,
+    LqTracker,
+    dlqr,
+    match_rho,
+    rise_time,
+    steady_state_map,
+)
 
 TS = 0.02
 C_THETA = np.array([[0.0, 0.0, 1.0]])                                  # lon (w, q, theta)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from common.metrics import longest_run, run_lengths, stability_violation
-from common.scenario import StabilitySettings
+from cloudwing.common.metrics import longest_run, run_lengths, stability_violation
+from cloudwing.common.scenario import StabilitySettings
 
 S = StabilitySettings()
 N = 3000
@@ -55,7 +55,7 @@ def test_run_lengths():
 
 def test_a_flight_that_ends_soon_after_a_reference_step_is_not_judged_on_its_transient():
     """Issue #11: a lossless 20 s flight (the doublet's first step at 10 s) is stable."""
-    from common.metrics import last_step
+    from cloudwing.common.metrics import last_step
 
     h_ref = np.where(np.arange(1000) < 500, 100.0, 110.0)
     assert last_step(h_ref) == 500
@@ -73,8 +73,8 @@ def test_a_flight_that_ends_soon_after_a_reference_step_is_not_judged_on_its_tra
 
 @pytest.mark.parametrize("duration", [15.0, 20.0, 30.0])
 def test_a_lossless_flight_of_any_length_is_stable(duration):
-    from common.scenario import load_scenario
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
 
     m = fly(load_scenario("paper", {"flight": {"duration_s": duration}})).metrics
     assert m["stable"], m["unstable_reason"]

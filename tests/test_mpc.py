@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cloud_node.mpc import Mpc, prediction_matrices
+from cloudwing.cloud_node.mpc import Mpc, prediction_matrices
 
 LIM = math.radians(25.0)
 DU = math.radians(150.0) * 0.02

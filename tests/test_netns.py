@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from deploy.launch.netns import CLOUD_IP, PORT, UAV_IP, Topology, fly_across, reachable
+from cloudwing.deploy.launch.netns import CLOUD_IP, PORT, UAV_IP, Topology, fly_across, reachable
 from tests.distributed import can_make_netns
 from tests.test_distributed import sim_states
 

@@ -12,8 +12,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.auth import generate
-from common.packets import (
+from cloudwing.common.auth import generate
+from cloudwing.common.packets import (
     SCHEMA_VERSION,
     AckPacket,
     Codec,
@@ -147,7 +147,7 @@ def test_a_packet_is_readable_and_garbage_says_why():
     bytes that are not a packet give the receiver's reason."""
     import msgpack
 
-    from common.packets import readable
+    from cloudwing.common.packets import readable
 
     c = Codec(7, None)
     s = readable(c.encode(SensorPacket("uav1", 3, 60, tuple(float(i) for i in range(11)),

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from cloud_node.pid import Pid, PidState
+from cloudwing.cloud_node.pid import Pid, PidState
 
 TS = 0.02
 KP, KI, LIMIT = 0.3, 0.5, math.radians(20.0)

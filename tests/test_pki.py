@@ -15,10 +15,10 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
-from common.acl import GRANTS, router_acl
-from common.errors import ConfigError
-from common.pki import ROLES, TlsFiles, common_name, reissue, write_pki
-from common.transport import ZenohOptions
+from cloudwing.common.acl import GRANTS, router_acl
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.pki import ROLES, TlsFiles, common_name, reissue, write_pki
+from cloudwing.common.transport import ZenohOptions
 from tests.distributed import cloudwing
 
 

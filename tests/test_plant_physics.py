@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from common.flight_model import (
+from cloudwing.common.flight_model import (
     N_STATES,
     OMEGA,
     PHI,
@@ -20,7 +20,7 @@ from common.flight_model import (
     derivatives_py,
     pack_params,
 )
-from uav_node.plant import SERVO0, Plant
+from cloudwing.uav_node.plant import SERVO0, Plant
 
 
 def inert(af):
@@ -121,8 +121,8 @@ def test_derivative_is_finite_at_zero_airspeed(airframe):
 
 
 def test_sensor_noise_is_off_by_default_switchable_and_seeded(airframe, trim):
-    from common.measurement import Y_H, Y_Q, Y_THETA
-    from uav_node.sensors import Sensors, noise_std
+    from cloudwing.common.measurement import Y_H, Y_Q, Y_THETA
+    from cloudwing.uav_node.sensors import Sensors, noise_std
 
     plant = Plant.build(airframe, Ts_s=0.02, substeps=1)
     x = plant.initial_state(trim)

@@ -11,18 +11,18 @@ import math
 import numpy as np
 import pytest
 
-from cloud_node.cloud import Cloud
-from cloud_node.design import design, lon_mpc
-from common.airframe import load_named_airframe
-from common.errors import ConfigError
-from common.flight_model import AIL, ELEV, PSI, THR
-from common.scenario import load_scenario
-from deploy.experiments import readings
-from deploy.experiments.paper import PAPER
-from deploy.inprocess import fly
-from deploy.inprocess.loop import onboard_lateral
+from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.design import design, lon_mpc
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.flight_model import AIL, ELEV, PSI, THR
+from cloudwing.common.scenario import load_scenario
+from cloudwing.deploy.experiments import readings
+from cloudwing.deploy.experiments.paper import PAPER
+from cloudwing.deploy.inprocess import fly
+from cloudwing.deploy.inprocess.loop import onboard_lateral
+from cloudwing.uav_node.frontend import UavFrontEnd
 from tests.distributed import explain, fly_distributed
-from uav_node.frontend import UavFrontEnd
 
 AF = load_named_airframe("ultrastick25e")
 PAPER_SC = load_scenario("paper")
@@ -207,8 +207,8 @@ def test_a_claim_is_not_judged_where_its_rates_were_not_flown():
 def test_an_onboard_campaign_row_re_flown_with_sim_keeps_its_class(tmp_path):
     import json
 
-    from deploy.experiments.engine import run_spec
-    from deploy.experiments.paper import CampaignSettings
+    from cloudwing.deploy.experiments.engine import run_spec
+    from cloudwing.deploy.experiments.paper import CampaignSettings
     from tests.distributed import cloudwing
 
     cs = CampaignSettings("readings", (0.8,), seeds=1, runs=1, duration_s=30.0)

@@ -6,18 +6,18 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cloud_node.design import design
-from common.airframe import load_named_airframe
-from common.recorder import iter_file
-from common.scenario import load_scenario
-from deploy.launch.stack import free_port, start_stack
+from cloudwing.cloud_node.design import design
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.recorder import iter_file
+from cloudwing.common.scenario import load_scenario
+from cloudwing.deploy.launch.stack import free_port, start_stack
+from tests import CLI
 from tests.distributed import cloudwing, explain, wait_for_log
 
 ROOT = Path(__file__).parents[1]
@@ -41,7 +41,7 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     try:
         wait_for_log(st.uav, "t =   5.0 s")
-        r = subprocess.run([sys.executable, "-m", "deploy.cli.main", "cloud", "set", "--set",
+        r = subprocess.run([*CLI, "cloud", "set", "--set",
                             "mpc.Nc=5", "--at-tick", str(SWITCH), "--keys",
                             str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}"],
                            capture_output=True, text=True, timeout=60, cwd=ROOT)

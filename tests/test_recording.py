@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -13,11 +12,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from common.channels import RAW, SIGNALS
-from common.packets import SensorPacket, parse
-from common.recorder import channel_schemas, iter_file
-from common.transport import ZenohNode, ZenohOptions, rx_key
-from deploy.launch.stack import free_port, spawn, start_stack, wait_port
+from cloudwing.common.channels import RAW, SIGNALS
+from cloudwing.common.packets import SensorPacket, parse
+from cloudwing.common.recorder import channel_schemas, iter_file
+from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack, wait_port
+from tests import CLI
 from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
 
 ARGV = ["--profile", "bernoulli30", "--seed", "6", "--duration-s", "5"]
@@ -194,7 +194,7 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     import os
     import signal
 
-    from common.recorder import Recorder
+    from cloudwing.common.recorder import Recorder
 
     rec = Recorder(tmp_path / "k.mcap", "t", flush_every_s=0.2, announce=False)
     rec.signal("/x", {"type": "object"})
@@ -210,7 +210,7 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     rec._proc.wait(5)
     rec.close()
     got = [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")]
-    from deploy.runs.flightlog import _is_truncated
+    from cloudwing.deploy.runs.flightlog import _is_truncated
 
     assert _is_truncated(tmp_path / "k.mcap")            # really cut short: no summary
     assert got == list(range(k)), (len(got), k)
@@ -234,13 +234,13 @@ def test_bad_files_give_a_one_line_error(tmp_path, sim_file, what, cmd):
 
 
 def test_missing_target_is_an_error():
-    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "report", "/nonexistent/run"],
+    out = subprocess.run([*CLI, "report", "/nonexistent/run"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "no such file" in out.stderr
 
 
 def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
-    from common.recorder import Recorder
+    from cloudwing.common.recorder import Recorder
 
     rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
     rec.signal("/x", {"type": "object"})
@@ -252,8 +252,8 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
 
 
 def test_channel_docs_are_generated_from_the_code():
-    from common.channels import markdown
+    from cloudwing.common.channels import markdown
 
     doc = Path(__file__).resolve().parents[1] / "docs" / "channels.md"
     assert doc.read_text().strip() == markdown().strip(), \
-        "run: python -m common.channels > docs/channels.md"
+        "run: python -m cloudwing.common.channels > docs/channels.md"

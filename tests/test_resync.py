@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloud_node.controller_buffer import ControllerBuffer
-from uav_node.actuator_buffer import ActuatorBuffer
+from cloudwing.cloud_node.controller_buffer import ControllerBuffer
+from cloudwing.uav_node.actuator_buffer import ActuatorBuffer
 
 N_B = 4
 U0 = np.array([-1.0, 1.0])

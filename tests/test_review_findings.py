@@ -9,12 +9,12 @@ import time
 import msgpack
 import pytest
 
-from common.auth import generate
-from common.packets import SCHEMA_VERSION, AckPacket, Codec, RelayControl, SensorPacket
-from common.scenario import load_scenario
-from common.transport import Arrival, ZenohOptions
-from netem.profile import ChannelSpec, LossSpec, Profile
-from netem.relay_core import STALE_TICKS, RelayCore
+from cloudwing.common.auth import generate
+from cloudwing.common.packets import SCHEMA_VERSION, AckPacket, Codec, RelayControl, SensorPacket
+from cloudwing.common.scenario import load_scenario
+from cloudwing.common.transport import Arrival, ZenohOptions
+from cloudwing.netem.profile import ChannelSpec, LossSpec, Profile
+from cloudwing.netem.relay_core import STALE_TICKS, RelayCore
 
 KEYS = generate("uav1")
 UAV, RELAY = KEYS.codec("uav"), KEYS.codec("relay")
@@ -56,7 +56,7 @@ class _Query:
 
 
 def test_an_operator_request_is_taken_once_and_only_when_fresh():
-    from netem.relay import RelayNodeSettings, _control
+    from cloudwing.netem.relay import RelayNodeSettings, _control
 
     op = KEYS.codec("operator")
     core = RelayCore(GE, 0, 0.02, False, "uav1", RELAY)
@@ -75,7 +75,7 @@ def test_an_operator_request_is_taken_once_and_only_when_fresh():
 
 def test_an_arrival_at_the_cloud_is_counted_once():
     """A second copy of sensor k arriving after k was taken: `late`, not also `duplicate`."""
-    from cloud_node.node import CloudFlight, CloudNodeSettings, Member
+    from cloudwing.cloud_node.node import CloudFlight, CloudNodeSettings, Member
 
     sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
     node = CloudFlight(None, sc, CloudNodeSettings(quiet=True), Member("uav1", UAV), None,
@@ -94,7 +94,7 @@ def test_an_arrival_at_the_cloud_is_counted_once():
 
 
 def test_keys_forced_over_an_open_file_are_private_again(tmp_path):
-    from common.auth import write
+    from cloudwing.common.auth import write
 
     write(generate("uav1"), tmp_path)
     os.chmod(tmp_path / "link.key", 0o644)
@@ -104,8 +104,8 @@ def test_keys_forced_over_an_open_file_are_private_again(tmp_path):
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_relay_notices_count_only_in_lockstep(mode):
-    from common.packets import RelayNotice
-    from uav_node.node import UavNode, UavNodeSettings
+    from cloudwing.common.packets import RelayNotice
+    from cloudwing.uav_node.node import UavNode, UavNodeSettings
 
     sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
     uav = UavNode(sc, 0, ZenohOptions(), UavNodeSettings(quiet=True, timing=mode), UAV)

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import pytest
 
-from common.errors import ConfigError
-from common.scenario import load_scenario
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.scenario import load_scenario
+from tests import CLI
 
 
 def write(tmp_path, text):
@@ -57,7 +57,7 @@ def test_bad_choice_lists_the_choices(tmp_path):
 
 def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
     p = write(tmp_path, "[mpc]\nNc = 20\n")
-    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--scenario", p],
+    out = subprocess.run([*CLI, "sim", "--scenario", p],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "Traceback" not in out.stderr
@@ -65,7 +65,7 @@ def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
 
 
 def test_cli_set_override_is_validated():
-    out = subprocess.run([sys.executable, "-m", "deploy.cli.main", "sim", "--set", "mpc.Np=0"],
+    out = subprocess.run([*CLI, "sim", "--set", "mpc.Np=0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "mpc.Np" in out.stderr and "Traceback" not in out.stderr
 
@@ -89,7 +89,7 @@ def test_a_bad_set_is_blamed_on_set_not_on_the_scenario_file():
 def test_operator_actions_have_their_own_help(action, has, lacks):
     """Issue #13: `relay set` and `relay status` printed the whole relay help with flight
     flags; each operator action lists only what reaching its node needs."""
-    from deploy.cli.main import parse
+    from cloudwing.deploy.cli.main import parse
     from tests.distributed import cloudwing
 
     out = cloudwing(*action, "--help")

@@ -8,7 +8,7 @@ pending tick is a duplicate.
 
 from __future__ import annotations
 
-from common.tick_inbox import TickInbox
+from cloudwing.common.tick_inbox import TickInbox
 
 
 def test_a_tick_is_resolved_by_its_packet_a_notice_or_a_later_tick():

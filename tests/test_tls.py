@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common.pki import reissue
-from common.recorder import iter_file
-from deploy.launch.stack import free_port, spawn, start_stack, wait_port
+from cloudwing.common.pki import reissue
+from cloudwing.common.recorder import iter_file
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack, wait_port
 from tests.distributed import cloudwing, collect, explain
 from tests.intruder import MARKER
 from tests.test_distributed import sim_states

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from common import transport
+from cloudwing.common import transport
 
 
 class _Session:
@@ -47,7 +47,7 @@ def test_a_failing_close_is_reported_and_a_quick_one_is_silent(monkeypatch, caps
 
 _GET_LOOP = """
 import os, random, signal, sys, threading, time
-from common.transport import StopFlag, ZenohNode, ZenohOptions
+from cloudwing.common.transport import StopFlag, ZenohNode, ZenohOptions
 stop = StopFlag().install()
 node = ZenohNode("probe", "uav1", ZenohOptions(mode="peer")).open()
 signal.signal(signal.SIGUSR2, lambda *a: None)     # a signal that only interrupts waits

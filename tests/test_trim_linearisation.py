@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from common.errors import TrimError
-from common.flight_model import pack_params
-from common.linearisation import linearise, zoh
-from common.trim import equilibrium_residual, solve_trim
+from cloudwing.common.errors import TrimError
+from cloudwing.common.flight_model import pack_params
+from cloudwing.common.linearisation import linearise, zoh
+from cloudwing.common.trim import equilibrium_residual, solve_trim
+from tests import CLI
 
 
 def rel(a: float, b: float) -> float:
@@ -111,7 +111,7 @@ def test_lateral_model_shape_and_stable_modes(models):
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deploy.cli.main", *args], capture_output=True,
+    return subprocess.run([*CLI, *args], capture_output=True,
                           text=True, timeout=120)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from common.airframe import Actuators
+from cloudwing.common.airframe import Actuators
 
 # packed actuator parameters: bandwidth [rad/s], rate limit [rad/s], min, max [rad], thr min, max
 A_W, A_RATE, A_MIN, A_MAX, A_TMIN, A_TMAX = range(6)

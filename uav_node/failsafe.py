@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.measurement import Y_P, Y_PHI, Y_Q, Y_THETA
-from common.scenario import FailsafeSettings
+from cloudwing.common.measurement import Y_P, Y_PHI, Y_Q, Y_THETA
+from cloudwing.common.scenario import FailsafeSettings
 
 
 class Failsafe:

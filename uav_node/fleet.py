@@ -17,12 +17,12 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from common.packets import Codec
-from common.recorder import Recorder
-from common.scenario import Scenario
-from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
-from uav_node.frontend import LateralFactory
-from uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
+from cloudwing.common.packets import Codec
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from cloudwing.uav_node.frontend import LateralFactory
+from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
 
 
 @dataclass

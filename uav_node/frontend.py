@@ -19,16 +19,16 @@ from typing import Protocol
 
 import numpy as np
 
-from common.airframe import Airframe
-from common.errors import ConfigError
-from common.flight_model import AIL, THETA, THR, D
-from common.packets import AckPacket, ControlPacket, SensorPacket
-from common.scenario import Scenario
-from common.trim import solve_trim
-from uav_node.actuator_buffer import ActuatorBuffer
-from uav_node.failsafe import Failsafe
-from uav_node.plant import Plant
-from uav_node.sensors import Sensors, noise_std
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.flight_model import AIL, THETA, THR, D
+from cloudwing.common.packets import AckPacket, ControlPacket, SensorPacket
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.trim import solve_trim
+from cloudwing.uav_node.actuator_buffer import ActuatorBuffer
+from cloudwing.uav_node.failsafe import Failsafe
+from cloudwing.uav_node.plant import Plant
+from cloudwing.uav_node.sensors import Sensors, noise_std
 
 SENSOR_SEED_STREAM = 0x5E750  # sensor noise draws from its own stream of the run seed
 

@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from common import wellknown
-from common.airframe import load_named_airframe
-from common.flight_model import PHI, THETA, D
-from common.measurement import Y_VA
-from common.metrics import StopEnvelope, drop_metrics, tracking_metrics
-from common.packets import (
+from cloudwing.common import wellknown
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.flight_model import PHI, THETA, D
+from cloudwing.common.measurement import Y_VA
+from cloudwing.common.metrics import StopEnvelope, drop_metrics, tracking_metrics
+from cloudwing.common.packets import (
     DECODE_REASONS,
     MAX_SEQUENCE,
     Codec,
@@ -34,15 +34,15 @@ from common.packets import (
     DecodeError,
     RelayNotice,
 )
-from common.recorder import Recorder
-from common.reference import AltitudeReference
-from common.scenario import Scenario
-from common.tick_inbox import TickInbox
-from common.tick_record import TickRecord
-from common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
-from uav_node import telemetry
-from uav_node.frontend import LateralFactory, UavFrontEnd
-from uav_node.plant import N_PLANT
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.reference import AltitudeReference
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.tick_inbox import TickInbox
+from cloudwing.common.tick_record import TickRecord
+from cloudwing.common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from cloudwing.uav_node import telemetry
+from cloudwing.uav_node.frontend import LateralFactory, UavFrontEnd
+from cloudwing.uav_node.plant import N_PLANT
 
 OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overrun
 LATE_WINDOW = MAX_SEQUENCE     # control packets older than this many ticks cannot matter

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from common.airframe import Airframe
-from common.flight_model import N_STATES, derivatives, pack_params
-from common.trim import Trim
-from uav_node.actuators import clamp_position, clamp_throttle, pack_actuators, servo_rate
+from cloudwing.common.airframe import Airframe
+from cloudwing.common.flight_model import N_STATES, derivatives, pack_params
+from cloudwing.common.trim import Trim
+from cloudwing.uav_node.actuators import clamp_position, clamp_throttle, pack_actuators, servo_rate
 
 N_PLANT = N_STATES + 3
 SERVO0 = N_STATES  # index of the elevator deflection; aileron, rudder follow

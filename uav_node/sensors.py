@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from common.airframe import SensorNoise
-from common.angles import wrap_angle
-from common.flight_model import (
+from cloudwing.common.airframe import SensorNoise
+from cloudwing.common.angles import wrap_angle
+from cloudwing.common.flight_model import (
     PHI,
     PSI,
     THETA,
@@ -25,7 +25,7 @@ from common.flight_model import (
     V,
     air_data,
 )
-from common.measurement import (
+from cloudwing.common.measurement import (
     N_MEASUREMENTS,
     Y_ALPHA,
     Y_BETA,

@@ -6,15 +6,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from common import wellknown
-from common.channels import INPUTS, MEAS, STATE
-from common.flight_model import PHI, THETA, D
-from common.measurement import Y_PSI, Y_VA
-from common.recorder import Recorder
-from common.scenario import ViewSettings
-from common.tick_record import TickRecord
-from uav_node.frontend import UavFrontEnd
-from uav_node.plant import SERVO0
+from cloudwing.common import wellknown
+from cloudwing.common.channels import INPUTS, MEAS, STATE
+from cloudwing.common.flight_model import PHI, THETA, D
+from cloudwing.common.measurement import Y_PSI, Y_VA
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import ViewSettings
+from cloudwing.common.tick_record import TickRecord
+from cloudwing.uav_node.frontend import UavFrontEnd
+from cloudwing.uav_node.plant import SERVO0
 
 
 def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time: bool,

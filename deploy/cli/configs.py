@@ -12,13 +12,15 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
-from common.errors import ConfigError
+from cloudwing.common.errors import ConfigError
 
 # package -> (pattern, where it goes under --out)
-PACKAGED = (("deploy.launch", "zenoh/*.json5", "zenoh"), ("deploy.launch", "*.sh", "."),
-            ("deploy.foxglove", "*.json", "foxglove"),
-            ("scenarios", "*.toml", "scenarios"), ("netem.profiles", "*.toml", "profiles"),
-            ("common.airframes", "*.toml", "airframes"))
+PACKAGED = (("cloudwing.deploy.launch", "zenoh/*.json5", "zenoh"),
+            ("cloudwing.deploy.launch", "*.sh", "."),
+            ("cloudwing.deploy.foxglove", "*.json", "foxglove"),
+            ("cloudwing.scenarios", "*.toml", "scenarios"),
+            ("cloudwing.netem.profiles", "*.toml", "profiles"),
+            ("cloudwing.common.airframes", "*.toml", "airframes"))
 
 
 def packaged_files() -> list[tuple[Path, str]]:

@@ -25,11 +25,11 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.auth import load
-from common.errors import ConfigError
-from common.packets import Codec
-from common.pki import CA_KEY, TLS_DIR, write_pki
-from common.transport import ZenohOptions, check_uav_id
+from cloudwing.common.auth import load
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.packets import Codec
+from cloudwing.common.pki import CA_KEY, TLS_DIR, write_pki
+from cloudwing.common.transport import ZenohOptions, check_uav_id
 
 FLEET = "fleet"                 # the name in the fleet-wide certificates (cloud.fleet ...)
 FLEET_FILE = "fleet.toml"
@@ -49,7 +49,7 @@ def make_fleet_dir(out: Path, uav_ids: list[str], hosts: tuple[str, ...] = (),
                    keep_ca_key: bool = True, quiet: bool = True) -> Path:
     """Write a fleet's keys (layout above); ``keep_ca_key=False`` forgets the CA's key
     once every certificate is issued (a launcher's throw-away fleet)."""
-    from deploy.cli.security import make_key_dir, write_zenoh_configs
+    from cloudwing.deploy.cli.security import make_key_dir, write_zenoh_configs
 
     for u in uav_ids:
         check_uav_id(u)
@@ -118,7 +118,7 @@ class FleetSecurity:
 def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
     """Codecs of every UAV a fleet process serves, and its TLS + ACL options: the
     fleet-wide certificate of ``role``; the relay as router admits the whole fleet."""
-    from deploy.cli.security import transport_options
+    from cloudwing.deploy.cli.security import transport_options
 
     fleet = Path(args.fleet)
     every = load_fleet(fleet)
@@ -136,8 +136,8 @@ def fleet_security(args: argparse.Namespace, role: str) -> FleetSecurity:
 
 def run_keys(args: argparse.Namespace) -> int:
     """``cloudwing keys``: a fleet's keys with ``--fleet N``, else one flight's."""
-    from deploy.cli.security import check_host
-    from deploy.cli.security import run_keys as run_flight_keys
+    from cloudwing.deploy.cli.security import check_host
+    from cloudwing.deploy.cli.security import run_keys as run_flight_keys
 
     if args.fleet is None or args.for_role:
         return run_flight_keys(args)

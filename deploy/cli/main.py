@@ -11,11 +11,11 @@ import os
 import sys
 from collections.abc import Sequence
 
-from common.errors import CloudwingError
+from cloudwing.common.errors import CloudwingError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from deploy.cli.parsers import SUBCOMMANDS
+    from cloudwing.deploy.cli.parsers import SUBCOMMANDS
 
     parser = argparse.ArgumentParser(
         prog="cloudwing",
@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     """The command line; an operator action (``relay set|status``, ``cloud set``) by its
     own parser, on top of its node command's defaults."""
-    from deploy.cli.parsers import OPERATOR_ACTIONS, operator_parser
+    from cloudwing.deploy.cli.parsers import OPERATOR_ACTIONS, operator_parser
 
     parser = build_parser()
     a = list(sys.argv[1:] if argv is None else argv)
@@ -57,7 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
-    transport = sys.modules.get("common.transport")
+    transport = sys.modules.get("cloudwing.common.transport")
     if transport is not None and transport.SESSIONS_LEFT_OPEN:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -10,13 +10,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common import transport
-from common.errors import ConfigError
-from common.transport import StopFlag, check_uav_id
-from deploy.cli.scenario_args import scenario_from_args
-from deploy.cli.security import control_endpoint, node_security
-from deploy.runs.rundir import recorder_for
-from netem.profile import scenario_profile
+from cloudwing.common import transport
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.transport import StopFlag, check_uav_id
+from cloudwing.deploy.cli.scenario_args import scenario_from_args
+from cloudwing.deploy.cli.security import control_endpoint, node_security
+from cloudwing.deploy.runs.rundir import recorder_for
+from cloudwing.netem.profile import scenario_profile
 
 
 def _finish(args: argparse.Namespace, summary: dict[str, Any]) -> int:
@@ -61,7 +61,7 @@ def _node(fn: Any) -> Any:
 
 
 def _epoch(args: argparse.Namespace) -> int:
-    from common.packets import MAX_EPOCH
+    from cloudwing.common.packets import MAX_EPOCH
 
     if not 0 <= args.epoch < MAX_EPOCH:
         raise ConfigError("command line", "--epoch", f"must be in [0, {MAX_EPOCH}), got "
@@ -76,8 +76,8 @@ def _check_fraction(name: str, v: float) -> None:
 
 @_node
 def _run_uav(args: argparse.Namespace) -> int:
-    from deploy.inprocess.loop import onboard_lateral
-    from uav_node.node import UavNodeSettings, run
+    from cloudwing.deploy.inprocess.loop import onboard_lateral
+    from cloudwing.uav_node.node import UavNodeSettings, run
 
     sc = scenario_from_args(args)
     _check_fraction("--actuation-deadline", args.actuation_deadline)
@@ -103,7 +103,7 @@ def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
     """One recording per UAV a fleet process serves (``seeds``: theirs), in
     ``--out``/<id>/<node>.mcap beside that UAV's own: each UAV's directory is then a lone
     flight's run directory, which ``report`` and ``replay`` read unchanged."""
-    from deploy.runs.rundir import default_run_dir
+    from cloudwing.deploy.runs.rundir import default_run_dir
 
     if getattr(args, "no_record", False):
         return {}
@@ -126,8 +126,8 @@ def _fleet_summary(summaries: list[dict[str, Any]]) -> dict[str, Any]:
 @_node
 def run_cloud_fleet(args: argparse.Namespace) -> int:
     """``cloudwing cloud --fleet DIR``: one Cloud process for the fleet's UAVs."""
-    from cloud_node.node import CloudNodeSettings, Member, run_fleet
-    from deploy.cli.fleet_keys import fleet_security
+    from cloudwing.cloud_node.node import CloudNodeSettings, Member, run_fleet
+    from cloudwing.deploy.cli.fleet_keys import fleet_security
 
     sc = scenario_from_args(args)
     s = CloudNodeSettings(timing=args.timing, stall_timeout_s=args.stall_timeout_s,
@@ -151,7 +151,7 @@ def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
         if args.shard is not None:
             raise ConfigError("command line", "--shard", "needs --shards S")
         return dict.fromkeys(ids, False)
-    from cloud_node.shards import assignment, shard_names
+    from cloudwing.cloud_node.shards import assignment, shard_names
 
     if args.standby:
         raise ConfigError("command line", "--standby", "and --shards exclude each other (a "
@@ -170,8 +170,8 @@ def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
 @_node
 def run_relay_fleet(args: argparse.Namespace) -> int:
     """``cloudwing relay --fleet DIR``: one relay for the fleet, UAV i with seed + i."""
-    from deploy.cli.fleet_keys import fleet_security
-    from netem.relay import LaneSpec, RelayNodeSettings, run_fleet
+    from cloudwing.deploy.cli.fleet_keys import fleet_security
+    from cloudwing.netem.relay import LaneSpec, RelayNodeSettings, run_fleet
 
     sc = scenario_from_args(args)
     profile = scenario_profile(sc)
@@ -188,10 +188,10 @@ def run_relay_fleet(args: argparse.Namespace) -> int:
 def run_uav_fleet(args: argparse.Namespace) -> int:
     """``cloudwing uav --fleet DIR``: the fleet's UAV front-ends in one process (a lab's
     emulator; UAV i with seed + i)."""
-    from deploy.cli.fleet_keys import fleet_security
-    from deploy.inprocess.loop import onboard_lateral
-    from uav_node.fleet import UavMember, run_fleet
-    from uav_node.node import UavNodeSettings
+    from cloudwing.deploy.cli.fleet_keys import fleet_security
+    from cloudwing.deploy.inprocess.loop import onboard_lateral
+    from cloudwing.uav_node.fleet import UavMember, run_fleet
+    from cloudwing.uav_node.node import UavNodeSettings
 
     sc = scenario_from_args(args)
     _check_fraction("--actuation-deadline", args.actuation_deadline)
@@ -222,8 +222,8 @@ def run_cloud(args: argparse.Namespace) -> int:
 
 def cloud_set(args: argparse.Namespace) -> int:
     """``cloudwing cloud set --set KEY=VALUE ...``: change a flying Cloud (issue #10)."""
-    from common.settings import parse_set
-    from common.transport import cloud_control_key
+    from cloudwing.common.settings import parse_set
+    from cloudwing.common.transport import cloud_control_key
 
     if not args.set:
         raise ConfigError("command line", "--set", "is required for `cloud set` (e.g. --set "
@@ -244,13 +244,13 @@ def _operator(args: argparse.Namespace, command: str, body: str,
     """Send an operator request to one UAV's relay or Cloud, or (``--fleet``) to every UAV
     of the fleet (or ``--uavs``), each signed with that UAV's operator key; print each
     reply (prefixed with the UAV in a fleet); 2 if any refused."""
-    from netem.relay import send_control
+    from cloudwing.netem.relay import send_control
 
     if args.mode == "router":              # a control client talks to the running node
         args.mode, args.listen = "client", []
         args.connect = args.connect or control_endpoint(args)
     if args.fleet:
-        from deploy.cli.fleet_keys import fleet_security
+        from cloudwing.deploy.cli.fleet_keys import fleet_security
 
         fsec = fleet_security(args, "operator")
         targets = [(u, fsec.zenoh, c) for u, c in fsec.codecs.items()]
@@ -269,7 +269,7 @@ def _operator(args: argparse.Namespace, command: str, body: str,
 
 @_node
 def _run_cloud(args: argparse.Namespace) -> int:
-    from cloud_node.node import CloudNodeSettings, run
+    from cloudwing.cloud_node.node import CloudNodeSettings, run
 
     sc = scenario_from_args(args)
     s = CloudNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
@@ -290,7 +290,7 @@ def run_relay(args: argparse.Namespace) -> int:
 def relay_control(args: argparse.Namespace) -> int:
     """``relay set|status [--fleet DIR [--uavs ...]]``: a running relay's profile or
     counters, of one UAV or of every UAV of a fleet relay."""
-    from netem.profile import load_profile, profile_path
+    from cloudwing.netem.profile import load_profile, profile_path
 
     text = ""
     if args.action == "set":
@@ -303,7 +303,7 @@ def relay_control(args: argparse.Namespace) -> int:
 
 @_node
 def _run_relay(args: argparse.Namespace) -> int:
-    from netem.relay import RelayNodeSettings, run
+    from cloudwing.netem.relay import RelayNodeSettings, run
 
     uav_id = check_uav_id(args.uav_id)
     sc = scenario_from_args(args)

@@ -7,8 +7,8 @@ import importlib
 import os
 from collections.abc import Callable
 
-from common.scenario import CONTROLLERS, FlightSettings
-from deploy.cli.security import add_security_args
+from cloudwing.common.scenario import CONTROLLERS, FlightSettings
+from cloudwing.deploy.cli.security import add_security_args
 
 Handler = Callable[[argparse.Namespace], int]
 SubAdder = Callable[[argparse._SubParsersAction], None]
@@ -46,7 +46,7 @@ def _trim(sub: argparse._SubParsersAction) -> None:
                    help="altitude row: the paper's z_dot = -Va*theta (default) or full kinematics")
     p.add_argument("--airframe", default=None, help="airframe TOML (default: UltraStick-25e)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(handler=_lazy("deploy.cli.trim"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.trim"))
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -84,7 +84,7 @@ def _sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mcap", default=None, metavar="FILE", help="record the flight to MCAP")
     p.add_argument("--trajectory", default=None, metavar="FILE.npz",
                    help="save every per-tick signal to a NumPy .npz file")
-    p.set_defaults(handler=_lazy("deploy.cli.sim"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.sim"))
 
 
 def _node_common(p: argparse.ArgumentParser) -> None:
@@ -107,7 +107,7 @@ def _node_common(p: argparse.ArgumentParser) -> None:
 
 @register
 def _uav(sub: argparse._SubParsersAction) -> None:
-    from common.transport import add_zenoh_args
+    from cloudwing.common.transport import add_zenoh_args
 
     p = sub.add_parser("uav", help="run the UAV front-end node (plant, sensors, Ba)",
                        description="The UAV front-end as its own process: clock-driven "
@@ -126,12 +126,12 @@ def _uav(sub: argparse._SubParsersAction) -> None:
                    help="wait this long for the relay and Cloud before the first tick")
     add_security_args(p)
     _fleet_args(p, "emulate")
-    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_uav"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_uav"))
 
 
 @register
 def _cloud(sub: argparse._SubParsersAction) -> None:
-    from common.transport import add_zenoh_args
+    from cloudwing.common.transport import add_zenoh_args
 
     p = sub.add_parser("cloud", help="run the Cloud node (KFLN, PID, MPC, Bc), or change one",
                        description="The Cloud's control stack as its own process, "
@@ -164,7 +164,7 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
                    "primary and hot standby are the first two by rendezvous hashing")
     p.add_argument("--shard", type=int, default=None, metavar="I",
                    help="with --shards: this process is shard I (1..S)")
-    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_cloud"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_cloud"))
 
 
 def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
@@ -182,7 +182,7 @@ def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
 
 @register
 def _relay(sub: argparse._SubParsersAction) -> None:
-    from common.transport import DEFAULT_PORT, add_zenoh_args
+    from cloudwing.common.transport import DEFAULT_PORT, add_zenoh_args
 
     p = sub.add_parser("relay", help="run the loss-injecting relay, or change its profile",
                        description="`cloudwing relay` forwards every packet between UAV and "
@@ -200,7 +200,7 @@ def _relay(sub: argparse._SubParsersAction) -> None:
                    "shared by several flights of one CA, see `keys --ca-from`); default: "
                    "--uav-id only")
     _fleet_args(p, "relay for")
-    p.set_defaults(handler=_lazy("deploy.cli.nodes", "run_relay"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_relay"))
 
 
 @register
@@ -234,7 +234,7 @@ def _keys(sub: argparse._SubParsersAction) -> None:
                    help="the keys of a fleet of N UAVs (uav1 .. uavN): one flight's "
                    "directory per UAV under one CA, and the fleet-wide certificates of its "
                    "Cloud shards, relay and emulator (see deploy/cli/fleet_keys.py)")
-    p.set_defaults(handler=_lazy("deploy.cli.fleet_keys", "run_keys"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.fleet_keys", "run_keys"))
 
 
 @register
@@ -274,7 +274,7 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
                    help="fly without authentication or TLS")
     g.add_argument("--no-tls", action="store_true",
                    help="signed packets over plain TCP (no TLS, no access control)")
-    p.set_defaults(handler=_lazy("deploy.launch.fleet", "run_fleet"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.launch.fleet", "run_fleet"))
 
 
 @register
@@ -295,7 +295,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
                    help="watch it live in Foxglove: the UAV's channels on PORT, the Cloud's "
                    "on PORT+1 (e.g. 8765; README, 'Watching a flight live')")
-    p.set_defaults(handler=_lazy("deploy.launch.stack", "run_demo"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.launch.stack", "run_demo"))
 
 
 @register
@@ -309,12 +309,12 @@ def _report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="plot directory (default: <run>/report)")
     p.add_argument("--no-plots", action="store_true")
-    p.set_defaults(handler=_lazy("deploy.runs.report"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.runs.report"))
 
 
 @register
 def _replay(sub: argparse._SubParsersAction) -> None:
-    from common.transport import add_zenoh_args
+    from cloudwing.common.transport import add_zenoh_args
 
     p = sub.add_parser("replay", help="republish a recorded flight on Zenoh, or re-run its Cloud",
                        description="Republish the recorded packets with their original "
@@ -337,7 +337,7 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--insecure", "--no-tls", dest="insecure", action="store_true",
                    help="publish into a plain TCP router")
     p.set_defaults(uav_id=None, no_tls=False)
-    p.set_defaults(handler=_lazy("deploy.runs.replay"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.runs.replay"))
 
 
 @register
@@ -368,7 +368,7 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
                    "campaigns)")
     p.add_argument("--out", default="campaigns", help="output root (default campaigns/)")
     p.add_argument("--results-dir", default="docs", help="all: where results.md goes")
-    p.set_defaults(handler=_lazy("deploy.experiments.command"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.experiments.command"))
 
 
 @register
@@ -380,7 +380,7 @@ def _configs(sub: argparse._SubParsersAction) -> None:
                        "--out DIR to edit and deploy.")
     p.add_argument("--out", default=None, metavar="DIR", help="copy them here")
     p.add_argument("--force", action="store_true", help="replace files already in DIR")
-    p.set_defaults(handler=_lazy("deploy.cli.configs"))
+    p.set_defaults(handler=_lazy("cloudwing.deploy.cli.configs"))
 
 
 # ------------------------------------------------------------- operator actions

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from common.errors import ConfigError
-from common.scenario import Scenario, load_scenario
-from common.settings import merge, parse_set
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.scenario import Scenario, load_scenario
+from cloudwing.common.settings import merge, parse_set
 
 
 def _rate(name: str, v: float | None) -> float | None:
@@ -48,7 +48,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
             raise ConfigError("--set", exc.key, exc.detail) from None
         raise
     if sc.network.profile:
-        from netem.profile import load_profile
+        from cloudwing.netem.profile import load_profile
 
         load_profile(sc.network.profile)  # fail now, with the profile's own error
     return sc

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.auth import HOLDS, FlightKeys, flight_uav_id, generate, load, write
-from common.errors import ConfigError
-from common.packets import MAX_FLIGHT_ID, Codec
-from common.pki import ROLES, TlsFiles, common_name, describe, load_ca, write_pki
-from common.transport import DEFAULT_PORT, ZenohOptions, default_endpoint, zenoh_options
+from cloudwing.common.auth import HOLDS, FlightKeys, flight_uav_id, generate, load, write
+from cloudwing.common.errors import ConfigError
+from cloudwing.common.packets import MAX_FLIGHT_ID, Codec
+from cloudwing.common.pki import ROLES, TlsFiles, common_name, describe, load_ca, write_pki
+from cloudwing.common.transport import DEFAULT_PORT, ZenohOptions, default_endpoint, zenoh_options
 
 KEYS_ENV = "CLOUDWING_KEYS"
 
@@ -86,7 +86,7 @@ def node_security(args: argparse.Namespace, role: str, uav_id: str,
     The relay listening as the router presents the router certificate and enforces the
     flight's access control; every node connects with its own role's certificate."""
     codec = codec_from_args(args, role, uav_id, keys_dir)
-    from common.transport import check_uav_id
+    from cloudwing.common.transport import check_uav_id
 
     served = [uav_id, *(check_uav_id(u, "--acl-uav") for u in getattr(args, "acl_uav", None)
                         or [] if u != uav_id)]
@@ -101,7 +101,7 @@ def transport_options(args: argparse.Namespace, role: str, keys: str | Path | No
     (said loudly), else mutual TLS with ``role``'s certificate in ``keys``; the relay as
     the router listens with the router's and enforces the access control of ``served``
     (``shared``: certificate names admitted for all of them, a fleet's)."""
-    from common.acl import router_acl
+    from cloudwing.common.acl import router_acl
 
     if not uses_tls(args):
         if not args.insecure:
@@ -135,7 +135,7 @@ def control_endpoint(args: argparse.Namespace) -> list[str]:
 
 def run_keys(args: argparse.Namespace) -> int:
     """``cloudwing keys``: a fresh key directory for one flight, or one node's share."""
-    from common.transport import check_uav_id
+    from cloudwing.common.transport import check_uav_id
 
     if args.for_role:
         return _export(args)
@@ -246,7 +246,7 @@ def write_zenoh_configs(out: Path, uav_id: str,
     ``zenoh/router.json5`` (TLS listener, mTLS, the flight's ACL) and one client config per
     role.  The nodes build the same settings from ``--keys`` themselves; these files are
     for other Zenoh tools and routers.  Paths in them are absolute."""
-    from common.acl import router_acl
+    from cloudwing.common.acl import router_acl
 
     d = out / "zenoh"
     d.mkdir(parents=True, exist_ok=True)

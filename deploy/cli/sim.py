@@ -7,8 +7,8 @@ import json
 import sys
 import time
 
-from deploy.cli.scenario_args import scenario_from_args
-from deploy.inprocess import fly
+from cloudwing.deploy.cli.scenario_args import scenario_from_args
+from cloudwing.deploy.inprocess import fly
 
 
 def run(args: argparse.Namespace) -> int:
@@ -18,10 +18,10 @@ def run(args: argparse.Namespace) -> int:
               f"seed {sc.network.seed} ...", file=sys.stderr)
     rec = None
     if args.mcap:
-        from common.channels import register
-        from common.recorder import Recorder
-        from deploy.runs.rundir import run_metadata
-        from netem.profile import scenario_profile
+        from cloudwing.common.channels import register
+        from cloudwing.common.recorder import Recorder
+        from cloudwing.deploy.runs.rundir import run_metadata
+        from cloudwing.netem.profile import scenario_profile
 
         origin = time.time_ns()                    # virtual times from the real start
         rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(

@@ -7,9 +7,9 @@ import json
 
 import numpy as np
 
-from common.airframe import load_airframe
-from common.linearisation import linearise
-from common.trim import solve_trim
+from cloudwing.common.airframe import load_airframe
+from cloudwing.common.linearisation import linearise
+from cloudwing.common.trim import solve_trim
 
 
 def run(args: argparse.Namespace) -> int:

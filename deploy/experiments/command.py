@@ -17,10 +17,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.errors import CloudwingError
-from common.scenario import Scenario, load_scenario
-from deploy.experiments import figures, paper, readings, results_text
-from deploy.experiments.engine import Runner, load_meta, parse_rates, write_csv
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.scenario import Scenario, load_scenario
+from cloudwing.deploy.experiments import figures, paper, readings, results_text
+from cloudwing.deploy.experiments.engine import Runner, load_meta, parse_rates, write_csv
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import CloudwingError
+from cloudwing.common.errors import CloudwingError
 
 TRAJ_EVERY = 5          # ticks between the samples of a kept altitude trajectory
 MC_SCALE_SPREAD = 0.15  # Fig. 4: mass and inertia uniform within +- this fraction of nominal
@@ -71,7 +71,7 @@ def monte_carlo_draws(seed: int, h0: float, theta0: float) -> dict[str, float]:
 
 def _base_table(spec: FlightSpec) -> dict[str, Any]:
     """The spec's scenario table with its controller, network and length; no overrides."""
-    from common.scenario import load_scenario, scenario_table
+    from cloudwing.common.scenario import load_scenario, scenario_table
 
     base = scenario_table(load_scenario(spec.scenario))
     base["controller"] = spec.controller
@@ -84,13 +84,13 @@ def _base_table(spec: FlightSpec) -> dict[str, Any]:
 
 
 def _table(spec: FlightSpec) -> dict[str, Any]:
-    from common.settings import set_dotted
+    from cloudwing.common.settings import set_dotted
 
     base = _base_table(spec)
     extra = dict(spec.overrides)
     if spec.monte_carlo:
-        from common.airframe import load_named_airframe
-        from common.trim import solve_trim
+        from cloudwing.common.airframe import load_named_airframe
+        from cloudwing.common.trim import solve_trim
 
         f = base["flight"]
         trim = solve_trim(load_named_airframe(f["airframe"]), f["airspeed_mps"],
@@ -103,9 +103,9 @@ def _table(spec: FlightSpec) -> dict[str, Any]:
 
 def run_spec(spec: FlightSpec) -> dict[str, Any]:
     """Fly one spec in this process; a row of the campaign's table."""
-    from common.scenario import Scenario
-    from common.settings import build
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import Scenario
+    from cloudwing.common.settings import build
+    from cloudwing.deploy.inprocess import fly
 
     table = _table(spec)
     sc = build(Scenario, table, spec.key)
@@ -141,7 +141,7 @@ def _row(spec: FlightSpec, table: dict[str, Any], m: dict[str, Any], wall: float
 
 def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
     """The same flight as three real processes in lockstep (``--over-zenoh``)."""
-    from deploy.launch.stack import fly_stack
+    from cloudwing.deploy.launch.stack import fly_stack
 
     table = _table(spec)
     argv = ["--scenario", spec.scenario, "--controller", spec.controller, "--seed",
@@ -176,8 +176,8 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
 @functools.lru_cache(maxsize=256)
 def _sample_time_s(scenario: str, duration_s: float | None,
                    overrides: tuple[tuple[str, Any], ...]) -> float:
-    from common.scenario import Scenario
-    from common.settings import build, set_dotted
+    from cloudwing.common.scenario import Scenario
+    from cloudwing.common.settings import build, set_dotted
 
     spec = FlightSpec("", "", "mpc", 0.0, 0.0, 0, overrides, duration_s=duration_s,
                       scenario=scenario)
@@ -236,8 +236,8 @@ def _dur(s: float) -> str:
 
 def _warm() -> None:
     """Worker start-up: load the compiled kernels once (not timed per flight)."""
-    from common.scenario import load_scenario
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
 
     fly(load_scenario("paper").with_overrides(flight__duration_s=0.1))
 

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from deploy.experiments.engine import THRESHOLD_FRACTION
-from deploy.experiments.paper import PAPER, VARIANT_CAMPAIGNS, VariantCampaign, rate_of
+from cloudwing.deploy.experiments.engine import THRESHOLD_FRACTION
+from cloudwing.deploy.experiments.paper import PAPER, VARIANT_CAMPAIGNS, VariantCampaign, rate_of
 
 Rows = list[dict[str, Any]]
 
@@ -280,7 +280,7 @@ def plot(name: str, summary: dict[str, Any], rows: Rows, out: Path) -> list[Path
         return [fig4(summary, rows, path)]
     if name == "readings":
         return [readings(summary, path), readings_failures(summary, out / "readings_failures.png")]
-    from common.scenario import load_scenario
+    from cloudwing.common.scenario import load_scenario
 
     camp = VARIANT_CAMPAIGNS[name](load_scenario(summary["scenario"]))
     return [variants(summary, camp, path)]

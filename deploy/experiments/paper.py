@@ -15,10 +15,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from common.errors import CloudwingError
-from common.metrics import judge
-from common.scenario import CONTROLLERS, Scenario
-from deploy.experiments.engine import (
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.metrics import judge
+from cloudwing.common.scenario import CONTROLLERS, Scenario
+from cloudwing.deploy.experiments.engine import (
     FlightSpec,
     by_rate,
     threshold,

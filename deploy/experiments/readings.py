@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from common.scenario import Scenario
-from deploy.experiments.engine import FlightSpec, by_rate, threshold
-from deploy.experiments.paper import (
+from cloudwing.common.scenario import Scenario
+from cloudwing.deploy.experiments.engine import FlightSpec, by_rate, threshold
+from cloudwing.deploy.experiments.paper import (
     PAPER,
     SCENARIO,
     THRESHOLD_RULES,

@@ -21,15 +21,15 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from common.errors import CloudwingError
-from common.scenario import Scenario, load_scenario
-from deploy.experiments import readings
-from deploy.experiments.engine import (
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.scenario import Scenario, load_scenario
+from cloudwing.deploy.experiments import readings
+from cloudwing.deploy.experiments.engine import (
     MC_INITIAL_SPREAD,
     MC_SCALE_SPREAD,
     THRESHOLD_FRACTION,
 )
-from deploy.experiments.paper import (
+from cloudwing.deploy.experiments.paper import (
     DEFAULTS,
     ORDER_ALL,
     PAPER,
@@ -429,7 +429,7 @@ _GAIN_UNITS = {"rad_per_m": ("rad", "m"), "deg_per_m": ("deg", "m"),
 
 
 def _servo_rate_limit_dps(sc: Scenario) -> float:
-    from common.airframe import load_named_airframe
+    from cloudwing.common.airframe import load_named_airframe
 
     return load_named_airframe(sc.flight.airframe).actuators.rate_limit_deg_s
 

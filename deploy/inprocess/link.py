@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections import defaultdict
 from typing import Any
 
-from netem.profile import CHANNEL_NAMES, DELIVER, LOST, ChannelFates, Profile, delay_ticks
+from cloudwing.netem.profile import CHANNEL_NAMES, DELIVER, LOST, ChannelFates, Profile, delay_ticks
 
 
 class MemoryLink:

@@ -13,24 +13,24 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from cloud_node import telemetry as cloud_telemetry
-from cloud_node.cloud import Cloud
-from cloud_node.design import DesignCache
-from cloud_node.lateral import OnboardLateral
-from common.airframe import Airframe, load_named_airframe
-from common.flight_model import PHI, THETA, D
-from common.measurement import Y_VA
-from common.metrics import StopEnvelope, flight_metrics
-from common.packets import Codec
-from common.recorder import Recorder
-from common.scenario import Scenario
-from common.tick_record import TickRecord
-from deploy.inprocess.link import MemoryLink
-from deploy.inprocess.tap import RecorderTap
-from netem.profile import Profile, scenario_profile
-from uav_node import telemetry as uav_telemetry
-from uav_node.frontend import UavFrontEnd
-from uav_node.plant import N_PLANT
+from cloudwing.cloud_node import telemetry as cloud_telemetry
+from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.design import DesignCache
+from cloudwing.cloud_node.lateral import OnboardLateral
+from cloudwing.common.airframe import Airframe, load_named_airframe
+from cloudwing.common.flight_model import PHI, THETA, D
+from cloudwing.common.measurement import Y_VA
+from cloudwing.common.metrics import StopEnvelope, flight_metrics
+from cloudwing.common.packets import Codec
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.tick_record import TickRecord
+from cloudwing.deploy.inprocess.link import MemoryLink
+from cloudwing.deploy.inprocess.tap import RecorderTap
+from cloudwing.netem.profile import Profile, scenario_profile
+from cloudwing.uav_node import telemetry as uav_telemetry
+from cloudwing.uav_node.frontend import UavFrontEnd
+from cloudwing.uav_node.plant import N_PLANT
 
 # the designs of this process's flights, by their contents (a campaign worker flies many)
 DESIGNS = DesignCache()

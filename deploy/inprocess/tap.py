@@ -8,14 +8,14 @@ packets of flight 0, since nothing crosses a network in process).
 
 from __future__ import annotations
 
-from cloud_node import telemetry as cloud_telemetry
-from cloud_node.cloud import BcTick, CloudTick
-from common.packets import AckPacket, Codec, ControlPacket, SensorPacket
-from common.recorder import Recorder
-from common.scenario import ViewSettings
-from deploy.inprocess.link import MemoryLink
-from uav_node import telemetry as uav_telemetry
-from uav_node.frontend import UavFrontEnd
+from cloudwing.cloud_node import telemetry as cloud_telemetry
+from cloudwing.cloud_node.cloud import BcTick, CloudTick
+from cloudwing.common.packets import AckPacket, Codec, ControlPacket, SensorPacket
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import ViewSettings
+from cloudwing.deploy.inprocess.link import MemoryLink
+from cloudwing.uav_node import telemetry as uav_telemetry
+from cloudwing.uav_node.frontend import UavFrontEnd
 
 RX_TOPIC = {"sensor": "/cloud/rx/sensors", "control": "/uav/rx/control",
             "ack": "/cloud/rx/ack"}

@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.errors import CloudwingError, ConfigError
-from deploy.launch.stack import (
+from cloudwing.common.errors import CloudwingError, ConfigError
+from cloudwing.deploy.launch.stack import (
     Node,
     endpoint,
     free_port,
@@ -28,7 +28,7 @@ from deploy.launch.stack import (
     spawn,
     wait_port,
 )
-from deploy.runs.rundir import default_run_dir
+from cloudwing.deploy.runs.rundir import default_run_dir
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
@@ -41,8 +41,8 @@ def _security_argv(args: argparse.Namespace) -> list[str]:
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    from deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
-    from deploy.cli.scenario_args import scenario_from_args
+    from cloudwing.deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
+    from cloudwing.deploy.cli.scenario_args import scenario_from_args
 
     sc = scenario_from_args(args)                 # refuse bad input before starting anything
     ids = fleet_ids(args.uavs, "--uavs")
@@ -141,7 +141,7 @@ def run_fleet(args: argparse.Namespace) -> int:
 
 def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
            args: argparse.Namespace, Ts_s: float, emulated: bool) -> list[Path]:
-    from deploy.runs.fleet_plots import fleet_plots
+    from cloudwing.deploy.runs.fleet_plots import fleet_plots
 
     ids = [r["uav_id"] for r in rows]
     flown = _by_uav(list(uavs.values()))
@@ -149,7 +149,7 @@ def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
             else (run_dir / u / "uav.npz") for u in ids}
     served: dict[str, list[str]] = {}
     if args.shards:
-        from cloud_node.shards import ranking, shard_names
+        from cloudwing.cloud_node.shards import ranking, shard_names
 
         served = {u: ranking(u, shard_names(args.shards))[:2] for u in ids}
     elif args.standby:
@@ -174,7 +174,7 @@ def _wait_ready(n: Node, timeout_s: float = 120.0) -> None:
 
 
 def _check_shards(args: argparse.Namespace, ids: list[str]) -> None:
-    from cloud_node.shards import assignment, shard_names
+    from cloudwing.cloud_node.shards import assignment, shard_names
 
     if args.standby:
         raise ConfigError("command line", "--standby", "and --shards exclude each other: "

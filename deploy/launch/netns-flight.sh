@@ -15,4 +15,4 @@ if [ -z "${PY:-}" ]; then
   fi
 fi
 command -v "$PY" >/dev/null || { echo "no $PY: run 'make setup' in a checkout, or set PY" >&2; exit 2; }
-exec "$PY" -m deploy.launch.netns "$@"
+exec "$PY" -m cloudwing.deploy.launch.netns "$@"

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import CloudwingError
+from cloudwing.common.errors import CloudwingError
 
 UAV_IP, RELAY_UAV_IP = "10.77.1.1", "10.77.1.2"
 CLOUD_IP, RELAY_CLOUD_IP = "10.77.2.1", "10.77.2.2"
@@ -89,7 +89,7 @@ def fly_across(topo: Topology, sc_argv: list[str], timing: str, run_dir: Path,
     """Relay in its namespace (router on both links), Cloud and UAV in theirs; mutual TLS
     and the router's access control unless the flags say --insecure or --no-tls (the
     router's certificate then names both of its addresses)."""
-    from deploy.launch.stack import endpoint, ensure_keys, secure_argv, spawn
+    from cloudwing.deploy.launch.stack import endpoint, ensure_keys, secure_argv, spawn
 
     secure = secure_argv([*sc_argv, *(uav_extra or [])])
     if secure:
@@ -139,8 +139,8 @@ def _wait_in(ns: str, host: str, port: int, timeout_s: float = 20.0) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from deploy.cli.parsers import add_scenario_args
-    from deploy.launch.stack import print_flight_summary, scenario_argv
+    from cloudwing.deploy.cli.parsers import add_scenario_args
+    from cloudwing.deploy.launch.stack import print_flight_summary, scenario_argv
 
     ap = argparse.ArgumentParser(prog="python -m deploy.launch.netns", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/netns", help="run directory (default runs/netns)")
     args = ap.parse_args(argv)
     if os.geteuid() != 0:
-        print("deploy.launch.netns: needs root to create network namespaces", file=sys.stderr)
+        print("cloudwing.deploy.launch.netns: needs root to create network namespaces",
+              file=sys.stderr)
         return 2
     run_dir = Path(args.out)
     with Topology(str(os.getpid() % 100000)) as topo:

@@ -20,8 +20,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
-from common.errors import CloudwingError
-from common.transport import STOP_ON_EOF
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.transport import STOP_ON_EOF
 
 
 def free_port() -> int:
@@ -88,7 +88,7 @@ class Node:
 def ensure_keys(run_dir: Path, uav_id: str = "uav1", hosts: tuple[str, ...] = ()) -> Path:
     """The run's key directory (``run_dir/keys``: packet keys, certificates with ``hosts``
     in the router's, Zenoh configs), made fresh the first time it is asked."""
-    from deploy.cli.security import make_key_dir
+    from cloudwing.deploy.cli.security import make_key_dir
 
     d = run_dir / "keys"
     if not (d / "flight.toml").exists():
@@ -126,7 +126,8 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     summary = run_dir / f"{name}.summary.json"
     if node and not {"--out", "--mcap", "--no-record"} & set(argv):
         argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
-    cmd = [sys.executable, "-m", "deploy.cli.main", command, *argv, "--summary", str(summary)]
+    cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", command, *argv,
+           "--summary", str(summary)]
     if netns:
         cmd = ["ip", "netns", "exec", netns, *cmd]
     fh = (run_dir / f"{name}.log").open("w") if log else None
@@ -218,7 +219,7 @@ def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from deploy.cli.scenario_args import scenario_from_args
+    from cloudwing.deploy.cli.scenario_args import scenario_from_args
 
     if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
                                               "actuator_loss_rate", "profile")):
@@ -237,7 +238,7 @@ def run_demo(args: argparse.Namespace) -> int:
               "(--insecure to fly without either)", flush=True)
     live: dict[str, list[str]] = {"uav_extra": [], "cloud_extra": []}
     if args.live_view:
-        from common.live import parse_endpoint
+        from cloudwing.common.live import parse_endpoint
 
         host, lport = parse_endpoint(args.live_view)
         live = {"uav_extra": ["--live-view", f"{host}:{lport}"],
@@ -258,9 +259,9 @@ def run_demo(args: argparse.Namespace) -> int:
     if uav is None:
         raise CloudwingError(f"the UAV node failed (exit {rc}); see {run_dir}/")
     print_flight_summary(uav, cloud, relay)
-    from deploy.runs.flightlog import load
-    from deploy.runs.plots import plots
-    from deploy.runs.report import ticks_of
+    from cloudwing.deploy.runs.flightlog import load
+    from cloudwing.deploy.runs.plots import plots
+    from cloudwing.deploy.runs.report import ticks_of
 
     log = load(run_dir)
     files = plots(log, run_dir / "report", ticks_of(log))
@@ -273,7 +274,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def _network_name(sc: Any) -> str:
-    from netem.profile import scenario_profile
+    from cloudwing.netem.profile import scenario_profile
 
     return scenario_profile(sc).name
 

@@ -14,7 +14,7 @@ def fleet_plots(run_dir: Path, rows: list[dict[str, Any]], trajectories: dict[st
                 served_by: dict[str, list[str]] | None = None) -> list[Path]:
     """``trajectories``: uav id -> its .npz (common.tick_record); ``epochs``: uav id -> its
     summary's ``epochs``; ``served_by``: uav id -> its Clouds by epoch (names)."""
-    from deploy.runs.plots import saver
+    from cloudwing.deploy.runs.plots import saver
 
     files: list[Path] = []
     save = saver(run_dir, files)      # before pyplot: it selects the Agg backend

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import CloudwingError
-from common.recorder import FIELDS_SUFFIX, RecordingError, iter_file, read_metadata
-from common.scenario import Scenario
-from common.settings import build
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.recorder import FIELDS_SUFFIX, RecordingError, iter_file, read_metadata
+from cloudwing.common.scenario import Scenario
+from cloudwing.common.settings import build
 
 
 @dataclass

@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from common.airframe import load_named_airframe
-from deploy.runs.flightlog import FlightLog
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.deploy.runs.flightlog import FlightLog
 
 
 def saver(out_dir: Path, files: list[Path]) -> Any:

@@ -23,13 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from cloud_node.cloud import Cloud
-from cloud_node.design import design
-from common.airframe import load_named_airframe
-from common.errors import CloudwingError
-from common.packets import DecodeError, SensorPacket, parse
-from common.settings import merge
-from deploy.runs.flightlog import FlightLog, load
+from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.design import design
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.packets import DecodeError, SensorPacket, parse
+from cloudwing.common.settings import merge
+from cloudwing.deploy.runs.flightlog import FlightLog, load
 
 SENT = ("/uav/tx/sensors", "/uav/tx/ack", "/cloud/tx/control", "/relay/out/sensor",
         "/relay/out/control", "/relay/out/ack")
@@ -38,8 +38,8 @@ SENT = ("/uav/tx/sensors", "/uav/tx/ack", "/cloud/tx/control", "/relay/out/senso
 def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     sc = log.scenario
     if overrides:
-        from common.scenario import Scenario, scenario_table
-        from common.settings import build
+        from cloudwing.common.scenario import Scenario, scenario_table
+        from cloudwing.common.settings import build
 
         sc = build(Scenario, merge(scenario_table(sc), overrides), "--set")
     est = log.by_tick("/cloud/estimate")
@@ -132,8 +132,8 @@ def _sessions(args: argparse.Namespace, uav_id: str, keys: list[str]) -> dict[st
     """One plain session, or with --keys one TLS session per writer, each with that
     node's certificate: the router's access control lets a certificate write only its
     own node's keys, so a replay into a secure router needs all of them."""
-    from common.pki import TlsFiles
-    from common.transport import ZenohNode, zenoh_options
+    from cloudwing.common.pki import TlsFiles
+    from cloudwing.common.transport import ZenohNode, zenoh_options
 
     if args.insecure or args.no_tls:
         return {"": ZenohNode("replay", uav_id,
@@ -158,7 +158,7 @@ def _sessions(args: argparse.Namespace, uav_id: str, keys: list[str]) -> dict[st
 def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
     """``replay --rerun-cloud`` of a fleet run: every UAV's Cloud re-run from its own
     recordings; exit 1 if any differs."""
-    from common.settings import parse_set
+    from cloudwing.common.settings import parse_set
 
     if not args.rerun_cloud:
         raise CloudwingError(f"{args.target} is a fleet run: republish one UAV's recordings "
@@ -185,14 +185,14 @@ def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.runs.rundir import fleet_members
+    from cloudwing.deploy.runs.rundir import fleet_members
 
     members = fleet_members(args.target)
     if members is not None:
         return run_fleet(args, members)
     log = load(args.target)
     if args.rerun_cloud:
-        from common.settings import parse_set
+        from cloudwing.common.settings import parse_set
 
         res = rerun_cloud(log, parse_set(args.set) if args.set else None)
         if args.json:

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from cloud_node.design import loss_strategy
-from common.errors import CloudwingError
-from common.metrics import flight_metrics, run_lengths, tracking_metrics
-from common.packets import DecodeError, SensorPacket, parse
-from deploy.runs.flightlog import FlightLog, load
+from cloudwing.cloud_node.design import loss_strategy
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.metrics import flight_metrics, run_lengths, tracking_metrics
+from cloudwing.common.packets import DecodeError, SensorPacket, parse
+from cloudwing.deploy.runs.flightlog import FlightLog, load
 
 
 def ticks_of(log: FlightLog) -> np.ndarray:
@@ -46,7 +46,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     sc = log.scenario
     ticks = ticks_of(log)
     if len(ticks) == 0:
-        from common.errors import CloudwingError
+        from cloudwing.common.errors import CloudwingError
 
         raise CloudwingError(f"{log.files[0]}: no per-tick signals recorded")
     T = "/uav/truth"
@@ -161,7 +161,7 @@ def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from deploy.runs.rundir import fleet_members
+    from cloudwing.deploy.runs.rundir import fleet_members
 
     members = fleet_members(args.target)
     if members is not None:
@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     src = Path(args.target)
     out_dir = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "report"
     if not args.no_plots:
-        from deploy.runs.plots import plots
+        from cloudwing.deploy.runs.plots import plots
 
         m["plots"] = [str(p) for p in plots(log, out_dir, ticks_of(log))]
     if args.json:

@@ -14,9 +14,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from common.recorder import Recorder
-from common.scenario import Scenario, scenario_table
-from netem.profile import Profile
+from cloudwing.common.recorder import Recorder
+from cloudwing.common.scenario import Scenario, scenario_table
+from cloudwing.netem.profile import Profile
 
 
 def default_run_dir() -> Path:
@@ -86,11 +86,11 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
                        time_origin_ns=origin)
-    from common.channels import register
+    from cloudwing.common.channels import register
 
     out: Any = rec
     if live_ep:
-        from common.live import LiveView, Tee
+        from cloudwing.common.live import LiveView, Tee
 
         out = Tee(rec, LiveView(live_ep, node, origin))
     register(out, node, uav_id)

@@ -67,8 +67,8 @@ def cases() -> list[tuple[str, dict[str, Any]]]:
 
 def flight_arrays(over: dict[str, Any]) -> dict[str, np.ndarray]:
     """Fly one golden case in process; the named per-tick arrays."""
-    from common.scenario import load_scenario
-    from deploy.inprocess import fly
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
 
     sc = load_scenario("paper", over)
     r = fly(sc).record.trimmed()
