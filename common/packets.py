@@ -18,7 +18,6 @@ the nodes count.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import math
 import struct
@@ -257,7 +256,8 @@ F_HOP = 2
 
 
 def _tag(key: bytes, data: bytes) -> bytes:
-    return hmac.new(key, data, hashlib.sha256).digest()[:TAG_BYTES]
+    # one-shot: OpenSSL's HMAC without the hmac.HMAC object, half the cost per packet
+    return hmac.digest(key, data, "sha256")[:TAG_BYTES]
 
 
 def _frame(msg: Message, flight_id: int, key: bytes | None, hop: bytes | None) -> bytes:

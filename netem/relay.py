@@ -155,21 +155,22 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -
     """One packet from a tx key through the loss profile; returns the heap's sequence."""
     core, rec = lane.core, lane.rec
     emits, decisions = core.process(ch, item.data, item.t_mono_ns)
-    t_log = item.t_wall_ns
-    if rec is not None:
+    now = [e for e in emits if e.due_ns <= item.t_mono_ns]
+    for e in now:                 # out first: a lockstep tick waits on it, not on the file
+        lane.pubs[e.channel].put(e.data)
+    for e in emits:
+        if e.due_ns > item.t_mono_ns:
+            seq += 1
+            heapq.heappush(heap, (e.due_ns, seq, core.uav_id, e.channel, e.data))
+    if rec is not None:           # the file's order stays in, decisions, out
+        t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
         rec.write(f"/relay/in/{ch}", t_log, item.data)
         for d in decisions:
             rec.write("/relay/decisions", t_log, d.as_dict())
-    for e in emits:
-        if e.due_ns > item.t_mono_ns:
-            seq += 1
-            heapq.heappush(heap, (e.due_ns, seq, core.uav_id, e.channel, e.data))
-        else:
-            lane.pubs[e.channel].put(e.data)
-            if rec is not None:
-                rec.write(f"/relay/out/{e.channel}", t_log, e.data)
+        for e in now:
+            rec.write(f"/relay/out/{e.channel}", t_log, e.data)
     return seq
 
 

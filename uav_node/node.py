@@ -332,7 +332,7 @@ class UavNode:
             self.wait_for_peers()
             self.t0 = time.monotonic_ns()
             next_progress = s.progress_every_s
-            t_start = time.perf_counter()
+            t_start, cpu_start = time.perf_counter(), time.process_time()
             for k in range(self.sc.ticks):
                 if self.stop.set:
                     break
@@ -343,6 +343,7 @@ class UavNode:
                     next_progress += s.progress_every_s
                     self.progress(k)
             self.counts["wall_s"] = time.perf_counter() - t_start
+            self.counts["process_cpu_s"] = time.process_time() - cpu_start   # bench/
         finally:
             node.close()
         if s.trajectory:

@@ -1,0 +1,179 @@
+"""Where a lockstep tick's time goes (issue #13): hops, waits and CPU per process.
+
+A lockstep tick is causal: y(k) leaves the UAV, reaches the Cloud through the relay, and
+the UAV waits for u(k) (or the relay's notice that it was lost) before it steps the
+plant.  Its critical path is 4 network hops (UAV -> relay, relay -> Cloud, Cloud -> relay,
+relay -> UAV) and 4 Python wake-ups (the relay twice, the Cloud, the UAV); the ACK
+travels off it.  This flies the stack in lockstep and prints, as medians over
+``--repeats``:
+
+- wall time per tick, and the UAV's wait for the control outcome (sensor out -> control
+  in, p50) within it;
+- CPU per tick of each node process while it flies (all its threads: Python, Zenoh's,
+  TLS), their sum, and the speed the machine's cores would allow if nothing waited;
+- the floor: the same 4-hop chain with nothing but a Python forwarder in a Zenoh router
+  and a Python echo in a client (plain TCP, no packet work), round trip p50 and CPU.
+
+Run: ``python -m bench.profile_lockstep [--duration-s 60] [--repeats 3] [--no-record]
+[--no-tls|--insecure]``.  It prints; it never asserts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cloudwing.deploy.launch.stack import fly_stack
+
+FLOOR_TRIPS = 3000
+
+
+def fly(argv: list[str]) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as d:
+        st, _ = fly_stack(argv, "lockstep", Path(d), timeout_s=600)
+        uav = st.the_uav().result()
+        if uav is None:
+            raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])
+        out = {"ticks": uav["ticks"], "wall_s": uav["wall_s"],
+               "wait_p50_us": uav["latency_sensor_to_actuator_us_p50"],
+               "uav_cpu_s": uav["process_cpu_s"]}
+        for node in ("cloud", "relay"):
+            s = json.loads((Path(d) / f"{node}.summary.json").read_text())
+            out[f"{node}_cpu_s"] = (s[0] if isinstance(s, list) else s)["process_cpu_s"]
+        return out
+
+
+# --------------------------------------------------------------- the 4-hop floor
+def _session(role: str, port: int):   # noqa: ANN202 (zenoh.Session)
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if role == "relay":
+        conf.insert_json5("mode", '"router"')
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    else:
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    return zenoh.open(conf)
+
+
+def floor_role(role: str, port: int) -> None:
+    """A child of the floor: ``relay`` forwards tx -> rx in its subscriber callback,
+    ``cloud`` echoes; each prints its CPU when stdin closes."""
+    import zenoh
+
+    s = _session(role, port)
+    cc = zenoh.CongestionControl.BLOCK
+    pubs = {k: s.declare_publisher(k, express=True, congestion_control=cc)
+            for k in ("rx/cloud", "rx/uav", "tx/cloud")}
+    if role == "relay":
+        subs = [s.declare_subscriber("tx/uav", lambda m: pubs["rx/cloud"].put(
+                    m.payload.to_bytes())),
+                s.declare_subscriber("tx/cloud", lambda m: pubs["rx/uav"].put(
+                    m.payload.to_bytes()))]
+    else:
+        subs = [s.declare_subscriber("rx/cloud", lambda m: pubs["tx/cloud"].put(
+                    m.payload.to_bytes()))]
+    print("ready", flush=True)
+    cpu0 = time.process_time()
+    sys.stdin.read()
+    print(json.dumps({"cpu_s": time.process_time() - cpu0}), flush=True)
+    del subs
+    s.close()
+
+
+def floor() -> dict[str, float]:
+    import queue
+
+    import zenoh
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    kids = {}
+    for role in ("relay", "cloud"):
+        kids[role] = subprocess.Popen([sys.executable, "-m", "bench.profile_lockstep",
+                                       "--floor-role", role, str(port)], text=True,
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        assert kids[role].stdout.readline().strip() == "ready"
+    try:
+        s = _session("uav", port)
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        sub = s.declare_subscriber("rx/uav", lambda m: q.put(m.payload.to_bytes()))
+        pub = s.declare_publisher("tx/uav", express=True,
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(1.0)                       # routes settle
+        rtt, payload, cpu0 = [], os.urandom(200), time.process_time()
+        for _ in range(FLOOR_TRIPS):
+            t = time.perf_counter_ns()
+            pub.put(payload)
+            q.get(timeout=5.0)
+            rtt.append((time.perf_counter_ns() - t) / 1e3)
+        cpu = {"uav": time.process_time() - cpu0}
+        del sub
+        s.close()
+    finally:
+        for role, p in kids.items():
+            out, _ = p.communicate("", timeout=30)
+            cpu[role] = json.loads(out.strip().splitlines()[-1])["cpu_s"]
+    return {"rtt_p50_us": statistics.median(rtt), **{f"{r}_cpu_s": c for r, c in cpu.items()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration-s", type=float, default=60.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--loss-rate", default="0.3")
+    ap.add_argument("--floor-role", nargs=2, metavar=("ROLE", "PORT"), help=argparse.SUPPRESS)
+    a, extra = ap.parse_known_args(argv)
+    if a.floor_role:
+        floor_role(a.floor_role[0], int(a.floor_role[1]))
+        return 0
+    runs, floors = [], []
+    for i in range(a.repeats):
+        runs.append(fly(["--loss-rate", a.loss_rate, "--duration-s", str(a.duration_s),
+                         *extra]))
+        floors.append(floor())
+        print(f"  repeat {i + 1}/{a.repeats}: {a.duration_s / runs[-1]['wall_s']:.1f}x real "
+              "time", file=sys.stderr, flush=True)
+
+    def med(rows: list[dict], key: str, per_tick: bool = True) -> float:
+        return statistics.median(r[key] / (r["ticks"] if per_tick else 1) for r in rows)
+
+    wall = med(runs, "wall_s") * 1e6
+    flags = " ".join(extra) or "TLS + ACL, signed, recording on"
+    print(f"lockstep, {a.duration_s:g} s at {float(a.loss_rate):.0%} loss ({flags}), medians "
+          f"of {a.repeats}:")
+    speed = a.duration_s / med(runs, "wall_s", False)
+    print(f"  wall per tick            {wall:7.0f} us  ({speed:.1f}x real time; 20x is 1000 us)")
+    print(f"  UAV waits for u(k)       {med(runs, 'wait_p50_us', False):7.0f} us  p50, sensor "
+          "out -> control in (relay, Cloud, relay and 4 hops)")
+    cpu = {n: med(runs, f"{n}_cpu_s") * 1e6 for n in ("uav", "cloud", "relay")}
+    for n, c in cpu.items():
+        print(f"  CPU per tick, {n:<6}     {c:7.0f} us")
+    total = sum(cpu.values())
+    cores = os.cpu_count() or 1
+    print(f"  CPU per tick, together   {total:7.0f} us  (on {cores} cores, at best "
+          f"{a.duration_s / (total * 1e-6 * (a.duration_s / 0.02) / cores):.0f}x if nothing "
+          "waited; 0.02 s ticks)")
+    fl = {k: statistics.median(f[k] for f in floors) for k in floors[0]}
+    print(f"  floor: the same 4 hops, Python forwarder + echo, plain TCP, no packet work: "
+          f"round trip p50 {fl['rtt_p50_us']:.0f} us; CPU per trip uav "
+          f"{fl['uav_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, cloud "
+          f"{fl['cloud_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, relay "
+          f"{fl['relay_cpu_s'] / FLOOR_TRIPS * 1e6:.0f} us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
