@@ -17,21 +17,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import tempfile
-from pathlib import Path
 
-from cloudwing.deploy.launch.stack import fly_stack
+from bench.common import fly_nodes
 
 MODES = {"tls": [], "tcp": ["--no-tls"], "insecure": ["--insecure"]}
 
 
 def one(argv: list[str], timing: str) -> dict:
-    with tempfile.TemporaryDirectory() as d:
-        st, _ = fly_stack(argv, timing, Path(d), timeout_s=600)
-        res = st.the_uav().result()
-        if res is None:
-            raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])
-        return res
+    return fly_nodes(argv, timing)["uav"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,43 +27,31 @@ import socket
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
-from cloudwing.deploy.launch.stack import fly_stack
+from bench.common import fly_nodes
+from cloudwing.common.transport import ZenohOptions
 
 FLOOR_TRIPS = 3000
 
 
 def fly(argv: list[str]) -> dict[str, float]:
-    with tempfile.TemporaryDirectory() as d:
-        st, _ = fly_stack(argv, "lockstep", Path(d), timeout_s=600)
-        uav = st.the_uav().result()
-        if uav is None:
-            raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])
-        out = {"ticks": uav["ticks"], "wall_s": uav["wall_s"],
-               "wait_p50_us": uav["latency_sensor_to_actuator_us_p50"],
-               "uav_cpu_s": uav["process_cpu_s"]}
-        for node in ("cloud", "relay"):
-            s = json.loads((Path(d) / f"{node}.summary.json").read_text())
-            out[f"{node}_cpu_s"] = (s[0] if isinstance(s, list) else s)["process_cpu_s"]
-        return out
+    s = fly_nodes(argv, "lockstep")
+    uav = s["uav"]
+    return {"ticks": uav["ticks"], "wall_s": uav["wall_s"],
+            "wait_p50_us": uav["latency_sensor_to_actuator_us_p50"],
+            **{f"{n}_cpu_s": s[n]["process_cpu_s"] for n in ("uav", "cloud", "relay")}}
 
 
 # --------------------------------------------------------------- the 4-hop floor
 def _session(role: str, port: int):   # noqa: ANN202 (zenoh.Session)
+    """The nodes' own Zenoh configuration (ZenohOptions), without TLS."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if role == "relay":
-        conf.insert_json5("mode", '"router"')
-        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    else:
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    return zenoh.open(conf)
+    ep = (f"tcp/127.0.0.1:{port}",)
+    opts = (ZenohOptions(mode="router", listen=ep) if role == "relay"
+            else ZenohOptions(connect=ep))
+    return zenoh.open(opts.config())
 
 
 def floor_role(role: str, port: int) -> None:

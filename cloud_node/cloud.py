@@ -21,14 +21,17 @@ from numba import njit
 from cloudwing.cloud_node.controller_buffer import ControllerBuffer
 from cloudwing.cloud_node.design import (
     CloudDesign,
+    heading_ref_rad,
+    lat_kfln,
     lat_mpc,
+    lon_kfln,
     lon_mpc,
     lq_lat,
     lq_lon,
     lq_servo,
     outer_pid,
 )
-from cloudwing.cloud_node.kfln import Kfln, KflnState
+from cloudwing.cloud_node.kfln import KflnState
 from cloudwing.cloud_node.pid import PidState
 from cloudwing.common.angles import wrap_angle
 from cloudwing.common.flight_model import AIL, ELEV, RUD, THR
@@ -130,27 +133,17 @@ class Cloud:
         self.Ts_ns = int(round(self.Ts * 1e9))
         self.kind = sc.controller
         self.N_B = d.N_B
-        k = sc.kfln
-        self.kf_lon = Kfln(d.lon.A, d.lon.B, d.lon.C, np.diag(k.process_noise_lon),
-                           np.diag(k.measurement_noise_lon))
-        self.kf_lat = Kfln(d.lat.A, d.lat.B, d.lat.C, np.diag(k.process_noise_lat),
-                           np.diag(k.measurement_noise_lat))
+        self.kf_lon, self.kf_lat = lon_kfln(d, sc.kfln), lat_kfln(d, sc.kfln)
         self.s_lon: KflnState = self.kf_lon.initial()
         self.s_lat: KflnState = self.kf_lat.initial()
-        self.pid_h = outer_pid(sc.outer.altitude, self.Ts)
-        self.pid_psi = outer_pid(sc.outer.heading, self.Ts)
         self.ps_h, self.ps_psi = PidState(), PidState()
-        law = d.loss.law
         # issue #14: with the lateral loop onboard the Cloud commands only the elevator;
         # its packets carry trim aileron and rudder, which the UAV replaces with its own
         self.lat_onboard = sc.lateral.placement == "onboard"
-        lat_here = not self.lat_onboard
-        self.mpc_lon = lon_mpc(d, sc.mpc) if law == "mpc" else None
-        self.mpc_lat = lat_mpc(d, sc.mpc) if law == "mpc" and lat_here else None
-        self.use_d = sc.mpc.disturbance_term
+        self.switch(self.controllers(sc))       # PIDs and MPCs: what a reconfiguration makes
         self.lq_lon = lq_lon(d, sc.lqg, d.rho_lon) if d.rho_lon is not None else None
-        self.lq_lat = (lq_lat(d, sc.lqg, d.rho_lat) if d.rho_lat is not None and lat_here
-                       else None)
+        self.lq_lat = (lq_lat(d, sc.lqg, d.rho_lat)
+                       if d.rho_lat is not None and not self.lat_onboard else None)
         self._lat_trim = np.zeros((d.N_B, 2))
         self.servo = lq_servo(d, sc.lqg, d.rho_servo) if d.rho_servo is not None else None
         self.xi = 0.0                               # the servo's altitude-error integral
@@ -162,8 +155,7 @@ class Cloud:
         self.d_lat = np.zeros(2)                   # (phi, v); v is not measured: d_v = 0
         self.psi_hat = d.trim.psi_rad
         self._theta0, self._phi0, self._h0 = d.trim.theta_rad, d.trim.phi_rad, d.trim.altitude_m
-        self.psi_ref = (d.trim.psi_rad if sc.reference.heading_deg is None
-                        else math.radians(sc.reference.heading_deg))
+        self.psi_ref = heading_ref_rad(d, sc)
         self.altitude_ref = AltitudeReference(sc, seed)   # the UAV's seed: its own steps
         self._seq = np.tile(d.u0, (d.N_B, 1))
         self._y_lon, self._y_lat = np.zeros(3), np.zeros(3)

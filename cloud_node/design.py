@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from cloudwing.cloud_node.kfln import Kfln
 from cloudwing.cloud_node.lqg import LqServo, LqTracker, match_rho, rise_time
 from cloudwing.cloud_node.mpc import Mpc
 from cloudwing.cloud_node.pid import Pid, PidState
@@ -24,7 +25,13 @@ from cloudwing.common.airframe import Airframe
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.flight_model import ELEV, THETA, THR
 from cloudwing.common.linearisation import LON_THETA, LON_Z, LinearModel, linearise
-from cloudwing.common.scenario import LqgSettings, MpcSettings, PidSettings, Scenario
+from cloudwing.common.scenario import (
+    KflnSettings,
+    LqgSettings,
+    MpcSettings,
+    PidSettings,
+    Scenario,
+)
 from cloudwing.common.trim import Trim, solve_trim
 
 Law = Literal["mpc", "lq", "lq-servo"]
@@ -110,6 +117,24 @@ def lq_lat(d: CloudDesign, lq: LqgSettings, rho: float) -> LqTracker:
 
 def lq_servo(d: CloudDesign, lq: LqgSettings, rho: float) -> LqServo:
     return LqServo(d.lon.A, d.lon.B, C_H, d.lon.Ts_s, lq.servo_q_h, lq.servo_q_int, rho)
+
+
+def lon_kfln(d: CloudDesign, k: KflnSettings) -> Kfln:
+    """Eq. (11)-(12) on the longitudinal model, Q_N and R_N from the scenario."""
+    return Kfln(d.lon.A, d.lon.B, d.lon.C, np.diag(k.process_noise_lon),
+                np.diag(k.measurement_noise_lon))
+
+
+def lat_kfln(d: CloudDesign, k: KflnSettings) -> Kfln:
+    """The lateral KFLN (the Cloud's, or the onboard lateral loop's)."""
+    return Kfln(d.lat.A, d.lat.B, d.lat.C, np.diag(k.process_noise_lat),
+                np.diag(k.measurement_noise_lat))
+
+
+def heading_ref_rad(d: CloudDesign, sc: Scenario) -> float:
+    """The heading PID's reference: the scenario's, or the trim heading."""
+    return (d.trim.psi_rad if sc.reference.heading_deg is None
+            else math.radians(sc.reference.heading_deg))
 
 
 def outer_pid(p: PidSettings, Ts: float) -> Pid:

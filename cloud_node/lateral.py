@@ -16,12 +16,16 @@ it from whoever composes the nodes (``deploy``), which keeps ``uav_node`` free o
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from cloudwing.cloud_node.design import CloudDesign, lat_mpc, lq_lat, outer_pid
-from cloudwing.cloud_node.kfln import Kfln
+from cloudwing.cloud_node.design import (
+    CloudDesign,
+    heading_ref_rad,
+    lat_kfln,
+    lat_mpc,
+    lq_lat,
+    outer_pid,
+)
 from cloudwing.cloud_node.pid import PidState
 from cloudwing.common.angles import wrap_angle
 from cloudwing.common.flight_model import AIL, THR
@@ -35,15 +39,12 @@ class OnboardLateral:
 
     def __init__(self, d: CloudDesign, sc: Scenario) -> None:
         Ts = sc.flight.Ts_s
-        k = sc.kfln
-        self.kf = Kfln(d.lat.A, d.lat.B, d.lat.C, np.diag(k.process_noise_lat),
-                       np.diag(k.measurement_noise_lat))
+        self.kf = lat_kfln(d, sc.kfln)
         self.s = self.kf.initial()
         self.started = False
         self.pid = outer_pid(sc.outer.heading, Ts)
         self.ps = PidState()
-        self.psi_ref = (d.trim.psi_rad if sc.reference.heading_deg is None
-                        else math.radians(sc.reference.heading_deg))
+        self.psi_ref = heading_ref_rad(d, sc)
         self.u0 = d.u0.copy()
         self.phi0 = d.trim.phi_rad
         self.u_min, self.u_max = d.u_min_rad, d.u_max_rad

@@ -22,7 +22,7 @@ import hmac
 import math
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 import msgpack
@@ -435,18 +435,10 @@ def fresh_request(codec: Codec, raw: bytes | None, last_ns: int, now_ns: int) ->
     return req
 
 
-# the body fields of each kind, in wire order (what ``readable`` names them)
+# the body fields of each kind, in wire order: every message's dataclass fields after the
+# header's (uav_id, tick, t_ns) are its body, as ``body()`` writes it
 _BODY_NAMES: dict[int, tuple[str, ...]] = {
-    K_SENSOR: ("y", "ba_tick", "ba_index", "safe_mode"),
-    K_CONTROL: ("seq_t_ns", "u", "epoch"),
-    K_ACK: ("acked_tick", "ba_tick", "ba_index", "safe_mode"),
-    K_NOTICE: ("channel", "reason"),
-    K_RELAY_CONTROL: ("command", "profile_toml"),
-    K_RELAY_REPLY: ("ok", "message", "profile_name"),
-}
-_KIND_NAMES = {K_SENSOR: "SensorPacket", K_CONTROL: "ControlPacket", K_ACK: "AckPacket",
-               K_NOTICE: "RelayNotice", K_RELAY_CONTROL: "RelayControl",
-               K_RELAY_REPLY: "RelayReply"}
+    kind: tuple(f.name for f in fields(cls))[3:] for kind, cls in _TYPES.items()}
 
 
 def readable(raw: bytes) -> dict[str, Any]:
@@ -469,7 +461,7 @@ def readable(raw: bytes) -> dict[str, Any]:
     if names is None or isinstance(obj[0], bool):
         out.update(kind="unreadable", error="bad_kind")
         return out
-    out.update(kind=_KIND_NAMES[obj[0]], signed=bool(raw[1] & F_SIGNED),
+    out.update(kind=_TYPES[obj[0]].__name__, signed=bool(raw[1] & F_SIGNED),
                hop_tagged=bool(raw[1] & F_HOP), uav_id=obj[1], flight_id=obj[2],
                tick=obj[3], t_ns=obj[4])
     out.update(zip(names, obj[5:], strict=False))

@@ -3,8 +3,8 @@
 The control loop never writes the file.  ``Recorder.write`` serialises a message
 (orjson for the JSON channels: NaN becomes null, numpy arrays are lists) and appends a
 small frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
-writer *process* (``python -m common.recorder``) that owns the MCAP file.  So encoding,
-chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
+writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP file.  So
+encoding, chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
 and past 16 MiB are dropped and counted), and a node killed with SIGKILL leaves a
 complete file: the writer sees the pipe close and finishes it.  The writer itself closes
 a chunk and flushes at least every ``flush_every_s``, so even a killed writer leaves a

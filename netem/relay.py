@@ -155,13 +155,14 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -
     """One packet from a tx key through the loss profile; returns the heap's sequence."""
     core, rec = lane.core, lane.rec
     emits, decisions = core.process(ch, item.data, item.t_mono_ns)
-    now = [e for e in emits if e.due_ns <= item.t_mono_ns]
-    for e in now:                 # out first: a lockstep tick waits on it, not on the file
-        lane.pubs[e.channel].put(e.data)
-    for e in emits:
+    now = []
+    for e in emits:               # out first: a lockstep tick waits on it, not on the file
         if e.due_ns > item.t_mono_ns:
             seq += 1
             heapq.heappush(heap, (e.due_ns, seq, core.uav_id, e.channel, e.data))
+        else:
+            lane.pubs[e.channel].put(e.data)
+            now.append(e)
     if rec is not None:           # the file's order stays in, decisions, out
         t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:

@@ -83,7 +83,8 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
     assert res["rc"] == 0
     uav = _decoded(tmp_path / "uav.mcap", ["/uav/location", "/uav/pose", "/log"])
     cloud = _decoded(tmp_path / "cloud.mcap", ["/log"])
-    truth = {m["tick"]: m for m in _json(tmp_path / "uav.mcap")["/uav/truth"]}
+    signals = {**_json(tmp_path / "uav.mcap"), **_json(tmp_path / "cloud.mcap")}
+    truth = {m["tick"]: m for m in signals["/uav/truth"]}
     every = VIEW.every_ticks
     assert len(uav["/uav/location"]) == len(uav["/uav/pose"]) == 600 // every
     # lockstep log times count from the flight's real start, the same in every file
@@ -111,7 +112,6 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
     _every_hop_is_readable(tmp_path)
     # every panel of the layout has data in this run's recordings
     layout = json.loads(LAYOUT.read_text())
-    signals = {**_json(tmp_path / "uav.mcap"), **_json(tmp_path / "cloud.mcap")}
     for pid, cfg in layout["configById"].items():
         if pid.startswith("Plot!"):
             for path in cfg["paths"]:

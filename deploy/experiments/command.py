@@ -69,14 +69,11 @@ def fly(cs: paper.CampaignSettings, sc: Scenario, runner: Runner, root: Path
     out = root / cs.name
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if cs.name == "readings":
-        specs = readings.specs(cs, sc)
-        rows = runner.execute(cs.name, specs, out / "flights.jsonl")
-        summary = readings.summarise(cs, sc, rows, paper.summary_base(cs, sc))
-    else:
-        specs = paper.specs(cs, sc, out)
-        rows = runner.execute(cs.name, specs, out / "flights.jsonl")
-        summary = paper.summarise(cs, sc, specs, rows)
+    is_readings = cs.name == "readings"
+    specs = readings.specs(cs, sc) if is_readings else paper.specs(cs, sc, out)
+    rows = runner.execute(cs.name, specs, out / "flights.jsonl")
+    summary = (readings.summarise(cs, sc, rows, paper.summary_base(cs, sc)) if is_readings
+               else paper.summarise(cs, sc, specs, rows))
     summary["figures"] = [str(f) for f in figures.plot(cs.name, summary, rows, out)]
     wall = time.perf_counter() - t0
     write_csv(rows, out / "flights.csv")

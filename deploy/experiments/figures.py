@@ -33,18 +33,23 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def _unstable_fraction(ax: Any, table: Rows, label: str) -> None:
+    """A by-rate table's unstable fraction against the rate, with its 95 % intervals."""
+    f = [r["unstable_fraction"] for r in table]
+    err = [[fi - r["ci_low"] for fi, r in zip(f, table, strict=True)],
+           [r["ci_high"] - fi for fi, r in zip(f, table, strict=True)]]
+    ax.errorbar([r["rate"] for r in table], f, yerr=err, marker="o", ms=3, capsize=2,
+                label=label)
+
+
 def fig2(summary: dict[str, Any], path: Path) -> Path:
     """Unstable fraction (with 95 % intervals) and median RMSE against the dropout rate."""
     fig, ax = _plt().subplots(1, 2, figsize=(12, 4.5))
     for c in summary["controllers"]:
         t = summary["tables"][c]
-        x = [r["rate"] for r in t]
-        f = [r["unstable_fraction"] for r in t]
-        err = [[fi - r["ci_low"] for fi, r in zip(f, t, strict=True)],
-               [r["ci_high"] - fi for fi, r in zip(f, t, strict=True)]]
-        ax[0].errorbar(x, f, yerr=err, marker="o", ms=3, capsize=2, label=c)
-        ax[1].plot(x, [r["rmse_median_stable_m"] or np.nan for r in t], marker="o", ms=3,
-                   label=c)
+        _unstable_fraction(ax[0], t, c)
+        ax[1].plot([r["rate"] for r in t], [r["rmse_median_stable_m"] or np.nan for r in t],
+                   marker="o", ms=3, label=c)
     ax[0].axhline(THRESHOLD_FRACTION, color="k", ls=":", lw=1)
     ax[0].set(xlabel="dropout rate (both channels)", ylabel="unstable fraction of seeds",
               title=f"Fig. 2: stability vs dropout ({summary['seeds']} seeds, 95 % CI)")
@@ -219,12 +224,7 @@ def readings(summary: dict[str, Any], path: Path) -> Path:
     flat = list(axes.ravel())
     for ax, r in zip(flat, rs, strict=False):
         for c in summary["controllers"]:
-            t = summary["tables"][f"{r['key']}/{c}"]
-            x = [row["rate"] for row in t]
-            f = [row["unstable_fraction"] for row in t]
-            err = [[fi - row["ci_low"] for fi, row in zip(f, t, strict=True)],
-                   [row["ci_high"] - fi for fi, row in zip(f, t, strict=True)]]
-            ax.errorbar(x, f, yerr=err, marker="o", ms=3, capsize=2, label=c)
+            _unstable_fraction(ax, summary["tables"][f"{r['key']}/{c}"], c)
         ax.axhline(THRESHOLD_FRACTION, color="k", ls=":", lw=1)
         ax.set(title=r["label"], xlabel="dropout rate", ylim=(-0.03, 1.03))
         ax.grid(alpha=0.3)

@@ -323,6 +323,12 @@ def short_rate(r: float | None) -> str:
     return "none" if r is None else f"{r:.0%}"
 
 
+def threshold_cell(t: dict[str, Any]) -> str:
+    """'65% [55%, 70%]': a threshold with its 95 % interval, as the tables print it."""
+    return (f"{short_rate(t['threshold'])} [{short_rate(t['ci_low'])}, "
+            f"{short_rate(t['ci_high'])}]")
+
+
 def failure_cell(by: dict[str, int]) -> str:
     """'pitch 9, final_window 9': one rate's failure classes, most frequent first."""
     return ", ".join(f"{k} {n}" for k, n in sorted(by.items(), key=lambda x: -x[1]))

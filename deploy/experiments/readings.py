@@ -27,6 +27,7 @@ from cloudwing.deploy.experiments.paper import (
     sensitivity,
     short_rate,
 )
+from cloudwing.deploy.experiments.paper import threshold_cell as _ci
 
 CONTROLLERS = ("mpc", "lqg-hold")     # the two lines of the paper's Fig. 2
 MC_CONTROLLER = "mpc"                 # the paper's Fig. 4
@@ -202,10 +203,6 @@ def _yes(v: dict[str, Any]) -> str:
     ok = v["reproduces"]
     word = "not flown" if ok is None else ("**yes**" if ok else "no")
     return f"{word} ({v['shown']})"
-
-
-def _ci(t: dict[str, Any]) -> str:
-    return f"{short_rate(t['threshold'])} [{short_rate(t['ci_low'])}, {short_rate(t['ci_high'])}]"
 
 
 def claims_table(s: dict[str, Any]) -> list[str]:

@@ -5,7 +5,7 @@ every definition and setting from the scenario flown, every variant's name and s
 from its :class:`~deploy.experiments.paper.Variant`; the sentences that compare with the
 paper are chosen by those numbers, not written in advance.
 
-``python -m deploy.experiments.results_text [CAMPAIGNS_DIR]`` prints the text of
+``python -m cloudwing.deploy.experiments.results_text [CAMPAIGNS_DIR]`` prints the text of
 ``docs/results.md`` for the summaries already in ``CAMPAIGNS_DIR`` (default
 ``campaigns``), flying nothing.
 """
@@ -38,7 +38,7 @@ from cloudwing.deploy.experiments.paper import (
     VariantCampaign,
     failure_cell,
     reading,
-    short_rate,
+    threshold_cell,
 )
 
 Summary = dict[str, Any]
@@ -138,9 +138,8 @@ def sensitivity_table(s: Summary) -> list[str]:
         for dname in ("reading", "strict"):
             t = sens.get(dname, {}).get(c)
             if t:
-                md.append(f"| {c} | {dname} | " + " | ".join(
-                    f"{short_rate(t[r]['threshold'])} [{short_rate(t[r]['ci_low'])}, "
-                    f"{short_rate(t[r]['ci_high'])}]" for r in rules) + " |")
+                md.append(f"| {c} | {dname} | "
+                          + " | ".join(threshold_cell(t[r]) for r in rules) + " |")
     return md
 
 
@@ -209,7 +208,8 @@ def campaign_markdown(name: str, s: Summary, campaigns: Campaigns) -> str:
     if name in campaigns:
         md = _variants_md(s, campaigns[name])
     elif name == "readings":
-        md = ["# " + readings.markdown(s, "")[0].lstrip("# "), *readings.markdown(s, "")[1:]]
+        head, *body = readings.markdown(s, "")
+        md = ["# " + head.lstrip("# "), *body]
     else:
         md = {"fig2": _fig2_md, "fig3": _fig3_md, "fig4": _fig4_md}[name](s)
     md[1:1] = ["", f"{s['flights']} flights, computed in {s['compute_wall_s']:.0f} s of wall "

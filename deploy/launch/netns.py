@@ -5,7 +5,7 @@
 IP forwarding is off in a new namespace and there is no route between the uav and cloud
 namespaces, so the Cloud can reach the UAV only through the relay process.  Needs root.
 
-    python -m deploy.launch.netns [--timing lockstep] [scenario flags...]
+    python -m cloudwing.deploy.launch.netns [--timing lockstep] [scenario flags...]
 
 builds the namespaces, flies relay, Cloud and UAV across them, prints the summary and
 removes everything it made (also on Ctrl-C).
@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     from cloudwing.deploy.cli.parsers import add_scenario_args
     from cloudwing.deploy.launch.stack import print_flight_summary, scenario_argv
 
-    ap = argparse.ArgumentParser(prog="python -m deploy.launch.netns", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m cloudwing.deploy.launch.netns",
+                                 description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_scenario_args(ap)
     ap.add_argument("--timing", choices=("realtime", "lockstep"), default="lockstep")

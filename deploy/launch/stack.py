@@ -1,7 +1,8 @@
 """Process launch: relay, Cloud and UAV as real OS processes; ``cloudwing demo``.
 
-Every node is started as a user would start it (``python -m deploy.cli.main <node> ...``) and
-stopped with SIGINT, so the demo and the integration tests exercise the real commands.
+Every node is started as a user would start it (``python -m cloudwing.deploy.cli.main <node>
+...``) and stopped with SIGINT, so the demo and the integration tests exercise the real
+commands.
 """
 
 from __future__ import annotations
