@@ -555,17 +555,17 @@ class CloudNode:
                     if self.s.standby else "") + "; waiting for sensors")
 
     def run(self) -> list[dict[str, Any]]:
-        s, flights = self.s, self.flights
+        flights = self.flights
         wake: list[tuple[int, str]] = []          # (monotonic ns, uav): deadlines, lazily
         cpu0 = None
         try:
             self.open()
             cpu0 = time.process_time()
+            left = set(flights)               # the flights still to finish: O(1) a wake
             for f in flights.values():
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
-            while not self.stop.set and not all(
-                    s.max_ticks is not None and f.ticks_done >= s.max_ticks
-                    for f in flights.values()):
+                self._finished(f, left)
+            while not self.stop.set and left:
                 now = time.monotonic_ns()
                 while wake and wake[0][0] <= now:   # waits that have run out
                     at, uid = heapq.heappop(wake)
@@ -573,6 +573,7 @@ class CloudNode:
                     if at == f.scheduled:
                         f.scheduled = None
                         self._schedule(f, f.advance(now), wake)
+                        self._finished(f, left)
                 timeout = 0.2 if not wake else min(0.2, (wake[0][0] - now) / 1e9)
                 item = self.node.get(timeout)
                 if item is None:
@@ -581,12 +582,17 @@ class CloudNode:
                 f = flights[uid]
                 f.pump(ch, item)
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
+                self._finished(f, left)
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
+
+    def _finished(self, f: CloudFlight, left: set[str]) -> None:
+        if self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks:
+            left.discard(f.uav_id)
 
     @staticmethod
     def _schedule(f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:

@@ -18,12 +18,13 @@ the nodes count.
 
 from __future__ import annotations
 
+import functools
 import hmac
 import math
 import struct
 import zlib
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import msgpack
 import numpy as np
@@ -53,6 +54,17 @@ class DecodeError(CloudwingError, ValueError):
 
 
 def _floats(v: Any, n: int | None, what: str) -> tuple[float, ...]:
+    """A list of n finite numbers.  Fast path for the encoder's own (floats only, with a
+    finite sum: an inf or NaN makes the sum inf or NaN; finite values whose sum overflows
+    take the exact path, which accepts them); anything else gets :func:`_floats_exact`,
+    and both agree on every input (tests/test_codec_properties.py)."""
+    if type(v) is list and (n is None or len(v) == n) and \
+            all(type(x) is float for x in v) and math.isfinite(sum(v)):
+        return tuple(v)
+    return _floats_exact(v, n, what)
+
+
+def _floats_exact(v: Any, n: int | None, what: str) -> tuple[float, ...]:
     if not isinstance(v, list) or (n is not None and len(v) != n):
         raise DecodeError("bad_field", f"{what} must be a list of {n} numbers")
     out = []
@@ -66,6 +78,12 @@ def _floats(v: Any, n: int | None, what: str) -> tuple[float, ...]:
 
 
 def _int(v: Any, what: str, lo: int = -1, hi: int = MAX_TICK) -> int:
+    if type(v) is int and lo <= v <= hi:      # fast path (a bool's type is bool, not int)
+        return v
+    return _int_exact(v, what, lo, hi)
+
+
+def _int_exact(v: Any, what: str, lo: int = -1, hi: int = MAX_TICK) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise DecodeError("bad_field", f"{what} must be an integer in [{lo}, {hi}], got {v!r}")
     return v
@@ -77,8 +95,7 @@ def _str(v: Any, what: str, maxlen: int = 64 * 1024) -> str:
     return v
 
 
-@dataclass(frozen=True)
-class Header:
+class Header(NamedTuple):        # (a frozen dataclass costs a microsecond per packet)
     uav_id: str
     tick: int
     t_ns: int
@@ -134,9 +151,7 @@ class ControlPacket:
         epoch = _int(b[2], "epoch", 1, MAX_EPOCH) if len(b) == 3 else 0
         if not (1 <= len(rows) <= MAX_SEQUENCE) or len(T) != len(rows):
             raise DecodeError("bad_field", "control sequence length")
-        u = np.array([_floats(r, 4, "u row") for r in rows])
-        return cls(h.uav_id, h.tick, h.t_ns, tuple(_int(t, "seq_t_ns", 0, MAX_T_NS) for t in T), u,
-                   epoch)
+        return cls(h.uav_id, h.tick, h.t_ns, _stamps(T), _rows(rows), epoch)
 
     @classmethod
     def from_array(cls, uav_id: str, tick: int, t_ns: int, Ts_ns: int,
@@ -149,6 +164,23 @@ class ControlPacket:
                 and self.tick == other.tick and self.t_ns == other.t_ns
                 and self.seq_t_ns == other.seq_t_ns and np.array_equal(self.u, other.u)
                 and self.epoch == other.epoch)
+
+
+def _rows(rows: list[Any]) -> np.ndarray:
+    """u of a control body; one pass for the encoder's own rows of four floats, the
+    exact check of each row for anything else (the same outcome: see _floats)."""
+    if all(type(r) is list and len(r) == 4 for r in rows) and \
+            all(type(x) is float for r in rows for x in r):
+        u = np.array(rows)
+        if np.isfinite(u).all():
+            return u
+    return np.array([_floats_exact(r, 4, "u row") for r in rows])
+
+
+def _stamps(T: list[Any]) -> tuple[int, ...]:
+    if all(type(t) is int for t in T) and 0 <= min(T) and max(T) <= MAX_T_NS:
+        return tuple(T)
+    return tuple(_int_exact(t, "seq_t_ns", 0, MAX_T_NS) for t in T)
 
 
 @dataclass(slots=True)
@@ -255,9 +287,19 @@ F_SIGNED = 1
 F_HOP = 2
 
 
+@functools.lru_cache(maxsize=256)     # the flight's own keys only, never a sender's bytes
+def _keyed(key: bytes) -> Any:
+    return hmac.new(key, digestmod="sha256")
+
+
 def _tag(key: bytes, data: bytes) -> bytes:
-    # one-shot: OpenSSL's HMAC without the hmac.HMAC object, half the cost per packet
-    return hmac.digest(key, data, "sha256")[:TAG_BYTES]
+    """HMAC-SHA256/128 from a copy of the key's prepared state.  Not ``hmac.digest``: its
+    one-shot OpenSSL call sets the key up on every packet and releases the GIL, and the
+    Zenoh threads' callbacks then make a fleet's main thread wait to get it back (in a
+    50-UAV Cloud under cProfile, 32 us per tag against 2.6 us alone)."""
+    h = _keyed(key).copy()
+    h.update(data)
+    return h.digest()[:TAG_BYTES]
 
 
 def _frame(msg: Message, flight_id: int, key: bytes | None, hop: bytes | None) -> bytes:

@@ -8,7 +8,9 @@ encoding, chunking and zstd never hold this process's GIL, a full pipe never blo
 and past 16 MiB are dropped and counted), and a node killed with SIGKILL leaves a
 complete file: the writer sees the pipe close and finishes it.  The writer itself closes
 a chunk and flushes at least every ``flush_every_s``, so even a killed writer leaves a
-file readable up to its last chunk.
+file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
+scheduled SCHED_IDLE and reading its pipe a few times a second (issue #13: on two cores
+every microsecond it runs is taken from a lockstep flight's critical path).
 
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
@@ -34,7 +36,6 @@ from typing import Any
 
 import orjson
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.writer import CompressionType, Writer
 
 from cloudwing.common.errors import CloudwingError
 
@@ -44,6 +45,7 @@ _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
 K_RAW, K_JSON, K_MSG, K_META, K_TYPED = 1, 2, 3, 4, 5
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
+NAP_S = 0.25          # the writer reads its pipe at most this often (1 MiB of pipe + 16 MiB)
 MAX_PENDING = 16 * 1024 * 1024
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
@@ -74,6 +76,7 @@ class Recorder:
         self._w = w
         self._buf = bytearray()
         self._last = time.monotonic()
+        self._full = False
         self._ids: dict[str, int] = {}
         self.written = 0
         self.dropped = 0
@@ -123,11 +126,15 @@ class Recorder:
         buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
         buf += data
         self.written += 1
-        if len(buf) >= FLUSH_BYTES or time.monotonic() - self._last >= FLUSH_EVERY_S:
+        # a full pipe (the writer is napping) is tried again only when FLUSH_EVERY_S is up,
+        # not on every message
+        if (len(buf) >= FLUSH_BYTES and not self._full) or \
+                time.monotonic() - self._last >= FLUSH_EVERY_S:
             self._flush(block=False)
 
     def _flush(self, block: bool) -> None:
         self._last = time.monotonic()
+        self._full = False
         view = memoryview(self._buf)
         sent = 0
         while sent < len(view):
@@ -135,6 +142,7 @@ class Recorder:
                 sent += os.write(self._w, view[sent:])
             except BlockingIOError:
                 if not block:
+                    self._full = True
                     break
                 time.sleep(0.001)
             except OSError as exc:
@@ -198,30 +206,58 @@ FIELDS_SCHEMA = {
 FIELDS_PENDING_MAX = 64 * 1024 * 1024
 
 
-def _write_fields(w: Writer, pending: list[tuple[int, int, bytes]], seq: int) -> int:
-    """The /fields messages of the packets in ``pending`` (emptied); the last sequence."""
+class _Sink:
+    """The writer process's MCAP file, written by foxglove-sdk's compiled (Rust) MCAP
+    writer: about 2 us a message against the pure-Python ``mcap`` writer's 10 (issue #13:
+    on two cores the writers' CPU is taken from the nodes').  Files are read back with
+    the ``mcap`` library, as before."""
+
+    def __init__(self, path: str, chunk_size: int) -> None:
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._fg = foxglove
+        # one thread: zstd's worker threads would compete with the nodes for the cores
+        opts = MCAPWriteOptions(profile=PROFILE_KEY, chunk_size=chunk_size,
+                                compression=MCAPCompression.Zstd, compression_threads=0)
+        self._ctx = foxglove.Context()
+        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
+                                         writer_options=opts)
+        self.channels: dict[int, Any] = {}     # our channel id -> foxglove channel
+
+    def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
+                metadata: dict[str, str] | None = None) -> Any:
+        sch = None if schema is None else self._fg.Schema(name=schema[0], encoding=schema[1],
+                                                          data=schema[2])
+        # schema None: the raw packet channels (schema id 0, the bytes as they travelled)
+        return self._ctx._create_channel(topic, message_encoding=encoding, schema=sch,
+                                         metadata=metadata)
+
+    def finish(self) -> None:
+        self.writer.close()
+
+
+def _write_fields(sink: _Sink, pending: list[tuple[Any, int, bytes]]) -> None:
+    """The /fields messages of the packets in ``pending`` (emptied)."""
     from cloudwing.common.packets import readable  # imported only by a writer that decodes
 
-    for fid, t_ns, data in pending:
-        seq += 1
+    for ch, t_ns, data in pending:
         try:
             text = orjson.dumps(readable(data))
         except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
             text = orjson.dumps({"bytes": len(data), "kind": "unreadable",
                                  "error": "not_json"})
-        w.add_message(fid, log_time=t_ns, data=text, publish_time=t_ns, sequence=seq)
+        ch.log(text, log_time=t_ns)
     pending.clear()
-    return seq
 
 
-def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
-                  fields: dict[int, int], pending: list[tuple[int, int, bytes]]
-                  ) -> tuple[int, int]:
-    """Every whole frame of ``buf`` into the MCAP writer; (bytes used, last sequence).
-    ``fields``: our channel id -> its ``/fields`` channel; the packets of those channels
-    are appended to ``pending`` for :func:`_write_fields`."""
+def _write_frames(sink: _Sink, buf: bytes, fields: dict[int, Any],
+                  pending: list[tuple[Any, int, bytes]]) -> int:
+    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``fields``: our
+    channel id -> its ``/fields`` channel; the packets of those channels are appended to
+    ``pending`` for :func:`_write_fields`."""
     pos, n = 0, len(buf)
-    add = w.add_message
+    ids = sink.channels
     while pos < n:
         kind = buf[pos]
         if kind == K_MSG:
@@ -231,12 +267,11 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
             end = pos + _MSG.size + ln
             if end > n:
                 break
-            seq += 1
             data = buf[pos + _MSG.size:end]
-            add(ids[cid], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
+            ids[cid].log(data, log_time=t_ns)
             fid = fields.get(cid)
             if fid is not None:
-                pending.append((fid, t_ns, bytes(data)))
+                pending.append((fid, t_ns, data))
             pos = end
             continue
         if pos + _CTL.size > n:
@@ -246,21 +281,34 @@ def _write_frames(w: Writer, buf: bytes, ids: dict[int, int], seq: int,
             break
         b = json.loads(buf[pos + _CTL.size:end])
         if kind == K_RAW:
-            ids[b["id"]] = w.register_channel(b["topic"], "msgpack", 0, {"zenoh_key": b["key"]})
+            ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
             if b.get("fields", True):
-                sid = w.register_schema(b["topic"] + FIELDS_SUFFIX, "jsonschema",
-                                        json.dumps(FIELDS_SCHEMA).encode())
-                fields[b["id"]] = w.register_channel(b["topic"] + FIELDS_SUFFIX, "json", sid)
+                fields[b["id"]] = sink.channel(
+                    b["topic"] + FIELDS_SUFFIX, "json",
+                    (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
         elif kind == K_JSON:
-            sid = w.register_schema(b["topic"], "jsonschema", json.dumps(b["schema"]).encode())
-            ids[b["id"]] = w.register_channel(b["topic"], "json", sid)
+            ids[b["id"]] = sink.channel(b["topic"], "json", (
+                b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
         elif kind == K_TYPED:
-            sid = w.register_schema(b["name"], b["schema_encoding"], bytes.fromhex(b["schema"]))
-            ids[b["id"]] = w.register_channel(b["topic"], b["encoding"], sid)
+            ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
+                b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
         elif kind == K_META:
-            w.add_metadata(b["name"], b["data"])
+            sink.writer.write_metadata(b["name"], b["data"])
         pos = end
-    return pos, seq
+    return pos
+
+
+def _background() -> None:
+    """Run only when the cores are otherwise idle (SCHED_IDLE): a writer woken by its
+    pipe must never preempt a control loop on a two-core machine (nice 19 alone still
+    let it delay the nodes' wake-ups).  Falls back to nice 19 where not permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(19)
+        except OSError:
+            pass
 
 
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) -> int:
@@ -269,44 +317,39 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the node closes the pipe; then we finish
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    try:
-        os.nice(19)           # the control loops come first; the file can wait a little
-    except OSError:
-        pass
-    with open(path, "wb") as fh:
-        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile=PROFILE_KEY, library=f"cloudwing {node}")
-        ids: dict[int, int] = {}
-        fields: dict[int, int] = {}
-        pending: list[tuple[int, int, bytes]] = []
-        last = time.monotonic()
-        seq = 0
-        buf = b""
-        dirty = False
-        while True:
-            ready, _, _ = select.select([0], [], [], flush_every_s)
-            if not ready:                         # quiet: close the open chunk now
-                if dirty:
-                    w.flush()
-                    dirty = False
-                    last = time.monotonic()
-                continue
-            chunk = os.read(0, 1 << 20)           # whatever the node has sent, in one go
-            if not chunk:
-                break
-            dirty = True
-            buf = buf + chunk if buf else chunk
-            pos, seq = _write_frames(w, buf, ids, seq, fields, pending)
-            if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
-                seq = _write_fields(w, pending, seq)
-            buf = buf[pos:]
-            now = time.monotonic()
-            if now - last >= flush_every_s:
-                w.flush()
+    _background()
+    sink = _Sink(path, chunk_size)
+    sink.writer.write_metadata("recorder", {"node": node})
+    fields: dict[int, Any] = {}
+    pending: list[tuple[Any, int, bytes]] = []
+    last = time.monotonic()
+    buf = b""
+    dirty = False
+    while True:
+        ready, _, _ = select.select([0], [], [], flush_every_s)
+        if not ready:                         # quiet: close the open chunk now
+            if dirty:
+                sink.writer.flush()
                 dirty = False
-                last = now
-        _write_fields(w, pending, seq)          # the flight is over: decode its packets
-        w.finish()
+                last = time.monotonic()
+            continue
+        time.sleep(NAP_S)                     # let it gather: fewer, larger wake-ups
+        chunk = os.read(0, 1 << 20)           # whatever the node has sent, in one go
+        if not chunk:
+            break
+        dirty = True
+        buf = buf + chunk if buf else chunk
+        pos = _write_frames(sink, buf, fields, pending)
+        if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
+            _write_fields(sink, pending)
+        buf = buf[pos:]
+        now = time.monotonic()
+        if now - last >= flush_every_s:
+            sink.writer.flush()
+            dirty = False
+            last = now
+    _write_fields(sink, pending)          # the flight is over: decode its packets
+    sink.finish()
     return 0
 
 

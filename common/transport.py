@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -197,8 +197,7 @@ def _flatten(eps: Any) -> list[Any]:
     return list(eps) if isinstance(eps, list) else [eps] if eps else []
 
 
-@dataclass(frozen=True)
-class Arrival:
+class Arrival(NamedTuple):   # one per packet, made on Zenoh's thread: a tuple is cheapest
     tag: Any            # what the subscription was declared with (a name, or (uav, name))
     t_mono_ns: int
     t_wall_ns: int

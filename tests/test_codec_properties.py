@@ -558,3 +558,50 @@ def test_encode_refuses_a_message_the_decoder_would_refuse():
     except ValueError:
         return
     assert _reason(RELAY.decode, raw) != "too_large"
+
+
+# -- the decoder's fast paths agree with its exact checks --------------------------------
+
+# what msgpack can hand the decoder in a number's place
+wire_values = st.one_of(st.floats(), st.floats(allow_nan=False, min_value=1e307),
+                        st.integers(), st.integers(-2**70, 2**70), st.booleans(), st.none(),
+                        st.text(max_size=3), st.binary(max_size=3))
+
+
+def _outcome(fn: Callable[..., Any], *args: Any) -> Any:
+    try:
+        out = fn(*args)
+    except DecodeError as exc:
+        return ("refused", exc.reason, str(exc))
+    return ("accepted", repr(out.tolist() if isinstance(out, np.ndarray) else out))
+
+
+@CI
+@given(st.one_of(st.lists(wire_values, max_size=12),
+                 st.lists(st.floats(), min_size=N_MEASUREMENTS, max_size=N_MEASUREMENTS),
+                 wire_values))
+@example([1e308] * N_MEASUREMENTS)         # finite, but their sum overflows
+@example([1.0] * (N_MEASUREMENTS - 1) + [True])
+def test_fast_float_and_int_checks_agree_with_the_exact_ones(v):
+    from cloudwing.common import packets as P
+    for n in (None, N_MEASUREMENTS, 4):
+        assert _outcome(P._floats, v, n, "y") == _outcome(P._floats_exact, v, n, "y")
+    for x in (v if isinstance(v, list) else [v]):
+        assert _outcome(P._int, x, "tick", -1, MAX_TICK) == \
+            _outcome(P._int_exact, x, "tick", -1, MAX_TICK)
+
+
+@CI
+@given(st.lists(st.one_of(st.lists(wire_values, min_size=4, max_size=4),
+                          st.lists(st.floats(), min_size=4, max_size=4),
+                          st.lists(wire_values, max_size=5)), min_size=1, max_size=12),
+       st.lists(st.one_of(stamps, wire_values), min_size=1, max_size=12))
+@example([[0.0, float("nan"), 1.0, 2.0]], [0])
+@example([[0.0, 1.0, 2.0, 3.0], [float("inf"), 1.0, 2.0, 3.0]], [-1, 2**63])
+@example([[0.0, 1.0, 2.0, True]], [True])
+def test_fast_control_rows_and_stamps_agree_with_the_exact_checks(rows, T):
+    from cloudwing.common import packets as P
+    assert _outcome(P._rows, rows) == _outcome(
+        lambda: np.array([P._floats_exact(r, 4, "u row") for r in rows]))
+    assert _outcome(P._stamps, T) == _outcome(
+        lambda: tuple(P._int_exact(t, "seq_t_ns", 0, MAX_T_NS) for t in T))
