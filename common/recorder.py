@@ -5,7 +5,7 @@ The control loop never writes the file.  ``Recorder.write`` serialises a message
 small frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
 writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP file.  So
 encoding, chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
-and past 16 MiB are dropped and counted), and a node killed with SIGKILL leaves a
+and past 16 MiB new messages are dropped and counted), and a node killed with SIGKILL leaves a
 complete file: the writer sees the pipe close and finishes it.  The writer itself closes
 a chunk and flushes at least every ``flush_every_s``, so even a killed writer leaves a
 file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
@@ -45,7 +45,9 @@ _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
 K_RAW, K_JSON, K_MSG, K_META, K_TYPED = 1, 2, 3, 4, 5
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
-NAP_S = 0.25          # the writer reads its pipe at most this often (1 MiB of pipe + 16 MiB)
+NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 MiB of pipe)
+READ_BYTES = 1 << 20  # the pipe's size: a read this large means the nap was too long
+RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
@@ -120,42 +122,47 @@ class Recorder:
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never blocks, never raises in the caller's loop."""
+        if self.error is not None:
+            return
+        buf = self._buf
+        if len(buf) >= MAX_PENDING:       # the writer cannot keep up: refuse whole messages
+            self.dropped += 1             # (never a frame's tail: the stream stays framed)
+            return
         if not isinstance(data, bytes | bytearray):
             data = orjson.dumps(data, option=_ORJ)
-        buf = self._buf
         buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
         buf += data
         self.written += 1
-        # a full pipe (the writer is napping) is tried again only when FLUSH_EVERY_S is up,
-        # not on every message
-        if (len(buf) >= FLUSH_BYTES and not self._full) or \
-                time.monotonic() - self._last >= FLUSH_EVERY_S:
+        # a full pipe (the writer is napping) is tried again after RETRY_S, not on every
+        # message
+        since = time.monotonic() - self._last
+        if (len(buf) >= FLUSH_BYTES and (not self._full or since >= RETRY_S)) or \
+                since >= FLUSH_EVERY_S:
             self._flush(block=False)
 
     def _flush(self, block: bool) -> None:
         self._last = time.monotonic()
         self._full = False
-        view = memoryview(self._buf)
-        sent = 0
-        while sent < len(view):
-            try:
-                sent += os.write(self._w, view[sent:])
-            except BlockingIOError:
-                if not block:
-                    self._full = True
+        sent, gone = 0, False
+        with memoryview(self._buf) as view:
+            while sent < len(view):
+                try:
+                    sent += os.write(self._w, view[sent:])
+                except BlockingIOError:
+                    if not block:
+                        self._full = True
+                        break
+                    time.sleep(0.001)
+                except OSError as exc:
+                    if exc.errno != errno.EPIPE:
+                        raise
+                    gone = True
                     break
-                time.sleep(0.001)
-            except OSError as exc:
-                if exc.errno == errno.EPIPE:
-                    self.error = "the writer process is gone"
-                    self._buf.clear()
-                    return
-                raise
-        view.release()
-        del self._buf[:sent]
-        if len(self._buf) > MAX_PENDING:      # the writer cannot keep up: drop, say so later
-            self.dropped += 1
+        if gone:
+            self.error = "the writer process is gone"
             self._buf.clear()
+        else:
+            del self._buf[:sent]
 
     def close(self) -> None:
         try:
@@ -170,7 +177,8 @@ class Recorder:
             self.error = f"writer exited with {self._proc.returncode}"
         if self.dropped or self.error:
             print(f"[{self.node}] recorder: {self.error or ''} "
-                  f"{self.dropped} buffer overflows", file=sys.stderr, flush=True)
+                  f"{self.dropped} messages dropped (the writer could not keep up)",
+                  file=sys.stderr, flush=True)
 
     def __enter__(self) -> Recorder:
         return self
@@ -324,7 +332,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     pending: list[tuple[Any, int, bytes]] = []
     last = time.monotonic()
     buf = b""
-    dirty = False
+    dirty = heavy = False
     while True:
         ready, _, _ = select.select([0], [], [], flush_every_s)
         if not ready:                         # quiet: close the open chunk now
@@ -333,10 +341,12 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
                 dirty = False
                 last = time.monotonic()
             continue
-        time.sleep(NAP_S)                     # let it gather: fewer, larger wake-ups
-        chunk = os.read(0, 1 << 20)           # whatever the node has sent, in one go
+        if not heavy:
+            time.sleep(NAP_S)                 # let it gather: fewer, larger wake-ups
+        chunk = os.read(0, READ_BYTES)        # whatever the node has sent, in one go
         if not chunk:
             break
+        heavy = len(chunk) == READ_BYTES      # the nap filled the pipe: no nap until it does not
         dirty = True
         buf = buf + chunk if buf else chunk
         pos = _write_frames(sink, buf, fields, pending)

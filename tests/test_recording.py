@@ -251,6 +251,27 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
 
 
+def test_the_writer_keeps_up_with_a_fleet_rate_without_dropping(tmp_path):
+    """12 MB/s for 3 s (a 50-UAV Cloud in real time writes about 7): the writer naps
+    after its pipe wakes it, but then reads until the pipe is empty, so nothing piles
+    up past MAX_PENDING and nothing is dropped."""
+    import time
+
+    from cloudwing.common.recorder import Recorder
+
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    rec.raw("/p", fields=False)
+    blob, n, t0 = bytes(4000), 0, time.monotonic()
+    while (elapsed := time.monotonic() - t0) < 3.0:
+        while n * len(blob) < 12e6 * elapsed:
+            rec.write("/p", n, blob)
+            n += 1
+        time.sleep(0.005)
+    rec.close()
+    assert rec.dropped == 0 and rec.error is None, (rec.dropped, rec.error)
+    assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == n == rec.written
+
+
 def test_channel_docs_are_generated_from_the_code():
     from cloudwing.common.channels import markdown
 
