@@ -18,7 +18,6 @@ the nodes count.
 
 from __future__ import annotations
 
-import functools
 import hmac
 import math
 import struct
@@ -151,7 +150,8 @@ class ControlPacket:
         epoch = _int(b[2], "epoch", 1, MAX_EPOCH) if len(b) == 3 else 0
         if not (1 <= len(rows) <= MAX_SEQUENCE) or len(T) != len(rows):
             raise DecodeError("bad_field", "control sequence length")
-        return cls(h.uav_id, h.tick, h.t_ns, _stamps(T), _rows(rows), epoch)
+        u = _rows(rows)                   # rows first: a bad row is what is reported
+        return cls(h.uav_id, h.tick, h.t_ns, _stamps(T), u, epoch)
 
     @classmethod
     def from_array(cls, uav_id: str, tick: int, t_ns: int, Ts_ns: int,
@@ -178,6 +178,7 @@ def _rows(rows: list[Any]) -> np.ndarray:
 
 
 def _stamps(T: list[Any]) -> tuple[int, ...]:
+    """The rows' timestamps: one pass for the encoder's own, else each checked."""
     if all(type(t) is int for t in T) and 0 <= min(T) and max(T) <= MAX_T_NS:
         return tuple(T)
     return tuple(_int_exact(t, "seq_t_ns", 0, MAX_T_NS) for t in T)
@@ -287,22 +288,23 @@ F_SIGNED = 1
 F_HOP = 2
 
 
-@functools.lru_cache(maxsize=256)     # the flight's own keys only, never a sender's bytes
-def _keyed(key: bytes) -> Any:
+def _prepare(key: bytes) -> Any:
+    """A key's HMAC state, set up once per Codec (each packet's tag starts from a copy)."""
     return hmac.new(key, digestmod="sha256")
 
 
-def _tag(key: bytes, data: bytes) -> bytes:
+def _tag(prepared: Any, data: bytes) -> bytes:
     """HMAC-SHA256/128 from a copy of the key's prepared state.  Not ``hmac.digest``: its
     one-shot OpenSSL call sets the key up on every packet and releases the GIL, and the
     Zenoh threads' callbacks then make a fleet's main thread wait to get it back (in a
     50-UAV Cloud under cProfile, 32 us per tag against 2.6 us alone)."""
-    h = _keyed(key).copy()
+    h = prepared.copy()
     h.update(data)
     return h.digest()[:TAG_BYTES]
 
 
-def _frame(msg: Message, flight_id: int, key: bytes | None, hop: bytes | None) -> bytes:
+def _frame(msg: Message, flight_id: int, key: Any, hop: Any) -> bytes:
+    """``key``, ``hop``: prepared HMAC states (:func:`_prepare`), or None."""
     if not (-1 <= msg.tick <= MAX_TICK and 0 <= msg.t_ns <= MAX_T_NS):
         raise ValueError(f"tick {msg.tick} or t_ns {msg.t_ns} out of the wire's range")
     payload = msgpack.packb([msg.KIND, msg.uav_id, flight_id, int(msg.tick), int(msg.t_ns),
@@ -396,6 +398,8 @@ class Codec:
         self.flight_id = flight_id
         self.keys = None if keys is None else dict(keys)
         self.hop = None if keys is None else keys.get("hop")
+        self._prep = {} if keys is None else {r: _prepare(k) for r, k in keys.items()}
+        self._hop = self._prep.get("hop")
 
     @property
     def secure(self) -> bool:
@@ -405,15 +409,15 @@ class Codec:
         if self.keys is None:
             return _frame(msg, self.flight_id, None, None)
         role = SENDER[msg.KIND]
-        key = self.keys.get(role)
+        key = self._prep.get(role)
         if key is None:
             raise ValueError(f"this codec holds no {role} key to sign a {type(msg).__name__}")
-        return _frame(msg, self.flight_id, key, self.hop if msg.KIND in HOP_KINDS else None)
+        return _frame(msg, self.flight_id, key, self._hop if msg.KIND in HOP_KINDS else None)
 
     def _check_hop(self, raw: bytes, p: _Parts) -> None:
         if p.hop_tag is None:
             raise DecodeError("unsigned", "no hop tag")
-        if not hmac.compare_digest(p.hop_tag, _tag(self.hop, raw[:len(raw) - TAG_BYTES])):
+        if not hmac.compare_digest(p.hop_tag, _tag(self._hop, raw[:len(raw) - TAG_BYTES])):
             raise DecodeError("bad_mac", "hop tag")
 
     def decode(self, raw: bytes) -> Message:
@@ -424,7 +428,7 @@ class Codec:
         if self.keys is not None:
             if p.tag is None:
                 raise DecodeError("unsigned")
-            key = self.keys.get(ROLES.get(p.link, ""))
+            key = self._prep.get(ROLES.get(p.link, ""))
             if key is None:
                 raise DecodeError("bad_mac", f"no key for link id {p.link}")
             if not hmac.compare_digest(p.tag, _tag(key, raw[:p.signed_end])):

@@ -7,8 +7,8 @@ writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP fi
 encoding, chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
 and past 16 MiB new messages are dropped and counted), and a node killed with SIGKILL leaves a
 complete file: the writer sees the pipe close and finishes it.  The writer itself closes
-a chunk and flushes at least every ``flush_every_s``, so even a killed writer leaves a
-file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
+a chunk and flushes at least every ``flush_every_s`` (+ NAP_S), so even a killed writer
+leaves a file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
 scheduled SCHED_IDLE and reading its pipe a few times a second (issue #13: on two cores
 every microsecond it runs is taken from a lockstep flight's critical path).
 
@@ -46,7 +46,7 @@ K_RAW, K_JSON, K_MSG, K_META, K_TYPED = 1, 2, 3, 4, 5
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
 NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 MiB of pipe)
-READ_BYTES = 1 << 20  # the pipe's size: a read this large means the nap was too long
+READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if granted)
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
@@ -81,7 +81,9 @@ class Recorder:
         self._full = False
         self._ids: dict[str, int] = {}
         self.written = 0
-        self.dropped = 0
+        self.dropped = 0          # refused: the writer could not keep up
+        self.lost = 0             # written after the writer died
+        self.lost_bytes = 0       # unsent frames when it died
         self.error: str | None = None
         for name, data in (metadata or {}).items():
             self._ctl(K_META, {"name": name, "data": data})
@@ -122,7 +124,8 @@ class Recorder:
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never blocks, never raises in the caller's loop."""
-        if self.error is not None:
+        if self.error is not None or self._w < 0:   # writer gone or closed: counted only
+            self.lost += 1
             return
         buf = self._buf
         if len(buf) >= MAX_PENDING:       # the writer cannot keep up: refuse whole messages
@@ -160,15 +163,27 @@ class Recorder:
                     break
         if gone:
             self.error = "the writer process is gone"
+            self.lost_bytes += len(self._buf) - sent
             self._buf.clear()
         else:
             del self._buf[:sent]
 
-    def close(self) -> None:
+    def end_input(self) -> None:
+        """Send what is left and close the pipe: the writer then finishes the file.  A
+        fleet's recorders are all ended before any is waited for (:meth:`close`), so
+        their writers finish together."""
+        if self._w < 0:
+            return
         try:
             self._flush(block=True)
         finally:
             os.close(self._w)
+            self._w = -1
+
+    def close(self) -> None:
+        try:
+            self.end_input()
+        finally:
             try:
                 self._proc.wait(timeout=60)
             except subprocess.TimeoutExpired:
@@ -176,9 +191,13 @@ class Recorder:
         if self._proc.returncode != 0 and self.error is None:
             self.error = f"writer exited with {self._proc.returncode}"
         if self.dropped or self.error:
-            print(f"[{self.node}] recorder: {self.error or ''} "
-                  f"{self.dropped} messages dropped (the writer could not keep up)",
-                  file=sys.stderr, flush=True)
+            said = [self.error] if self.error else []
+            if self.dropped:
+                said.append(f"{self.dropped} messages dropped (the writer could not keep up)")
+            if self.lost or self.lost_bytes:
+                said.append(f"{self.lost} messages and {self.lost_bytes} unsent bytes not "
+                            "recorded after it")
+            print(f"[{self.node}] recorder: {'; '.join(said)}", file=sys.stderr, flush=True)
 
     def __enter__(self) -> Recorder:
         return self
@@ -235,11 +254,14 @@ class _Sink:
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
-        sch = None if schema is None else self._fg.Schema(name=schema[0], encoding=schema[1],
-                                                          data=schema[2])
-        # schema None: the raw packet channels (schema id 0, the bytes as they travelled)
-        return self._ctx._create_channel(topic, message_encoding=encoding, schema=sch,
-                                         metadata=metadata)
+        if schema is None:    # the raw packet channels: schema id 0, the bytes as they travelled
+            # (the public Channel refuses a schema-less non-JSON channel; this is the
+            # method it calls itself; foxglove-sdk is pinned to the tested minor version)
+            return self._ctx._create_channel(topic, message_encoding=encoding, schema=None,
+                                             metadata=metadata)
+        return self._fg.Channel(topic, message_encoding=encoding, context=self._ctx,
+                                metadata=metadata, schema=self._fg.Schema(
+                                    name=schema[0], encoding=schema[1], data=schema[2]))
 
     def finish(self) -> None:
         self.writer.close()
@@ -333,6 +355,10 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     last = time.monotonic()
     buf = b""
     dirty = heavy = False
+    try:                      # what the node could set (F_SETPIPE_SZ can be refused)
+        pipe_bytes = min(READ_BYTES, fcntl.fcntl(0, fcntl.F_GETPIPE_SZ))
+    except (AttributeError, OSError):
+        pipe_bytes = 64 * 1024
     while True:
         ready, _, _ = select.select([0], [], [], flush_every_s)
         if not ready:                         # quiet: close the open chunk now
@@ -341,12 +367,11 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
                 dirty = False
                 last = time.monotonic()
             continue
-        if not heavy:
-            time.sleep(NAP_S)                 # let it gather: fewer, larger wake-ups
         chunk = os.read(0, READ_BYTES)        # whatever the node has sent, in one go
         if not chunk:
             break
-        heavy = len(chunk) == READ_BYTES      # the nap filled the pipe: no nap until it does not
+        # a read as large as the pipe: the last nap was too long for this rate
+        heavy = len(chunk) >= pipe_bytes
         dirty = True
         buf = buf + chunk if buf else chunk
         pos = _write_frames(sink, buf, fields, pending)
@@ -358,6 +383,8 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
             sink.writer.flush()
             dirty = False
             last = now
+        if not heavy:         # after the work, not before a read: EOF is seen at once
+            time.sleep(NAP_S)                 # let it gather: fewer, larger wake-ups
     _write_fields(sink, pending)          # the flight is over: decode its packets
     sink.finish()
     return 0

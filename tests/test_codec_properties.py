@@ -568,7 +568,7 @@ wire_values = st.one_of(st.floats(), st.floats(allow_nan=False, min_value=1e307)
                         st.text(max_size=3), st.binary(max_size=3))
 
 
-def _outcome(fn: Callable[..., Any], *args: Any) -> Any:
+def _verdict(fn: Callable[..., Any], *args: Any) -> Any:
     try:
         out = fn(*args)
     except DecodeError as exc:
@@ -585,10 +585,10 @@ def _outcome(fn: Callable[..., Any], *args: Any) -> Any:
 def test_fast_float_and_int_checks_agree_with_the_exact_ones(v):
     from cloudwing.common import packets as P
     for n in (None, N_MEASUREMENTS, 4):
-        assert _outcome(P._floats, v, n, "y") == _outcome(P._floats_exact, v, n, "y")
+        assert _verdict(P._floats, v, n, "y") == _verdict(P._floats_exact, v, n, "y")
     for x in (v if isinstance(v, list) else [v]):
-        assert _outcome(P._int, x, "tick", -1, MAX_TICK) == \
-            _outcome(P._int_exact, x, "tick", -1, MAX_TICK)
+        assert _verdict(P._int, x, "tick", -1, MAX_TICK) == \
+            _verdict(P._int_exact, x, "tick", -1, MAX_TICK)
 
 
 @CI
@@ -601,7 +601,7 @@ def test_fast_float_and_int_checks_agree_with_the_exact_ones(v):
 @example([[0.0, 1.0, 2.0, True]], [True])
 def test_fast_control_rows_and_stamps_agree_with_the_exact_checks(rows, T):
     from cloudwing.common import packets as P
-    assert _outcome(P._rows, rows) == _outcome(
+    assert _verdict(P._rows, rows) == _verdict(
         lambda: np.array([P._floats_exact(r, 4, "u row") for r in rows]))
-    assert _outcome(P._stamps, T) == _outcome(
+    assert _verdict(P._stamps, T) == _verdict(
         lambda: tuple(P._int_exact(t, "seq_t_ns", 0, MAX_T_NS) for t in T))

@@ -36,9 +36,11 @@ def _fly(args: argparse.Namespace, recs: Any, flight: Callable[[], dict[str, Any
     except TimeoutError as exc:            # the UAV's wait for its peers
         raise ConfigError("uav", "peers", str(exc)) from None
     finally:
-        for r in recs if isinstance(recs, list) else [recs]:
-            if r is not None:
-                r.close()
+        live = [r for r in (recs if isinstance(recs, list) else [recs]) if r is not None]
+        for r in live:                     # every writer finishes at once, not in turn
+            r.end_input()
+        for r in live:
+            r.close()
 
 
 def _node(fn: Any) -> Any:
