@@ -1,47 +1,90 @@
-"""Recording overhead (issue #5): lockstep real-time factor over Zenoh with and without
+"""Recording overhead (issue #5, #13): lockstep real-time factor over Zenoh with and without
 MCAP recording on all three nodes, and MCAP bytes per flight-minute.  Goal: recording
-costs <= 10 %.  Run: ``python -m bench.bench_recording [--repeats 3]``.
+costs <= 10 %.
+
+``--against DIR`` runs the same flights from another checkout too (with its own
+``DIR/.venv``), alternating checkout and recording on/off flight by flight, so a machine
+whose speed drifts (here by 30 % within minutes) slows both alike; the cost is reported
+per checkout as the ratio of medians and as the median of the paired ratios (each
+recorded flight against the unrecorded one flown just before it).  To compare with the
+code of a commit::
+
+    git worktree add /tmp/before REV && python -m venv /tmp/before/.venv \\
+        && /tmp/before/.venv/bin/pip install -q -e /tmp/before
+    python -m bench.bench_recording --against /tmp/before --repeats 7
+
+Run: ``python -m bench.bench_recording [--repeats 3] [--duration-s 60] [--against DIR]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
-import tempfile
+import subprocess
+import sys
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
+# one flight, run by a checkout's own interpreter: prints [wall_s, MCAP bytes]
+_FLIGHT = r'''
+import json, sys, tempfile
+from pathlib import Path
 from cloudwing.deploy.launch.stack import fly_stack
+extra = [] if sys.argv[1] == "1" else ["--no-record"]
+with tempfile.TemporaryDirectory() as d:
+    st, _ = fly_stack(["--loss-rate", "0.3", "--duration-s", sys.argv[2]], "lockstep",
+                      Path(d), timeout_s=900, uav_extra=extra, cloud_extra=extra,
+                      relay_extra=extra)
+    res = st.uav.result()
+    assert res is not None, "the UAV left no summary"
+    print(json.dumps([res["wall_s"], sum(p.stat().st_size for p in Path(d).glob("*.mcap"))]))
+'''
 
 
-def flight(record: bool) -> tuple[float, int]:
-    with tempfile.TemporaryDirectory() as d:
-        extra = [] if record else ["--no-record"]
-        st, _ = fly_stack(["--loss-rate", "0.3", "--duration-s", "60"], "lockstep", Path(d),
-                          timeout_s=600, uav_extra=extra, cloud_extra=extra, relay_extra=extra)
-        assert st.uav is not None
-        res = st.uav.result()
-        assert res is not None
-        size = sum(p.stat().st_size for p in Path(d).glob("*.mcap"))
-        return res["wall_s"], size
+def flight(tree: Path, record: bool, duration_s: float) -> tuple[float, int]:
+    py = tree / ".venv" / "bin" / "python" if tree != ROOT else Path(sys.executable)
+    out = subprocess.run([str(py), "-c", _FLIGHT, "1" if record else "0", str(duration_s)],
+                         cwd=tree, capture_output=True, text=True, timeout=1800)
+    if out.returncode != 0:
+        raise SystemExit(f"{tree}: flight failed:\n{out.stderr[-2000:]}")
+    wall, size = json.loads(out.stdout.strip().splitlines()[-1])
+    return wall, size
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args()
-    off, on, sizes = [], [], []
-    for _ in range(a.repeats):          # interleaved, so machine drift hits both alike
-        off.append(flight(False)[0])
-        w, s = flight(True)
-        on.append(w)
-        sizes.append(s)
-    w_off, w_on = statistics.median(off), statistics.median(on)
-    print(f"lockstep 60 s flight, 30 % loss, median of {a.repeats}: without recording "
-          f"{w_off:.2f} s ({60 / w_off:.1f}x), with recording {w_on:.2f} s ({60 / w_on:.1f}x); "
-          f"recording costs {100 * (w_on / w_off - 1):+.1f} % (goal <= 10 %)")
-    print(f"MCAP per flight-minute (uav + cloud + relay, zstd): "
-          f"{statistics.median(sizes) / 1e6:.2f} MB")
+    ap.add_argument("--duration-s", type=float, default=60.0)
+    ap.add_argument("--against", type=Path, default=None, metavar="DIR",
+                    help="another checkout (with DIR/.venv) to fly alternately")
+    a = ap.parse_args(argv)
+    trees = {"this checkout": ROOT}
+    if a.against is not None:
+        if not (a.against / ".venv" / "bin" / "python").exists():
+            ap.error(f"--against {a.against}: no .venv/bin/python there (see --help)")
+        trees[str(a.against)] = a.against.resolve()
+    runs: dict[str, dict[str, list]] = {t: {"off": [], "on": [], "size": []} for t in trees}
+    for i in range(a.repeats):          # interleaved, so machine drift hits all alike
+        for name, tree in trees.items():
+            runs[name]["off"].append(flight(tree, False, a.duration_s)[0])
+            w, s = flight(tree, True, a.duration_s)
+            runs[name]["on"].append(w)
+            runs[name]["size"].append(s)
+        print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
+    d = a.duration_s
+    for name, r in runs.items():
+        off, on = statistics.median(r["off"]), statistics.median(r["on"])
+        paired = statistics.median(b / a_ for a_, b in zip(r["off"], r["on"], strict=True))
+        print(f"{name}: lockstep {d:g} s flight, 30 % loss, median of {a.repeats}: without "
+              f"recording {off:.2f} s ({d / off:.1f}x), with recording {on:.2f} s "
+              f"({d / on:.1f}x); recording costs {100 * (on / off - 1):+.1f} % (medians), "
+              f"{100 * (paired - 1):+.1f} % (paired), goal <= 10 %")
+        print(f"{name}: MCAP per flight-minute (uav + cloud + relay, zstd): "
+              f"{statistics.median(r['size']) / 1e6 * 60 / d:.2f} MB")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
