@@ -360,7 +360,9 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     except (AttributeError, OSError):
         pipe_bytes = 64 * 1024
     while True:
-        ready, _, _ = select.select([0], [], [], flush_every_s)
+        # an open chunk is closed flush_every_s after the last close, however quiet
+        wait = max(0.0, flush_every_s - (time.monotonic() - last)) if dirty else flush_every_s
+        ready, _, _ = select.select([0], [], [], wait)
         if not ready:                         # quiet: close the open chunk now
             if dirty:
                 sink.writer.flush()

@@ -205,7 +205,8 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
         k += 1
         time.sleep(0.001)
     rec._flush(block=True)
-    time.sleep(0.6)                       # > flush_every_s: everything sent is in a chunk
+    # > flush_every_s + NAP_S (and slack for a loaded machine): everything sent is in a chunk
+    time.sleep(1.0)
     os.kill(rec._proc.pid, signal.SIGKILL)
     rec._proc.wait(5)
     rec.close()
