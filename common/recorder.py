@@ -179,6 +179,8 @@ class Recorder:
         finally:
             os.close(self._w)
             self._w = -1
+            _foreground(self._proc.pid)
+
 
     def close(self) -> None:
         try:
@@ -339,6 +341,16 @@ def _background() -> None:
             os.nice(19)
         except OSError:
             pass
+
+
+def _foreground(pid: int) -> None:
+    """The flight is over: the writer's finishing work (the /fields, the summary) gets a
+    normal share of the CPU, so a still-busy machine cannot starve it past close()'s
+    wait and leave a file without its summary."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):     # not permitted, or already gone: it still ends
+        pass
 
 
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) -> int:

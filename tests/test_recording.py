@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -271,6 +272,27 @@ def test_the_writer_keeps_up_with_a_fleet_rate_without_dropping(tmp_path):
     rec.close()
     assert rec.dropped == 0 and rec.error is None, (rec.dropped, rec.error)
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == n == rec.written
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling classes")
+def test_the_writer_yields_while_flying_and_finishes_at_a_normal_share(tmp_path):
+    import time
+
+    from cloudwing.common.recorder import Recorder
+
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    rec.signal("/x", {"type": "object"})
+    deadline = time.monotonic() + 30
+    while os.sched_getscheduler(rec._proc.pid) != os.SCHED_IDLE:   # set as it starts
+        assert time.monotonic() < deadline, "the writer never went SCHED_IDLE"
+        time.sleep(0.05)
+    rec.end_input()
+    try:
+        assert os.sched_getscheduler(rec._proc.pid) == os.SCHED_OTHER
+    except ProcessLookupError:        # already finished: nothing left to starve
+        pass
+    rec.close()
+    assert rec.error is None and rec._proc.returncode == 0
 
 
 def test_channel_docs_are_generated_from_the_code():
