@@ -5,6 +5,7 @@ before, with no elevator step beyond the servo's rate limit."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -36,7 +37,7 @@ def sequences(mcap: Path) -> dict[int, list]:
 
 def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path):
     port = free_port()
-    argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "20"]
+    argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "30"]
     traj = tmp_path / "uav.npz"
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     try:
@@ -45,7 +46,12 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
                             "mpc.Nc=5", "--at-tick", str(SWITCH), "--keys",
                             str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}"],
                            capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert r.returncode == 0 and f"from tick {SWITCH}" in r.stdout, r.stdout + r.stderr
+        # at --at-tick, or the next tick boundary if the flight (lockstep: as fast as the
+        # machine goes) passed it while the command started; either way, from then on
+        m = re.search(r"in force from tick (\d+)", r.stdout)
+        assert r.returncode == 0 and m, r.stdout + r.stderr
+        switch = int(m[1])
+        assert SWITCH <= switch < 1400, switch
         rc = st.the_uav().proc.wait(240)
     finally:
         time.sleep(0.2)
@@ -55,16 +61,16 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
     ref_mcap = tmp_path / "ref.mcap"
     assert cloudwing("sim", *argv, "--mcap", str(ref_mcap), "--json").returncode == 0
     got, ref = sequences(tmp_path / "cloud.mcap"), sequences(ref_mcap)
-    assert all(got[k] == ref[k] for k in range(SWITCH)), "changed before the switch"
-    assert got[SWITCH] != ref[SWITCH], "not changed at the switch tick"
+    assert all(got[k] == ref[k] for k in range(switch)), "changed before the switch"
+    assert got[switch] != ref[switch], "not changed at the switch tick"
     assert (st.cloud.result() or {})["reconfigurations"] == [
-        {"tick": SWITCH, "set": {"mpc.Nc": 5}}]
+        {"tick": switch, "set": {"mpc.Nc": 5}}]
     sc = load_scenario("paper")
     d = design(load_named_airframe(sc.flight.airframe), sc)
     elev = dict(np.load(traj))["elevator_cmd_rad"]
     assert float(np.max(np.abs(np.diff(elev)))) <= d.du_max_rad * (1 + 1e-9)
     rep = cloudwing("report", str(tmp_path), "--no-plots")
-    assert f"reconfigured from tick {SWITCH}: mpc.Nc=5" in rep.stdout, rep.stdout
+    assert f"reconfigured from tick {switch}: mpc.Nc=5" in rep.stdout, rep.stdout
 
 
 def test_a_key_that_cannot_change_in_flight_is_refused(tmp_path):
