@@ -25,31 +25,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench.common import fly_nodes
+
 ROOT = Path(__file__).resolve().parents[1]
-# one flight, run by a checkout's own interpreter: prints [wall_s, MCAP bytes]
-_FLIGHT = r'''
-import json, sys, tempfile
-from pathlib import Path
-from cloudwing.deploy.launch.stack import fly_stack
-extra = [] if sys.argv[1] == "1" else ["--no-record"]
-with tempfile.TemporaryDirectory() as d:
-    st, _ = fly_stack(["--loss-rate", "0.3", "--duration-s", sys.argv[2]], "lockstep",
-                      Path(d), timeout_s=900, uav_extra=extra, cloud_extra=extra,
-                      relay_extra=extra)
-    res = st.uav.result()
-    assert res is not None, "the UAV left no summary"
-    print(json.dumps([res["wall_s"], sum(p.stat().st_size for p in Path(d).glob("*.mcap"))]))
-'''
 
 
 def flight(tree: Path, record: bool, duration_s: float) -> tuple[float, int]:
+    """(UAV's flight-loop wall s, MCAP bytes) of one flight of ``tree``'s package, flown by
+    this checkout's ``bench.common.fly_nodes`` under that checkout's interpreter."""
     py = tree / ".venv" / "bin" / "python" if tree != ROOT else Path(sys.executable)
-    out = subprocess.run([str(py), "-c", _FLIGHT, "1" if record else "0", str(duration_s)],
-                         cwd=tree, capture_output=True, text=True, timeout=1800)
+    out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
+                          "1" if record else "0", str(duration_s)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         raise SystemExit(f"{tree}: flight failed:\n{out.stderr[-2000:]}")
     wall, size = json.loads(out.stdout.strip().splitlines()[-1])
     return wall, size
+
+
+def _one_flight(record: str, duration_s: str) -> None:
+    argv = ["--loss-rate", "0.3", "--duration-s", duration_s]
+    res = fly_nodes(argv if record == "1" else [*argv, "--no-record"], "lockstep")
+    print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"]]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--against", type=Path, default=None, metavar="DIR",
                     help="another checkout (with DIR/.venv) to fly alternately")
+    ap.add_argument("--one-flight", nargs=2, metavar=("RECORD", "S"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.one_flight:
+        _one_flight(*a.one_flight)
+        return 0
     trees = {"this checkout": ROOT}
     if a.against is not None:
         if not (a.against / ".venv" / "bin" / "python").exists():

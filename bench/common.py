@@ -28,8 +28,8 @@ def percentile(values: list[float], q: float) -> float:
 
 def fly_nodes(argv: list[str], timing: str) -> dict[str, Any]:
     """One flight of the three-node stack in a throw-away run directory: the summaries of
-    the UAV, the Cloud and the relay (the relay's first lane); the UAV's log when it
-    did not finish."""
+    the UAV, the Cloud and the relay (the relay's first lane), and ``mcap_bytes``, the
+    size of its recordings; the UAV's log when it did not finish."""
     from cloudwing.deploy.launch.stack import fly_stack
 
     with tempfile.TemporaryDirectory() as d:
@@ -37,6 +37,7 @@ def fly_nodes(argv: list[str], timing: str) -> dict[str, Any]:
         out = {n: getattr(st, n).result() for n in ("uav", "cloud", "relay")}
         if out["uav"] is None:
             raise RuntimeError((Path(d) / "uav.log").read_text()[-2000:])
+        size = sum(p.stat().st_size for p in Path(d).glob("*.mcap"))
     for n, s in out.items():
         out[n] = s[0] if isinstance(s, list) else s
-    return out
+    return {**out, "mcap_bytes": size}

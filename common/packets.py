@@ -295,9 +295,8 @@ def _prepare(key: bytes) -> Any:
 
 def _tag(prepared: Any, data: bytes) -> bytes:
     """HMAC-SHA256/128 from a copy of the key's prepared state.  Not ``hmac.digest``: its
-    one-shot OpenSSL call sets the key up on every packet and releases the GIL, and the
-    Zenoh threads' callbacks then make a fleet's main thread wait to get it back (in a
-    50-UAV Cloud under cProfile, 32 us per tag against 2.6 us alone)."""
+    one-shot OpenSSL call sets the key up again for every packet, and releases the GIL,
+    which a node's Zenoh callback threads are waiting for."""
     h = prepared.copy()
     h.update(data)
     return h.digest()[:TAG_BYTES]

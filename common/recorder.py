@@ -181,7 +181,6 @@ class Recorder:
             self._w = -1
             _foreground(self._proc.pid)
 
-
     def close(self) -> None:
         try:
             self.end_input()
@@ -237,9 +236,8 @@ FIELDS_PENDING_MAX = 64 * 1024 * 1024
 
 class _Sink:
     """The writer process's MCAP file, written by foxglove-sdk's compiled (Rust) MCAP
-    writer: about 2 us a message against the pure-Python ``mcap`` writer's 10 (issue #13:
-    on two cores the writers' CPU is taken from the nodes').  Files are read back with
-    the ``mcap`` library, as before."""
+    writer rather than the pure-Python ``mcap`` writer (issue #13: on two cores the
+    writers' CPU is taken from the nodes').  Files are read back with ``mcap``."""
 
     def __init__(self, path: str, chunk_size: int) -> None:
         import foxglove
@@ -252,7 +250,6 @@ class _Sink:
         self._ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
-        self.channels: dict[int, Any] = {}     # our channel id -> foxglove channel
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
@@ -265,11 +262,8 @@ class _Sink:
                                 metadata=metadata, schema=self._fg.Schema(
                                     name=schema[0], encoding=schema[1], data=schema[2]))
 
-    def finish(self) -> None:
-        self.writer.close()
 
-
-def _write_fields(sink: _Sink, pending: list[tuple[Any, int, bytes]]) -> None:
+def _write_fields(pending: list[tuple[Any, int, bytes]]) -> None:
     """The /fields messages of the packets in ``pending`` (emptied)."""
     from cloudwing.common.packets import readable  # imported only by a writer that decodes
 
@@ -283,13 +277,12 @@ def _write_fields(sink: _Sink, pending: list[tuple[Any, int, bytes]]) -> None:
     pending.clear()
 
 
-def _write_frames(sink: _Sink, buf: bytes, fields: dict[int, Any],
+def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int, Any],
                   pending: list[tuple[Any, int, bytes]]) -> int:
-    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``fields``: our
-    channel id -> its ``/fields`` channel; the packets of those channels are appended to
-    ``pending`` for :func:`_write_fields`."""
+    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``ids``: our
+    channel id -> its channel; ``fields``: -> its ``/fields`` channel, whose packets are
+    appended to ``pending`` for :func:`_write_fields`."""
     pos, n = 0, len(buf)
-    ids = sink.channels
     while pos < n:
         kind = buf[pos]
         if kind == K_MSG:
@@ -362,11 +355,12 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     _background()
     sink = _Sink(path, chunk_size)
     sink.writer.write_metadata("recorder", {"node": node})
+    ids: dict[int, Any] = {}
     fields: dict[int, Any] = {}
     pending: list[tuple[Any, int, bytes]] = []
     last = time.monotonic()
     buf = b""
-    dirty = heavy = False
+    dirty = False
     try:                      # what the node could set (F_SETPIPE_SZ can be refused)
         pipe_bytes = min(READ_BYTES, fcntl.fcntl(0, fcntl.F_GETPIPE_SZ))
     except (AttributeError, OSError):
@@ -374,33 +368,24 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     while True:
         # an open chunk is closed flush_every_s after the last close, however quiet
         wait = max(0.0, flush_every_s - (time.monotonic() - last)) if dirty else flush_every_s
-        ready, _, _ = select.select([0], [], [], wait)
-        if not ready:                         # quiet: close the open chunk now
-            if dirty:
-                sink.writer.flush()
-                dirty = False
-                last = time.monotonic()
-            continue
-        chunk = os.read(0, READ_BYTES)        # whatever the node has sent, in one go
-        if not chunk:
-            break
-        # a read as large as the pipe: the last nap was too long for this rate
-        heavy = len(chunk) >= pipe_bytes
-        dirty = True
-        buf = buf + chunk if buf else chunk
-        pos = _write_frames(sink, buf, fields, pending)
-        if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
-            _write_fields(sink, pending)
-        buf = buf[pos:]
-        now = time.monotonic()
-        if now - last >= flush_every_s:
+        heavy = False
+        if select.select([0], [], [], wait)[0]:
+            chunk = os.read(0, READ_BYTES)    # whatever the node has sent, in one go
+            if not chunk:
+                break
+            # a read as large as the pipe: the last nap was too long for this rate
+            heavy, dirty = len(chunk) >= pipe_bytes, True
+            buf = buf + chunk if buf else chunk
+            buf = buf[_write_frames(sink, buf, ids, fields, pending):]
+            if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
+                _write_fields(pending)
+            if not heavy:     # after the work, not before a read: EOF is seen at once
+                time.sleep(NAP_S)             # let it gather: fewer, larger wake-ups
+        if dirty and time.monotonic() - last >= flush_every_s:
             sink.writer.flush()
-            dirty = False
-            last = now
-        if not heavy:         # after the work, not before a read: EOF is seen at once
-            time.sleep(NAP_S)                 # let it gather: fewer, larger wake-ups
-    _write_fields(sink, pending)          # the flight is over: decode its packets
-    sink.finish()
+            dirty, last = False, time.monotonic()
+    _write_fields(pending)                # the flight is over: decode its packets
+    sink.writer.close()
     return 0
 
 

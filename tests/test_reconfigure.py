@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
 import time
 from pathlib import Path
 
@@ -18,10 +17,8 @@ from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.recorder import iter_file
 from cloudwing.common.scenario import load_scenario
 from cloudwing.deploy.launch.stack import free_port, start_stack
-from tests import CLI
 from tests.distributed import cloudwing, explain, wait_for_log
 
-ROOT = Path(__file__).parents[1]
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 SWITCH = 600
 
@@ -42,10 +39,8 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     try:
         wait_for_log(st.uav, "t =   5.0 s")
-        r = subprocess.run([*CLI, "cloud", "set", "--set",
-                            "mpc.Nc=5", "--at-tick", str(SWITCH), "--keys",
-                            str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}"],
-                           capture_output=True, text=True, timeout=60, cwd=ROOT)
+        r = cloudwing("cloud", "set", "--set", "mpc.Nc=5", "--at-tick", str(SWITCH),
+                      "--keys", str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}")
         # at --at-tick, or the next tick boundary if the flight (lockstep: as fast as the
         # machine goes) passed it while the command started; either way, from then on
         m = re.search(r"in force from tick (\d+)", r.stdout)

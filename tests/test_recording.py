@@ -255,10 +255,8 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
 
 def test_the_writer_keeps_up_with_a_fleet_rate_without_dropping(tmp_path):
     """12 MB/s for 3 s (a 50-UAV Cloud in real time writes about 7): the writer naps
-    after its pipe wakes it, but then reads until the pipe is empty, so nothing piles
-    up past MAX_PENDING and nothing is dropped."""
-    import time
-
+    after each read, but not while its naps fill the pipe, so nothing piles up past
+    MAX_PENDING and nothing is dropped."""
     from cloudwing.common.recorder import Recorder
 
     rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
@@ -276,8 +274,6 @@ def test_the_writer_keeps_up_with_a_fleet_rate_without_dropping(tmp_path):
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling classes")
 def test_the_writer_yields_while_flying_and_finishes_at_a_normal_share(tmp_path):
-    import time
-
     from cloudwing.common.recorder import Recorder
 
     rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
