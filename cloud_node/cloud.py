@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -181,6 +182,37 @@ class Cloud:
         ask (the MPC's rate limit still binds the first move)."""
         for k, v in parts.items():
             setattr(self, k, v)
+
+    # ---------------------------------------------------- shard hand-over (#10)
+    def state(self) -> dict[str, Any]:
+        """Everything of this Cloud that changes from tick to tick, at a tick boundary
+        (after ``on_ack``): with :meth:`restore` another Cloud of the same design and
+        scenario goes on from here exactly (:mod:`cloud_node.handover` puts it on the
+        wire)."""
+        mpcs = (self.mpc_lon, self.mpc_lat)
+        return {"x_lon": self.s_lon.x, "P_lon": self.s_lon.P, "x_lat": self.s_lat.x,
+                "P_lat": self.s_lat.P, "pid_h": tuple(self.ps_h), "pid_psi": tuple(self.ps_psi),
+                "xi": self.xi, "u_kf": self.u_kf, "d_lon": self.d_lon, "d_lat": self.d_lat,
+                "psi_hat": self.psi_hat, "resyncs": self.resyncs, "bc": self.bc.state(),
+                "warm": [None if m is None else m.warm_state() for m in mpcs]}
+
+    def handover_limits(self) -> tuple[int, list[tuple[int, int] | None]]:
+        """What a received :meth:`state` may hold: Bc's remembered packets, and per axis
+        OSQP's (x, y) lengths (None: no OSQP)."""
+        return self.bc.keep, [None if m is None else m.warm_sizes
+                               for m in (self.mpc_lon, self.mpc_lat)]
+
+    def restore(self, st: dict[str, Any]) -> None:
+        """Go on from :meth:`state` (checked by the caller: shapes, types, finiteness)."""
+        self.s_lon = KflnState(st["x_lon"], st["P_lon"])
+        self.s_lat = KflnState(st["x_lat"], st["P_lat"])
+        self.ps_h, self.ps_psi = PidState(*st["pid_h"]), PidState(*st["pid_psi"])
+        self.xi, self.psi_hat, self.resyncs = st["xi"], st["psi_hat"], st["resyncs"]
+        self.u_kf, self.d_lon, self.d_lat = st["u_kf"], st["d_lon"], st["d_lat"]
+        self.bc.restore(st["bc"])
+        for m, warm in zip((self.mpc_lon, self.mpc_lat), st["warm"], strict=True):
+            if m is not None:
+                m.warm_start(warm)
 
     # ---------------------------------------------------------------- one tick
     def _resync(self, k: int, ba_tick: int, ba_index: int) -> None:

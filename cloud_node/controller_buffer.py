@@ -100,6 +100,25 @@ class ControllerBuffer:
             self._load(ba_tick, *self._sent[ba_tick])
             self.i = (k - 1 - ba_tick) + 2
 
+    # ---------------------------------------------------- shard hand-over (issue #10)
+    @property
+    def keep(self) -> int:
+        """How many sent packets the buffer remembers."""
+        return self._keep
+
+    def state(self) -> dict[str, object]:
+        """Everything that changes from tick to tick, to go on with elsewhere."""
+        return {"u": self.u.copy(), "T": None if self._T is None else self._T.copy(),
+                "tick": self.tick, "i": self.i,
+                "sent": [(t, u.copy(), None if T is None else T.copy())
+                         for t, (u, T) in self._sent.items()]}
+
+    def restore(self, st: dict[str, object]) -> None:
+        """The buffer as :meth:`state` left it (the caller checked shapes and types)."""
+        self.u, self._T = st["u"], st["T"]            # type: ignore[assignment]
+        self.tick, self.i = st["tick"], st["i"]        # type: ignore[assignment]
+        self._sent = OrderedDict((t, (u, T)) for t, u, T in st["sent"])  # type: ignore[attr-defined]
+
     @property
     def index(self) -> int:
         """0-based index of the element returned by the last step (-1 before any ACK)."""

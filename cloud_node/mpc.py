@@ -15,7 +15,7 @@ the horizon: with N_c < N_p the last move is held (u(k+j) = u(k+N_c-1) for j >= 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import osqp
@@ -274,6 +274,7 @@ class Mpc:
         rows = [self.T] if self.du_max is None else [self.T, np.eye(nz)[self.m:]]
         self.Acon = np.vstack(rows)
         self._osqp: osqp.OSQP | None = None
+        self._last: object = None                  # OSQP's last result (the hand-over's)
         if not self.closed_form:
             self._osqp = osqp.OSQP()
             lo, hi = self._bounds(np.zeros(self.m))
@@ -304,6 +305,7 @@ class Mpc:
         self._osqp.update(q=2.0 * g, l=lo, u=hi)
         res = self._osqp.solve(raise_error=False)
         status, iters = str(res.info.status), int(res.info.iter)
+        self._last = res
         z = res.x
         if z is None or not np.all(np.isfinite(z)):
             z = np.zeros(self.Nc * self.m)   # hold the previous input rather than NaN
@@ -314,6 +316,32 @@ class Mpc:
         u_seq[self.Nc:] = u_seq[self.Nc - 1]
         return MpcResult(u_seq=u_seq, u_prev=u_prev, Nc=self.Nc, status=status,
                          iterations=iters)
+
+    @property
+    def warm_sizes(self) -> tuple[int, int] | None:
+        """The lengths of OSQP's (x, y); None for the closed form."""
+        return None if self._osqp is None else (self.Nc * self.m, self.Acon.shape[0])
+
+    def warm_state(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """OSQP's warm start after the last solve: (x, y, rho); None for the closed form
+        or before any solve (shard hand-over, issue #10)."""
+        res: Any = self._last
+        if self._osqp is None or res is None or isinstance(res, tuple):
+            return res
+        return (np.array(res.x, dtype=float), np.array(res.y, dtype=float),
+                float(res.info.rho_estimate))
+
+    def warm_start(self, warm: tuple[np.ndarray, np.ndarray, float] | None) -> None:
+        """Start the next solve from ``warm`` (:meth:`warm_state`).  OSQP's own iterate
+        also holds z and the rho it adapted; both ends of a hand-over call this with the
+        same state, so they go on identically (a solve differs from one without the
+        hand-over at OSQP's tolerance only)."""
+        if self._osqp is None or warm is None:
+            return
+        x, y, rho = warm
+        self._osqp.warm_start(x=x, y=y)
+        self._osqp.update_settings(rho=rho)
+        self._last = warm
 
     def _project(self, z: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
         return _project_moves(np.ascontiguousarray(z, dtype=np.float64), u_prev, self.u_min,

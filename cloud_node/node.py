@@ -34,6 +34,7 @@ from cloudwing.common.packets import (
     AckPacket,
     Codec,
     DecodeError,
+    Handover,
     RelayNotice,
     SensorPacket,
 )
@@ -46,6 +47,7 @@ from cloudwing.common.transport import (
     ZenohNode,
     ZenohOptions,
     cloud_control_key,
+    cloud_handover_key,
     listed,
     rx_key,
     tx_key,
@@ -86,6 +88,8 @@ class Member:
     rec: Recorder | None = None
     standby: bool = False              # this process is the UAV's hot standby
     seed: int | None = None            # the UAV's seed (its reference variation); None: sc's
+    join: str | None = None            # a shard joining in flight: primary | standby
+    shard: str = ""                    # this process's shard name (a hand-over's)
 
 
 class CloudFlight:
@@ -136,6 +140,17 @@ class CloudFlight:
         self.building = False              # a change's controllers are being built
         self.reconfigs: list[dict[str, Any]] = []
         self.refused: dict[str, int] = {}  # control requests refused, by reason
+        # shard hand-over (cloud_node.handover): a joiner waits for the state it goes on
+        # from; a Cloud asked for it answers at tick T and then commands, follows or leaves
+        self.joining = m.join
+        self.join_asked = 0                # t_ns of this joiner's request (the answer's)
+        self.inherited: dict[str, Any] = {}   # in-flight changes in force when handed over
+        self.handover_at: tuple[int, Handover, Any, str] | None = None
+        self.last_handover_ns = 0
+        self.handovers: list[dict[str, Any]] = []
+        self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
+        self.last_published: int | None = None
+        self.roles: Any = None             # CloudNode's: role(name or None), leave()
 
     def say(self, msg: str, level: str = "info") -> None:
         """Print a log line, and record it (``/log``, foxglove.Log) at the tick's log time."""
@@ -152,6 +167,10 @@ class CloudFlight:
 
     def pump(self, ch: str, item: Any) -> None:
         """One arrival: a liveliness change, or a packet into its inbox or a counter."""
+        if self.left_at is not None:       # no longer this Cloud's UAV
+            if ch in ("handover_query", "control_query"):
+                item.data.drop()
+            return
         if self.rec is not None and ch in ("sensor", "ack"):
             self.rec.write("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
                            self.t_log if self.lockstep else item.t_wall_ns, item.data)
@@ -192,6 +211,10 @@ class CloudFlight:
             self.on_request(data)
         elif ch == "built":
             self.on_built(*data)
+        elif ch == "handover_query":
+            self.on_handover_request(data)
+        elif ch == "handover_reply":
+            self.on_handover_reply(data)
         elif ch == "alive":
             node_name, up = data
             if node_name == "uav":
@@ -323,6 +346,10 @@ class CloudFlight:
             return reply(False, str(exc))
         except ValueError as exc:            # the body is not JSON
             return reply(False, f"refused: {exc}")
+        if self.handover_at is not None or self.joining is not None:
+            return reply(False, "a shard hand-over is under way (tick "
+                         f"{self.handover_at[0] if self.handover_at else '?'}); send this "
+                         "after it")
         if self.switch_at is not None or self.building:
             tick = self.switch_at[0] if self.switch_at is not None else "the next boundary"
             return reply(False, f"a change is already scheduled (tick {tick}); send this one "
@@ -347,6 +374,9 @@ class CloudFlight:
             return reply(False, f"the new controllers could not be built: {parts}")
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         tick = max(k, at) if at is not None else k
+        if self.handover_at is not None and tick >= self.handover_at[0]:
+            return reply(False, f"a shard hand-over is scheduled at tick "
+                         f"{self.handover_at[0]}; send this after it")
         self.switch_at = (tick, parts, changes)
         reply(True, f"{', '.join(f'{a}={b}' for a, b in changes.items())} in force from tick "
               f"{tick}")
@@ -376,6 +406,10 @@ class CloudFlight:
             self.restart()
         if self.reset:
             self.restart()
+        if self.left_at is not None:
+            return False
+        if self.cloud is None and self.joining is not None:
+            return False                   # a joining shard starts from the state it is given
         if self.cloud is None:
             # the newest: an old packet replayed before the UAV's own cannot pin the Cloud
             # in the past (and a secure Cloud jumps forward to the UAV's tick anyway)
@@ -389,6 +423,10 @@ class CloudFlight:
             self.say(f"flying from tick {self.k}")
         self.flying = self.k
         self.maybe_switch()
+        if self.handover_at is not None and self.handover_at[0] <= self.k:
+            self.hand_over()
+            if self.left_at is not None:
+                return False
         if not self.commanding and not self.alive.get("cloud", False) and \
                 self.takeover_at is None:     # flying, and no primary in sight: check soon
             self.takeover_at = time.monotonic_ns() + TAKEOVER_GRACE_NS
@@ -431,6 +469,7 @@ class CloudFlight:
         raw = self.codec.encode(pkt)
         self.pub.put(raw)
         self.counts["published"] += 1
+        self.last_published = ct.tick
         self.sent = True
         return raw
 
@@ -466,6 +505,157 @@ class CloudFlight:
         self.ticks_done += 1
         self.phase = "start"
 
+    # ------------------------------------------------------- shard hand-over (#10)
+    def on_handover_request(self, query: Any) -> None:
+        """A joining shard asks for this UAV: answered at tick T = the next boundary +
+        MARGIN_TICKS (then this Cloud commands on, steps down to standby, or leaves;
+        :func:`cloud_node.handover.after_join`).  Only a fresh request signed by a Cloud of
+        this flight counts; anything else is counted and dropped unanswered."""
+        from cloudwing.cloud_node.handover import MARGIN_TICKS, after_join
+        from cloudwing.common.packets import FRESH_S
+
+        def answer(msg: Handover) -> None:
+            try:
+                query.reply(cloud_handover_key(self.uav_id), self.codec.encode(msg))
+            finally:
+                query.drop()
+        payload = query.payload
+        try:
+            req = self.codec.decode(b"" if payload is None else payload.to_bytes())
+        except DecodeError as exc:
+            req, why = None, exc.reason
+        else:
+            now = time.time_ns()
+            why = ("not_a_request" if not isinstance(req, Handover) or req.what != "request"
+                   or req.uav_id != self.uav_id else
+                   "stale" if abs(now - req.t_ns) > FRESH_S * 1e9
+                   or req.t_ns <= self.last_handover_ns else "")
+        if why or not isinstance(req, Handover):
+            self.refused[f"handover_{why}"] = self.refused.get(f"handover_{why}", 0) + 1
+            query.drop()
+            return
+        self.last_handover_ns = req.t_ns
+        if self.joining is not None:      # this shard's own request, or another joiner's
+            query.drop()
+            return
+        busy = ("not flying this UAV" if self.cloud is None
+                or self.left_at is not None else
+                f"a hand-over is scheduled at tick {self.handover_at[0]}"
+                if self.handover_at is not None else "")
+        if busy:
+            if self.commanding:
+                answer(Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard, req.role,
+                                message=busy))
+            else:
+                query.drop()
+            return
+        k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
+        if self.switch_at is not None:
+            k = max(k, self.switch_at[0] + 1)           # the change in force first
+        role = after_join(req.role, self.commanding)
+        self.handover_at = (k + MARGIN_TICKS, req, answer if self.commanding else None, role)
+        if not self.commanding:
+            query.drop()                    # the commander answers; this standby leaves
+        self.say(f"tick {self.k}: shard {req.shard} joins as this UAV's {req.role}; from "
+                 f"tick {k + MARGIN_TICKS} this Cloud "
+                 + {"command": "commands on", "follow": "follows as its standby",
+                    "leave": "leaves it"}[role])
+
+    def hand_over(self) -> None:
+        """At tick T's boundary: answer with the state, and take the new role."""
+        from cloudwing.cloud_node.handover import decode_state, encode_state
+
+        assert self.handover_at is not None and self.cloud is not None
+        T, req, answer, role = self.handover_at
+        self.handover_at = None
+        self.handovers.append({"tick": self.k, "shard": req.shard, "joined_as": req.role,
+                               "this_cloud": role})
+        if role == "leave":
+            self.leave()
+            return
+        raw = encode_state(self.cloud.state(), self.changes_in_force())
+        keep, warm = self.cloud.handover_limits()
+        st, _ = decode_state(raw, self.cloud.state(), keep, warm)
+        self.cloud.restore(st)             # both ends go on from the same decoded state
+        epoch = self.epoch + 1 if req.role == "primary" else self.epoch
+        answer(Handover(self.uav_id, self.k, req.t_ns, "state", req.shard, req.role, epoch,
+                        raw))
+        if role == "follow":
+            self.commanding, self.standby, self.epoch = False, True, epoch
+            if self.roles is not None:
+                self.roles.role(self, "standby")
+            self.say(f"tick {self.k}: shard {req.shard} commands now (epoch {epoch}); "
+                     "following as its standby")
+
+    def changes_in_force(self) -> dict[str, Any]:
+        out = dict(self.inherited)
+        for r in self.reconfigs:
+            out.update(r["set"])
+        return out
+
+    def leave(self) -> None:
+        self.left_at = self.k
+        if self.roles is not None:
+            self.roles.leave(self)
+        self.say(f"tick {self.k}: no longer serving this UAV (a shard joined)")
+
+    def on_handover_reply(self, data: bytes | None) -> None:
+        """A joiner: the commander's answer (or None: the query is over)."""
+        from cloudwing.cloud_node.handover import decode_state
+
+        if self.joining is None:
+            return
+        if data is None:                   # over, and no state came
+            self.say("no Cloud of this UAV handed it over; not serving it", "error")
+            self.joining = None
+            self.leave()
+            return
+        try:
+            msg = self.codec.decode(data)
+            if not isinstance(msg, Handover) or msg.t_ns != self.join_asked \
+                    or msg.uav_id != self.uav_id or msg.role != self.joining:
+                raise DecodeError("not_an_answer")
+            if msg.what == "refused":
+                self.say(f"hand-over refused: {msg.message}", "error")
+                return
+            changes: dict[str, Any] = {}
+            sc = self.sc
+            cloud = Cloud(self.design, sc, self.uav_id, self.m.seed)
+            keep, warm = cloud.handover_limits()
+            st, changes = decode_state(msg.state, cloud.state(), keep, warm)
+            if changes:
+                from cloudwing.cloud_node.cloud import in_flight
+
+                if not all(in_flight(k) for k in changes):
+                    raise DecodeError("bad_field", "a change that cannot be made in flight")
+                sc = sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
+                cloud = Cloud(self.design, sc, self.uav_id, self.m.seed)
+            cloud.restore(st)
+        except (DecodeError, ValueError) as exc:
+            key = f"handover_{getattr(exc, 'reason', 'bad_state')}"
+            self.refused[key] = self.refused.get(key, 0) + 1
+            return
+        T = msg.tick
+        for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
+            before = [t for t in box.packets if t < T]
+            for t in before:
+                del box.packets[t]
+            self.count(ch, "before_handover", len(before) + len(box.stale))
+            box.stale.clear()
+            box.consumed = max(box.consumed, T - 1)
+            box.notices = {t: r for t, r in box.notices.items() if t >= T}
+        self.cloud, self.sc, self.k, self.inherited = cloud, sc, T, changes
+        self.flown_before, self.epoch = True, msg.epoch
+        primary = self.joining == "primary"
+        self.commanding, self.standby, self.joining = primary, not primary, None
+        if primary:
+            self.took_over_at = T
+        self.handovers.append({"tick": T, "shard": msg.shard, "joined_as": msg.role,
+                               "this_cloud": "joined"})
+        self.say(f"tick {T}: handed over; "
+                 + (f"commanding with epoch {msg.epoch}" if primary else
+                    "following as the standby"))
+
     def restart(self) -> None:
         """The UAV went away: the next sensor packet starts a fresh Cloud state."""
         for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
@@ -491,6 +681,8 @@ class CloudFlight:
                                "standby": self.standby, "epoch": self.epoch,
                                "took_over_at_tick": self.took_over_at,
                                "reconfigurations": self.reconfigs,
+                               "handovers": self.handovers, "left_at_tick": self.left_at,
+                               "last_published_tick": self.last_published,
                                "control_requests_refused": self.refused,
                                **self.counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),
@@ -528,6 +720,33 @@ class CloudNode:
         self.node = ZenohNode("standby" if s.standby else "cloud", first.uav_id, zopts,
                               first.codec.flight_id)
         self.flights: dict[str, CloudFlight] = {}
+        self.subs: dict[str, list[Any]] = {}
+        self.tokens: dict[str, Any] = {}
+
+    # ------------------------------------------------- roles (shard hand-over, #10)
+    def role(self, f: CloudFlight, name: str | None) -> None:
+        """Hold the liveliness token of ``name`` (cloud, standby; None: none) for f's UAV."""
+        old = self.tokens.pop(f.uav_id, None)
+        if name is not None:
+            self.tokens[f.uav_id] = self.node.declare_alive(f.uav_id, f.codec.flight_id, name)
+        if old is not None:                # after the new one: never no token at all
+            self.node.undeclare(old)
+
+    def leave(self, f: CloudFlight) -> None:
+        """Stop serving f's UAV: its token and its packets' subscriptions go."""
+        self.role(f, None)
+        for sub in self.subs.pop(f.uav_id, []):
+            self.node.undeclare(sub)
+
+    def ask_for(self, f: CloudFlight) -> None:
+        """A joining shard's request for f's UAV, to the Clouds serving it."""
+        from cloudwing.cloud_node.handover import ASK_TIMEOUT_S
+
+        f.join_asked = time.time_ns()
+        req = Handover(f.uav_id, 0, f.join_asked, "request", f.m.shard, f.joining or "")
+        self.node.ask(cloud_handover_key(f.uav_id), f.codec.encode(req),
+                      (f.uav_id, "handover_reply"), ASK_TIMEOUT_S)
+        f.say(f"joining as its {f.joining}: asked its Clouds for the state")
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:
@@ -537,18 +756,26 @@ class CloudNode:
         node = self.node.open()
         for m in self.members:
             pub = node.publisher(tx_key(m.uav_id, "control"))
-            node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor"))
-            node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))
-            alive = node.watch_alive(("uav", "relay", "cloud") if m.standby
-                                     else ("uav", "relay"), uav_id=m.uav_id,
+            self.subs[m.uav_id] = [
+                node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor")),
+                node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))]
+            # every Cloud watches the commander's token: a hand-over can make it the standby
+            alive = node.watch_alive(("uav", "relay", "cloud"), uav_id=m.uav_id,
                                      flight_id=m.codec.flight_id, tag=(m.uav_id, "alive"))
             node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
-            self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub, alive,
-                                                 node.post)
+            node.queryable(cloud_handover_key(m.uav_id), (m.uav_id, "handover_query"))
+            f = self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub,
+                                                     alive, node.post)
+            f.roles = self
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
-        # process must exist by then (a sensor packet of tick 0 had no route yet)
+        # process must exist by then (a sensor packet of tick 0 had no route yet).  A
+        # joining shard holds its role's token before it asks (tokens of a role are one
+        # to the watchers while any holds it: the commander can give its own up)
         for m in self.members:
-            node.declare_alive(m.uav_id, m.codec.flight_id, "standby" if m.standby else "cloud")
+            self.role(self.flights[m.uav_id], "standby" if m.standby else "cloud")
+        for m in self.members:
+            if m.join is not None:
+                self.ask_for(self.flights[m.uav_id])
         self.say(f"{listed([m.uav_id for m in self.members])}: {self.s.timing}, controller "
                  f"{self.sc.controller}, lateral loop {self.sc.lateral.placement}"
                  + ("; hot standby (silent until the primary's token goes)"
@@ -591,7 +818,8 @@ class CloudNode:
         return out
 
     def _finished(self, f: CloudFlight, left: set[str]) -> None:
-        if self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks:
+        if (self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks) \
+                or f.left_at is not None:
             left.discard(f.uav_id)
 
     @staticmethod

@@ -15,7 +15,8 @@ session (the relay, when it is the router) is not a link and is not filtered.
                  relay/control (when the relay is a client of a separate router)
     operator     query relay/control and cloud/control, receive the replies; watch
                  relay/events
-    cloud.<id>   also: serve cloud/control (``cloudwing cloud set``, issue #10)
+    cloud.<id>   also: serve cloud/control (``cloudwing cloud set``, issue #10); query
+                 and serve cloud/handover (a shard joining in flight, issue #10)
     everyone     watch the flight's liveliness tokens (who is up), nothing else
 
 Every key is under ``cloudwing/<id>/``: nobody can read or write another UAV's keys.
@@ -50,7 +51,10 @@ GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
     "uav": _endpoint("uav"),
     "cloud": [*_endpoint("cloud"),
               ("ingress", ["declare_queryable", "reply"], ["cloud/control"]),
-              ("egress", ["query"], ["cloud/control"])],
+              ("egress", ["query"], ["cloud/control"]),
+              # a shard joining in flight asks the UAV's other Clouds (cloud_node.handover)
+              ("ingress", ["declare_queryable", "reply", "query"], ["cloud/handover"]),
+              ("egress", ["declare_queryable", "reply", "query"], ["cloud/handover"])],
     "relay": [("ingress", ["declare_subscriber"], ["uav/tx/*", "cloud/tx/*"]),
               ("egress", ["put"], ["uav/tx/*", "cloud/tx/*"]),
               ("ingress", ["put"], ["uav/rx/*", "cloud/rx/*", "relay/events"]),

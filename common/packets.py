@@ -39,6 +39,7 @@ MAX_PACKET_BYTES = 64 * 1024
 MAX_SEQUENCE = 256
 MAX_EPOCH = 2**31 - 1
 K_SENSOR, K_CONTROL, K_ACK, K_NOTICE, K_RELAY_CONTROL, K_RELAY_REPLY = 1, 2, 3, 4, 5, 6
+K_HANDOVER = 7
 _CRC = struct.Struct(">I")
 
 
@@ -267,9 +268,44 @@ class RelayReply:
         return cls(h.uav_id, h.tick, h.t_ns, b[0], _str(b[1], "message"), _str(b[2], "name", 256))
 
 
-Message = SensorPacket | ControlPacket | AckPacket | RelayNotice | RelayControl | RelayReply
+HANDOVER_WHAT = ("request", "state", "refused")
+HANDOVER_ROLES = ("primary", "standby")
+
+
+@dataclass(frozen=True)
+class Handover:
+    """Between Cloud shards (issue #10): a joining shard's ``request`` to serve a UAV as
+    its ``role``, and the commanding Cloud's answer: the ``state`` to go on from at tick
+    ``tick`` with ``epoch`` (:mod:`cloud_node.handover`), or ``refused`` with a reason.
+    Signed by a Cloud of the flight; an answer echoes its request's ``t_ns``."""
+    KIND: ClassVar[int] = K_HANDOVER
+    uav_id: str
+    tick: int
+    t_ns: int
+    what: str
+    shard: str
+    role: str
+    epoch: int = 0
+    state: bytes = b""
+    message: str = ""
+
+    def body(self) -> list[Any]:
+        return [self.what, self.shard, self.role, self.epoch, self.state, self.message]
+
+    @classmethod
+    def from_body(cls, h: Header, b: list[Any]) -> Handover:
+        if len(b) != 6 or b[0] not in HANDOVER_WHAT or b[2] not in HANDOVER_ROLES \
+                or not isinstance(b[4], bytes):
+            raise DecodeError("bad_field", "handover body")
+        return cls(h.uav_id, h.tick, h.t_ns, b[0], _str(b[1], "shard", 64), b[2],
+                   _int(b[3], "epoch", 0, MAX_EPOCH), b[4], _str(b[5], "message", 1024))
+
+
+Message = (SensorPacket | ControlPacket | AckPacket | RelayNotice | RelayControl
+           | RelayReply | Handover)
 _TYPES: dict[int, Any] = {c.KIND: c for c in (SensorPacket, ControlPacket, AckPacket,
-                                               RelayNotice, RelayControl, RelayReply)}
+                                               RelayNotice, RelayControl, RelayReply,
+                                               Handover)}
 
 
 # every reason Codec.decode gives, for the nodes' per-reason counters (STYLE 14)
@@ -279,7 +315,7 @@ DECODE_REASONS = ("too_large", "too_short", "bad_version", "bad_crc", "unsigned"
 
 # who sends each kind: the key that must have signed it (common.auth)
 SENDER = {K_SENSOR: "uav", K_ACK: "uav", K_CONTROL: "cloud", K_NOTICE: "relay",
-          K_RELAY_CONTROL: "operator", K_RELAY_REPLY: "relay"}
+          K_RELAY_CONTROL: "operator", K_RELAY_REPLY: "relay", K_HANDOVER: "cloud"}
 ROLE_IDS = {"uav": 1, "cloud": 2, "relay": 3, "operator": 4}      # the link id on the wire
 ROLES = {v: k for k, v in ROLE_IDS.items()}
 TAG_BYTES = 16           # HMAC-SHA256 truncated to 128 bits

@@ -77,6 +77,11 @@ def cloud_control_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/cloud/control"
 
 
+def cloud_handover_key(uav_id: str) -> str:
+    """Where a joining Cloud shard asks the UAV's Clouds for its state (issue #10)."""
+    return f"{ROOT}/{uav_id}/cloud/handover"
+
+
 def relay_events_key(uav_id: str) -> str:
     return f"{ROOT}/{uav_id}/relay/events"
 
@@ -335,11 +340,13 @@ class ZenohNode:
         self.inbox.put(item)
         return True
 
-    def subscribe(self, key: str, tag: Any) -> None:
+    def subscribe(self, key: str, tag: Any) -> Any:
         def on_sample(sample: Any) -> None:
             self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
                               sample.payload.to_bytes()), capped=True)
-        self._keep.append(self.session.declare_subscriber(key, on_sample))
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._keep.append(sub)
+        return sub
 
     def queryable(self, key: str, tag: Any) -> None:
         def on_query(query: Any) -> None:
@@ -349,12 +356,35 @@ class ZenohNode:
         self._keep.append(self.session.declare_queryable(key, on_query))
 
     def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None,
-                      name: str | None = None) -> None:
+                      name: str | None = None) -> Any:
         """This node's token for its UAV, or (a fleet's Cloud or relay) for ``uav_id``;
-        ``name``: the role it holds there (a shard: ``cloud`` or ``standby``)."""
-        self._keep.append(self.session.liveliness().declare_token(alive_key(
+        ``name``: the role it holds there (a shard: ``cloud`` or ``standby``).  Returned,
+        for a role that changes (a shard hand-over undeclares it)."""
+        token = self.session.liveliness().declare_token(alive_key(
             uav_id or self.uav_id, name or self.name, self.flight_id if flight_id is None
-            else flight_id)))
+            else flight_id))
+        self._keep.append(token)
+        return token
+
+    def undeclare(self, entity: Any) -> None:
+        """Undeclare a token or subscriber this node declared (a role it gave up)."""
+        if entity in self._keep:
+            self._keep.remove(entity)
+            entity.undeclare()
+
+    def ask(self, key: str, payload: bytes, tag: Any, timeout_s: float) -> None:
+        """A query that does not block: each reply's bytes arrive tagged ``tag``, then
+        ``None`` when the query is over (all answered, or ``timeout_s`` passed)."""
+        def on_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
+                                  reply.ok.payload.to_bytes()), capped=True)
+
+        def on_done() -> None:
+            self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), None))
+        self.session.get(key, zenoh.handlers.Callback(on_reply, on_done), payload=payload,
+                         timeout=timeout_s, target=zenoh.QueryTarget.ALL,
+                         consolidation=zenoh.ConsolidationMode.NONE)
 
     def watch_alive(self, nodes: tuple[str, ...],
                     on_change: Callable[[str, bool], None] | None = None, *,

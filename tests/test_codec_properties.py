@@ -31,7 +31,10 @@ from cloudwing.common.packets import (
     DECODE_REASONS,
     F_HOP,
     F_SIGNED,
+    HANDOVER_ROLES,
+    HANDOVER_WHAT,
     HOP_KINDS,
+    MAX_EPOCH,
     MAX_FLIGHT_ID,
     MAX_PACKET_BYTES,
     MAX_SEQUENCE,
@@ -45,6 +48,7 @@ from cloudwing.common.packets import (
     Codec,
     ControlPacket,
     DecodeError,
+    Handover,
     RelayControl,
     RelayNotice,
     RelayReply,
@@ -52,7 +56,8 @@ from cloudwing.common.packets import (
     parse,
 )
 
-MESSAGE_TYPES = (SensorPacket, ControlPacket, AckPacket, RelayNotice, RelayControl, RelayReply)
+MESSAGE_TYPES = (SensorPacket, ControlPacket, AckPacket, RelayNotice, RelayControl, RelayReply,
+                 Handover)
 # fixed, so the frames (and hence the examples) are the same on every run
 KEYS = FlightKeys("uav1", 0x2C10_0D00_F1A6_0001, {
     n: hashlib.sha256(f"cloudwing test {n} key".encode()).digest() for n in KEY_NAMES})
@@ -114,6 +119,13 @@ def relay_replies(max_message: int) -> st.SearchStrategy[RelayReply]:
                      st.text(max_size=max_message), st.text(max_size=256))
 
 
+def handovers(max_state: int) -> st.SearchStrategy[Handover]:
+    return st.builds(Handover, uav_ids, ticks, stamps, st.sampled_from(HANDOVER_WHAT),
+                     st.text(max_size=64), st.sampled_from(HANDOVER_ROLES),
+                     st.integers(0, MAX_EPOCH), st.binary(max_size=max_state),
+                     st.text(max_size=min(max_state, 1024)))
+
+
 @st.composite
 def controls(draw: st.DrawFn, max_rows: int = MAX_SEQUENCE) -> ControlPacket:
     n = draw(st.integers(1, max_rows))
@@ -126,7 +138,7 @@ def messages(max_rows: int = MAX_SEQUENCE, max_text: int = 2000) -> st.SearchStr
     """Every message type, any field value within the decoder's limits; the two long
     texts are kept under what fits a 64 KiB packet (EXTREMES has the longest that fit)."""
     return st.one_of(sensors, controls(max_rows), acks, notices, relay_controls(max_text),
-                     relay_replies(max_text))
+                     relay_replies(max_text), handovers(max_text))
 
 
 small_messages = messages(max_rows=12, max_text=40)
@@ -471,6 +483,7 @@ MESSAGES = [
     RelayNotice("uav1", 12, 1, "sensor", "dropped"),
     RelayControl("uav1", 0, 1, "set_profile", "name = 'x'"),
     RelayReply("uav1", 0, 1, True, "ok", "x"),
+    Handover("uav1", 520, 1, "state", "shard3", "primary", 1, b"\x81\xa1v\x01"),
 ]
 EXTREMES = [
     SensorPacket("u" * 128, MAX_TICK, MAX_T_NS, (5e-324, -1.7976931348623157e308, -0.0,
@@ -482,6 +495,8 @@ EXTREMES = [
     RelayNotice("u", 0, 0, "c" * 16, "r" * 32),
     RelayControl("u", 0, 0, "x" * 32, LONG),
     RelayReply("u", MAX_TICK, MAX_T_NS, False, LONG[:31_000], "n" * 256),
+    Handover("u", MAX_TICK, MAX_T_NS, "refused", "s" * 64, "standby", MAX_EPOCH,
+             bytes(60_000), "m" * 1024),
 ]
 
 

@@ -196,3 +196,72 @@ def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
     lanes = {s["uav_id"]: s for s in json.loads((tmp_path / "relay.summary.json")
                                                 .read_text())["fleet"]}
     assert [len(lanes[u]["profile_changes"]) for u in ("uav1", "uav2", "uav3")] == [1, 2, 1]
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_path):
+    """Two shards fly six UAVs; a third joins at t = 5 s (`cloud --join`).  The UAVs it
+    ranks first are handed over at a tick boundary: the joiner commands with epoch 1, the
+    old primary follows as standby, the old standby leaves.  Then the joiner is SIGKILLed:
+    those UAVs go to the standbys the hand-over made (epoch 2).  Nobody enters safe mode,
+    no tick is commanded by two epochs, and every flight is still its sim, bit for bit."""
+    import signal
+    import time
+
+    from cloudwing.cloud_node.shards import assignment, shard_names
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+
+    keys = tmp_path / "keys"
+    ids = fleet_ids(6)
+    make_fleet_dir(keys, ids, keep_ca_key=False)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60", "--timing",
+          "lockstep", "--no-record"]
+    took = {u for u, standby in assignment(ids, shard_names(3), "shard3").items()
+            if not standby}
+    assert took and len(took) < len(ids)
+    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    try:
+        wait_port("127.0.0.1", port)
+        for i in (1, 2):
+            nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep,
+                                         "--shards", "2", "--shard", str(i)], tmp_path,
+                               name=f"shard{i}"))
+        for n in nodes[1:]:
+            wait_for_log(n, "waiting for sensors")
+        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
+                            str(tmp_path / "traj")], tmp_path, name="uavs")
+        wait_for_log(uav, "t =   5.0 s")
+        joiner = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", "3",
+                                 "--shard", "3", "--join"], tmp_path, name="shard3")
+        nodes.append(joiner)
+        end = time.monotonic() + 120
+        while joiner.log.read_text().count("handed over;") < len(took):   # type: ignore[union-attr]
+            assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
+            time.sleep(0.05)
+        at = int(joiner.log.read_text().rsplit("tick ", 1)[1].split(":")[0])   # type: ignore[union-attr]
+        wait_for_log(uav, f"t = {(at // 250 + 2) * 5.0:5.1f} s")   # flown on a while
+        joiner.proc.send_signal(signal.SIGKILL)
+        assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
+    finally:
+        time.sleep(0.2)
+        for n in reversed(nodes):
+            n.stop()
+    joined = assignment(ids, shard_names(3), "shard3")
+    log = (tmp_path / "shard3.log").read_text()
+    assert log.count("handed over; commanding with epoch 1") == len(took), log
+    for i, u in enumerate(json.loads((tmp_path / "uavs.summary.json").read_text())["fleet"]):
+        assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
+        e = u["epochs"]
+        assert set(e) == ({"0", "1", "2"} if u["uav_id"] in took else {"0"}), (u["uav_id"], e)
+        if u["uav_id"] in took:
+            assert e["0"]["last_tick"] < e["1"]["first_tick"] <= e["1"]["last_tick"] \
+                < e["2"]["first_tick"], e
+        got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
+        assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 60.0)))) == 0.0
+    left = sum(s["left_at_tick"] is not None for n in (1, 2) for s in json.loads(
+        (tmp_path / f"shard{n}.summary.json").read_text())["fleet"])
+    assert left == len(joined)          # each UAV it serves lost its old standby (or rank 3)

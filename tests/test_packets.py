@@ -19,6 +19,7 @@ from cloudwing.common.packets import (
     Codec,
     ControlPacket,
     DecodeError,
+    Handover,
     RelayControl,
     RelayNotice,
     RelayReply,
@@ -34,6 +35,7 @@ MESSAGES = [
     RelayNotice("uav1", 12, 1, "sensor", "dropped"),
     RelayControl("uav1", 0, 1, "set_profile", "name = 'x'"),
     RelayReply("uav1", 0, 1, True, "ok", "x"),
+    Handover("uav1", 520, 1, "request", "shard3", "standby"),
 ]
 KEYS = generate("uav1")
 FLIGHT = KEYS.flight_id

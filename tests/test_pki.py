@@ -84,13 +84,17 @@ def test_the_access_control_denies_by_default_and_stays_under_each_uav():
         for flow, messages, keys in grants:
             if flow == "ingress" and "put" in messages and role != "relay":
                 assert not any("/rx/" in k or k.startswith("rx/") for k in keys), role
-            if flow == "ingress" and "query" in messages:
-                assert role == "operator" and keys == ["relay/control", "cloud/control"], role
+            if flow == "ingress" and "query" in messages:     # a joining shard asks (#10)
+                assert (role, keys) in (("operator", ["relay/control", "cloud/control"]),
+                                        ("cloud", ["cloud/handover"])), role
     assert not may("uav", "ingress", "liveliness_token", "alive/f1/cloud")
     assert may("uav", "ingress", "liveliness_token", "alive/f1/uav")
     assert may("operator", "ingress", "query", "relay/control")
     assert may("cloud", "ingress", "declare_queryable", "cloud/control")   # cloud set (#10)
     assert not may("uav", "ingress", "declare_queryable", "cloud/control")
+    assert may("cloud", "ingress", "query", "cloud/handover")
+    assert not may("uav", "ingress", "query", "cloud/handover")
+    assert not may("operator", "ingress", "query", "cloud/handover")
     assert may("cloud", "ingress", "liveliness_token", "alive/f1/standby")
     assert not may("uav", "ingress", "liveliness_token", "alive/f1/standby")
 

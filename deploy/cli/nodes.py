@@ -138,9 +138,15 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
     sec = fleet_security(args, "cloud")
     roles = _shard_roles(args, list(sec.codecs))
     seeds = {u: seed for u, seed in _fleet_seeds(sc, sec.seeds).items() if u in roles}
-    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),   # primaries record
+    me = f"shard{args.shard}" if args.shard is not None else ""
+    # primaries record; a shard joining in flight beside the first one's (cloud.mcap
+    # goes on: that Cloud follows in step after the hand-over)
+    recs = _fleet_recorders(args, f"cloud-{me}" if args.join else "cloud", sc,
+                            scenario_profile(sc),
                             {u: seed for u, seed in seeds.items() if not roles[u]})
-    members = [Member(u, sec.codecs[u], recs.get(u), standby=roles[u], seed=seed)
+    members = [Member(u, sec.codecs[u], recs.get(u), standby=roles[u], seed=seed,
+                      join=("standby" if roles[u] else "primary") if args.join else None,
+                      shard=me)
                for u, seed in seeds.items()]
     return _fly(args, list(recs.values()), lambda: _fleet_summary(
         run_fleet(sc, sec.zenoh, s, members, StopFlag().install())))
@@ -152,6 +158,9 @@ def _shard_roles(args: argparse.Namespace, ids: list[str]) -> dict[str, bool]:
     if args.shards is None:
         if args.shard is not None:
             raise ConfigError("command line", "--shard", "needs --shards S")
+        if args.join:
+            raise ConfigError("command line", "--join", "needs --shards S --shard I (the "
+                              "fleet's shard count with this one, and its number)")
         return dict.fromkeys(ids, False)
     from cloudwing.cloud_node.shards import assignment, shard_names
 

@@ -164,6 +164,10 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
                    "primary and hot standby are the first two by rendezvous hashing")
     p.add_argument("--shard", type=int, default=None, metavar="I",
                    help="with --shards: this process is shard I (1..S)")
+    p.add_argument("--join", action="store_true",
+                   help="with --shards S --shard I: join a flying fleet as its S-th shard; "
+                   "the UAVs this shard ranks first or second are handed over by their "
+                   "Clouds at a tick boundary, with their exact state (docs/fleet.md)")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_cloud"))
 
 
