@@ -150,6 +150,7 @@ class CloudFlight:
         self.handovers: list[dict[str, Any]] = []
         self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
         self.last_published: int | None = None
+        self.epochs_published: set[int] = set()   # the epochs it commanded with
         self.roles: Any = None             # CloudNode's: role(name or None), leave()
 
     def say(self, msg: str, level: str = "info") -> None:
@@ -470,6 +471,7 @@ class CloudFlight:
         self.pub.put(raw)
         self.counts["published"] += 1
         self.last_published = ct.tick
+        self.epochs_published.add(self.epoch)
         self.sent = True
         return raw
 
@@ -683,6 +685,7 @@ class CloudFlight:
                                "reconfigurations": self.reconfigs,
                                "handovers": self.handovers, "left_at_tick": self.left_at,
                                "last_published_tick": self.last_published,
+                               "commanded_epochs": sorted(self.epochs_published),
                                "control_requests_refused": self.refused,
                                **self.counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),

@@ -101,7 +101,7 @@ def _fleet_seeds(sc: Any, offsets: dict[str, int]) -> dict[str, int]:
 
 
 def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
-                     seeds: dict[str, int]) -> dict[str, Any]:
+                     seeds: dict[str, int], stem: str | None = None) -> dict[str, Any]:
     """One recording per UAV a fleet process serves (``seeds``: theirs), in
     ``--out``/<id>/<node>.mcap beside that UAV's own: each UAV's directory is then a lone
     flight's run directory, which ``report`` and ``replay`` read unchanged."""
@@ -117,7 +117,7 @@ def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
     for u, seed in seeds.items():
         where = argparse.Namespace(out=str(base / u), mcap=None, no_record=False)
         out[u] = recorder_for(where, node, sc.with_overrides(network__seed=seed), profile,
-                              args.timing, u)
+                              args.timing, u, stem)
     return out
 
 
@@ -141,9 +141,9 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
     me = f"shard{args.shard}" if args.shard is not None else ""
     # primaries record; a shard joining in flight beside the first one's (cloud.mcap
     # goes on: that Cloud follows in step after the hand-over)
-    recs = _fleet_recorders(args, f"cloud-{me}" if args.join else "cloud", sc,
-                            scenario_profile(sc),
-                            {u: seed for u, seed in seeds.items() if not roles[u]})
+    recs = _fleet_recorders(args, "cloud", sc, scenario_profile(sc),
+                            {u: seed for u, seed in seeds.items() if not roles[u]},
+                            stem=f"cloud-{me}" if args.join else None)
     members = [Member(u, sec.codecs[u], recs.get(u), standby=roles[u], seed=seed,
                       join=("standby" if roles[u] else "primary") if args.join else None,
                       shard=me)
@@ -228,6 +228,9 @@ def run_uav(args: argparse.Namespace) -> int:
 def run_cloud(args: argparse.Namespace) -> int:
     if args.action == "set":
         return cloud_set(args)
+    if args.join and not args.fleet:
+        raise ConfigError("command line", "--join", "needs --fleet DIR --shards S --shard I "
+                          "(a shard joins a fleet's shards)")
     return run_cloud_fleet(args) if args.fleet else _run_cloud(args)
 
 

@@ -260,6 +260,10 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--shards", type=int, default=None, metavar="S",
                    help="S Cloud shard processes instead of one: each UAV's primary and hot "
                    "standby are two of them, by rendezvous hashing")
+    p.add_argument("--add-shard-after-s", type=float, default=None, metavar="T",
+                   help="with --shards S: start shard S+1 T wall-clock seconds after the "
+                   "UAVs, joining the flying fleet (`cloud --join`): the UAVs it ranks "
+                   "first or second are handed over to it at a tick boundary")
     p.add_argument("--emulate", action="store_true",
                    help="run the UAVs in emulator processes (`uav --fleet`) even when there "
                    "are as many processes as UAVs")

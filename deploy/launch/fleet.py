@@ -46,13 +46,7 @@ def run_fleet(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)                 # refuse bad input before starting anything
     ids = fleet_ids(args.uavs, "--uavs")
-    procs = args.uav_procs if args.uav_procs is not None else (
-        len(ids) if len(ids) <= 8 else 1)
-    if args.shards is not None:
-        _check_shards(args, ids)
-    if not 1 <= procs <= min(MAX_LAUNCHED, len(ids)):
-        raise ConfigError("command line", "--uav-procs", f"must be in [1, "
-                          f"{min(MAX_LAUNCHED, len(ids))}], got {procs}")
+    procs = _check_args(args, ids)
     run_dir = Path(args.out) if args.out else default_run_dir()
     keys = run_dir / "keys"
     if (keys / "fleet.toml").exists():
@@ -115,7 +109,12 @@ def run_fleet(args: argparse.Namespace) -> int:
                 argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
                         ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch]
                 uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}")
-        rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs")
+        join = None if args.add_shard_after_s is None else (   # joins the flying fleet
+            time.monotonic() + args.add_shard_after_s,
+            lambda: nodes.append(_joiner(args.shards + 1, [*loud, "--fleet", str(keys),
+                                                           "--connect", ep, *rec, *batch],
+                                         run_dir)))
+        rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
         rcs = {u: 130 for u in uavs}
@@ -126,7 +125,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     rows = _rows(ids, uavs, nodes, seed0)
     _write(run_dir, rows, args, time.monotonic() - t0)
     print_fleet(rows)
-    files = _plots(run_dir, rows, uavs, args, sc.flight.Ts_s, emulated)
+    files = _plots(run_dir, rows, uavs, nodes[1:], sc.flight.Ts_s, emulated)
     failed = [u for u, rc in rcs.items() if rc != 0] + [
         n.name for n in nodes if n.proc.returncode not in (0, None, -2, 130)
         and n.result() is None]
@@ -140,22 +139,33 @@ def run_fleet(args: argparse.Namespace) -> int:
 
 
 def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
-           args: argparse.Namespace, Ts_s: float, emulated: bool) -> list[Path]:
+           clouds: list[Node], Ts_s: float, emulated: bool) -> list[Path]:
     from cloudwing.deploy.runs.fleet_plots import fleet_plots
 
     ids = [r["uav_id"] for r in rows]
     flown = _by_uav(list(uavs.values()))
     traj = {u: (run_dir / "trajectories" / f"{u}.npz") if emulated
             else (run_dir / u / "uav.npz") for u in ids}
-    served: dict[str, list[str]] = {}
-    if args.shards:
-        from cloudwing.cloud_node.shards import ranking, shard_names
-
-        served = {u: ranking(u, shard_names(args.shards))[:2] for u in ids}
-    elif args.standby:
-        served = dict.fromkeys(ids, ["cloud", "standby"])
+    served = _served_by(ids, clouds)
     return fleet_plots(run_dir, rows, traj,
                        {u: flown.get(u, {}).get("epochs", {}) for u in ids}, Ts_s, served)
+
+
+def _joiner(n: int, argv: list[str], run_dir: Path) -> Node:
+    """Shard n of n, joining a flying fleet (``cloud --join``)."""
+    return spawn("cloud", [*argv, "--shards", str(n), "--shard", str(n), "--join"], run_dir,
+                 name=f"shard{n}")
+
+
+def _served_by(ids: list[str], clouds: list[Node]) -> dict[str, list[str]]:
+    """uav -> the Cloud process that commanded it with each epoch (from their summaries)."""
+    by: dict[str, dict[int, str]] = {u: {} for u in ids}
+    for n in clouds:
+        for s in (n.result() or {}).get("fleet", []):
+            for e in s.get("commanded_epochs", []):
+                by.setdefault(s["uav_id"], {})[e] = n.name
+    return {u: [d.get(e, f"epoch {e}") for e in range(max(d, default=-1) + 1)]
+            for u, d in by.items()}
 
 
 def _wait_ready(n: Node, timeout_s: float = 120.0) -> None:
@@ -173,8 +183,26 @@ def _wait_ready(n: Node, timeout_s: float = 120.0) -> None:
                          f"see {n.log}")
 
 
+def _check_args(args: argparse.Namespace, ids: list[str]) -> int:
+    """Refuse what cannot fly before anything starts; the number of UAV processes."""
+    procs: int = args.uav_procs if args.uav_procs is not None else (
+        len(ids) if len(ids) <= 8 else 1)
+    if args.shards is not None:
+        _check_shards(args, ids)
+    elif args.add_shard_after_s is not None:
+        raise ConfigError("command line", "--add-shard-after-s", "needs --shards S")
+    if not 1 <= procs <= min(MAX_LAUNCHED, len(ids)):
+        raise ConfigError("command line", "--uav-procs", f"must be in [1, "
+                          f"{min(MAX_LAUNCHED, len(ids))}], got {procs}")
+    return procs
+
+
 def _check_shards(args: argparse.Namespace, ids: list[str]) -> None:
     from cloudwing.cloud_node.shards import assignment, shard_names
+
+    if args.add_shard_after_s is not None and not args.add_shard_after_s >= 0:
+        raise ConfigError("command line", "--add-shard-after-s", "must be seconds >= 0, got "
+                          f"{args.add_shard_after_s:g}")
 
     if args.standby:
         raise ConfigError("command line", "--standby", "and --shards exclude each other: "
@@ -201,12 +229,19 @@ def _split(ids: list[str], parts: int) -> list[list[str]]:
     return out
 
 
-def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str) -> dict[str, int]:
-    """Until every UAV process has ended, with a progress line every few seconds."""
+def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str,
+          join: tuple[float, Any] | None = None) -> dict[str, int]:
+    """Until every UAV process has ended, with a progress line every few seconds
+    (``join``: (monotonic s, start): a shard to start then)."""
     rcs: dict[str, int] = {}
     last = 0.0
     end = time.monotonic() + timeout_s
     while len(rcs) < len(uavs):
+        if join is not None and time.monotonic() >= join[0]:
+            join[1]()
+            join = None
+            print(f"[fleet] {time.monotonic() - t0:5.0f} s: a shard joins the fleet",
+                  flush=True)
         for u, n in uavs.items():
             if u not in rcs and n.proc.poll() is not None:
                 rcs[u] = n.proc.returncode
@@ -230,8 +265,10 @@ def _by_uav(nodes: list[Node]) -> dict[str, dict[str, Any]]:
         r = n.result() or {}
         for s in r.get("fleet", [r] if "uav_id" in r else []):
             old = out.get(s["uav_id"])
-            if old is None or (s.get("standby") and s.get("took_over_at_tick") is not None) \
-                    or (old.get("standby") and old.get("took_over_at_tick") is None):
+            if old is None or (-1 if s.get("last_published_tick") is None else
+                               s["last_published_tick"]) > (
+                    -1 if old.get("last_published_tick") is None
+                    else old["last_published_tick"]):   # a Cloud: the last to command
                 out[s["uav_id"]] = s
     return out
 
