@@ -25,6 +25,7 @@ receiver allocate more than a Cloud's own state or run any code.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import msgpack
@@ -33,7 +34,10 @@ import numpy as np
 from cloudwing.common.packets import MAX_TICK, DecodeError
 
 MARGIN_TICKS = 10     # the answer waits this many ticks: the joiner's routes are in place
-ASK_TIMEOUT_S = 30.0  # a joiner gives up on a UAV no Cloud answers for
+MAX_AHEAD_TICKS = 100  # a commander refuses a hand-over it could not make sooner than this
+ASK_TIMEOUT_S = 30.0  # one request's wait for an answer (the commander's expiry too)
+ASKS = 3              # a joiner asks this often before it gives a UAV up
+REASK_S = 1.0         # and waits this long between two requests
 FORMAT = 1
 _F8 = np.dtype("<f8")
 
@@ -54,9 +58,38 @@ def encode_state(st: dict[str, Any], changes: dict[str, Any]) -> bytes:
         "bc": {"u": _arr(bc["u"]), "T": None if bc["T"] is None else [int(t) for t in bc["T"]],
                "tick": int(bc["tick"]), "i": int(bc["i"]),
                "sent": [[int(t), _arr(u), None] for t, u, T in bc["sent"]]},
-        "warm": [None if w is None else [_arr(w[0]), _arr(w[1]), float(w[2])]
-                 for w in st["warm"]],
+        # a warm start that went non-finite (OSQP on extreme inputs) is not handed on
+        "warm": [None if w is None or not (np.isfinite(w[0]).all() and np.isfinite(w[1]).all()
+                                           and np.isfinite(w[2])) else
+                 [_arr(w[0]), _arr(w[1]), float(w[2])] for w in st["warm"]],
         "set": changes}, use_bin_type=True)
+
+
+MAX_CHANGES = 32
+_KEY = re.compile(r"[a-z][a-z0-9_]*(\.[A-Za-z0-9_]+){1,2}")
+
+
+def _unpack(raw: bytes) -> dict[str, Any]:
+    try:
+        obj = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=1 << 16,
+                              max_array_len=1024, max_map_len=64, max_str_len=256)
+    except Exception as exc:                  # msgpack raises several types for garbage
+        raise DecodeError("not_msgpack", type(exc).__name__) from None
+    if type(obj) is not dict or obj.get("v") != FORMAT:
+        raise _bad("not a version-1 state")
+    return obj
+
+
+def changes_of(raw: bytes) -> dict[str, Any]:
+    """The in-flight changes a state carries (``section.key`` or ``section.sub.key`` to a
+    number, string or bool): the receiver builds its Cloud with them, then checks the
+    rest of the state against that Cloud."""
+    changes = _unpack(raw).get("set")
+    if type(changes) is not dict or len(changes) > MAX_CHANGES or not all(
+            type(k) is str and _KEY.fullmatch(k) for k in changes) or not all(
+            type(v) in (int, float, str, bool) for v in changes.values()):
+        raise _bad("set")
+    return changes
 
 
 def _bad(what: str) -> DecodeError:
@@ -130,14 +163,9 @@ def decode_state(raw: bytes, like: dict[str, Any], keep: int, warm_sizes: list[A
     """(state for :meth:`Cloud.restore`, in-flight changes) from :func:`encode_state`'s
     bytes, every field checked against ``like`` (the receiving Cloud's own
     :meth:`Cloud.state`: the shapes), ``keep`` (how many sent packets its Bc remembers)
-    and ``warm_sizes`` (per axis: None for no OSQP, else its (x, y) lengths)."""
-    try:
-        obj = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=1 << 16,
-                              max_array_len=1024, max_map_len=64, max_str_len=256)
-    except Exception as exc:                  # msgpack raises several types for garbage
-        raise DecodeError("not_msgpack", type(exc).__name__) from None
-    if type(obj) is not dict or obj.get("v") != FORMAT:
-        raise _bad("not a version-1 state")
+    and ``warm_sizes`` (per axis: None for no OSQP, else its (x, y) lengths): build the
+    receiving Cloud with :func:`changes_of` first."""
+    obj = _unpack(raw)
     want = {"v", "x_lon", "P_lon", "x_lat", "P_lat", "u_kf", "d_lon", "d_lat", "pid_h",
             "pid_psi", "xi", "psi_hat", "resyncs", "bc", "warm", "set"}
     if set(obj) != want:
@@ -154,17 +182,14 @@ def decode_state(raw: bytes, like: dict[str, Any], keep: int, warm_sizes: list[A
     st["resyncs"] = _int(obj["resyncs"], "resyncs", 0, MAX_TICK)
     st["bc"] = _bc(obj["bc"], like["bc"], keep)
     st["warm"] = _warm(obj["warm"], warm_sizes)
-    changes = obj["set"]
-    if type(changes) is not dict or not all(type(k) is str for k in changes) or not all(
-            type(v) in (int, float, str, bool) for v in changes.values()):
-        raise _bad("set")
-    return st, changes
+    return st, changes_of(raw)
 
 
 def after_join(joiner_role: str, commanding: bool) -> str:
-    """What a Cloud that serves the UAV does from tick T when a shard joins as
-    ``joiner_role``: ``command`` (go on), ``follow`` (the commander steps down to
-    standby) or ``leave`` (the old standby: at most two Clouds per UAV)."""
+    """What a Cloud that serves the UAV does when a shard joins as ``joiner_role``:
+    ``command`` (go on), ``follow`` (the commander steps down to standby at T) or
+    ``leave`` (the old standby, once the joiner says it flies: at most two Clouds per
+    UAV, and never none)."""
     if not commanding:
         return "leave"
     return "follow" if joiner_role == "primary" else "command"

@@ -339,6 +339,9 @@ class Mpc:
         if self._osqp is None or warm is None:
             return
         x, y, rho = warm
+        if (len(x), len(y)) != self.warm_sizes:   # OSQP itself does not check (1.1.3)
+            raise ValueError(f"warm start of sizes {(len(x), len(y))}, not "
+                             f"{self.warm_sizes}")
         self._osqp.warm_start(x=x, y=y)
         self._osqp.update_settings(rho=rho)
         self._last = warm

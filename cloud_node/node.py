@@ -25,6 +25,7 @@ import numpy as np
 from cloudwing.cloud_node import telemetry
 from cloudwing.cloud_node.cloud import Cloud
 from cloudwing.cloud_node.design import design
+from cloudwing.cloud_node.handover import after_join
 from cloudwing.common import wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.measurement import N_MEASUREMENTS
@@ -75,6 +76,11 @@ AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside i
 # a standby acts on the primary's absence only after this, and only if it still sees the
 # UAV and the relay: its own link's loss takes every token away at once (issue #10 review)
 TAKEOVER_GRACE_NS = 100_000_000
+
+def _printable(text: str) -> str:
+    """A name or message from the wire, safe for one log line."""
+    return "".join(c if c.isprintable() else "?" for c in text)[:80]
+
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
@@ -145,13 +151,17 @@ class CloudFlight:
         self.joining = m.join
         self.join_asked = 0                # t_ns of this joiner's request (the answer's)
         self.inherited: dict[str, Any] = {}   # in-flight changes in force when handed over
-        self.handover_at: tuple[int, Handover, Any, str] | None = None
+        self.handover_at: tuple[int, Handover, Any, int] | None = None  # T, req, query, asked
         self.last_handover_ns = 0
+        self.joiner_seen: int | None = None   # a standby: the joiner's request (its t_ns)
+        self.asks = 0                      # a joiner: requests that ended without a state
+        self.reask_at: int | None = None   # a joiner: monotonic ns to ask again
+        self.prebuilt: Cloud | None = None   # a joiner: its Cloud, built before the state
         self.handovers: list[dict[str, Any]] = []
         self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
         self.last_published: int | None = None
         self.epochs_published: set[int] = set()   # the epochs it commanded with
-        self.roles: Any = None             # CloudNode's: role(name or None), leave()
+        self.roles: Any = None             # CloudNode's: role(), leave(), joined(), ask_for()
 
     def say(self, msg: str, level: str = "info") -> None:
         """Print a log line, and record it (``/log``, foxglove.Log) at the tick's log time."""
@@ -171,6 +181,8 @@ class CloudFlight:
         if self.left_at is not None:       # no longer this Cloud's UAV
             if ch in ("handover_query", "control_query"):
                 item.data.drop()
+            elif ch == "built":
+                item.data[3](False, "this Cloud no longer serves the UAV (a shard joined)")
             return
         if self.rec is not None and ch in ("sensor", "ack"):
             self.rec.write("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
@@ -260,19 +272,26 @@ class CloudFlight:
     def advance(self, now: int) -> int | None:
         """Fly as far as the arrivals allow; the monotonic ns to be woken at (None: when
         something arrives)."""
+        if self.left_at is not None:
+            return None
         if self.takeover_at is not None and now >= self.takeover_at:
             self.takeover_at = None
             self.consider_takeover()
+        if self.reask_at is not None and now >= self.reask_at:
+            self.reask_at = None
+            if self.roles is not None:
+                self.roles.ask_for(self)
         at = self.fly(now)
-        pending = self.takeover_at
-        return pending if at is None else at if pending is None else min(at, pending)
+        wakes = [t for t in (at, self.takeover_at, self.reask_at) if t is not None]
+        return min(wakes) if wakes else None
 
     def consider_takeover(self) -> None:
         """The primary's token has been gone for TAKEOVER_GRACE_NS: take over only if this
         standby still sees the UAV and the relay, i.e. it is the primary that went, not
         this standby's own link (then every token goes at once)."""
         if not self.commanding and not self.alive.get("cloud", False) and \
-                self.alive["uav"] and self.alive["relay"]:
+                self.alive["uav"] and self.alive["relay"] and self.cloud is not None \
+                and self.joining is None and self.left_at is None:
             self.take_over()
 
     def fly(self, now: int) -> int | None:
@@ -426,8 +445,6 @@ class CloudFlight:
         self.maybe_switch()
         if self.handover_at is not None and self.handover_at[0] <= self.k:
             self.hand_over()
-            if self.left_at is not None:
-                return False
         if not self.commanding and not self.alive.get("cloud", False) and \
                 self.takeover_at is None:     # flying, and no primary in sight: check soon
             self.takeover_at = time.monotonic_ns() + TAKEOVER_GRACE_NS
@@ -509,85 +526,116 @@ class CloudFlight:
 
     # ------------------------------------------------------- shard hand-over (#10)
     def on_handover_request(self, query: Any) -> None:
-        """A joining shard asks for this UAV: answered at tick T = the next boundary +
-        MARGIN_TICKS (then this Cloud commands on, steps down to standby, or leaves;
-        :func:`cloud_node.handover.after_join`).  Only a fresh request signed by a Cloud of
-        this flight counts; anything else is counted and dropped unanswered."""
-        from cloudwing.cloud_node.handover import MARGIN_TICKS, after_join
+        """A joining shard's request for this UAV, or its ``done`` once it flies.  Only a
+        signed, fresh one counts; anything else is counted and dropped unanswered.  The
+        commander answers at tick T = the next boundary + MARGIN_TICKS with its state and
+        then commands on or steps down to standby; the standby raises its epoch (a later
+        takeover of its own must outrank the joiner) and leaves on the joiner's ``done``,
+        so a hand-over that fails leaves the UAV as it was."""
+        from cloudwing.cloud_node.handover import MARGIN_TICKS, MAX_AHEAD_TICKS
         from cloudwing.common.packets import FRESH_S
 
-        def answer(msg: Handover) -> None:
-            try:
-                query.reply(cloud_handover_key(self.uav_id), self.codec.encode(msg))
-            finally:
-                query.drop()
         payload = query.payload
         try:
             req = self.codec.decode(b"" if payload is None else payload.to_bytes())
         except DecodeError as exc:
             req, why = None, exc.reason
         else:
-            now = time.time_ns()
-            why = ("not_a_request" if not isinstance(req, Handover) or req.what != "request"
-                   or req.uav_id != self.uav_id else
-                   "stale" if abs(now - req.t_ns) > FRESH_S * 1e9
-                   or req.t_ns <= self.last_handover_ns else "")
+            why = ("not_a_request" if not isinstance(req, Handover) or req.what == "state"
+                   or req.uav_id != self.uav_id or self.joining is not None else "")
+        if not why and isinstance(req, Handover) and req.what == "done":
+            self.on_joined(req)
+            why = "ignored"
+        elif not why and isinstance(req, Handover) and (
+                abs(time.time_ns() - req.t_ns) > FRESH_S * 1e9
+                or req.t_ns <= self.last_handover_ns):
+            why = "stale"
         if why or not isinstance(req, Handover):
-            self.refused[f"handover_{why}"] = self.refused.get(f"handover_{why}", 0) + 1
+            if why != "ignored":
+                key = f"handover_{why}"
+                self.refused[key] = self.refused.get(key, 0) + 1
             query.drop()
             return
         self.last_handover_ns = req.t_ns
-        if self.joining is not None:      # this shard's own request, or another joiner's
+        name = _printable(req.shard)
+        if not self.commanding:           # the commander answers; this standby waits
             query.drop()
-            return
-        busy = ("not flying this UAV" if self.cloud is None
-                or self.left_at is not None else
-                f"a hand-over is scheduled at tick {self.handover_at[0]}"
-                if self.handover_at is not None else "")
-        if busy:
-            if self.commanding:
-                answer(Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard, req.role,
-                                message=busy))
-            else:
-                query.drop()
+            if self.cloud is None or self.left_at is not None:
+                return
+            self.joiner_seen = req.t_ns
+            if req.role == "primary":
+                self.epoch += 1
+            self.say(f"tick {self.k}: shard {name} joins as this UAV's {req.role}; this "
+                     "standby leaves once it flies")
             return
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         if self.switch_at is not None:
             k = max(k, self.switch_at[0] + 1)           # the change in force first
-        role = after_join(req.role, self.commanding)
-        self.handover_at = (k + MARGIN_TICKS, req, answer if self.commanding else None, role)
-        if not self.commanding:
-            query.drop()                    # the commander answers; this standby leaves
-        self.say(f"tick {self.k}: shard {req.shard} joins as this UAV's {req.role}; from "
-                 f"tick {k + MARGIN_TICKS} this Cloud "
-                 + {"command": "commands on", "follow": "follows as its standby",
-                    "leave": "leaves it"}[role])
+        busy = ("not flying this UAV" if self.cloud is None or self.left_at is not None else
+                f"a hand-over is scheduled at tick {self.handover_at[0]}"
+                if self.handover_at is not None else
+                f"a change is scheduled at tick {k - 1}, too far ahead"
+                if k - self.k > MAX_AHEAD_TICKS else "")
+        if busy:
+            self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard,
+                                        req.role, message=busy))
+            return
+        self.handover_at = (k + MARGIN_TICKS, req, query, time.monotonic_ns())
+        self.say(f"tick {self.k}: shard {name} joins as this UAV's {req.role}; hands over "
+                 f"at tick {k + MARGIN_TICKS}")
+
+    def answer(self, query: Any, msg: Handover) -> bool:
+        try:
+            query.reply(cloud_handover_key(self.uav_id), self.codec.encode(msg))
+            return True
+        except Exception as exc:            # a Zenoh error: the joiner hears nothing
+            self.say(f"could not answer the hand-over request: {exc}", "error")
+            return False
+        finally:
+            query.drop()
 
     def hand_over(self) -> None:
-        """At tick T's boundary: answer with the state, and take the new role."""
-        from cloudwing.cloud_node.handover import decode_state, encode_state
+        """At tick T's boundary: answer with the state, and take the new role (unless the
+        request has expired meanwhile or the state cannot be sent: then nothing changes)."""
+        from cloudwing.cloud_node.handover import ASK_TIMEOUT_S, decode_state, encode_state
 
         assert self.handover_at is not None and self.cloud is not None
-        T, req, answer, role = self.handover_at
+        _, req, query, asked = self.handover_at
         self.handover_at = None
+        if time.monotonic_ns() - asked > ASK_TIMEOUT_S * 1e9:     # the joiner gave up
+            query.drop()
+            self.say(f"tick {self.k}: the hand-over to {_printable(req.shard)} expired")
+            return
+        try:
+            raw = encode_state(self.cloud.state(), self.changes_in_force())
+            keep, warm = self.cloud.handover_limits()
+            st, _ = decode_state(raw, self.cloud.state(), keep, warm)
+            self.cloud.restore(st)         # both ends go on from the same decoded state
+        except (DecodeError, ValueError) as exc:
+            self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard,
+                                        req.role, message=f"state not sendable: {exc}"))
+            return
+        epoch = self.epoch + 1 if req.role == "primary" else self.epoch
+        if not self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "state", req.shard,
+                                           req.role, epoch, raw)):
+            return
+        role = after_join(req.role, True)
         self.handovers.append({"tick": self.k, "shard": req.shard, "joined_as": req.role,
                                "this_cloud": role})
-        if role == "leave":
-            self.leave()
-            return
-        raw = encode_state(self.cloud.state(), self.changes_in_force())
-        keep, warm = self.cloud.handover_limits()
-        st, _ = decode_state(raw, self.cloud.state(), keep, warm)
-        self.cloud.restore(st)             # both ends go on from the same decoded state
-        epoch = self.epoch + 1 if req.role == "primary" else self.epoch
-        answer(Handover(self.uav_id, self.k, req.t_ns, "state", req.shard, req.role, epoch,
-                        raw))
         if role == "follow":
             self.commanding, self.standby, self.epoch = False, True, epoch
             if self.roles is not None:
                 self.roles.role(self, "standby")
-            self.say(f"tick {self.k}: shard {req.shard} commands now (epoch {epoch}); "
-                     "following as its standby")
+            self.say(f"tick {self.k}: shard {_printable(req.shard)} commands now (epoch "
+                     f"{epoch}); following as its standby")
+
+    def on_joined(self, done: Handover) -> None:
+        """The joiner flies: the old standby (the one that saw its request) leaves."""
+        if self.commanding or self.joiner_seen != done.t_ns or self.left_at is not None:
+            return
+        self.handovers.append({"tick": self.k, "shard": done.shard, "joined_as": done.role,
+                               "this_cloud": "leave"})
+        self.leave()
 
     def changes_in_force(self) -> dict[str, Any]:
         out = dict(self.inherited)
@@ -597,46 +645,66 @@ class CloudFlight:
 
     def leave(self) -> None:
         self.left_at = self.k
+        self.takeover_at = self.reask_at = None
         if self.roles is not None:
             self.roles.leave(self)
         self.say(f"tick {self.k}: no longer serving this UAV (a shard joined)")
 
+    def asked_for_nothing(self) -> None:
+        """A joiner's query ended without a state: ask again, up to ASKS times."""
+        from cloudwing.cloud_node.handover import ASKS, REASK_S
+
+        self.asks += 1
+        if self.asks < ASKS:
+            self.reask_at = time.monotonic_ns() + int(REASK_S * 1e9)
+            return
+        self.say(f"no Cloud of this UAV handed it over after {ASKS} requests; not serving it",
+                 "error")
+        self.joining = None
+        self.leave()
+
     def on_handover_reply(self, data: bytes | None) -> None:
         """A joiner: the commander's answer (or None: the query is over)."""
-        from cloudwing.cloud_node.handover import decode_state
+        from cloudwing.cloud_node.handover import changes_of, decode_state
 
-        if self.joining is None:
+        if self.joining is None or self.cloud is not None:
             return
-        if data is None:                   # over, and no state came
-            self.say("no Cloud of this UAV handed it over; not serving it", "error")
-            self.joining = None
-            self.leave()
+        if data is None:
+            self.asked_for_nothing()
             return
         try:
             msg = self.codec.decode(data)
             if not isinstance(msg, Handover) or msg.t_ns != self.join_asked \
-                    or msg.uav_id != self.uav_id or msg.role != self.joining:
+                    or msg.uav_id != self.uav_id or msg.role != self.joining \
+                    or msg.what == "request":
                 raise DecodeError("not_an_answer")
             if msg.what == "refused":
-                self.say(f"hand-over refused: {msg.message}", "error")
+                self.say(f"hand-over refused: {_printable(msg.message)}", "error")
                 return
-            changes: dict[str, Any] = {}
+            changes = changes_of(msg.state)
             sc = self.sc
-            cloud = Cloud(self.design, sc, self.uav_id, self.m.seed)
-            keep, warm = cloud.handover_limits()
-            st, changes = decode_state(msg.state, cloud.state(), keep, warm)
-            if changes:
+            cloud = self.prebuilt
+            if changes or cloud is None:
                 from cloudwing.cloud_node.cloud import in_flight
 
                 if not all(in_flight(k) for k in changes):
                     raise DecodeError("bad_field", "a change that cannot be made in flight")
                 sc = sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
                 cloud = Cloud(self.design, sc, self.uav_id, self.m.seed)
+            keep, warm = cloud.handover_limits()
+            st, _ = decode_state(msg.state, cloud.state(), keep, warm)
             cloud.restore(st)
-        except (DecodeError, ValueError) as exc:
+        except (DecodeError, ValueError) as exc:     # ConfigError is a ValueError
             key = f"handover_{getattr(exc, 'reason', 'bad_state')}"
             self.refused[key] = self.refused.get(key, 0) + 1
+            self.say(f"hand-over answer refused: {exc}", "error")
             return
+        self.start_from(cloud, sc, changes, msg)
+
+    def start_from(self, cloud: Cloud, sc: Scenario, changes: dict[str, Any],
+                   msg: Handover) -> None:
+        """A joiner: fly from tick T with the state handed over; its token now, then the
+        ``done`` that lets the old standby go."""
         T = msg.tick
         for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
             before = [t for t in box.packets if t < T]
@@ -647,13 +715,17 @@ class CloudFlight:
             box.consumed = max(box.consumed, T - 1)
             box.notices = {t: r for t, r in box.notices.items() if t >= T}
         self.cloud, self.sc, self.k, self.inherited = cloud, sc, T, changes
-        self.flown_before, self.epoch = True, msg.epoch
+        self.flown_before, self.epoch, self.prebuilt = True, msg.epoch, None
         primary = self.joining == "primary"
-        self.commanding, self.standby, self.joining = primary, not primary, None
+        role, self.joining = self.joining, None
+        self.commanding, self.standby = primary, not primary
         if primary:
             self.took_over_at = T
         self.handovers.append({"tick": T, "shard": msg.shard, "joined_as": msg.role,
                                "this_cloud": "joined"})
+        if self.roles is not None:
+            self.roles.role(self, "cloud" if primary else "standby")
+            self.roles.joined(self, role)
         self.say(f"tick {T}: handed over; "
                  + (f"commanding with epoch {msg.epoch}" if primary else
                     "following as the standby"))
@@ -745,11 +817,19 @@ class CloudNode:
         """A joining shard's request for f's UAV, to the Clouds serving it."""
         from cloudwing.cloud_node.handover import ASK_TIMEOUT_S
 
+        if f.prebuilt is None:             # restoring the state is then all that is left
+            f.prebuilt = Cloud(self.design, f.sc, f.uav_id, f.m.seed)
         f.join_asked = time.time_ns()
         req = Handover(f.uav_id, 0, f.join_asked, "request", f.m.shard, f.joining or "")
         self.node.ask(cloud_handover_key(f.uav_id), f.codec.encode(req),
                       (f.uav_id, "handover_reply"), ASK_TIMEOUT_S)
         f.say(f"joining as its {f.joining}: asked its Clouds for the state")
+
+    def joined(self, f: CloudFlight, role: str | None) -> None:
+        """A joiner flies: tell the UAV's Clouds, so its old standby goes."""
+        done = Handover(f.uav_id, f.k, f.join_asked, "done", f.m.shard, role or "")
+        self.node.ask(cloud_handover_key(f.uav_id), f.codec.encode(done),
+                      (f.uav_id, "handover_done"), 5.0, replies=0)
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:
@@ -774,8 +854,9 @@ class CloudNode:
         # process must exist by then (a sensor packet of tick 0 had no route yet).  A
         # joining shard holds its role's token before it asks (tokens of a role are one
         # to the watchers while any holds it: the commander can give its own up)
-        for m in self.members:
-            self.role(self.flights[m.uav_id], "standby" if m.standby else "cloud")
+        for m in self.members:               # a joiner's once it has the state
+            if m.join is None:
+                self.role(self.flights[m.uav_id], "standby" if m.standby else "cloud")
         for m in self.members:
             if m.join is not None:
                 self.ask_for(self.flights[m.uav_id])

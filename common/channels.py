@@ -169,7 +169,10 @@ def markdown() -> str:
              "| n | msgpack array `[kind, uav_id, flight_id, tick, t_ns, *body]` (kind 1 "
              "sensor: `y[11], ba_tick, ba_index, safe_mode`; 2 control: `seq_t_ns[N_B], "
              "u[N_B][4][, epoch]`; 3 ACK: `acked_tick, ba_tick, ba_index, safe_mode`; 4 "
-             "relay notice; 5/6 relay control and reply) |",
+             "relay notice; 5/6 relay control and reply; 7 shard hand-over, Cloud to "
+             "Cloud on `cloud/handover`, never through the relay: `what, shard, role, "
+             "epoch, state, message`, `state` the msgpack of "
+             "`cloud_node.handover.encode_state`) |",
              "| 4 | CRC-32 (big-endian) of everything before it |",
              "| 1 + 16 | signed: link id, then HMAC-SHA256 (truncated) by the sender's key |",
              "| 16 | hop-tagged: HMAC-SHA256 (truncated) by the hop key |", "",

@@ -268,7 +268,7 @@ class RelayReply:
         return cls(h.uav_id, h.tick, h.t_ns, b[0], _str(b[1], "message"), _str(b[2], "name", 256))
 
 
-HANDOVER_WHAT = ("request", "state", "refused")
+HANDOVER_WHAT = ("request", "state", "refused", "done")
 HANDOVER_ROLES = ("primary", "standby")
 
 
@@ -276,8 +276,9 @@ HANDOVER_ROLES = ("primary", "standby")
 class Handover:
     """Between Cloud shards (issue #10): a joining shard's ``request`` to serve a UAV as
     its ``role``, and the commanding Cloud's answer: the ``state`` to go on from at tick
-    ``tick`` with ``epoch`` (:mod:`cloud_node.handover`), or ``refused`` with a reason.
-    Signed by a Cloud of the flight; an answer echoes its request's ``t_ns``."""
+    ``tick`` with ``epoch`` (:mod:`cloud_node.handover`), or ``refused`` with a reason;
+    then the joiner's ``done`` (it flies).  Signed by a Cloud of the flight; an answer
+    and the ``done`` echo the request's ``t_ns``."""
     KIND: ClassVar[int] = K_HANDOVER
     uav_id: str
     tick: int

@@ -179,6 +179,8 @@ def set_dotted(table: dict[str, Any], key: str, value: Any, sep: str = ".") -> N
     node = table
     for part in path:
         node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError("setting", key, f"{part!r} is a value, not a table")
     node[last] = value
 
 

@@ -367,18 +367,33 @@ class ZenohNode:
         return token
 
     def undeclare(self, entity: Any) -> None:
-        """Undeclare a token or subscriber this node declared (a role it gave up)."""
-        if entity in self._keep:
-            self._keep.remove(entity)
-            entity.undeclare()
+        """Undeclare a token or subscriber this node declared (a role it gave up), on a
+        thread of its own: an undeclare can block for Zenoh's ~10 s timeout
+        (eclipse-zenoh/zenoh#2675), and the caller is a control loop."""
+        if entity not in self._keep:
+            return
+        self._keep.remove(entity)
 
-    def ask(self, key: str, payload: bytes, tag: Any, timeout_s: float) -> None:
+        def run() -> None:
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with a dead link: nothing left to undeclare
+                pass
+        threading.Thread(target=run, name=f"{self.name}-undeclare", daemon=True).start()
+
+    def ask(self, key: str, payload: bytes, tag: Any, timeout_s: float,
+            replies: int = 4) -> None:
         """A query that does not block: each reply's bytes arrive tagged ``tag``, then
-        ``None`` when the query is over (all answered, or ``timeout_s`` passed)."""
+        ``None`` when the query is over (all answered, or ``timeout_s`` passed).  The
+        first ``replies`` go in even when the inbox is full (a flood on another key must
+        not cost this node the answer it asked for); any more are dropped."""
+        left = [replies]
+
         def on_reply(reply: Any) -> None:
-            if reply.ok is not None:
+            if reply.ok is not None and left[0] > 0:
+                left[0] -= 1
                 self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
-                                  reply.ok.payload.to_bytes()), capped=True)
+                                  reply.ok.payload.to_bytes()))
 
         def on_done() -> None:
             self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), None))

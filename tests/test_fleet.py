@@ -243,7 +243,9 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
             assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
             time.sleep(0.05)
         at = int(joiner.log.read_text().rsplit("tick ", 1)[1].split(":")[0])   # type: ignore[union-attr]
-        wait_for_log(uav, f"t = {(at // 250 + 2) * 5.0:5.1f} s")   # flown on a while
+        kill = min(at // 250 + 2, 10) * 250          # flown on a while (the flight: 3000)
+        assert kill > at, f"the hand-over came late in the flight (tick {at})"
+        wait_for_log(uav, f"t = {kill * 0.02:5.1f} s")
         joiner.proc.send_signal(signal.SIGKILL)
         assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
     finally:
@@ -260,8 +262,66 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
         if u["uav_id"] in took:
             assert e["0"]["last_tick"] < e["1"]["first_tick"] <= e["1"]["last_tick"] \
                 < e["2"]["first_tick"], e
+            assert e["2"]["first_tick"] >= kill, e        # no takeover before the SIGKILL
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
         assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 60.0)))) == 0.0
     left = sum(s["left_at_tick"] is not None for n in (1, 2) for s in json.loads(
         (tmp_path / f"shard{n}.summary.json").read_text())["fleet"])
     assert left == len(joined)          # each UAV it serves lost its old standby (or rank 3)
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
+    """Two shards fly four UAVs; shard 2 is SIGKILLed (its UAVs go to shard 1, epoch 1,
+    and are left without a standby), then restarted with --join: it gets back the UAVs
+    it ranks first (epoch 2, shard 1 follows) and follows the others as their standby.
+    Every flight stays its sim, bit for bit, with no safe-mode tick."""
+    import signal
+    import time
+
+    from cloudwing.cloud_node.shards import assignment, shard_names
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+
+    keys = tmp_path / "keys"
+    ids = fleet_ids(4)
+    make_fleet_dir(keys, ids, keep_ca_key=False)
+    mine = {u for u, sb in assignment(ids, shard_names(2), "shard2").items() if not sb}
+    assert mine and len(mine) < len(ids)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = ["--profile", "bernoulli30", "--seed", "9", "--duration-s", "90", "--timing",
+          "lockstep", "--no-record"]
+    shard = ["--fleet", str(keys), "--connect", ep, "--shards", "2", "--shard"]
+    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    try:
+        wait_port("127.0.0.1", port)
+        for i in (1, 2):
+            nodes.append(spawn("cloud", [*sc, *shard, str(i)], tmp_path, name=f"shard{i}"))
+        for n in nodes[1:]:
+            wait_for_log(n, "waiting for sensors")
+        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
+                            str(tmp_path / "traj")], tmp_path, name="uavs")
+        wait_for_log(uav, "t =   5.0 s")
+        nodes[2].proc.send_signal(signal.SIGKILL)
+        nodes[2].proc.wait(30)
+        back = spawn("cloud", [*sc, *shard, "2", "--join"], tmp_path, name="shard2-again")
+        nodes.append(back)
+        end = time.monotonic() + 120
+        while back.log.read_text().count("handed over;") < len(ids):   # type: ignore[union-attr]
+            assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
+            time.sleep(0.05)
+        assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
+    finally:
+        time.sleep(0.2)
+        for n in reversed(nodes):
+            n.stop()
+    log = back.log.read_text()   # type: ignore[union-attr]
+    assert log.count("commanding with epoch 2") == len(mine), log
+    assert log.count("following as the standby") == len(ids) - len(mine), log
+    for i, u in enumerate(json.loads((tmp_path / "uavs.summary.json").read_text())["fleet"]):
+        assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
+        assert set(u["epochs"]) == ({"0", "1", "2"} if u["uav_id"] in mine else {"0"}), u
+        got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
+        assert float(np.max(np.abs(got - sim_states("bernoulli30", 9 + i, 90.0)))) == 0.0

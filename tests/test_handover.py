@@ -121,12 +121,17 @@ def test_garbage_is_refused_without_allocating_what_it_claims():
 
 
 def test_handover_packets_are_signed_by_a_cloud_of_the_flight_and_checked():
-    keys = {"uav": b"u" * 32, "cloud": b"u" * 32, "relay": b"r" * 32}
+    keys = {"uav": b"u" * 32, "cloud": b"c" * 32, "relay": b"r" * 32}
     cloud, other = Codec(5, keys), Codec(6, keys)
+    stranger = Codec(5, {**keys, "cloud": b"s" * 32})     # the flight's id, not its key
     req = Handover("uav1", 0, 123, "request", "shard3", "primary")
     assert cloud.decode(cloud.encode(req)) == req
     with pytest.raises(DecodeError, match="wrong_flight"):
         other.decode(cloud.encode(req))
+    with pytest.raises(DecodeError, match="bad_mac"):
+        cloud.decode(stranger.encode(req))
+    with pytest.raises(ValueError, match="no cloud key"):     # a UAV cannot sign one
+        Codec(5, {"uav": b"u" * 32}).encode(req)
     with pytest.raises(DecodeError, match="bad_field"):
         cloud.decode(cloud.encode(Handover("uav1", 0, 1, "request", "s", "leader")))
 

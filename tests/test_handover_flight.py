@@ -1,0 +1,225 @@
+"""Issue #10: the hand-over protocol of :class:`cloud_node.node.CloudFlight`, one piece at a
+time.  Three Cloud flights (commander, standby, joiner) and a UAV front-end in one
+process; the Zenoh query and the liveliness changes are played by hand (a unit test of
+the state machine: the real processes are in tests/test_fleet.py).  Lockstep, so every
+outcome is exact."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.design import design
+from cloudwing.cloud_node.handover import REASK_S
+from cloudwing.cloud_node.node import CloudFlight, CloudNodeSettings, Member
+from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.auth import generate
+from cloudwing.common.packets import Handover
+from cloudwing.common.scenario import load_scenario
+from cloudwing.common.transport import Arrival
+from cloudwing.uav_node.frontend import UavFrontEnd
+
+AF = load_named_airframe("ultrastick25e")
+KEYS = generate("uav1")
+SC = load_scenario("paper").with_overrides(flight__duration_s=12.0)
+DESIGN = design(AF, SC)
+S = CloudNodeSettings(timing="lockstep", quiet=True)
+
+
+class _Payload:
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+
+    def to_bytes(self) -> bytes:
+        return self.raw
+
+
+class _Query:
+    """One queryable's copy of a request: its reply goes to the asker; the asker's query
+    is over when every copy is dropped."""
+
+    def __init__(self, ask: _Ask, raw: bytes) -> None:
+        self.ask, self.payload, self.open = ask, _Payload(raw), True
+
+    def reply(self, _key: str, raw: bytes) -> None:
+        self.ask.flight.pump(self.ask.tag, Arrival(("uav1", self.ask.tag), 0, 0, raw))
+
+    def drop(self) -> None:
+        if self.open:
+            self.open = False
+            self.ask.dropped()
+
+
+class _Ask:
+    def __init__(self, fleet: Fleet, flight: CloudFlight, raw: bytes, tag: str) -> None:
+        self.flight, self.tag = flight, tag
+        others = [f for f in fleet.clouds if f is not flight and f.left_at is None
+                  and f not in fleet.dead]
+        self.left = len(others)
+        for f in others:
+            f.pump("handover_query", Arrival(("uav1", "handover_query"), 0, 0,
+                                             _Query(self, raw)))
+        if not others:
+            self.dropped(force=True)
+
+    def dropped(self, force: bool = False) -> None:
+        self.left -= 0 if force else 1
+        if self.left <= 0 and self.tag == "handover_reply":
+            self.flight.pump(self.tag, Arrival(("uav1", self.tag), 0, 0, None))
+
+
+class Fleet:
+    """The CloudNode's part (tokens, asking), by hand."""
+
+    def __init__(self, n: int = 2, sc: Any = SC, inherited: dict | None = None) -> None:
+        self.pubs: dict[int, list[bytes]] = {}
+        self.clouds: list[CloudFlight] = []
+        self.dead: set[int] = set()
+        self.tokens: dict[int, str | None] = {}
+        for i in range(n):
+            self.add(sc, standby=i > 0, inherited=inherited)
+
+    def add(self, sc: Any = SC, standby: bool = False, join: str | None = None,
+            inherited: dict | None = None) -> CloudFlight:
+        i = len(self.clouds)
+        out = self.pubs.setdefault(i, [])
+        pub = type("Pub", (), {"put": lambda _self, raw: out.append(raw)})()
+        m = Member("uav1", KEYS.codec("cloud"), standby=standby, join=join,
+                   shard=f"shard{i + 1}")
+        f = CloudFlight(DESIGN, sc, S, m, pub, {"uav": True, "relay": True, "cloud": True},
+                        lambda item: None)
+        f.roles = self
+        f.inherited = dict(inherited or {})
+        self.clouds.append(f)
+        if join is not None:
+            self.ask_for(f)
+        return f
+
+    # CloudNode's roles
+    def role(self, f: CloudFlight, name: str | None) -> None:
+        self.tokens[self.clouds.index(f)] = name
+
+    def leave(self, f: CloudFlight) -> None:
+        self.role(f, None)
+
+    def ask_for(self, f: CloudFlight) -> None:
+        f.prebuilt = f.prebuilt or Cloud(DESIGN, f.sc, f.uav_id, f.m.seed)
+        f.join_asked = time.time_ns()
+        _Ask(self, f, f.codec.encode(Handover("uav1", 0, f.join_asked, "request",
+                                              f.m.shard, f.joining or "")), "handover_reply")
+
+    def joined(self, f: CloudFlight, role: str | None) -> None:
+        _Ask(self, f, f.codec.encode(Handover("uav1", f.k, f.join_asked, "done", f.m.shard,
+                                              role or "")), "handover_done")
+
+    def kill(self, f: CloudFlight) -> None:
+        """SIGKILL: its pending queries end, the others see its token go."""
+        self.dead.add(self.clouds.index(f))
+        if f.handover_at is not None:
+            f.handover_at[2].drop()
+        for g in self.clouds:
+            if g is not f:
+                g.event("alive", ("cloud", False))
+                g.alive["cloud"] = False
+
+
+def fly(fleet: Fleet, ticks: int, at: dict[int, Any] | None = None
+        ) -> tuple[np.ndarray, dict[int, list[int]]]:
+    """A lockstep flight; ``at``: tick -> what to do before it.  The UAV takes the
+    control packets of the highest epoch it has seen.  (states, epoch -> ticks taken)."""
+    uav, ucodec = UavFrontEnd(AF, SC, 0), KEYS.codec("uav")
+    epoch, taken, states = 0, {}, []
+    for k in range(ticks):
+        if at and k in at:
+            at[k](fleet)
+        live = [f for i, f in enumerate(fleet.clouds) if i not in fleet.dead]
+        raw = ucodec.encode(uav.sense(k, 0))
+        for f in live:
+            f.pump("sensor", Arrival(("uav1", "sensor"), 0, 0, raw))
+        for f in live:
+            f.advance(time.monotonic_ns())
+        pkts = []
+        for i in range(len(fleet.clouds)):
+            for r in fleet.pubs[i]:
+                p = ucodec.decode(r)
+                if p.epoch >= epoch:
+                    epoch = p.epoch
+                    pkts.append(p)
+            fleet.pubs[i].clear()
+        pkts = [p for p in pkts if p.epoch == epoch]
+        ack = ucodec.encode(uav.act(k, pkts, 0))
+        for p in pkts:
+            taken.setdefault(p.epoch, []).append(k)
+        for f in live:
+            f.pump("ack", Arrival(("uav1", "ack"), 0, 0, ack))
+            f.advance(time.monotonic_ns())
+        uav.advance()
+        states.append(uav.x.copy())
+        assert len({p.tick for p in pkts}) == len(pkts), f"two commanders at tick {k}"
+    return np.array(states), taken
+
+
+REF, _ = fly(Fleet(1), 300)
+
+
+def test_a_joiner_takes_over_exactly_and_the_old_standby_goes_only_once_it_flies():
+    fleet = Fleet()
+    states, taken = fly(fleet, 300, {100: lambda fl: fl.add(join="primary")})
+    assert np.array_equal(states, REF)
+    a, b, j = fleet.clouds
+    T = j.handovers[0]["tick"]
+    assert T == 111 and min(taken[1]) == T and max(taken[0]) < T
+    assert a.standby and a.epoch == 1 and fleet.tokens[0] == "standby"
+    assert b.left_at in (T - 1, T) and fleet.tokens[1] is None   # on the joiner's "done"
+    assert j.commanding and fleet.tokens[2] == "cloud"
+
+
+def test_a_commander_that_dies_before_the_handover_leaves_the_standby_in_charge():
+    """The standby does not leave on the request; it takes over (above the joiner's
+    epoch), and the joiner's next request is answered by it."""
+    fleet = Fleet()
+    states, taken = fly(fleet, 300, {100: lambda fl: fl.add(join="primary"),
+                                     105: lambda fl: fl.kill(fl.clouds[0]),
+                                     106: lambda fl: time.sleep(0.15),    # B's grace
+                                     150: lambda fl: time.sleep(REASK_S + 0.1)})
+    a, b, j = fleet.clouds
+    assert b.took_over_at is not None and b.left_at is None
+    # A; B's takeover (it raised its epoch to 1 on the request, so 2); the joiner (B's + 1)
+    assert set(taken) == {0, 2, 3}, {e: (min(t), max(t)) for e, t in taken.items()}
+    assert j.commanding and j.epoch == 3 and j.asks == 1
+    assert np.array_equal(states, REF)           # in step all along: the same flight
+
+
+def test_a_joiner_gets_a_state_made_with_the_changes_in_force():
+    nc5 = SC.with_overrides(mpc__Nc=5)
+    fleet = Fleet(2, nc5, inherited={"mpc.Nc": 5})
+    fly(fleet, 200, {60: lambda fl: fl.add(join="standby")})
+    a, b, j = fleet.clouds
+    assert j.standby and j.cloud is not None and j.cloud.mpc_lon.Nc == 5
+    assert a.commanding and b.left_at is not None
+    assert j.refused == {}
+
+
+def test_a_state_with_a_bad_change_is_refused_at_both_ends_and_nothing_moves():
+    """A change whose key runs through a value (``outer.altitude.kp.x``) used to raise a
+    TypeError out of the joiner's loop: the commander now refuses to send such a state,
+    and a joiner refuses to take one (counted, no exception)."""
+    import msgpack
+
+    from cloudwing.cloud_node.handover import encode_state
+
+    fleet = Fleet(2, inherited={"outer.altitude.kp.x": 1.0})
+    states, taken = fly(fleet, 200, {60: lambda fl: fl.add(join="primary")})
+    a, b, j = fleet.clouds
+    assert j.cloud is None and a.commanding and a.handovers == []
+    assert set(taken) == {0} and np.array_equal(states, REF[:200])
+    assert b.left_at is None and not b.commanding
+    obj = msgpack.unpackb(encode_state(a.cloud.state(), {}), raw=False)
+    obj["set"] = {"outer.altitude.kp.x": 1.0}
+    forged = a.codec.encode(Handover("uav1", 200, j.join_asked, "state", "shard1", "primary",
+                                     1, msgpack.packb(obj, use_bin_type=True)))
+    j.pump("handover_reply", Arrival(("uav1", "handover_reply"), 0, 0, forged))
+    assert j.refused == {"handover_bad_field": 1} and j.cloud is None
