@@ -267,6 +267,9 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--emulate", action="store_true",
                    help="run the UAVs in emulator processes (`uav --fleet`) even when there "
                    "are as many processes as UAVs")
+    p.add_argument("--pin-cores", action="store_true",
+                   help="run the Cloud processes on one half of this host's cores and the "
+                   "relay and UAVs on the other (docs/scaling.md)")
     p.add_argument("--timing", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime: wall-clock Ts (default); lockstep: virtual time")
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")

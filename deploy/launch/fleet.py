@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import statistics
 import sys
 import time
@@ -71,10 +72,11 @@ def run_fleet(args: argparse.Namespace) -> int:
           flush=True)
     nodes: list[Node] = []
     uavs: dict[str, Node] = {}
+    cores = pinned(args.pin_cores)
     t0 = time.monotonic()
     try:
         relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch],
-                      run_dir)
+                      run_dir, cpus=cores["edge"])
         nodes.append(relay)
         try:
             wait_port("127.0.0.1", port)
@@ -84,14 +86,15 @@ def run_fleet(args: argparse.Namespace) -> int:
             for i in range(1, args.shards + 1):
                 nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
                                              "--shards", str(args.shards), "--shard", str(i),
-                                             *rec, *batch], run_dir, name=f"shard{i}"))
+                                             *rec, *batch], run_dir, name=f"shard{i}",
+                                   cpus=cores["cloud"]))
         else:
             nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep, *rec,
-                                         *batch], run_dir))
+                                         *batch], run_dir, cpus=cores["cloud"]))
         if args.standby:                   # follows silently; takes over if cloud dies
             nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
                                          "--standby", "--no-record", *batch], run_dir,
-                               name="standby"))
+                               name="standby", cpus=cores["cloud"]))
         for n in nodes[1:]:                # every Cloud subscribed (a standby in step from
             _wait_ready(n)                 # the first tick) before any UAV starts
         if not emulated:                   # one process per UAV, as on aircraft
@@ -103,17 +106,18 @@ def run_fleet(args: argparse.Namespace) -> int:
                         "--trajectory", str(d / "uav.npz"),
                         *(["--keys", str(keys / u)] if not args.insecure else []),
                         *(["--no-record"] if args.no_record else ["--out", str(d)])]
-                uavs[u] = spawn("uav", argv, d)
+                uavs[u] = spawn("uav", argv, d, cpus=cores["edge"])
         else:                              # emulators: many UAVs per process
             for j, part in enumerate(_split(ids, procs)):
                 argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
                         ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch]
-                uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}")
+                uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}",
+                                             cpus=cores["edge"])
         join = None if args.add_shard_after_s is None else (   # joins the flying fleet
             time.monotonic() + args.add_shard_after_s,
             lambda: nodes.append(_joiner(args.shards + 1, [*loud, "--fleet", str(keys),
                                                            "--connect", ep, *rec, *batch],
-                                         run_dir)))
+                                         run_dir, cores["cloud"])))
         rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
@@ -151,10 +155,21 @@ def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
                        {u: flown.get(u, {}).get("epochs", {}) for u in ids}, Ts_s, served)
 
 
-def _joiner(n: int, argv: list[str], run_dir: Path) -> Node:
+def _joiner(n: int, argv: list[str], run_dir: Path, cpus: set[int] | None) -> Node:
     """Shard n of n, joining a flying fleet (``cloud --join``)."""
     return spawn("cloud", [*argv, "--shards", str(n), "--shard", str(n), "--join"], run_dir,
-                 name=f"shard{n}")
+                 name=f"shard{n}", cpus=cpus)
+
+
+def pinned(pin: bool) -> dict[str, set[int] | None]:
+    """Which cores the Cloud processes and the rest (relay, UAVs) run on: with ``pin``
+    and two cores or more, each its own half (the Clouds the upper one), so the processes
+    that wake each other for every packet do not also take each other's caches."""
+    mine = sorted(os.sched_getaffinity(0))
+    if not pin or len(mine) < 2:
+        return {"cloud": None, "edge": None}
+    half = len(mine) // 2
+    return {"cloud": set(mine[half:]), "edge": set(mine[:half])}
 
 
 def _served_by(ids: list[str], clouds: list[Node]) -> dict[str, list[str]]:

@@ -114,11 +114,13 @@ def _uav_id_of(argv: list[str]) -> str:
 
 
 def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = None,
-          log: bool = True, netns: str | None = None, env: dict[str, str] | None = None) -> Node:
+          log: bool = True, netns: str | None = None, env: dict[str, str] | None = None,
+          cpus: set[int] | None = None) -> Node:
     """Start ``cloudwing <command> argv...`` (optionally inside a network namespace);
     ``name`` (default: the command) names its summary and log files in ``run_dir``.  A
     node given neither ``--keys`` nor ``--insecure`` gets the run's own keys (secure by
-    default; :func:`ensure_keys`)."""
+    default; :func:`ensure_keys`).  ``cpus``: the cores it may run on (set before it has
+    started any thread, so Zenoh's inherit them)."""
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
     node = command in NODE_COMMANDS
@@ -138,6 +140,11 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if node else None,
                             stdout=subprocess.DEVNULL, stderr=fh if fh else None,
                             env=node_env, start_new_session=True)
+    if cpus:
+        try:
+            os.sched_setaffinity(proc.pid, cpus)
+        except OSError:            # gone already, or not allowed: it runs anywhere
+            pass
     return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
 
 
