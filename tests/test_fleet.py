@@ -325,3 +325,29 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
         assert set(u["epochs"]) == ({"0", "1", "2"} if u["uav_id"] in mine else {"0"}), u
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
         assert float(np.max(np.abs(got - sim_states("bernoulli30", 9 + i, 90.0)))) == 0.0
+
+
+def test_pin_cores_splits_the_cores_and_spawn_sets_them_before_the_node_runs(tmp_path,
+                                                                             monkeypatch):
+    import os
+
+    from cloudwing.deploy.launch import fleet
+    from cloudwing.deploy.launch.stack import free_port, spawn
+    from tests.distributed import wait_for_log
+
+    assert fleet.pinned(False) == {"cloud": None, "edge": None}
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3, 5})
+    assert fleet.pinned(True) == {"cloud": {2, 3, 5}, "edge": {0, 1}}
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {3})
+    assert fleet.pinned(True) == {"cloud": None, "edge": None}     # one core: nothing to split
+    monkeypatch.undo()
+    core = min(os.sched_getaffinity(0))
+    relay = spawn("relay", ["--insecure", "--listen", f"tcp/127.0.0.1:{free_port()}",
+                            "--no-record"], tmp_path, cpus={core})
+    try:
+        wait_for_log(relay, "profile")             # running: Zenoh's threads started
+        threads = os.listdir(f"/proc/{relay.proc.pid}/task")
+        assert len(threads) > 1
+        assert all(os.sched_getaffinity(int(t)) == {core} for t in threads)
+    finally:
+        relay.stop()
