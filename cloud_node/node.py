@@ -73,6 +73,7 @@ class CloudNodeSettings:
 
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
+DRAIN = 256           # arrivals taken in one burst before the flights they touched fly
 # a standby acts on the primary's absence only after this, and only if it still sees the
 # UAV and the relay: its own link's loss takes every token away at once (issue #10 review)
 TAKEOVER_GRACE_NS = 100_000_000
@@ -889,11 +890,24 @@ class CloudNode:
                 item = self.node.get(timeout)
                 if item is None:
                     continue
-                uid, ch = item.tag
-                f = flights[uid]
-                f.pump(ch, item)
-                self._schedule(f, f.advance(time.monotonic_ns()), wake)
-                self._finished(f, left)
+                # everything that has arrived, then each flight it touched once: a burst
+                # (a tick of a fleet) is decoded in a row and flown in a row, which keeps
+                # each loop's code and data in the caches
+                touched: dict[str, CloudFlight] = {}
+                for _ in range(DRAIN):
+                    uid, ch = item.tag
+                    f = touched[uid] = flights[uid]
+                    f.pump(ch, item)
+                    item = self.node.get(0.0)
+                    if item is None:
+                        break
+                else:
+                    uid, ch = item.tag             # the one taken at the cap
+                    f = touched[uid] = flights[uid]
+                    f.pump(ch, item)
+                for f in touched.values():
+                    self._schedule(f, f.advance(time.monotonic_ns()), wake)
+                    self._finished(f, left)
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
