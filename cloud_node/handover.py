@@ -33,6 +33,12 @@ import numpy as np
 
 from cloudwing.common.packets import MAX_TICK, DecodeError
 
+# A Cloud commands only with epochs that are its own: epoch = its index (mod EPOCH_STRIDE),
+# the first primary 0, a lone hot standby 1, shard I index I.  So two Clouds never command
+# with the same epoch, whatever they believe about each other, and the UAV (which follows
+# the highest it has authenticated) can never take packets of two Clouds in one epoch.
+EPOCH_STRIDE = 1025
+DONE_TIMEOUT_S = 2.0  # a commander that stepped down commands again if the joiner is silent
 MARGIN_TICKS = 10     # the answer waits this many ticks: the joiner's routes are in place
 MAX_AHEAD_TICKS = 100  # a commander refuses a hand-over it could not make sooner than this
 ASK_TIMEOUT_S = 30.0  # one request's wait for an answer (the commander's expiry too)
@@ -183,6 +189,21 @@ def decode_state(raw: bytes, like: dict[str, Any], keep: int, warm_sizes: list[A
     st["bc"] = _bc(obj["bc"], like["bc"], keep)
     st["warm"] = _warm(obj["warm"], warm_sizes)
     return st, changes_of(raw)
+
+
+def next_epoch(above: int, index: int) -> int:
+    """The smallest epoch above ``above`` that belongs to the Cloud of ``index``."""
+    n = above + 1
+    return n + (index - n) % EPOCH_STRIDE
+
+
+def shard_index(name: str) -> int | None:
+    """``shardI`` -> I (1 .. EPOCH_STRIDE - 1); None for anything else."""
+    num = name.removeprefix("shard")
+    if name == num or not num.isdigit() or num.startswith("0"):
+        return None
+    i = int(num)
+    return i if 1 <= i < EPOCH_STRIDE else None
 
 
 def after_join(joiner_role: str, commanding: bool) -> str:

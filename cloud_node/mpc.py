@@ -25,6 +25,7 @@ from numba import njit
 from cloudwing.common.smallmat import matvec, solve
 
 Solver = Literal["auto", "osqp", "closed_form"]
+RHO0 = 0.1            # OSQP's initial ADMM step (its default), also a cold hand-over's
 
 
 @dataclass(slots=True)      # made twice a tick; a frozen dataclass costs 5x to build
@@ -280,7 +281,8 @@ class Mpc:
             lo, hi = self._bounds(np.zeros(self.m))
             self._osqp.setup(sp.csc_matrix(np.triu(2.0 * self.Hqp)), np.zeros(nz),
                              sp.csc_matrix(self.Acon), lo, hi, verbose=False, warm_starting=True,
-                             polishing=False, eps_abs=eps, eps_rel=eps, max_iter=20000)
+                             polishing=False, eps_abs=eps, eps_rel=eps, max_iter=20000,
+                             rho=RHO0)
 
     def _bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _osqp_bounds(u_prev, self.u_min, self.u_max, self._du, self.du_max is not None,
@@ -336,9 +338,10 @@ class Mpc:
         also holds z and the rho it adapted; both ends of a hand-over call this with the
         same state, so they go on identically (a solve differs from one without the
         hand-over at OSQP's tolerance only)."""
-        if self._osqp is None or warm is None:
+        if self._osqp is None:
             return
-        x, y, rho = warm
+        x, y, rho = warm if warm is not None else (     # none to hand on: both ends cold
+            np.zeros(self.warm_sizes[0]), np.zeros(self.warm_sizes[1]), RHO0)  # type: ignore[index]
         if (len(x), len(y)) != self.warm_sizes:   # OSQP itself does not check (1.1.3)
             raise ValueError(f"warm start of sizes {(len(x), len(y))}, not "
                              f"{self.warm_sizes}")

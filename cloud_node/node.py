@@ -25,7 +25,7 @@ import numpy as np
 from cloudwing.cloud_node import telemetry
 from cloudwing.cloud_node.cloud import Cloud
 from cloudwing.cloud_node.design import design
-from cloudwing.cloud_node.handover import after_join
+from cloudwing.cloud_node.handover import after_join, next_epoch, shard_index
 from cloudwing.common import wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.measurement import N_MEASUREMENTS
@@ -66,7 +66,8 @@ class CloudNodeSettings:
     quiet: bool = False
     quiet_ids: bool = True            # a lone Cloud's messages do not name its UAV
     # issue #10: a hot standby follows the same sensor packets and ACKs (its KFLN and Bc
-    # in step) without publishing, and takes over with epoch + 1 when the primary's
+    # in step) without publishing, and takes over with a higher epoch of its own
+    # (cloud_node.handover.next_epoch: a lone standby's are 1, 1026, ...) when the primary's
     # liveliness token goes
     standby: bool = False
     epoch: int = 0                    # the epoch this Cloud commands with (the primary's)
@@ -137,6 +138,8 @@ class CloudFlight:
         self.t_log = 0
         self.prefix = "" if s.quiet_ids else f"{self.uav_id}: "
         self.epoch = s.epoch
+        # the epochs this Cloud commands with are its own (cloud_node.handover.next_epoch)
+        self.index = shard_index(m.shard) or (1 if m.standby else 0)
         self.standby = m.standby
         self.commanding = not self.standby   # a standby publishes once it has taken over
         self.took_over_at: int | None = None
@@ -158,6 +161,9 @@ class CloudFlight:
         self.asks = 0                      # a joiner: requests that ended without a state
         self.reask_at: int | None = None   # a joiner: monotonic ns to ask again
         self.prebuilt: Cloud | None = None   # a joiner: its Cloud, built before the state
+        # a commander that stepped down for a joiner: (its request's t_ns, monotonic ns by
+        # which the joiner must say it flies); it keeps the commander's token meanwhile
+        self.await_done: tuple[int, int] | None = None
         self.handovers: list[dict[str, Any]] = []
         self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
         self.last_published: int | None = None
@@ -282,8 +288,16 @@ class CloudFlight:
             self.reask_at = None
             if self.roles is not None:
                 self.roles.ask_for(self)
+        if self.await_done is not None and now >= self.await_done[1]:
+            self.await_done = None           # the joiner never said it flies: command again
+            self.commanding, self.standby = True, False
+            self.epoch = next_epoch(self.epoch, self.index)
+            self.say(f"tick {self.k}: the joining shard did not confirm; commanding again "
+                     f"with epoch {self.epoch}", "warning")
         at = self.fly(now)
-        wakes = [t for t in (at, self.takeover_at, self.reask_at) if t is not None]
+        wakes = [t for t in (at, self.takeover_at, self.reask_at,
+                             None if self.await_done is None else self.await_done[1])
+                 if t is not None]
         return min(wakes) if wakes else None
 
     def consider_takeover(self) -> None:
@@ -292,7 +306,7 @@ class CloudFlight:
         this standby's own link (then every token goes at once)."""
         if not self.commanding and not self.alive.get("cloud", False) and \
                 self.alive["uav"] and self.alive["relay"] and self.cloud is not None \
-                and self.joining is None and self.left_at is None:
+                and self.joining is None and self.left_at is None and self.await_done is None:
             self.take_over()
 
     def fly(self, now: int) -> int | None:
@@ -496,8 +510,10 @@ class CloudFlight:
     def take_over(self) -> None:
         """The primary is gone: command from now on, with a higher epoch, starting with
         the tick whose ACK is awaited (its P(k) is computed already)."""
-        self.commanding, self.epoch = True, self.epoch + 1
+        self.commanding, self.epoch = True, next_epoch(self.epoch, self.index)
         self.took_over_at = self.k
+        if self.roles is not None:
+            self.roles.role(self, "cloud")
         self.say(f"tick {self.k}: the primary Cloud is gone; taking over with epoch "
                  f"{self.epoch}")
         if self.phase == "ack" and self.pending is not None and not self.sent \
@@ -542,8 +558,9 @@ class CloudFlight:
         except DecodeError as exc:
             req, why = None, exc.reason
         else:
-            why = ("not_a_request" if not isinstance(req, Handover) or req.what == "state"
-                   or req.uav_id != self.uav_id or self.joining is not None else "")
+            why = ("ignored" if self.joining is not None else     # its own, or another's
+                   "not_a_request" if not isinstance(req, Handover) or req.what == "state"
+                   or req.uav_id != self.uav_id or shard_index(req.shard) is None else "")
         if not why and isinstance(req, Handover) and req.what == "done":
             self.on_joined(req)
             why = "ignored"
@@ -564,8 +581,8 @@ class CloudFlight:
             if self.cloud is None or self.left_at is not None:
                 return
             self.joiner_seen = req.t_ns
-            if req.role == "primary":
-                self.epoch += 1
+            if req.role == "primary":      # its own takeover must outrank the joiner's epoch
+                self.epoch = max(self.epoch, next_epoch(self.epoch, shard_index(req.shard) or 1))
             self.say(f"tick {self.k}: shard {name} joins as this UAV's {req.role}; this "
                      "standby leaves once it flies")
             return
@@ -598,12 +615,17 @@ class CloudFlight:
     def hand_over(self) -> None:
         """At tick T's boundary: answer with the state, and take the new role (unless the
         request has expired meanwhile or the state cannot be sent: then nothing changes)."""
-        from cloudwing.cloud_node.handover import ASK_TIMEOUT_S, decode_state, encode_state
+        from cloudwing.cloud_node.handover import (
+            ASK_TIMEOUT_S,
+            DONE_TIMEOUT_S,
+            decode_state,
+            encode_state,
+        )
 
         assert self.handover_at is not None and self.cloud is not None
         _, req, query, asked = self.handover_at
         self.handover_at = None
-        if time.monotonic_ns() - asked > ASK_TIMEOUT_S * 1e9:     # the joiner gave up
+        if time.monotonic_ns() - asked > ASK_TIMEOUT_S / 2 * 1e9:   # well before it gives up
             query.drop()
             self.say(f"tick {self.k}: the hand-over to {_printable(req.shard)} expired")
             return
@@ -616,22 +638,33 @@ class CloudFlight:
             self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard,
                                         req.role, message=f"state not sendable: {exc}"))
             return
-        epoch = self.epoch + 1 if req.role == "primary" else self.epoch
+        epoch = (next_epoch(self.epoch, shard_index(req.shard) or 1) if req.role == "primary"
+                 else self.epoch)
+        role = after_join(req.role, True)
+        before = self.commanding, self.standby, self.epoch
+        if role == "follow":               # before the answer: the joiner's "done" may
+            # come at once; the commander's token stays until it does
+            self.commanding, self.standby, self.epoch = False, True, epoch
+            self.await_done = (req.t_ns, time.monotonic_ns() + int(DONE_TIMEOUT_S * 1e9))
         if not self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "state", req.shard,
                                            req.role, epoch, raw)):
+            self.commanding, self.standby, self.epoch = before
+            self.await_done = None
             return
-        role = after_join(req.role, True)
         self.handovers.append({"tick": self.k, "shard": req.shard, "joined_as": req.role,
                                "this_cloud": role})
         if role == "follow":
-            self.commanding, self.standby, self.epoch = False, True, epoch
-            if self.roles is not None:
-                self.roles.role(self, "standby")
             self.say(f"tick {self.k}: shard {_printable(req.shard)} commands now (epoch "
                      f"{epoch}); following as its standby")
 
     def on_joined(self, done: Handover) -> None:
-        """The joiner flies: the old standby (the one that saw its request) leaves."""
+        """The joiner flies: the commander that stepped down gives up the commander's
+        token; the old standby (the one that saw its request) leaves."""
+        if self.await_done is not None and self.await_done[0] == done.t_ns:
+            self.await_done = None
+            if self.roles is not None:
+                self.roles.role(self, "standby")
+            return
         if self.commanding or self.joiner_seen != done.t_ns or self.left_at is not None:
             return
         self.handovers.append({"tick": self.k, "shard": done.shard, "joined_as": done.role,

@@ -4,7 +4,8 @@ Rendezvous (highest-random-weight) hashing: every shard ranks itself for each UA
 SHA-256 of ``shard/uav``; the highest-ranked shard is the UAV's primary and the next its
 hot standby (:mod:`cloud_node.node`, ``standby``), so every UAV is followed by two shards
 in step from its first tick.  A shard that dies (SIGKILL, its link gone) hands each of
-its UAVs to that UAV's standby at a tick boundary, with epoch + 1, exactly as a lone
+its UAVs to that UAV's standby at a tick boundary, with the standby's next epoch (shard
+I commands only with epochs I mod 1025: :func:`cloud_node.handover.next_epoch`), as a lone
 standby takes over; the others' UAVs do not move.  Every shard computes the same
 assignment from the shard count alone: no coordinator, no message.
 """

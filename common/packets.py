@@ -134,9 +134,9 @@ class ControlPacket:
     t_ns: int
     seq_t_ns: tuple[int, ...]          # timestamp of each row
     u: np.ndarray                      # (rows, 4) float64; never modified once built
-    # issue #10: which Cloud sent it; the UAV follows the highest authenticated epoch, so
-    # a standby that takes over (epoch + 1) and a primary never interleave.  Epoch 0 (a
-    # lone Cloud) is not on the wire: such packets are byte for byte as before.
+    # issue #10: which Cloud sent it; the UAV follows the highest authenticated epoch, and
+    # each Cloud has epochs of its own, so a standby that takes over and a primary never
+    # interleave.  Epoch 0 (a lone Cloud) is not on the wire: packets as before.
     epoch: int = 0
 
     def body(self) -> list[Any]:

@@ -135,12 +135,17 @@ def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_p
     moved = {u for u, standby in assignment(ids, shard_names(3), "shard2").items()
              if not standby}
     assert moved and len(moved) < len(ids)
+    from cloudwing.cloud_node.handover import next_epoch, shard_index
+    from cloudwing.cloud_node.shards import ranking
+
     for i, u in enumerate(json.loads((tmp_path / "uavs.summary.json").read_text())["fleet"]):
         assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
         e = u["epochs"]
-        assert set(e) == ({"0", "1"} if u["uav_id"] in moved else {"0"}), (u["uav_id"], e)
+        # the standby shard's own epoch (its index): no two Clouds share one
+        took = str(next_epoch(0, shard_index(ranking(u["uav_id"], shard_names(3))[1]) or 0))
+        assert set(e) == ({"0", took} if u["uav_id"] in moved else {"0"}), (u["uav_id"], e)
         if u["uav_id"] in moved:
-            assert e["0"]["last_tick"] < e["1"]["first_tick"], e
+            assert e["0"]["last_tick"] < e[took]["first_tick"], e
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
         assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 20.0)))) == 0.0
 
@@ -254,15 +259,19 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
             n.stop()
     joined = assignment(ids, shard_names(3), "shard3")
     log = (tmp_path / "shard3.log").read_text()
-    assert log.count("handed over; commanding with epoch 1") == len(took), log
+    assert log.count("handed over; commanding with epoch 3") == len(took), log   # shard3's
     for i, u in enumerate(json.loads((tmp_path / "uavs.summary.json").read_text())["fleet"]):
         assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
         e = u["epochs"]
-        assert set(e) == ({"0", "1", "2"} if u["uav_id"] in took else {"0"}), (u["uav_id"], e)
-        if u["uav_id"] in took:
-            assert e["0"]["last_tick"] < e["1"]["first_tick"] <= e["1"]["last_tick"] \
-                < e["2"]["first_tick"], e
-            assert e["2"]["first_tick"] >= kill, e        # no takeover before the SIGKILL
+        if u["uav_id"] not in took:
+            assert set(e) == {"0"}, (u["uav_id"], e)
+            continue
+        # the first primary's, the joiner's (shard3: 3), then its standby's (above 3)
+        spans = sorted(e.items(), key=lambda kv: int(kv[0]))
+        assert [int(k) for k, _ in spans][:2] == [0, 3] and len(spans) == 3, e
+        assert all(a["last_tick"] < b["first_tick"] for (_, a), (_, b) in zip(
+            spans, spans[1:], strict=False)), e            # never two at once
+        assert spans[2][1]["first_tick"] >= kill, e     # no takeover before the SIGKILL
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
         assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 60.0)))) == 0.0
     left = sum(s["left_at_tick"] is not None for n in (1, 2) for s in json.loads(

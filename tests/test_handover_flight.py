@@ -13,10 +13,11 @@ import numpy as np
 
 from cloudwing.cloud_node.cloud import Cloud
 from cloudwing.cloud_node.design import design
-from cloudwing.cloud_node.handover import REASK_S
+from cloudwing.cloud_node.handover import DONE_TIMEOUT_S, REASK_S, next_epoch
 from cloudwing.cloud_node.node import CloudFlight, CloudNodeSettings, Member
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.auth import generate
+from cloudwing.common.flight_model import D
 from cloudwing.common.packets import Handover
 from cloudwing.common.scenario import load_scenario
 from cloudwing.common.transport import Arrival
@@ -45,6 +46,11 @@ class _Query:
         self.ask, self.payload, self.open = ask, _Payload(raw), True
 
     def reply(self, _key: str, raw: bytes) -> None:
+        fleet = self.ask.fleet
+        if fleet.lose_replies:
+            fleet.lose_replies -= 1
+            return
+        time.sleep(fleet.reply_delay_s)     # the commander has moved on meanwhile
         self.ask.flight.pump(self.ask.tag, Arrival(("uav1", self.ask.tag), 0, 0, raw))
 
     def drop(self) -> None:
@@ -55,7 +61,7 @@ class _Query:
 
 class _Ask:
     def __init__(self, fleet: Fleet, flight: CloudFlight, raw: bytes, tag: str) -> None:
-        self.flight, self.tag = flight, tag
+        self.fleet, self.flight, self.tag = fleet, flight, tag
         others = [f for f in fleet.clouds if f is not flight and f.left_at is None
                   and f not in fleet.dead]
         self.left = len(others)
@@ -79,8 +85,10 @@ class Fleet:
         self.clouds: list[CloudFlight] = []
         self.dead: set[int] = set()
         self.tokens: dict[int, str | None] = {}
+        self.lose_replies, self.reply_delay_s = 0, 0.0
         for i in range(n):
             self.add(sc, standby=i > 0, inherited=inherited)
+            self.role(self.clouds[-1], "standby" if i else "cloud")
 
     def add(self, sc: Any = SC, standby: bool = False, join: str | None = None,
             inherited: dict | None = None) -> CloudFlight:
@@ -98,9 +106,18 @@ class Fleet:
             self.ask_for(f)
         return f
 
-    # CloudNode's roles
+    # CloudNode's roles; the watchers see the "cloud" token while any live Cloud holds it
+    # (its own included), as Zenoh shows one key's tokens to a liveliness subscriber
     def role(self, f: CloudFlight, name: str | None) -> None:
         self.tokens[self.clouds.index(f)] = name
+        self.liveliness()
+
+    def liveliness(self) -> None:
+        up = any(t == "cloud" for i, t in self.tokens.items() if i not in self.dead)
+        for g in self.clouds:
+            if g.alive["cloud"] != up:
+                g.alive["cloud"] = up
+                g.event("alive", ("cloud", up))
 
     def leave(self, f: CloudFlight) -> None:
         self.role(f, None)
@@ -120,10 +137,7 @@ class Fleet:
         self.dead.add(self.clouds.index(f))
         if f.handover_at is not None:
             f.handover_at[2].drop()
-        for g in self.clouds:
-            if g is not f:
-                g.event("alive", ("cloud", False))
-                g.alive["cloud"] = False
+        self.liveliness()
 
 
 def fly(fleet: Fleet, ticks: int, at: dict[int, Any] | None = None
@@ -171,8 +185,9 @@ def test_a_joiner_takes_over_exactly_and_the_old_standby_goes_only_once_it_flies
     assert np.array_equal(states, REF)
     a, b, j = fleet.clouds
     T = j.handovers[0]["tick"]
-    assert T == 111 and min(taken[1]) == T and max(taken[0]) < T
-    assert a.standby and a.epoch == 1 and fleet.tokens[0] == "standby"
+    e = next_epoch(0, 3)                     # shard3's first epoch
+    assert set(taken) == {0, e} and T == 111 and min(taken[e]) == T and max(taken[0]) < T
+    assert a.standby and a.epoch == e and fleet.tokens[0] == "standby"
     assert b.left_at in (T - 1, T) and fleet.tokens[1] is None   # on the joiner's "done"
     assert j.commanding and fleet.tokens[2] == "cloud"
 
@@ -187,9 +202,12 @@ def test_a_commander_that_dies_before_the_handover_leaves_the_standby_in_charge(
                                      150: lambda fl: time.sleep(REASK_S + 0.1)})
     a, b, j = fleet.clouds
     assert b.took_over_at is not None and b.left_at is None
-    # A; B's takeover (it raised its epoch to 1 on the request, so 2); the joiner (B's + 1)
-    assert set(taken) == {0, 2, 3}, {e: (min(t), max(t)) for e, t in taken.items()}
-    assert j.commanding and j.epoch == 3 and j.asks == 1
+    # A; B's takeover (above the joiner's epoch, which it raised its own to on the
+    # request); the joiner's, above B's
+    b_epoch = next_epoch(next_epoch(0, 3), 2)
+    want = {0, b_epoch, next_epoch(b_epoch, 3)}
+    assert set(taken) == want, {e: (min(t), max(t)) for e, t in taken.items()}
+    assert j.commanding and j.epoch == max(want) and j.asks == 1
     assert np.array_equal(states, REF)           # in step all along: the same flight
 
 
@@ -223,3 +241,45 @@ def test_a_state_with_a_bad_change_is_refused_at_both_ends_and_nothing_moves():
                                      1, msgpack.packb(obj, use_bin_type=True)))
     j.pump("handover_reply", Arrival(("uav1", "handover_reply"), 0, 0, forged))
     assert j.refused == {"handover_bad_field": 1} and j.cloud is None
+
+
+def test_a_slow_answer_leaves_no_gap_in_the_commanders_token():
+    """The commander steps down at T but holds its token until the joiner says it flies:
+    an answer that takes longer than a standby's 0.1 s grace makes nobody take over."""
+    fleet = Fleet()
+    fleet.reply_delay_s = 0.15
+    states, taken = fly(fleet, 250, {100: lambda fl: fl.add(join="primary")})
+    a, b, j = fleet.clouds
+    assert set(taken) == {0, next_epoch(0, 3)} and a.took_over_at is None
+    assert np.array_equal(states, REF[:250])
+
+
+def test_a_lost_answer_gives_the_uav_back_to_its_commander_then_to_the_joiner():
+    """The state never reaches the joiner: the commander that stepped down commands again
+    (a higher epoch) when the joiner stays silent, and answers the joiner's next request."""
+    fleet = Fleet()
+    fleet.lose_replies = 1
+    states, taken = fly(fleet, 300, {100: lambda fl: fl.add(join="primary"),
+                                     115: lambda fl: time.sleep(DONE_TIMEOUT_S + 0.1),
+                                     116: lambda fl: time.sleep(REASK_S + 0.1)})
+    a, b, j = fleet.clouds
+    first = next_epoch(0, 3)                        # promised to the joiner, never used
+    again = next_epoch(first, 1)                    # A commands again
+    assert set(taken) == {0, again, next_epoch(again, 3)}, sorted(taken)
+    assert j.commanding and a.standby and b.left_at is not None
+    # from T until A commands again nobody did: Ba bridged those ticks (N_B = 10)
+    gap = set(range(300)) - {k for ticks in taken.values() for k in ticks}
+    assert gap and max(gap) - min(gap) < 10 and min(gap) == a.handovers[0]["tick"], gap
+    assert float(np.max(np.abs(states[:, D] - REF[:, D]))) < 0.5     # altitude, m
+
+
+def test_a_standby_joining_after_a_takeover_does_not_take_over_itself():
+    """After a takeover the commander holds the commander's token, so a shard joining as
+    standby sees it and follows."""
+    fleet = Fleet()
+    states, taken = fly(fleet, 300, {50: lambda fl: fl.kill(fl.clouds[0]),
+                                     51: lambda fl: time.sleep(0.15),
+                                     100: lambda fl: fl.add(join="standby")})
+    a, b, j = fleet.clouds
+    assert b.commanding and j.standby and not j.commanding and j.took_over_at is None
+    assert set(taken) == {0, next_epoch(0, 2)}

@@ -151,7 +151,8 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     add_security_args(p)
     p.add_argument("--standby", action="store_true",
                    help="a hot standby: follow the same sensor packets and ACKs without "
-                   "publishing, and take over (epoch + 1) when the primary Cloud's token goes")
+                   "publishing, and take over (with a higher epoch: 1 after 0) when the "
+                   "primary Cloud's token goes")
     p.add_argument("--at-tick", type=int, default=None, metavar="K",
                    help="cloud set: switch at this tick (default: the next tick boundary; "
                    "give it when a hot standby must switch in step)")
@@ -255,8 +256,8 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
                    help="UAV processes: P = --uavs is one per UAV, fewer are emulators of "
                    "many UAVs each (default: one per UAV up to 8 UAVs, else 1)")
     p.add_argument("--standby", action="store_true",
-                   help="also run a hot-standby Cloud process that takes over (epoch + 1) "
-                   "if the primary dies")
+                   help="also run a hot-standby Cloud process that takes over (with a "
+                   "higher epoch) if the primary dies")
     p.add_argument("--shards", type=int, default=None, metavar="S",
                    help="S Cloud shard processes instead of one: each UAV's primary and hot "
                    "standby are two of them, by rendezvous hashing")
