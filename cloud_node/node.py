@@ -350,6 +350,8 @@ class CloudFlight:
             try:
                 query.reply(cloud_control_key(self.uav_id),
                             self.codec.encode(RelayReply(self.uav_id, 0, asked, ok, msg)))
+            except Exception as exc:        # a Zenoh error: the operator hears nothing
+                self.say(f"could not answer the operator: {exc}", "error")
             finally:
                 query.drop()
         payload = query.payload

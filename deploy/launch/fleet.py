@@ -172,15 +172,14 @@ def pinned(pin: bool) -> dict[str, set[int] | None]:
     return {"cloud": set(mine[half:]), "edge": set(mine[:half])}
 
 
-def _served_by(ids: list[str], clouds: list[Node]) -> dict[str, list[str]]:
-    """uav -> the Cloud process that commanded it with each epoch (from their summaries)."""
+def _served_by(ids: list[str], clouds: list[Node]) -> dict[str, dict[int, str]]:
+    """uav -> epoch -> the Cloud process that commanded it with it (their summaries)."""
     by: dict[str, dict[int, str]] = {u: {} for u in ids}
     for n in clouds:
         for s in (n.result() or {}).get("fleet", []):
             for e in s.get("commanded_epochs", []):
                 by.setdefault(s["uav_id"], {})[e] = n.name
-    return {u: [d.get(e, f"epoch {e}") for e in range(max(d, default=-1) + 1)]
-            for u, d in by.items()}
+    return by
 
 
 def _wait_ready(n: Node, timeout_s: float = 120.0) -> None:

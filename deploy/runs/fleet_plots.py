@@ -11,9 +11,9 @@ import numpy as np
 
 def fleet_plots(run_dir: Path, rows: list[dict[str, Any]], trajectories: dict[str, Path],
                 epochs: dict[str, dict[str, dict[str, int]]], Ts_s: float,
-                served_by: dict[str, list[str]] | None = None) -> list[Path]:
+                served_by: dict[str, dict[int, str]] | None = None) -> list[Path]:
     """``trajectories``: uav id -> its .npz (common.tick_record); ``epochs``: uav id -> its
-    summary's ``epochs``; ``served_by``: uav id -> its Clouds by epoch (names)."""
+    summary's ``epochs``; ``served_by``: uav id -> epoch -> the Cloud (its name)."""
     from cloudwing.deploy.runs.plots import saver
 
     files: list[Path] = []
@@ -44,8 +44,7 @@ def fleet_plots(run_dir: Path, rows: list[dict[str, Any]], trajectories: dict[st
     names: list[str] = []
     for i, u in enumerate(ids):
         for e, span in sorted(epochs.get(u, {}).items(), key=lambda kv: int(kv[0])):
-            who = (served_by or {}).get(u, [])
-            label = who[int(e)] if int(e) < len(who) else f"epoch {e}"
+            label = (served_by or {}).get(u, {}).get(int(e), f"epoch {e}")
             if label not in names:
                 names.append(label)
             c = plt.cm.tab10(names.index(label) % 10)
