@@ -39,6 +39,8 @@ from cloudwing.common.packets import MAX_TICK, DecodeError
 # the highest it has authenticated) can never take packets of two Clouds in one epoch.
 EPOCH_STRIDE = 1025
 DONE_TIMEOUT_S = 2.0  # a commander that stepped down commands again if the joiner is silent
+DONE_RESEND_S = 0.2   # a joiner resends its "done" this often until that commander answers
+DONE_SENDS = 5        # (and this many times at most: within DONE_TIMEOUT_S)
 MARGIN_TICKS = 10     # the answer waits this many ticks: the joiner's routes are in place
 MAX_AHEAD_TICKS = 100  # a commander refuses a hand-over it could not make sooner than this
 ASK_TIMEOUT_S = 30.0  # one request's wait for an answer (the commander's expiry too)

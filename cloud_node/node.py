@@ -164,6 +164,11 @@ class CloudFlight:
         # a commander that stepped down for a joiner: (its request's t_ns, monotonic ns by
         # which the joiner must say it flies); it keeps the commander's token meanwhile
         self.await_done: tuple[int, int] | None = None
+        self.done_taken: int | None = None  # the joiner's "done" it answered
+        # a joiner as primary: its "done" resent until the stepped-down commander answers
+        self.done_acked = True
+        self.done_sends = 0
+        self.resend_done_at: int | None = None
         self.handovers: list[dict[str, Any]] = []
         self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
         self.last_published: int | None = None
@@ -235,6 +240,8 @@ class CloudFlight:
             self.on_handover_request(data)
         elif ch == "handover_reply":
             self.on_handover_reply(data)
+        elif ch == "handover_done":
+            self.on_done_reply(data)
         elif ch == "alive":
             node_name, up = data
             if node_name == "uav":
@@ -288,6 +295,10 @@ class CloudFlight:
             self.reask_at = None
             if self.roles is not None:
                 self.roles.ask_for(self)
+        if self.resend_done_at is not None and now >= self.resend_done_at:
+            self.resend_done_at = None
+            if self.roles is not None:
+                self.roles.joined(self, "primary")
         if self.await_done is not None and now >= self.await_done[1]:
             self.await_done = None           # the joiner never said it flies: command again
             self.commanding, self.standby = True, False
@@ -295,7 +306,7 @@ class CloudFlight:
             self.say(f"tick {self.k}: the joining shard did not confirm; commanding again "
                      f"with epoch {self.epoch}", "warning")
         at = self.fly(now)
-        wakes = [t for t in (at, self.takeover_at, self.reask_at,
+        wakes = [t for t in (at, self.takeover_at, self.reask_at, self.resend_done_at,
                              None if self.await_done is None else self.await_done[1])
                  if t is not None]
         return min(wakes) if wakes else None
@@ -564,7 +575,10 @@ class CloudFlight:
                    "not_a_request" if not isinstance(req, Handover) or req.what == "state"
                    or req.uav_id != self.uav_id or shard_index(req.shard) is None else "")
         if not why and isinstance(req, Handover) and req.what == "done":
-            self.on_joined(req)
+            if self.on_joined(req):            # the commander that stepped down: it heard
+                self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "done",
+                                            self.m.shard or "shard1", "primary"))
+                return
             why = "ignored"
         elif not why and isinstance(req, Handover) and (
                 abs(time.time_ns() - req.t_ns) > FRESH_S * 1e9
@@ -659,19 +673,23 @@ class CloudFlight:
             self.say(f"tick {self.k}: shard {_printable(req.shard)} commands now (epoch "
                      f"{epoch}); following as its standby")
 
-    def on_joined(self, done: Handover) -> None:
+    def on_joined(self, done: Handover) -> bool:
         """The joiner flies: the commander that stepped down gives up the commander's
-        token; the old standby (the one that saw its request) leaves."""
+        token (True: it says so in its answer, which the joiner waits for); the old
+        standby (the one that saw its request) leaves."""
         if self.await_done is not None and self.await_done[0] == done.t_ns:
-            self.await_done = None
+            self.await_done, self.done_taken = None, done.t_ns
             if self.roles is not None:
                 self.roles.role(self, "standby")
-            return
+            return True
+        if self.done_taken == done.t_ns:       # a resent one: its answer was lost
+            return True
         if self.commanding or self.joiner_seen != done.t_ns or self.left_at is not None:
-            return
+            return False
         self.handovers.append({"tick": self.k, "shard": done.shard, "joined_as": done.role,
                                "this_cloud": "leave"})
         self.leave()
+        return False
 
     def changes_in_force(self) -> dict[str, Any]:
         out = dict(self.inherited)
@@ -737,6 +755,29 @@ class CloudFlight:
             return
         self.start_from(cloud, sc, changes, msg)
 
+    def on_done_reply(self, data: bytes | None) -> None:
+        """A joiner as primary: the stepped-down commander's answer to its ``done`` (or
+        None: that query is over); resent, DONE_RESEND_S apart, until it comes."""
+        from cloudwing.cloud_node.handover import DONE_RESEND_S, DONE_SENDS
+
+        if self.done_acked:
+            return
+        if data is not None:
+            try:
+                msg = self.codec.decode(data)
+            except DecodeError:
+                return
+            if isinstance(msg, Handover) and msg.what == "done" and msg.role == "primary" \
+                    and msg.t_ns == self.join_asked and msg.uav_id == self.uav_id:
+                self.done_acked = True
+            return
+        self.done_sends += 1
+        if self.done_sends < DONE_SENDS:
+            self.resend_done_at = time.monotonic_ns() + int(DONE_RESEND_S * 1e9)
+        else:
+            self.say("the Cloud this shard took over from did not answer its 'done'; it "
+                     "will command again", "warning")
+
     def start_from(self, cloud: Cloud, sc: Scenario, changes: dict[str, Any],
                    msg: Handover) -> None:
         """A joiner: fly from tick T with the state handed over; its token now, then the
@@ -757,6 +798,7 @@ class CloudFlight:
         self.commanding, self.standby = primary, not primary
         if primary:
             self.took_over_at = T
+            self.done_acked = False        # until the commander that stepped down answers
         self.handovers.append({"tick": T, "shard": msg.shard, "joined_as": msg.role,
                                "this_cloud": "joined"})
         if self.roles is not None:
@@ -862,10 +904,13 @@ class CloudNode:
         f.say(f"joining as its {f.joining}: asked its Clouds for the state")
 
     def joined(self, f: CloudFlight, role: str | None) -> None:
-        """A joiner flies: tell the UAV's Clouds, so its old standby goes."""
+        """A joiner flies: tell the UAV's Clouds, so its old standby goes and the
+        commander it took over from gives up the commander's token."""
+        from cloudwing.cloud_node.handover import DONE_RESEND_S
+
         done = Handover(f.uav_id, f.k, f.join_asked, "done", f.m.shard, role or "")
         self.node.ask(cloud_handover_key(f.uav_id), f.codec.encode(done),
-                      (f.uav_id, "handover_done"), 5.0, replies=0)
+                      (f.uav_id, "handover_done"), DONE_RESEND_S)
 
     def say(self, msg: str) -> None:
         if not self.s.quiet:

@@ -13,7 +13,7 @@ import numpy as np
 
 from cloudwing.cloud_node.cloud import Cloud
 from cloudwing.cloud_node.design import design
-from cloudwing.cloud_node.handover import DONE_TIMEOUT_S, REASK_S, next_epoch
+from cloudwing.cloud_node.handover import DONE_RESEND_S, DONE_TIMEOUT_S, REASK_S, next_epoch
 from cloudwing.cloud_node.node import CloudFlight, CloudNodeSettings, Member
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.auth import generate
@@ -62,8 +62,11 @@ class _Query:
 class _Ask:
     def __init__(self, fleet: Fleet, flight: CloudFlight, raw: bytes, tag: str) -> None:
         self.fleet, self.flight, self.tag = fleet, flight, tag
-        others = [f for f in fleet.clouds if f is not flight and f.left_at is None
-                  and f not in fleet.dead]
+        others = [f for i, f in enumerate(fleet.clouds) if f is not flight
+                  and f.left_at is None and i not in fleet.dead]
+        if tag == "handover_done" and fleet.lose_dones:
+            fleet.lose_dones -= 1
+            others = []
         self.left = len(others)
         for f in others:
             f.pump("handover_query", Arrival(("uav1", "handover_query"), 0, 0,
@@ -73,7 +76,7 @@ class _Ask:
 
     def dropped(self, force: bool = False) -> None:
         self.left -= 0 if force else 1
-        if self.left <= 0 and self.tag == "handover_reply":
+        if self.left <= 0:
             self.flight.pump(self.tag, Arrival(("uav1", self.tag), 0, 0, None))
 
 
@@ -85,7 +88,7 @@ class Fleet:
         self.clouds: list[CloudFlight] = []
         self.dead: set[int] = set()
         self.tokens: dict[int, str | None] = {}
-        self.lose_replies, self.reply_delay_s = 0, 0.0
+        self.lose_replies, self.reply_delay_s, self.lose_dones = 0, 0.0, 0
         for i in range(n):
             self.add(sc, standby=i > 0, inherited=inherited)
             self.role(self.clouds[-1], "standby" if i else "cloud")
@@ -283,3 +286,16 @@ def test_a_standby_joining_after_a_takeover_does_not_take_over_itself():
     a, b, j = fleet.clouds
     assert b.commanding and j.standby and not j.commanding and j.took_over_at is None
     assert set(taken) == {0, next_epoch(0, 2)}
+
+
+def test_a_lost_done_is_sent_again_until_the_commander_that_stepped_down_answers():
+    """The commander that stepped down would command again after DONE_TIMEOUT_S without
+    the joiner's "done": the joiner resends it until that commander answers."""
+    fleet = Fleet()
+    fleet.lose_dones = 1
+    states, taken = fly(fleet, 250, {100: lambda fl: fl.add(join="primary"),
+                                     120: lambda fl: time.sleep(DONE_RESEND_S + 0.05)})
+    a, b, j = fleet.clouds
+    assert j.done_acked and j.done_sends == 1 and a.await_done is None
+    assert fleet.tokens[0] == "standby" and b.left_at is not None
+    assert set(taken) == {0, next_epoch(0, 3)} and np.array_equal(states, REF[:250])
