@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,6 +18,31 @@ from tests import CLI
 from tests.test_attacks import sim_states
 
 ROOT = Path(__file__).parents[1]
+
+
+def _start_shards(tmp_path: Path, keys: Path, sc: list[str], shards: int,
+                  nodes: list) -> tuple[Any, str]:
+    """A relay, ``shards`` Cloud shards and one emulator of the fleet in ``keys``, flying
+    ``sc`` in lockstep from 5 s of flight on; every process is appended to ``nodes`` (the
+    caller stops them).  (the emulator, the router's endpoint)"""
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    nodes.append(spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path))
+    wait_port("127.0.0.1", port)
+    for i in range(1, shards + 1):
+        nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards",
+                                     str(shards), "--shard", str(i)], tmp_path,
+                           name=f"shard{i}"))
+    for n in nodes[1:]:
+        wait_for_log(n, "waiting for sensors")
+    uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
+                        str(tmp_path / "traj")], tmp_path, name="uavs")
+    nodes.append(uav)
+    wait_for_log(uav, "t =   5.0 s")
+    return uav, ep
 
 
 @pytest.mark.zenoh
@@ -104,28 +130,15 @@ def test_sigkill_of_a_shard_hands_its_uavs_to_their_standby_shards_exactly(tmp_p
     import time
 
     from cloudwing.cloud_node.shards import assignment, shard_names
-    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
-    from tests.distributed import wait_for_log
 
     keys = tmp_path / "keys"
     ids = fleet_ids(6)
     make_fleet_dir(keys, ids, keep_ca_key=False)
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
     sc = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "20", "--timing",
           "lockstep", "--no-record"]
-    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    nodes: list = []
     try:
-        wait_port("127.0.0.1", port)
-        for i in (1, 2, 3):
-            nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep,
-                                         "--shards", "3", "--shard", str(i)], tmp_path,
-                               name=f"shard{i}"))
-        for n in nodes[1:]:
-            wait_for_log(n, "waiting for sensors")
-        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
-                            str(tmp_path / "traj")], tmp_path, name="uavs")
-        wait_for_log(uav, "t =   5.0 s")
+        uav, _ = _start_shards(tmp_path, keys, sc, 3, nodes)
         nodes[2].proc.send_signal(signal.SIGKILL)
         assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
     finally:
@@ -215,31 +228,20 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
     import time
 
     from cloudwing.cloud_node.shards import assignment, shard_names
-    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from cloudwing.deploy.launch.stack import spawn
     from tests.distributed import wait_for_log
 
     keys = tmp_path / "keys"
     ids = fleet_ids(6)
     make_fleet_dir(keys, ids, keep_ca_key=False)
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
     sc = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60", "--timing",
           "lockstep", "--no-record"]
     took = {u for u, standby in assignment(ids, shard_names(3), "shard3").items()
             if not standby}
     assert took and len(took) < len(ids)
-    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    nodes: list = []
     try:
-        wait_port("127.0.0.1", port)
-        for i in (1, 2):
-            nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep,
-                                         "--shards", "2", "--shard", str(i)], tmp_path,
-                               name=f"shard{i}"))
-        for n in nodes[1:]:
-            wait_for_log(n, "waiting for sensors")
-        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
-                            str(tmp_path / "traj")], tmp_path, name="uavs")
-        wait_for_log(uav, "t =   5.0 s")
+        uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
         joiner = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", "3",
                                  "--shard", "3", "--join"], tmp_path, name="shard3")
         nodes.append(joiner)
@@ -290,32 +292,22 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
     import time
 
     from cloudwing.cloud_node.shards import assignment, shard_names
-    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
-    from tests.distributed import wait_for_log
+    from cloudwing.deploy.launch.stack import spawn
 
     keys = tmp_path / "keys"
     ids = fleet_ids(4)
     make_fleet_dir(keys, ids, keep_ca_key=False)
     mine = {u for u, sb in assignment(ids, shard_names(2), "shard2").items() if not sb}
     assert mine and len(mine) < len(ids)
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
     sc = ["--profile", "bernoulli30", "--seed", "9", "--duration-s", "90", "--timing",
           "lockstep", "--no-record"]
-    shard = ["--fleet", str(keys), "--connect", ep, "--shards", "2", "--shard"]
-    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path)]
+    nodes: list = []
     try:
-        wait_port("127.0.0.1", port)
-        for i in (1, 2):
-            nodes.append(spawn("cloud", [*sc, *shard, str(i)], tmp_path, name=f"shard{i}"))
-        for n in nodes[1:]:
-            wait_for_log(n, "waiting for sensors")
-        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
-                            str(tmp_path / "traj")], tmp_path, name="uavs")
-        wait_for_log(uav, "t =   5.0 s")
+        uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
         nodes[2].proc.send_signal(signal.SIGKILL)
         nodes[2].proc.wait(30)
-        back = spawn("cloud", [*sc, *shard, "2", "--join"], tmp_path, name="shard2-again")
+        back = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", "2",
+                               "--shard", "2", "--join"], tmp_path, name="shard2-again")
         nodes.append(back)
         end = time.monotonic() + 120
         while back.log.read_text().count("handed over;") < len(ids):   # type: ignore[union-attr]
