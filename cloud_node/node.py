@@ -886,7 +886,8 @@ class CloudNode:
             self.node.undeclare(old)
 
     def leave(self, f: CloudFlight) -> None:
-        """Stop serving f's UAV: its token and its packets' subscriptions go."""
+        """Stop serving f's UAV: its token, publisher, subscriptions and queryables go
+        (its liveliness watch stays: it is how the process would hear of the UAV)."""
         self.role(f, None)
         for sub in self.subs.pop(f.uav_id, []):
             self.node.undeclare(sub)
@@ -920,14 +921,15 @@ class CloudNode:
         node = self.node.open()
         for m in self.members:
             pub = node.publisher(tx_key(m.uav_id, "control"))
+            # what it declares for this UAV, given up if it leaves the UAV (a shard joined)
             self.subs[m.uav_id] = [
-                node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor")),
-                node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))]
+                pub, node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor")),
+                node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack")),
+                node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query")),
+                node.queryable(cloud_handover_key(m.uav_id), (m.uav_id, "handover_query"))]
             # every Cloud watches the commander's token: a hand-over can make it the standby
             alive = node.watch_alive(("uav", "relay", "cloud"), uav_id=m.uav_id,
                                      flight_id=m.codec.flight_id, tag=(m.uav_id, "alive"))
-            node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query"))
-            node.queryable(cloud_handover_key(m.uav_id), (m.uav_id, "handover_query"))
             f = self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub,
                                                      alive, node.post)
             f.roles = self

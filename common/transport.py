@@ -348,12 +348,14 @@ class ZenohNode:
         self._keep.append(sub)
         return sub
 
-    def queryable(self, key: str, tag: Any) -> None:
+    def queryable(self, key: str, tag: Any) -> Any:
         def on_query(query: Any) -> None:
             if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query),
                              capped=True):
                 query.drop()
-        self._keep.append(self.session.declare_queryable(key, on_query))
+        q = self.session.declare_queryable(key, on_query)
+        self._keep.append(q)
+        return q
 
     def declare_alive(self, uav_id: str | None = None, flight_id: int | None = None,
                       name: str | None = None) -> Any:
