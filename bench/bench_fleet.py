@@ -24,14 +24,17 @@ from pathlib import Path
 ROOT = Path(__file__).parents[1]
 
 
-def fly(n: int, timing: str, duration_s: float, nc: int) -> dict:
+def fly(n: int, timing: str, duration_s: float, nc: int,
+        env: dict[str, str] | None = None) -> dict:
+    """One emulated fleet of ``n`` UAVs (``env``: the processes' environment)."""
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
         cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", "fleet", "--uavs", str(n),
                "--uav-procs", "1", "--emulate", "--timing", timing, "--duration-s", str(duration_s),
                "--profile", "lossless", "--no-record", "--out", str(out),
                "--set", f"mpc.Nc={nc}"]
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600)
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600,
+                             env=env)
         if res.returncode != 0:
             raise RuntimeError(res.stdout[-1500:] + res.stderr[-1500:])
         fleet = json.loads((out / "fleet.json").read_text())

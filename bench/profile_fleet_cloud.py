@@ -20,13 +20,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import timeit
 from pathlib import Path
 
-ROOT = Path(__file__).parents[1]
+from bench.bench_fleet import fly
+
 TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
          ("advance", "pump", "on_sensor", "on_ack", "publish")] + [
     ("cloudwing.cloud_node.cloud", "Cloud", "on_sensor"),
@@ -69,21 +69,16 @@ if "cli.main cloud" in " ".join(sys.orig_argv):
 
 
 def in_fleet(uavs: int, duration_s: float) -> tuple[dict[str, list[int]], float]:
+    """bench_fleet's lockstep fleet (N_c = 1), its Cloud timed by the sitecustomize."""
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "times.json"
         (Path(d) / "sitecustomize.py").write_text(
             f"TIMED = {TIMED!r}\nOUT = {str(out)!r}\n" + SITE)
-        run = Path(d) / "run"
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
             [d, *filter(None, [os.environ.get("PYTHONPATH")])])}
-        res = subprocess.run([sys.executable, "-m", "cloudwing.deploy.cli.main", "fleet",
-                              "--uavs", str(uavs), "--uav-procs", "1", "--emulate",
-                              "--timing", "lockstep", "--duration-s", str(duration_s),
-                              "--profile", "lossless", "--no-record", "--out", str(run)],
-                             capture_output=True, text=True, cwd=ROOT, env=env, timeout=3600)
-        if res.returncode != 0 or not out.exists():
-            raise SystemExit(res.stdout[-1500:] + res.stderr[-1500:])
-        cpu = json.loads((run / "cloud.summary.json").read_text())["fleet"][0]["process_cpu_s"]
+        cpu = fly(uavs, "lockstep", duration_s, 1, env)["cpu"]["cloud"]
+        if not out.exists():
+            raise SystemExit("the Cloud process wrote no timings")
         return json.loads(out.read_text()), cpu
 
 

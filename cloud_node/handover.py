@@ -26,12 +26,15 @@ receiver allocate more than a Cloud's own state or run any code.
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
 
 from cloudwing.common.packets import MAX_TICK, DecodeError
+
+if TYPE_CHECKING:
+    from cloudwing.cloud_node.cloud import Cloud
 
 # A Cloud commands only with epochs that are its own: epoch = its index (mod EPOCH_STRIDE),
 # the first primary 0, a lone hot standby 1, shard I index I.  So two Clouds never command
@@ -92,7 +95,10 @@ def changes_of(raw: bytes) -> dict[str, Any]:
     """The in-flight changes a state carries (``section.key`` or ``section.sub.key`` to a
     number, string or bool): the receiver builds its Cloud with them, then checks the
     rest of the state against that Cloud."""
-    changes = _unpack(raw).get("set")
+    return _changes(_unpack(raw).get("set"))
+
+
+def _changes(changes: Any) -> dict[str, Any]:
     if type(changes) is not dict or len(changes) > MAX_CHANGES or not all(
             type(k) is str and _KEY.fullmatch(k) for k in changes) or not all(
             type(v) in (int, float, str, bool) for v in changes.values()):
@@ -166,13 +172,13 @@ def _warm(warm: Any, sizes: list[Any]) -> list[Any]:
     return out
 
 
-def decode_state(raw: bytes, like: dict[str, Any], keep: int, warm_sizes: list[Any]
-                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+def decode_state(raw: bytes, into: Cloud) -> tuple[dict[str, Any], dict[str, Any]]:
     """(state for :meth:`Cloud.restore`, in-flight changes) from :func:`encode_state`'s
-    bytes, every field checked against ``like`` (the receiving Cloud's own
-    :meth:`Cloud.state`: the shapes), ``keep`` (how many sent packets its Bc remembers)
-    and ``warm_sizes`` (per axis: None for no OSQP, else its (x, y) lengths): build the
-    receiving Cloud with :func:`changes_of` first."""
+    bytes, every field checked against the Cloud ``into`` (its own state's shapes, how
+    many sent packets its Bc remembers, its OSQP's sizes): build that Cloud with
+    :func:`changes_of` first."""
+    like = into.state()
+    keep, warm_sizes = into.handover_limits()
     obj = _unpack(raw)
     want = {"v", "x_lon", "P_lon", "x_lat", "P_lat", "u_kf", "d_lon", "d_lat", "pid_h",
             "pid_psi", "xi", "psi_hat", "resyncs", "bc", "warm", "set"}
@@ -190,7 +196,7 @@ def decode_state(raw: bytes, like: dict[str, Any], keep: int, warm_sizes: list[A
     st["resyncs"] = _int(obj["resyncs"], "resyncs", 0, MAX_TICK)
     st["bc"] = _bc(obj["bc"], like["bc"], keep)
     st["warm"] = _warm(obj["warm"], warm_sizes)
-    return st, changes_of(raw)
+    return st, _changes(obj["set"])
 
 
 def next_epoch(above: int, index: int) -> int:

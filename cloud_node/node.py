@@ -23,15 +23,31 @@ from typing import Any
 import numpy as np
 
 from cloudwing.cloud_node import telemetry
-from cloudwing.cloud_node.cloud import Cloud
+from cloudwing.cloud_node.cloud import Cloud, in_flight
 from cloudwing.cloud_node.design import design
-from cloudwing.cloud_node.handover import after_join, next_epoch, shard_index
+from cloudwing.cloud_node.handover import (
+    ASK_TIMEOUT_S,
+    ASKS,
+    DONE_RESEND_S,
+    DONE_SENDS,
+    DONE_TIMEOUT_S,
+    MARGIN_TICKS,
+    MAX_AHEAD_TICKS,
+    REASK_S,
+    after_join,
+    changes_of,
+    decode_state,
+    encode_state,
+    next_epoch,
+    shard_index,
+)
 from cloudwing.common import wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.measurement import N_MEASUREMENTS
 from cloudwing.common.metrics import drop_metrics
 from cloudwing.common.packets import (
     DECODE_REASONS,
+    FRESH_S,
     AckPacket,
     Codec,
     DecodeError,
@@ -78,6 +94,7 @@ DRAIN = 256           # arrivals taken in one burst before the flights they touc
 # a standby acts on the primary's absence only after this, and only if it still sees the
 # UAV and the relay: its own link's loss takes every token away at once (issue #10 review)
 TAKEOVER_GRACE_NS = 100_000_000
+TIMERS = ("takeover", "reask", "resend_done", "done_timeout")   # CloudFlight.on_<name>
 
 def _printable(text: str) -> str:
     """A name or message from the wire, safe for one log line."""
@@ -143,7 +160,9 @@ class CloudFlight:
         self.standby = m.standby
         self.commanding = not self.standby   # a standby publishes once it has taken over
         self.took_over_at: int | None = None
-        self.takeover_at: int | None = None  # monotonic ns to check the primary's absence
+        # monotonic ns by name (TIMERS): check the primary's absence; a joiner's next
+        # request, its "done" resent; a commander that stepped down gives up waiting
+        self.timers: dict[str, int] = {}
         self.post = post                   # puts an arrival in the process's inbox
         self.last_request_ns = 0           # the operator's last request taken (no replays)
         self.switch_at: tuple[int, dict[str, Any], dict[str, Any]] | None = None
@@ -159,16 +178,14 @@ class CloudFlight:
         self.last_handover_ns = 0
         self.joiner_seen: int | None = None   # a standby: the joiner's request (its t_ns)
         self.asks = 0                      # a joiner: requests that ended without a state
-        self.reask_at: int | None = None   # a joiner: monotonic ns to ask again
         self.prebuilt: Cloud | None = None   # a joiner: its Cloud, built before the state
-        # a commander that stepped down for a joiner: (its request's t_ns, monotonic ns by
-        # which the joiner must say it flies); it keeps the commander's token meanwhile
-        self.await_done: tuple[int, int] | None = None
+        # a commander that stepped down for a joiner: its request's t_ns, until the joiner
+        # says it flies (timer "done_timeout"); it keeps the commander's token meanwhile
+        self.await_done: int | None = None
         self.done_taken: int | None = None  # the joiner's "done" it answered
         # a joiner as primary: its "done" resent until the stepped-down commander answers
         self.done_acked = True
         self.done_sends = 0
-        self.resend_done_at: int | None = None
         self.handovers: list[dict[str, Any]] = []
         self.left_at: int | None = None    # the tick this Cloud stopped serving the UAV
         self.last_published: int | None = None
@@ -181,6 +198,10 @@ class CloudFlight:
             print(f"[cloud] {self.prefix}{msg}", file=sys.stderr, flush=True)
         wellknown.write_log(self.rec, self.t_log if self.lockstep else time.time_ns(),
                             f"cloud {self.uav_id}", msg, level)
+
+    def refuse(self, reason: str) -> None:
+        """Count a request (``cloud set``, a hand-over) refused, by reason."""
+        self.refused[reason] = self.refused.get(reason, 0) + 1
 
     # ------------------------------------------------------------------ the wire
     def count(self, channel: str, bucket: str, n: int = 1) -> None:
@@ -248,7 +269,7 @@ class CloudFlight:
                 self.say("UAV is back" if up else "UAV gone: no more control packets")
                 self.reset = self.reset or not up
             elif node_name == "cloud" and not self.commanding:
-                self.takeover_at = None if up else time.monotonic_ns() + TAKEOVER_GRACE_NS
+                self.set_timer("takeover", None if up else TAKEOVER_GRACE_NS)
 
     def in_window(self, tick: int, ch: str) -> bool:
         """[k, k + AHEAD_TICKS] of the Cloud's own tick (a tick already taken is late);
@@ -288,28 +309,39 @@ class CloudFlight:
         something arrives)."""
         if self.left_at is not None:
             return None
-        if self.takeover_at is not None and now >= self.takeover_at:
-            self.takeover_at = None
-            self.consider_takeover()
-        if self.reask_at is not None and now >= self.reask_at:
-            self.reask_at = None
-            if self.roles is not None:
-                self.roles.ask_for(self)
-        if self.resend_done_at is not None and now >= self.resend_done_at:
-            self.resend_done_at = None
-            if self.roles is not None:
-                self.roles.joined(self, "primary")
-        if self.await_done is not None and now >= self.await_done[1]:
-            self.await_done = None           # the joiner never said it flies: command again
-            self.commanding, self.standby = True, False
-            self.epoch = next_epoch(self.epoch, self.index)
-            self.say(f"tick {self.k}: the joining shard did not confirm; commanding again "
-                     f"with epoch {self.epoch}", "warning")
+        for name in TIMERS:                  # in this order when several are due
+            at = self.timers.get(name)
+            if at is not None and now >= at:
+                del self.timers[name]
+                getattr(self, f"on_{name}")()
         at = self.fly(now)
-        wakes = [t for t in (at, self.takeover_at, self.reask_at, self.resend_done_at,
-                             None if self.await_done is None else self.await_done[1])
-                 if t is not None]
-        return min(wakes) if wakes else None
+        return min([*self.timers.values(), *([] if at is None else [at])], default=None)
+
+    def set_timer(self, name: str, after_ns: int | None) -> None:
+        """Timer ``name`` (TIMERS) due ``after_ns`` from now; None: cancelled."""
+        if after_ns is None:
+            self.timers.pop(name, None)
+        else:
+            self.timers[name] = time.monotonic_ns() + after_ns
+
+    def on_takeover(self) -> None:
+        self.consider_takeover()
+
+    def on_reask(self) -> None:
+        if self.roles is not None:
+            self.roles.ask_for(self)
+
+    def on_resend_done(self) -> None:
+        if self.roles is not None:
+            self.roles.joined(self, "primary")
+
+    def on_done_timeout(self) -> None:
+        """The joiner never said it flies: command again, above the epoch it was given."""
+        self.await_done = None
+        self.commanding, self.standby = True, False
+        self.epoch = next_epoch(self.epoch, self.index)
+        self.say(f"tick {self.k}: the joining shard did not confirm; commanding again "
+                 f"with epoch {self.epoch}", "warning")
 
     def consider_takeover(self) -> None:
         """The primary's token has been gone for TAKEOVER_GRACE_NS: take over only if this
@@ -384,10 +416,10 @@ class CloudFlight:
                              "onboard the UAV here (lateral.placement = onboard)")
             if at is not None and (not isinstance(at, int) or at < 0):
                 return reply(False, f"at_tick must be a tick >= 0, got {at!r}")
-            sc = self.sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
+            sc = self.sc.with_changes(changes)
         except DecodeError as exc:
             asked = exc.t_ns
-            self.refused[exc.reason] = self.refused.get(exc.reason, 0) + 1
+            self.refuse(exc.reason)
             return reply(False, f"refused: {exc} (requests must be fresh and signed with the "
                          "operator key)")
         except ConfigError as exc:
@@ -474,8 +506,8 @@ class CloudFlight:
         if self.handover_at is not None and self.handover_at[0] <= self.k:
             self.hand_over()
         if not self.commanding and not self.alive.get("cloud", False) and \
-                self.takeover_at is None:     # flying, and no primary in sight: check soon
-            self.takeover_at = time.monotonic_ns() + TAKEOVER_GRACE_NS
+                "takeover" not in self.timers:   # flying, and no primary in sight: check soon
+            self.set_timer("takeover", TAKEOVER_GRACE_NS)
         self.phase = "sensor"
         return True
 
@@ -562,9 +594,6 @@ class CloudFlight:
         then commands on or steps down to standby; the standby raises its epoch (a later
         takeover of its own must outrank the joiner) and leaves on the joiner's ``done``,
         so a hand-over that fails leaves the UAV as it was."""
-        from cloudwing.cloud_node.handover import MARGIN_TICKS, MAX_AHEAD_TICKS
-        from cloudwing.common.packets import FRESH_S
-
         payload = query.payload
         try:
             req = self.codec.decode(b"" if payload is None else payload.to_bytes())
@@ -577,7 +606,7 @@ class CloudFlight:
         if not why and isinstance(req, Handover) and req.what == "done":
             if self.on_joined(req):            # the commander that stepped down: it heard
                 self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "done",
-                                            self.m.shard or "shard1", "primary"))
+                                            self.m.shard, "primary"))
                 return
             why = "ignored"
         elif not why and isinstance(req, Handover) and (
@@ -586,8 +615,7 @@ class CloudFlight:
             why = "stale"
         if why or not isinstance(req, Handover):
             if why != "ignored":
-                key = f"handover_{why}"
-                self.refused[key] = self.refused.get(key, 0) + 1
+                self.refuse(f"handover_{why}")
             query.drop()
             return
         self.last_handover_ns = req.t_ns
@@ -631,13 +659,6 @@ class CloudFlight:
     def hand_over(self) -> None:
         """At tick T's boundary: answer with the state, and take the new role (unless the
         request has expired meanwhile or the state cannot be sent: then nothing changes)."""
-        from cloudwing.cloud_node.handover import (
-            ASK_TIMEOUT_S,
-            DONE_TIMEOUT_S,
-            decode_state,
-            encode_state,
-        )
-
         assert self.handover_at is not None and self.cloud is not None
         _, req, query, asked = self.handover_at
         self.handover_at = None
@@ -647,8 +668,7 @@ class CloudFlight:
             return
         try:
             raw = encode_state(self.cloud.state(), self.changes_in_force())
-            keep, warm = self.cloud.handover_limits()
-            st, _ = decode_state(raw, self.cloud.state(), keep, warm)
+            st, _ = decode_state(raw, self.cloud)
             self.cloud.restore(st)         # both ends go on from the same decoded state
         except (DecodeError, ValueError) as exc:
             self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard,
@@ -661,11 +681,13 @@ class CloudFlight:
         if role == "follow":               # before the answer: the joiner's "done" may
             # come at once; the commander's token stays until it does
             self.commanding, self.standby, self.epoch = False, True, epoch
-            self.await_done = (req.t_ns, time.monotonic_ns() + int(DONE_TIMEOUT_S * 1e9))
+            self.await_done = req.t_ns
+            self.set_timer("done_timeout", int(DONE_TIMEOUT_S * 1e9))
         if not self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "state", req.shard,
                                            req.role, epoch, raw)):
             self.commanding, self.standby, self.epoch = before
             self.await_done = None
+            self.set_timer("done_timeout", None)
             return
         self.handovers.append({"tick": self.k, "shard": req.shard, "joined_as": req.role,
                                "this_cloud": role})
@@ -677,8 +699,9 @@ class CloudFlight:
         """The joiner flies: the commander that stepped down gives up the commander's
         token (True: it says so in its answer, which the joiner waits for); the old
         standby (the one that saw its request) leaves."""
-        if self.await_done is not None and self.await_done[0] == done.t_ns:
+        if self.await_done is not None and self.await_done == done.t_ns:
             self.await_done, self.done_taken = None, done.t_ns
+            self.set_timer("done_timeout", None)
             if self.roles is not None:
                 self.roles.role(self, "standby")
             return True
@@ -699,18 +722,16 @@ class CloudFlight:
 
     def leave(self) -> None:
         self.left_at = self.k
-        self.takeover_at = self.reask_at = None
+        self.timers.clear()
         if self.roles is not None:
             self.roles.leave(self)
         self.say(f"tick {self.k}: no longer serving this UAV (a shard joined)")
 
     def asked_for_nothing(self) -> None:
         """A joiner's query ended without a state: ask again, up to ASKS times."""
-        from cloudwing.cloud_node.handover import ASKS, REASK_S
-
         self.asks += 1
         if self.asks < ASKS:
-            self.reask_at = time.monotonic_ns() + int(REASK_S * 1e9)
+            self.set_timer("reask", int(REASK_S * 1e9))
             return
         self.say(f"no Cloud of this UAV handed it over after {ASKS} requests; not serving it",
                  "error")
@@ -719,8 +740,6 @@ class CloudFlight:
 
     def on_handover_reply(self, data: bytes | None) -> None:
         """A joiner: the commander's answer (or None: the query is over)."""
-        from cloudwing.cloud_node.handover import changes_of, decode_state
-
         if self.joining is None or self.cloud is not None:
             return
         if data is None:
@@ -739,18 +758,14 @@ class CloudFlight:
             sc = self.sc
             cloud = self.prebuilt
             if changes or cloud is None:
-                from cloudwing.cloud_node.cloud import in_flight
-
                 if not all(in_flight(k) for k in changes):
                     raise DecodeError("bad_field", "a change that cannot be made in flight")
-                sc = sc.with_overrides(**{k.replace(".", "__"): v for k, v in changes.items()})
+                sc = sc.with_changes(changes)
                 cloud = Cloud(self.design, sc, self.uav_id, self.m.seed)
-            keep, warm = cloud.handover_limits()
-            st, _ = decode_state(msg.state, cloud.state(), keep, warm)
+            st, _ = decode_state(msg.state, cloud)
             cloud.restore(st)
         except (DecodeError, ValueError) as exc:     # ConfigError is a ValueError
-            key = f"handover_{getattr(exc, 'reason', 'bad_state')}"
-            self.refused[key] = self.refused.get(key, 0) + 1
+            self.refuse(f"handover_{getattr(exc, 'reason', 'bad_state')}")
             self.say(f"hand-over answer refused: {exc}", "error")
             return
         self.start_from(cloud, sc, changes, msg)
@@ -758,8 +773,6 @@ class CloudFlight:
     def on_done_reply(self, data: bytes | None) -> None:
         """A joiner as primary: the stepped-down commander's answer to its ``done`` (or
         None: that query is over); resent, DONE_RESEND_S apart, until it comes."""
-        from cloudwing.cloud_node.handover import DONE_RESEND_S, DONE_SENDS
-
         if self.done_acked:
             return
         if data is not None:
@@ -773,7 +786,7 @@ class CloudFlight:
             return
         self.done_sends += 1
         if self.done_sends < DONE_SENDS:
-            self.resend_done_at = time.monotonic_ns() + int(DONE_RESEND_S * 1e9)
+            self.set_timer("resend_done", int(DONE_RESEND_S * 1e9))
         else:
             self.say("the Cloud this shard took over from did not answer its 'done'; it "
                      "will command again", "warning")
@@ -784,13 +797,7 @@ class CloudFlight:
         ``done`` that lets the old standby go."""
         T = msg.tick
         for ch, box in (("sensor", self.sensors), ("ack", self.acks)):
-            before = [t for t in box.packets if t < T]
-            for t in before:
-                del box.packets[t]
-            self.count(ch, "before_handover", len(before) + len(box.stale))
-            box.stale.clear()
-            box.consumed = max(box.consumed, T - 1)
-            box.notices = {t: r for t, r in box.notices.items() if t >= T}
+            self.count(ch, "before_handover", box.skip_to(T))
         self.cloud, self.sc, self.k, self.inherited = cloud, sc, T, changes
         self.flown_before, self.epoch, self.prebuilt = True, msg.epoch, None
         primary = self.joining == "primary"
@@ -894,8 +901,6 @@ class CloudNode:
 
     def ask_for(self, f: CloudFlight) -> None:
         """A joining shard's request for f's UAV, to the Clouds serving it."""
-        from cloudwing.cloud_node.handover import ASK_TIMEOUT_S
-
         if f.prebuilt is None:             # restoring the state is then all that is left
             f.prebuilt = Cloud(self.design, f.sc, f.uav_id, f.m.seed)
         f.join_asked = time.time_ns()
@@ -907,7 +912,6 @@ class CloudNode:
     def joined(self, f: CloudFlight, role: str | None) -> None:
         """A joiner flies: tell the UAV's Clouds, so its old standby goes and the
         commander it took over from gives up the commander's token."""
-        from cloudwing.cloud_node.handover import DONE_RESEND_S
 
         done = Handover(f.uav_id, f.k, f.join_asked, "done", f.m.shard, role or "")
         self.node.ask(cloud_handover_key(f.uav_id), f.codec.encode(done),
@@ -976,17 +980,13 @@ class CloudNode:
                 # (a tick of a fleet) is decoded in a row and flown in a row, which keeps
                 # each loop's code and data in the caches
                 touched: dict[str, CloudFlight] = {}
-                for _ in range(DRAIN):
+                taken = 0
+                while item is not None:
                     uid, ch = item.tag
                     f = touched[uid] = flights[uid]
                     f.pump(ch, item)
-                    item = self.node.get(0.0)
-                    if item is None:
-                        break
-                else:
-                    uid, ch = item.tag             # the one taken at the cap
-                    f = touched[uid] = flights[uid]
-                    f.pump(ch, item)
+                    taken += 1
+                    item = self.node.get(0.0) if taken < DRAIN else None
                 for f in touched.values():
                     self._schedule(f, f.advance(time.monotonic_ns()), wake)
                     self._finished(f, left)

@@ -8,6 +8,7 @@ of the paper that had to be chosen are marked READING and discussed in the READM
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -313,9 +314,14 @@ class Scenario:
 
     def with_overrides(self, **dotted: Any) -> Scenario:
         """A copy with ``section__key=value`` overrides, validated like the file."""
+        return self.with_changes(dotted, sep="__")
+
+    def with_changes(self, changes: Mapping[str, Any], sep: str = ".") -> Scenario:
+        """A copy with ``section.key`` -> value changes (``cloud set``), validated like
+        the file."""
         table = to_table(self)
-        for k, v in dotted.items():
-            set_dotted(table, k, v, sep="__")
+        for k, v in changes.items():
+            set_dotted(table, k, v, sep=sep)
         return build(Scenario, table, f"scenario '{self.name}' (overrides)")
 
 

@@ -63,6 +63,14 @@ class TickInbox:
         self.consumed = max(self.consumed, k)
         return out
 
+    def skip_to(self, k: int) -> int:
+        """Forget every tick before k (a Cloud handed a state to go on from at k); how
+        many packets were forgotten."""
+        n = self.take(k - 1) is not None
+        n += len(self.stale)
+        self.stale = []
+        return n
+
     def discard(self, drop: Any) -> int:
         """Forget the held packets for which ``drop(packet)`` is true; how many."""
         gone = [t for t, p in self.packets.items() if drop(p)]

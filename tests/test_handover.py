@@ -20,8 +20,7 @@ T = 300          # the hand-over tick
 
 
 def _handed(src: Cloud, dst: Cloud, changes: dict | None = None) -> dict:
-    keep, warm = dst.handover_limits()
-    st, got = decode_state(encode_state(src.state(), changes or {}), dst.state(), keep, warm)
+    st, got = decode_state(encode_state(src.state(), changes or {}), dst)
     assert got == (changes or {})
     return st
 
@@ -107,17 +106,15 @@ def _state_bytes(**change) -> tuple[bytes, Cloud]:
 ])
 def test_a_state_that_is_not_exactly_a_clouds_is_refused(change):
     raw, c = _state_bytes(**change)
-    keep, warm = c.handover_limits()
     with pytest.raises(DecodeError):
-        decode_state(raw, c.state(), keep, warm)
+        decode_state(raw, c)
 
 
 def test_garbage_is_refused_without_allocating_what_it_claims():
     c = Cloud(design(AF, load_scenario("paper")), load_scenario("paper"))
-    keep, warm = c.handover_limits()
     for raw in (b"", b"\xdd\xff\xff\xff\xff", b"\xc6\x7f\xff\xff\xff", b"\x93\x01"):
         with pytest.raises(DecodeError):
-            decode_state(raw, c.state(), keep, warm)
+            decode_state(raw, c)
 
 
 def test_handover_packets_are_signed_by_a_cloud_of_the_flight_and_checked():

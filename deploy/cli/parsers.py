@@ -168,7 +168,8 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--join", action="store_true",
                    help="with --shards S --shard I: join a flying fleet as its S-th shard; "
                    "the UAVs this shard ranks first or second are handed over by their "
-                   "Clouds at a tick boundary, with their exact state (docs/fleet.md)")
+                   "Clouds at a tick boundary, with their exact state (README, 'Adding a "
+                   "shard in flight')")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_cloud"))
 
 

@@ -84,10 +84,8 @@ def run_fleet(args: argparse.Namespace) -> int:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
         if args.shards:                    # each UAV: a primary shard and a standby shard
             for i in range(1, args.shards + 1):
-                nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
-                                             "--shards", str(args.shards), "--shard", str(i),
-                                             *rec, *batch], run_dir, name=f"shard{i}",
-                                   cpus=cores["cloud"]))
+                nodes.append(_shard(i, args.shards, [*loud, "--fleet", str(keys), "--connect",
+                                                     ep, *rec, *batch], run_dir, cores["cloud"]))
         else:
             nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep, *rec,
                                          *batch], run_dir, cpus=cores["cloud"]))
@@ -115,9 +113,9 @@ def run_fleet(args: argparse.Namespace) -> int:
                                              cpus=cores["edge"])
         join = None if args.add_shard_after_s is None else (   # joins the flying fleet
             time.monotonic() + args.add_shard_after_s,
-            lambda: nodes.append(_joiner(args.shards + 1, [*loud, "--fleet", str(keys),
-                                                           "--connect", ep, *rec, *batch],
-                                         run_dir, cores["cloud"])))
+            lambda: nodes.append(_shard(args.shards + 1, args.shards + 1, [
+                *loud, "--fleet", str(keys), "--connect", ep, *rec, *batch], run_dir,
+                cores["cloud"], "--join")))
         rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
@@ -155,10 +153,11 @@ def _plots(run_dir: Path, rows: list[dict[str, Any]], uavs: dict[str, Node],
                        {u: flown.get(u, {}).get("epochs", {}) for u in ids}, Ts_s, served)
 
 
-def _joiner(n: int, argv: list[str], run_dir: Path, cpus: set[int] | None) -> Node:
-    """Shard n of n, joining a flying fleet (``cloud --join``)."""
-    return spawn("cloud", [*argv, "--shards", str(n), "--shard", str(n), "--join"], run_dir,
-                 name=f"shard{n}", cpus=cpus)
+def _shard(i: int, n: int, argv: list[str], run_dir: Path, cpus: set[int] | None,
+           *extra: str) -> Node:
+    """Cloud shard i of n (``extra``: ``--join`` for one joining a flying fleet)."""
+    return spawn("cloud", [*argv, "--shards", str(n), "--shard", str(i), *extra], run_dir,
+                 name=f"shard{i}", cpus=cpus)
 
 
 def pinned(pin: bool) -> dict[str, set[int] | None]:
@@ -279,12 +278,15 @@ def _by_uav(nodes: list[Node]) -> dict[str, dict[str, Any]]:
         r = n.result() or {}
         for s in r.get("fleet", [r] if "uav_id" in r else []):
             old = out.get(s["uav_id"])
-            if old is None or (-1 if s.get("last_published_tick") is None else
-                               s["last_published_tick"]) > (
-                    -1 if old.get("last_published_tick") is None
-                    else old["last_published_tick"]):   # a Cloud: the last to command
+            if old is None or _last_commanded(s) > _last_commanded(old):
                 out[s["uav_id"]] = s
     return out
+
+
+def _last_commanded(summary: dict[str, Any]) -> int:
+    """A Cloud summary's last tick published (-1: none, or not a Cloud's)."""
+    t = summary.get("last_published_tick")
+    return -1 if t is None else int(t)
 
 
 def _rows(ids: list[str], uavs: dict[str, Node], nodes: list[Node], seed0: int
