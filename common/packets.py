@@ -23,6 +23,7 @@ import math
 import struct
 import zlib
 from dataclasses import dataclass, fields
+from itertools import chain
 from typing import Any, ClassVar, NamedTuple
 
 import msgpack
@@ -168,13 +169,13 @@ class ControlPacket:
 
 
 def _rows(rows: list[Any]) -> np.ndarray:
-    """u of a control body; one pass for the encoder's own rows of four floats, the
-    exact check of each row for anything else (the same outcome: see _floats)."""
-    if all(type(r) is list and len(r) == 4 for r in rows) and \
-            all(type(x) is float for r in rows for x in r):
-        u = np.array(rows)
-        if np.isfinite(u).all():
-            return u
+    """u of a control body; one pass for the encoder's own rows of four floats (a finite
+    sum, as in _floats), the exact check of each row for anything else (the same outcome:
+    tests/test_codec_properties.py)."""
+    if all(type(r) is list and len(r) == 4 for r in rows):
+        flat = list(chain.from_iterable(rows))
+        if set(map(type, flat)) == {float} and math.isfinite(sum(flat)):
+            return np.array(flat).reshape(len(rows), 4)
     return np.array([_floats_exact(r, 4, "u row") for r in rows])
 
 
@@ -392,7 +393,19 @@ def _split(raw: bytes) -> _Parts:
                   raw[end + 1:hop_end] if signed else None, raw[hop_end:] if hop else None)
 
 
-def _parse(head: bytes) -> tuple[Message, int]:
+class HopHead(NamedTuple):
+    """What the relay reads of a packet: its kind's class, header and flight id; the body
+    is left unread (it is the receiver's to check, and costs most of a control packet's
+    parse)."""
+    kind: type
+    uav_id: str
+    tick: int
+    t_ns: int
+    flight: int
+
+
+def _head(head: bytes) -> tuple[type, Header, int, list[Any]]:
+    """The message array unpacked, its kind, header and flight id checked; the body not."""
     try:
         obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for garbage
@@ -406,13 +419,29 @@ def _parse(head: bytes) -> tuple[Message, int]:
     flight = _int(obj[2], "flight_id", 0, MAX_FLIGHT_ID)
     h = Header(_str(obj[1], "uav_id", 128), _int(obj[3], "tick", 0, MAX_TICK),
                _int(obj[4], "t_ns", 0, MAX_T_NS))
+    return cls, h, flight, obj
+
+
+def _parse(head: bytes) -> tuple[Message, int]:
+    cls, h, flight, obj = _head(head)
     return cls.from_body(h, obj[5:]), flight
+
+
+def _hop_head(head: bytes) -> HopHead:
+    cls, h, flight, _ = _head(head)
+    return HopHead(cls, h.uav_id, h.tick, h.t_ns, flight)
 
 
 def parse(raw: bytes) -> tuple[Message, int]:
     """(message, flight id) without checking who signed it: for reading one's own
     recordings (and the relay's insecure mode)."""
     return _parse(_split(raw).head)
+
+
+def peek(raw: bytes) -> HopHead:
+    """The insecure relay's read: :func:`parse` but for the body, which it leaves
+    unread."""
+    return _hop_head(_split(raw).head)
 
 
 HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE)     # what crosses the relay
@@ -479,16 +508,17 @@ class Codec:
         self._check(msg, flight, p.link)
         return msg
 
-    def decode_hop(self, raw: bytes) -> tuple[Message, int]:
-        """The relay's check: (message, flight id) of a packet that carries a valid hop tag
-        (any flight: the caller counts another flight's); the sender's tag is not its to
-        check."""
+    def decode_hop(self, raw: bytes) -> HopHead:
+        """The relay's check: the kind, header and flight id (any flight: the caller counts
+        another flight's) of a packet that carries a valid hop tag.  The sender's tag is
+        not its to check, and the body it leaves unread: what a hop-key holder signed is
+        forwarded for the receiver to refuse if it is malformed."""
         p = _split(raw)
         if self.keys is not None:
             if self.hop is None:
                 raise ValueError("this codec holds no hop key")
             self._check_hop(raw, p)
-        return _parse(p.head)
+        return _hop_head(p.head)
 
     def _check(self, msg: Message, flight: int, link: int) -> None:
         if self.keys is not None and ROLE_IDS[SENDER[msg.KIND]] != link:

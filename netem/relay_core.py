@@ -21,7 +21,7 @@ from cloudwing.common.packets import (
     DecodeError,
     RelayNotice,
     SensorPacket,
-    parse,
+    peek,
 )
 from cloudwing.netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
 from cloudwing.netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
@@ -95,8 +95,8 @@ class RelayCore:
     def _admit(self, channel: str, data: bytes) -> Any:
         """(tick, t_ns) of a packet this relay should give a fate, or what to do instead."""
         try:
-            msg, flight = self.codec.decode_hop(data) if self.codec.secure else parse(data)
-            tick, t_ns = msg.tick, msg.t_ns
+            head = self.codec.decode_hop(data) if self.codec.secure else peek(data)
+            tick, t_ns, flight = head.tick, head.t_ns, head.flight
         except DecodeError as exc:
             if self.codec.secure:         # a stranger's: neither forwarded nor answered
                 self.counts[channel][f"rejected_{exc.reason}"] += 1
@@ -106,7 +106,7 @@ class RelayCore:
         if flight != self.codec.flight_id:
             self.counts[channel]["wrong_flight"] += 1
             return [], [Decision(channel, tick, "wrong_flight")]
-        if type(msg) is not CHANNEL_KIND[channel]:
+        if head.kind is not CHANNEL_KIND[channel]:
             self.counts[channel]["wrong_channel"] += 1
             return [], [Decision(channel, tick, "wrong_channel")]
         newest = self.newest.get(channel, -1)

@@ -49,11 +49,13 @@ from cloudwing.common.packets import (
     ControlPacket,
     DecodeError,
     Handover,
+    HopHead,
     RelayControl,
     RelayNotice,
     RelayReply,
     SensorPacket,
     parse,
+    peek,
 )
 
 MESSAGE_TYPES = (SensorPacket, ControlPacket, AckPacket, RelayNotice, RelayControl, RelayReply,
@@ -75,8 +77,8 @@ RELAY = CODECS["relay"]
 DECODERS: dict[str, Callable[[bytes], Any]] = {
     "insecure": INSECURE.decode, **{r: c.decode for r, c in CODECS.items()},
     "parse": lambda raw: parse(raw)[0],
-    "insecure hop": lambda raw: INSECURE.decode_hop(raw)[0],
-    "relay hop": lambda raw: RELAY.decode_hop(raw)[0]}
+    "insecure hop": INSECURE.decode_hop,
+    "relay hop": RELAY.decode_hop}
 VERIFYING = (*CODECS, "relay hop")       # the decoders that check a tag
 
 CI = settings(derandomize=True, database=None, deadline=None,
@@ -325,19 +327,29 @@ def _hop_tag_only(raw: bytes, genuine: bytes, codec: Codec) -> bool:
             and raw[:-TAG_BYTES] == genuine[:-TAG_BYTES])
 
 
+def _head_of(msg: Any, flight: int) -> HopHead:
+    return HopHead(type(msg), msg.uav_id, msg.tick, msg.t_ns, flight)
+
+
 def check_decoders(raw: bytes, genuine: bytes | None = None) -> Report:
-    """Every decoder answers a message or a counted DecodeError; what one accepts is
-    also what ``parse`` reads (of this flight, unless from ``decode_hop``); a verifying
-    decoder accepts no mutation of ``genuine`` other than ``genuine`` itself."""
+    """Every decoder answers a message (the relay's ``decode_hop``: a header) or a counted
+    DecodeError; what one accepts is also what ``parse`` reads (of this flight, unless
+    from ``decode_hop``, which leaves the body unread: it reads what ``peek`` reads, and
+    a header that ``parse`` agrees with when it can read the body); a verifying decoder
+    accepts no mutation of ``genuine`` other than ``genuine`` itself."""
     r = Report(1)
     got = {name: _outcome(name, fn, raw, r.problems) for name, fn in DECODERS.items()}
     read = parse(raw) if isinstance(got["parse"], MESSAGE_TYPES) else None
     for name, msg in got.items():
-        if not isinstance(msg, (*MESSAGE_TYPES, Exception)):
+        hop = "hop" in name
+        if not isinstance(msg, (HopHead if hop else MESSAGE_TYPES, Exception)):
             r.problems.append(f"{name}: returned {type(msg).__name__} for {raw!r}")
-        if name == "parse" or not isinstance(msg, MESSAGE_TYPES):
+        if name == "parse" or isinstance(msg, Exception):
             continue
-        if read is None or read[0] != msg or (read[1] != FLIGHT and "hop" not in name):
+        if hop:
+            if msg != peek(raw) or (read is not None and msg != _head_of(*read)):
+                r.problems.append(f"{name}: read {msg!r} that peek/parse read as {read!r}")
+        elif read is None or read[0] != msg or read[1] != FLIGHT:
             r.problems.append(f"{name}: accepted {msg!r} that parse reads as {read!r}")
         if name in VERIFYING and genuine is not None and raw != genuine:
             where = r.gaps if _hop_tag_only(raw, genuine, CODECS.get(name, RELAY)) else r.problems
@@ -351,20 +363,24 @@ def check_round_trip(msg: Any) -> Report:
     type, the exact bytes of the documented layout, and ``parse`` agrees."""
     r = Report()
     hop = [RELAY.decode_hop] if msg.KIND in HOP_KINDS else []
-    for tx, rxs, reads in ((sender(msg), [c.decode for c in RECEIVERS[msg.KIND]], [parse, *hop]),
-                           (INSECURE, [INSECURE.decode, lambda b: INSECURE.decode_hop(b)[0]],
-                            [parse])):
+    for tx, rxs, reads, heads in ((sender(msg), [c.decode for c in RECEIVERS[msg.KIND]],
+                                   [parse], hop),
+                                  (INSECURE, [INSECURE.decode], [parse],
+                                   [INSECURE.decode_hop, peek])):
         r.inputs += 1
         try:
             raw = tx.encode(msg)
             outs = [rx(raw) for rx in rxs]
             read = [fn(raw) for fn in reads]
+            headers = [fn(raw) for fn in heads]
         except Exception as exc:  # a failed round trip, whatever the exception
             r.problems.append(f"{type(exc).__name__}: {exc} round-tripping {msg!r}")
             continue
         if raw != expected_frame(msg, tx.secure):
             r.problems.append(f"{raw!r} is not the documented frame of {msg!r}")
         r.problems += [f"read flight {f} != {FLIGHT}" for _, f in read if f != FLIGHT]
+        r.problems += [f"read header {h!r} of {msg!r}" for h in headers
+                       if h != _head_of(msg, FLIGHT)]
         outs += [m for m, _ in read]
         r.problems += [f"decoded {out!r} != {msg!r}" for out in outs
                        if type(out) is not type(msg) or out != msg]
@@ -441,7 +457,7 @@ def _reason(fn: Callable[[bytes], Any], raw: bytes) -> str:
         return exc.reason
     except Exception as exc:  # reported, not raised, so the fuzzer can count it
         return f"{type(exc).__name__}: {exc}"
-    return f"flight {got[1]}" if isinstance(got, tuple) else "verified"
+    return f"flight {got.flight}" if isinstance(got, HopHead) else "verified"
 
 
 def check_foreign(msg: Any, keys: dict[str, bytes], flight: int) -> Report:
@@ -614,6 +630,7 @@ def test_fast_float_and_int_checks_agree_with_the_exact_ones(v):
 @example([[0.0, float("nan"), 1.0, 2.0]], [0])
 @example([[0.0, 1.0, 2.0, 3.0], [float("inf"), 1.0, 2.0, 3.0]], [-1, 2**63])
 @example([[0.0, 1.0, 2.0, True]], [True])
+@example([[1e308, 1e308, 1.0, 2.0]], [0])           # finite, but their sum overflows
 def test_fast_control_rows_and_stamps_agree_with_the_exact_checks(rows, T):
     from cloudwing.common import packets as P
     assert _verdict(P._rows, rows) == _verdict(

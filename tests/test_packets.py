@@ -25,6 +25,7 @@ from cloudwing.common.packets import (
     RelayReply,
     SensorPacket,
     parse,
+    peek,
 )
 
 MESSAGES = [
@@ -127,7 +128,8 @@ def test_the_relay_checks_the_hop_tag_but_cannot_make_a_packet_the_uav_accepts()
     raw = cloud.encode(MESSAGES[1])
     assert uav.decode(raw) == MESSAGES[1]
     assert _reason(relay, raw) == "bad_mac"                    # it holds no link key
-    assert relay.decode_hop(raw) == (MESSAGES[1], FLIGHT)      # but knows it is this flight's
+    head = relay.decode_hop(raw)                               # but knows it is this flight's
+    assert (head.kind, head.tick, head.flight) == (ControlPacket, MESSAGES[1].tick, FLIGHT)
     stranger = generate("uav1").codec("cloud", FLIGHT)
     with pytest.raises(DecodeError) as exc:
         relay.decode_hop(stranger.encode(MESSAGES[1]))
@@ -140,8 +142,22 @@ def test_the_relay_checks_the_hop_tag_but_cannot_make_a_packet_the_uav_accepts()
     body[end - 6] ^= 1                                         # alter the last float ...
     body[end - 4:end] = struct.pack(">I", zlib.crc32(bytes(body[:end - 4])))
     body[-16:] = hmac.new(KEYS.keys["hop"], bytes(body[:-16]), hashlib.sha256).digest()[:16]
-    assert relay.decode_hop(bytes(body))[1] == FLIGHT          # ... the hop tag re-made
+    assert relay.decode_hop(bytes(body)).flight == FLIGHT      # ... the hop tag re-made
     assert _reason(uav, bytes(body)) == "bad_mac"              # the sender's tag fails
+
+
+def test_the_relay_reads_the_header_and_leaves_the_body_to_the_receiver():
+    """The relay's fate needs kind, tick and flight; a body a hop-key holder signed is
+    forwarded unread, and the receiver refuses it if it is malformed."""
+    cloud, uav, relay = KEYS.codec("cloud"), KEYS.codec("uav"), KEYS.codec("relay")
+    u = np.zeros((3, 4))
+    u[1, 2] = np.nan
+    raw = cloud.encode(ControlPacket.from_array("uav1", 7, 140, 20, u))
+    assert _reason(uav, raw) == "non_finite"
+    head = relay.decode_hop(raw)
+    assert (head.kind, head.uav_id, head.tick, head.t_ns) == (ControlPacket, "uav1", 7, 140)
+    insecure = INSECURE.encode(ControlPacket.from_array("uav1", 7, 140, 20, u))
+    assert peek(insecure)[:4] == head[:4] and _reason(INSECURE, insecure) == "non_finite"
 
 
 def test_a_packet_is_readable_and_garbage_says_why():
