@@ -526,14 +526,17 @@ class CloudFlight:
         ct = cloud.on_sensor(k, pkt)
         t1 = time.perf_counter()
         self.mu_log.append(ct.mu)
-        behind = sensors.newest > k + 1        # catching up after an outage: do not send
+        # catching up after an outage (real time): do not send, nor wait for the ACK.  In
+        # lockstep every ACK comes (or the relay's notice of it): a standby that lags
+        # behind the UAV waits for each, or its Bc and KFLN would leave the commander's
+        behind = sensors.newest > k + 1
         t_ns = k * self.Ts_ns if self.lockstep else time.time_ns()
         self.pending, self.sent = (ct, t_ns, t1 - t0), False
         raw = self.publish() if self.alive["uav"] and not behind and self.commanding else None
         if rec is not None:
             telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
         self.phase = "ack"
-        if behind or not self.alive["uav"]:
+        if (behind and not self.lockstep) or not self.alive["uav"]:
             self.on_ack()
             return False
         return True

@@ -299,3 +299,38 @@ def test_a_lost_done_is_sent_again_until_the_commander_that_stepped_down_answers
     assert j.done_acked and j.done_sends == 1 and a.await_done is None
     assert fleet.tokens[0] == "standby" and b.left_at is not None
     assert set(taken) == {0, next_epoch(0, 3)} and np.array_equal(states, REF[:250])
+
+
+def test_a_standby_that_lags_behind_still_waits_for_each_ack_in_lockstep():
+    """A standby behind the UAV (the sensor packets of later ticks are in, their ACKs not
+    yet) waits for each tick's ACK in lockstep, as the commander does.  It used to step Bc
+    without it (the real-time rule for catching up after an outage), count the ACK late
+    when it came, and so fly differently from the commander after a takeover (the rare
+    5e-8 m mismatch of tests/test_fleet.py's join test)."""
+    fleet = Fleet()
+    a, b = fleet.clouds
+    uav, ucodec = UavFrontEnd(AF, SC, 0), KEYS.codec("uav")
+    sensors, acks = [], []                # the standby's arrivals, held back three ticks
+    # (once it flies: a Cloud starts from the newest packet it sees)
+    for k in range(90):
+        raw = ucodec.encode(uav.sense(k, 0))
+        a.pump("sensor", Arrival(("uav1", "sensor"), 0, 0, raw))
+        a.advance(time.monotonic_ns())
+        ack = ucodec.encode(uav.act(k, [ucodec.decode(r) for r in fleet.pubs[0]], 0))
+        fleet.pubs[0].clear()
+        a.pump("ack", Arrival(("uav1", "ack"), 0, 0, ack))
+        a.advance(time.monotonic_ns())
+        uav.advance()
+        sensors.append(raw)
+        acks.append(ack)
+        if k < 10 or k % 3 == 2:          # its sensor packets first, then the ACKs
+            for ch, held in (("sensor", sensors), ("ack", acks)):
+                for r in held:
+                    b.pump(ch, Arrival(("uav1", ch), 0, 0, r))
+                b.advance(time.monotonic_ns())
+                held.clear()
+    assert b.k == a.k == 90 and "late" not in b.rx["ack"], b.rx["ack"]
+    for x, y in ((b.cloud.s_lon, a.cloud.s_lon), (b.cloud.s_lat, a.cloud.s_lat)):
+        assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P)
+    bs, as_ = b.cloud.bc.state(), a.cloud.bc.state()
+    assert (bs["tick"], bs["i"]) == (as_["tick"], as_["i"]) and np.array_equal(bs["u"], as_["u"])
