@@ -146,7 +146,7 @@ class Recorder:
     def _flush(self, block: bool) -> None:
         self._last = time.monotonic()
         self._full = False
-        sent, gone = 0, False
+        sent, gone = 0, ""
         with memoryview(self._buf) as view:
             while sent < len(view):
                 try:
@@ -156,13 +156,12 @@ class Recorder:
                         self._full = True
                         break
                     time.sleep(0.001)
-                except OSError as exc:
-                    if exc.errno != errno.EPIPE:
-                        raise
-                    gone = True
+                except OSError as exc:      # never into the node's loop: counted, said
+                    gone = ("the writer process is gone" if exc.errno == errno.EPIPE
+                            else f"could not write to the writer process ({exc.strerror})")
                     break
         if gone:
-            self.error = "the writer process is gone"
+            self.error = gone
             self.lost_bytes += len(self._buf) - sent
             self._buf.clear()
         else:

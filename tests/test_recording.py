@@ -241,6 +241,28 @@ def test_missing_target_is_an_error():
     assert out.returncode == 2 and "no such file" in out.stderr
 
 
+def test_a_failing_pipe_write_is_counted_not_raised(tmp_path):
+    """Recorder.write never raises in the node's loop: an OSError other than a closed
+    pipe (here EBADF, a descriptor the pipe's write cannot use) is the recording's
+    error, and what follows is counted, as after a writer that died."""
+    import os
+
+    from cloudwing.common.recorder import Recorder
+
+    rec = Recorder(tmp_path / "e.mcap", "t", announce=False)
+    rec.signal("/x", {"type": "object"})
+    pipe, rec._w = rec._w, os.open(os.devnull, os.O_RDONLY)   # writes fail with EBADF
+    try:
+        rec.write("/x", 0, {"tick": 0})
+        rec._flush(block=False)
+        rec.write("/x", 1, {"tick": 1})
+    finally:
+        os.close(rec._w)
+        rec._w = pipe
+    assert rec.error and "could not write" in rec.error and rec.lost == 1, (rec.error, rec.lost)
+    rec.close()
+
+
 def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     from cloudwing.common.recorder import Recorder
 
