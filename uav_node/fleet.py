@@ -143,8 +143,6 @@ class UavFleet:
             m.look_for_cloud(k)
         self.pace(t_k, active)
         sent = [m.begin(k, self.pubs[m.s.uav_id][0]) for m in active]
-        for m in active:              # tick k-1's records, while the y(k) are on their way
-            m.write_records()
         self.await_all(k, t_k, active)
         for m, t_sent in zip(active, sent, strict=True):
             if not m.finish(k, t_sent, self.pubs[m.s.uav_id][1]):
@@ -176,8 +174,6 @@ class UavFleet:
                 if (k + 1) * self.sc.flight.Ts_s >= next_progress:
                     next_progress += self.s.progress_every_s
                     self.progress(k, active)
-            for m in members:
-                m.write_records()
             wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu0
         finally:
             self.node.close()

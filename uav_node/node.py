@@ -80,7 +80,6 @@ class UavNode:
         self.Ts_ns = int(round(self.Ts * 1e9))
         self.lockstep = s.timing == "lockstep"
         self.record = TickRecord(sc.ticks, self.Ts, N_PLANT)
-        self.records: tuple[Any, ...] | None = None   # the last tick's, until written
         self.control = TickInbox()
         self.envelope = StopEnvelope(sc.stability, sc.flight.airspeed_mps)
         self.k = 0                     # the tick being flown: the acceptance window's anchor
@@ -231,7 +230,6 @@ class UavNode:
         self.look_for_cloud(k)
         t_k = self.pace(k)
         sent = self.begin(k, pub_s)
-        self.write_records()          # tick k-1's, while y(k) is on its way
         self.await_control(k, t_k)
         return self.finish(k, sent, pub_a)
 
@@ -254,9 +252,8 @@ class UavNode:
 
     def finish(self, k: int, sent: int, pub_a: Any) -> bool:
         """Tick k's actuation: every control packet that came into Ba, the ACK out, the
-        records (written by write_records); False when the flight must stop (it left the
-        envelope)."""
-        uav = self.uav
+        records; False when the flight must stop (it left the envelope)."""
+        uav, rec = self.uav, self.rec
         arrived = self.control.take_all(k)
         latency = float("nan")
         for pkt, t_arr in arrived:
@@ -269,29 +266,17 @@ class UavNode:
         self.account_offers(k, arrived, ba_before)
         raw = self.codec.encode(ack)
         pub_a.put(raw)
+        h_ref = self.href(k)
+        if rec is not None:
+            telemetry.write_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
+                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
+                                 self.sc.view)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
-        # the records of tick k are written once y(k+1) has left (write_records): in
-        # lockstep that tick waits on the Cloud, not on this node's file
-        self.records = (k, telemetry.moment(uav), raw, ack.acked_tick, ack.t_ns, on_time,
-                        latency)
+        telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         if self.diverged(k):          # x(k), as the in-process loop checks it
-            self.write_records()
             return False
         uav.advance()
         return True
-
-    def write_records(self) -> None:
-        """The recording's channels and the trajectory's row of the last finished tick."""
-        if self.records is None:
-            return
-        k, m, raw, acked, t_ack, on_time, latency = self.records
-        self.records = None
-        h_ref = self.href(k)
-        if self.rec is not None:
-            telemetry.write_tick(self.rec, k * self.Ts_ns if self.lockstep else t_ack, k,
-                                 self.Ts, m, raw, acked, h_ref, on_time, latency,
-                                 self.sc.view)
-        telemetry.record_tick(self.record, k, m, h_ref, on_time, latency)
 
     def account_offers(self, k: int, arrived: list[Any], ba_before: int) -> None:
         """Each packet offered to Ba: used (taken, on time or late) or displaced (Ba held a
@@ -332,7 +317,7 @@ class UavNode:
         return False
 
     def progress(self, k: int) -> None:
-        n, uav = k + 1, self.uav
+        n, uav = self.record.n, self.uav
         self.say(f"t = {n * self.Ts:5.1f} s  h = {-uav.x[D]:6.1f} m (ref {self.href(k):.0f})  "
                  f"control on time {self.counts['control_on_time'] / max(n, 1):.0%}"
                  + ("  SAFE MODE" if uav.safe_mode else ""))
@@ -359,7 +344,6 @@ class UavNode:
                 if (k + 1) * self.Ts >= next_progress:
                     next_progress += s.progress_every_s
                     self.progress(k)
-            self.write_records()
             self.counts["wall_s"] = time.perf_counter() - t_start
             self.counts["process_cpu_s"] = time.process_time() - cpu_start   # bench/
         finally:

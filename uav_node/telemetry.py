@@ -4,9 +4,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
-
-import numpy as np
+from typing import Any
 
 from cloudwing.common import wellknown
 from cloudwing.common.channels import INPUTS, MEAS, STATE
@@ -19,32 +17,15 @@ from cloudwing.uav_node.frontend import UavFrontEnd
 from cloudwing.uav_node.plant import SERVO0
 
 
-class Moment(NamedTuple):
-    """The front-end's signals of one tick (after ``act``), as they are recorded.  The
-    arrays are references, not copies: the front-end rebinds x, y and u_a every tick and
-    never writes into them, so a tick's records can be written after the plant has stepped
-    on (the UAV node writes them once the next sensor packet has left)."""
-    x: np.ndarray
-    y: np.ndarray
-    u_a: np.ndarray
-    ba_tick: int
-    ba_index: int
-    safe_mode: bool
-
-
-def moment(uav: UavFrontEnd) -> Moment:
-    return Moment(uav.x, uav.y, uav.u_a, uav.ba.tick, uav.ba.index, uav.safe_mode)
-
-
-def record_tick(rec: TickRecord, k: int, uav: Moment, h_ref: float, on_time: bool,
+def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time: bool,
                 latency_us: float) -> None:
     x, u, y = uav.x, uav.u_a, uav.y
     rec.add_uav(k, x, (k * rec.Ts, -x[D], h_ref, x[THETA], x[PHI], y[Y_PSI], y[Y_VA], on_time,
-                       uav.ba_tick, uav.ba_index, uav.safe_mode, u[0], u[1], u[2], u[3],
+                       uav.ba.tick, uav.ba.index, uav.safe_mode, u[0], u[1], u[2], u[3],
                        x[SERVO0], latency_us))
 
 
-def truth(k: int, Ts: float, uav: Moment, h_ref: float) -> dict[str, Any]:
+def truth(k: int, Ts: float, uav: UavFrontEnd, h_ref: float) -> dict[str, Any]:
     x = uav.x.tolist()
     return {"tick": k, "t_s": k * Ts, "state": dict(zip(STATE, x, strict=True)),
             "h_m": -x[D], "h_ref_m": h_ref, "airspeed_m_s": float(uav.y[Y_VA])}
@@ -54,16 +35,16 @@ def sensors(k: int, y: Any) -> dict[str, Any]:
     return {"tick": k, "y": dict(zip(MEAS, y.tolist(), strict=True))}
 
 
-def actuators(k: int, uav: Moment, acked: int, on_time: bool,
+def actuators(k: int, uav: UavFrontEnd, acked: int, on_time: bool,
               latency_us: float) -> dict[str, Any]:
     return {"tick": k, "u_a": dict(zip(INPUTS, uav.u_a.tolist(), strict=True)),
-            "ba_tick": int(uav.ba_tick), "ba_index": int(uav.ba_index), "acked_tick": acked,
+            "ba_tick": int(uav.ba.tick), "ba_index": int(uav.ba.index), "acked_tick": acked,
             "ack": int(acked == k), "on_time": int(on_time),
             "latency_us": latency_us if math.isfinite(latency_us) else None,
             "safe_mode": bool(uav.safe_mode)}
 
 
-def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: Moment, ack_raw: bytes,
+def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
                acked: int, h_ref: float, on_time: bool, latency_us: float,
                view: ViewSettings | None = None) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``); every

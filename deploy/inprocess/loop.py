@@ -105,8 +105,7 @@ def fly(sc: Scenario, seed: int | None = None, af: Airframe | None = None,
         step_us = (t2 - t1 + pc() - t3) * 1e6
         if tap:
             tap.bc(bt)
-        uav_telemetry.record_tick(rec, k, uav_telemetry.moment(uav), ct.h_ref_m, on_time,
-                                  float("nan"))
+        uav_telemetry.record_tick(rec, k, uav, ct.h_ref_m, on_time, float("nan"))
         cloud_telemetry.record_tick(rec, ct, bt, step_us)
         x = uav.x
         if stop_when_diverged and not envelope.contains(-x[D] - ct.h_ref_m, x[THETA], x[PHI],
