@@ -368,7 +368,7 @@ class CloudFlight:
                     self.phase = "start"          # UAV gone: wait for it without publishing
                     return None
                 if not self.on_sensor():
-                    continue                      # behind, or the UAV gone: no ACK to wait for
+                    continue                      # behind (real time) or the UAV gone: no ACK
             if self.phase == "ack":
                 if self.waiting(self.acks, s.ack_deadline, "ack_deadline_misses", now):
                     return self.deadline

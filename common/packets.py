@@ -434,7 +434,7 @@ def _hop_head(head: bytes) -> HopHead:
 
 def parse(raw: bytes) -> tuple[Message, int]:
     """(message, flight id) without checking who signed it: for reading one's own
-    recordings (and the relay's insecure mode)."""
+    recordings."""
     return _parse(_split(raw).head)
 
 

@@ -48,7 +48,10 @@ class Decision:
                 "delay_s": self.delay_s, "release_tick": self.release_tick}
 
 
-MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory)
+MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory) ...
+# ... and their bytes: the relay reads only a packet's header, so a held packet may be up to
+# MAX_PACKET_BYTES whatever its kind (a stranger's junk body, when insecure)
+MAX_HELD_BYTES = 8 << 20
 STALE_TICKS = 256        # packets older than this behind the newest of their channel
 CHANNEL_KIND = {"sensor": SensorPacket, "control": ControlPacket, "ack": AckPacket}
 
@@ -56,10 +59,11 @@ CHANNEL_KIND = {"sensor": SensorPacket, "control": ControlPacket, "ack": AckPack
 @dataclass
 class RelayCore:
     """``counts`` per channel: every packet taken in lands in exactly one of delivered,
-    delayed, dropped, corrupted, undecodable (insecure), rejected_<reason> (secure: no
-    valid hop tag), wrong_flight, wrong_channel, stale (a replay of the flight's past),
-    held_full; ``duplicated`` counts the extra copies of delivered ones and ``received``
-    all taken in."""
+    delayed, dropped, corrupted, undecodable (insecure: its frame or header unreadable),
+    rejected_<reason> (secure: no valid hop tag, or its header unreadable), wrong_flight,
+    wrong_channel, stale (a replay of the flight's past), held_full (lockstep: MAX_HELD
+    packets or MAX_HELD_BYTES held); ``duplicated`` counts the extra copies of delivered
+    ones and ``received`` all taken in."""
     profile: Profile
     seed: int
     Ts_s: float
@@ -75,6 +79,7 @@ class RelayCore:
         self.newest: dict[str, int] = {}
         self.set_profile(self.profile)
         self.held = {c: defaultdict(list) for c in CHANNEL_NAMES}
+        self.held_bytes = dict.fromkeys(CHANNEL_NAMES, 0)
         self.counts = {c: defaultdict(int) for c in CHANNEL_NAMES}
 
     def set_profile(self, profile: Profile) -> None:
@@ -122,7 +127,9 @@ class RelayCore:
         no link key (the receiver checks the sender's tag); it checks the hop tag, so a
         stranger's packet is neither forwarded nor turned into a notice, and it keeps
         other flights' packets off this flight's receive keys.  Insecure: it forwards what
-        it cannot read, for the receiver to count."""
+        it cannot read, for the receiver to count.  Only the header is read (kind, tick,
+        flight): a body is the receiver's to check, so a packet with a readable header and
+        a malformed body gets a fate like any other."""
         self.counts[channel]["received"] += 1
         admitted = self._admit(channel, data)
         if isinstance(admitted[0], list):          # refused, or forwarded unread
@@ -134,6 +141,7 @@ class RelayCore:
             held = self.held[channel]
             for t in sorted(t for t in held if t <= tick):
                 for d in held.pop(t):
+                    self.held_bytes[channel] -= len(d)
                     emits.append(Emit(channel, d))
                     decisions.append(Decision(channel, tick, "released", release_tick=t))
         fate = self.fates[channel].decide(tick)
@@ -154,7 +162,8 @@ class RelayCore:
         copies = 2 if fate.duplicate else 1
         if self.lockstep:
             d_ticks = delay_ticks(fate.delay_s, self.Ts_s) if fate.delay_s else 0
-            if d_ticks > 0 and sum(map(len, self.held[channel].values())) >= MAX_HELD:
+            if d_ticks > 0 and (sum(map(len, self.held[channel].values())) >= MAX_HELD or
+                                self.held_bytes[channel] + copies * len(data) > MAX_HELD_BYTES):
                 c["held_full"] += 1
                 decisions.append(Decision(channel, tick, "held_full"))
                 emits.append(self._notice(channel, tick, t_ns, "dropped"))
@@ -165,6 +174,7 @@ class RelayCore:
             if d_ticks > 0:
                 c["delayed"] += 1
                 self.held[channel][tick + d_ticks].extend([data] * copies)
+                self.held_bytes[channel] += copies * len(data)
                 emits.append(self._notice(channel, tick, t_ns, "delayed"))
                 decisions.append(Decision(channel, tick, "delayed", fate.delay_s,
                                           tick + d_ticks))

@@ -97,3 +97,30 @@ def test_packaged_profiles_load():
     for name in ("lossless", "bernoulli30", "ge_bursty", "wifi_jitter", "late_control"):
         p = load_profile(name)
         assert p.ack.loss.model == "none", "ACKs are lossless in every packaged profile"
+
+
+def test_relay_core_lockstep_holds_a_bounded_number_of_bytes():
+    """The relay reads only a header, so a held packet can carry any body up to the
+    packet limit: a stranger's large junk bodies (insecure relay, one tick, a delay
+    profile) fill the held store only up to MAX_HELD_BYTES; the rest is held_full."""
+    import zlib
+
+    import msgpack
+
+    from cloudwing.common.packets import K_SENSOR, SCHEMA_VERSION
+    from cloudwing.netem.relay_core import MAX_HELD_BYTES
+
+    head = bytes((SCHEMA_VERSION, 0)) + msgpack.packb(
+        [K_SENSOR, "uav1", 0, 5, 100_000_000, b"x" * 60_000], use_bin_type=True)
+    junk = head + zlib.crc32(head).to_bytes(4, "big")
+    prof = Profile(sensor=ChannelSpec(delay_ms=1000.0))          # held 50 ticks
+    core = RelayCore(prof, seed=0, Ts_s=0.02, lockstep=True, uav_id="uav1", codec=CODEC)
+    for _ in range(300):
+        core.process("sensor", junk, 0)
+    c = core.counts["sensor"]
+    held = sum(map(len, core.held["sensor"].values()))
+    assert c["delayed"] == held and held * len(junk) == core.held_bytes["sensor"]
+    assert core.held_bytes["sensor"] <= MAX_HELD_BYTES < (held + 1) * len(junk)
+    assert c["held_full"] == 300 - held > 0
+    core.process("sensor", _sensor(60), 0)                       # releases them all
+    assert core.held_bytes["sensor"] == len(_sensor(60)) and held > 0
