@@ -46,6 +46,11 @@ class FlightSettings:
     inertia_scale: float = setting(1.0, "plant inertia factor", min=0.5, max=1.5)
     airframe: str = setting("ultrastick25e", "packaged airframe name or path to a TOML file")
 
+    def validate(self, source: str, prefix: str) -> None:
+        if round(self.duration_s / self.Ts_s) < 1:     # Scenario.ticks
+            raise ConfigError(source, f"{prefix}.duration_s", f"must be at least one tick "
+                              f"(Ts_s = {self.Ts_s:g} s), got {self.duration_s:g}")
+
 
 @dataclass(frozen=True)
 class ReferenceSettings:

@@ -80,6 +80,24 @@ def test_a_bad_set_is_blamed_on_set_not_on_the_scenario_file():
     assert "paper.toml" not in out.stderr
 
 
+
+@pytest.mark.parametrize("argv,says", [
+    (["--set", "nosuch.x=1"], "--set: 'nosuch' is not a known setting"),
+    (["--set", "mpc=1"], "--set: 'mpc' must be a table"),
+    (["--duration-s", "0"], "command line: '--duration-s' must be > 0.0"),
+    (["--duration-s", "0.01"], "command line: '--duration-s' must be at least one tick"),
+    (["--duration-s", "nan"], "command line: '--duration-s' must be finite"),
+])
+def test_a_bad_flag_is_blamed_on_the_flag(argv, says):
+    """A newcomer's check: an unknown --set section, and a --duration-s out of range or of
+    no tick at all (which ended in a traceback), named the scenario file."""
+    from tests.distributed import cloudwing
+
+    out = cloudwing("sim", *argv)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert says in out.stderr and "paper.toml" not in out.stderr, out.stderr
+
+
 @pytest.mark.parametrize("action,has,lacks", [
     (("relay", "set"), ["--profile", "--keys", "--fleet"], ["--duration-s", "--seed",
                                                              "--controller", "--mcap"]),

@@ -16,6 +16,17 @@ def _rate(name: str, v: float | None) -> float | None:
     return v
 
 
+# the scenario keys the flags set (a bad value is the flag's, not the file's)
+_FLAGS = (("flight.duration_s", "--duration-s", "duration_s"),
+          ("controller", "--controller", "controller"),
+          ("network.profile", "--profile", "profile"))
+
+
+def _overlap(key: str, set_key: str) -> bool:
+    """``key`` (of an error) is ``set_key`` or a section of it, or lies inside it."""
+    return key == set_key or set_key.startswith(key + ".") or key.startswith(set_key + ".")
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     over: dict[str, Any] = parse_set(getattr(args, "set", []) or [])
     net: dict[str, Any] = {}
@@ -40,11 +51,15 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         over["controller"] = args.controller
     if args.duration_s is not None:
         over = merge(over, {"flight": {"duration_s": args.duration_s}})
-    set_keys = {item.split("=", 1)[0].strip() for item in getattr(args, "set", []) or []}
+    set_keys = [item.split("=", 1)[0].strip() for item in getattr(args, "set", []) or []]
     try:
         sc = load_scenario(args.scenario, over)
-    except ConfigError as exc:
-        if exc.key in set_keys:           # the user's --set, not the scenario file, is wrong
+    except ConfigError as exc:            # a flag, not the scenario file, is wrong: name it
+        given = {key: flag for key, flag, attr in _FLAGS if getattr(args, attr) is not None}
+        flag = given.get(exc.key)
+        if flag is not None:
+            raise ConfigError("command line", flag, exc.detail) from None
+        if any(_overlap(exc.key, k) for k in set_keys):
             raise ConfigError("--set", exc.key, exc.detail) from None
         raise
     if sc.network.profile:
