@@ -49,6 +49,7 @@ NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 Mi
 READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if granted)
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
+DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
 
@@ -58,8 +59,13 @@ class Recorder:
     def __init__(self, output: str | Path, node: str, *,
                  metadata: dict[str, dict[str, str]] | None = None,
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
-                 announce: bool = True, time_origin_ns: int = 0) -> None:
+                 announce: bool = True, time_origin_ns: int = 0,
+                 lossless: bool = False) -> None:
         self.node = node
+        # lossless (an in-process sim, a lockstep node: exactness, not timeliness): past
+        # MAX_PENDING the caller waits for the writer, now at a normal share of the CPU,
+        # instead of dropping; a real-time node never waits (it drops and counts)
+        self.lossless = lossless
         # added to every log time: virtual times (k*Ts in lockstep) start at the flight's
         # real start, not at 1970; 0 in real time, where log times are the wall clock
         self.time_origin_ns = time_origin_ns
@@ -128,9 +134,15 @@ class Recorder:
             self.lost += 1
             return
         buf = self._buf
-        if len(buf) >= MAX_PENDING:       # the writer cannot keep up: refuse whole messages
-            self.dropped += 1             # (never a frame's tail: the stream stays framed)
-            return
+        if len(buf) >= MAX_PENDING:       # the writer cannot keep up
+            if not self.lossless:         # refuse whole messages (never a frame's tail:
+                self.dropped += 1         # the stream stays framed)
+                return
+            _foreground(self._proc.pid)
+            self._flush(block=True)
+            if self.error is not None:
+                self.lost += 1
+                return
         if not isinstance(data, bytes | bytearray):
             data = orjson.dumps(data, option=_ORJ)
         buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
@@ -170,9 +182,12 @@ class Recorder:
     def end_input(self) -> None:
         """Send what is left and close the pipe: the writer then finishes the file.  A
         fleet's recorders are all ended before any is waited for (:meth:`close`), so
-        their writers finish together."""
+        their writers finish together.  Messages it had to drop are named in the file
+        (metadata ``recorder_dropped``), so a reader knows the file is incomplete."""
         if self._w < 0:
             return
+        if self.dropped:
+            self._ctl(K_META, {"name": DROPPED_META, "data": {"messages": str(self.dropped)}})
         try:
             self._flush(block=True)
         finally:

@@ -263,6 +263,41 @@ def test_a_failing_pipe_write_is_counted_not_raised(tmp_path):
     rec.close()
 
 
+def test_a_lossless_recorder_waits_and_a_lossy_one_names_its_drops(tmp_path):
+    """A newcomer's check: `sim --duration-s 300 --mcap` dropped a third of its messages
+    (the in-process flight outruns the writer), and report then judged the flight by
+    the gap.  A lossless recorder (sim, lockstep nodes) waits for its writer instead; a
+    real-time one still drops, and the file says how many (metadata recorder_dropped)."""
+    import os
+    import signal
+    import threading
+
+    from cloudwing.common.recorder import DROPPED_META, MAX_PENDING, Recorder, read_metadata
+
+    blob = {"pad": "x" * 4000}
+    n = 2 * MAX_PENDING // 4000                 # twice what may wait for the writer
+    for lossless in (True, False):
+        rec = Recorder(tmp_path / f"{lossless}.mcap", "t", announce=False, lossless=lossless)
+        rec.signal("/x", {"type": "object"})
+        os.kill(rec._proc.pid, signal.SIGSTOP)  # a writer that cannot keep up at all
+        wake = threading.Timer(1.0, os.kill, (rec._proc.pid, signal.SIGCONT))
+        wake.start()                            # ... for a second
+        try:
+            for k in range(n):
+                rec.write("/x", k, {"tick": k, **blob})
+        finally:
+            wake.cancel()
+            os.kill(rec._proc.pid, signal.SIGCONT)
+        rec.close()
+        got = sum(1 for _ in iter_file(tmp_path / f"{lossless}.mcap"))
+        meta = read_metadata(tmp_path / f"{lossless}.mcap")
+        if lossless:
+            assert rec.dropped == 0 and got == n and DROPPED_META not in meta
+        else:
+            assert rec.dropped > 0 and got == n - rec.dropped
+            assert meta[DROPPED_META] == {"messages": str(rec.dropped)}
+
+
 def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     from cloudwing.common.recorder import Recorder
 

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
         origin = time.time_ns()                    # virtual times from the real start
         rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
             sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1", origin),
-            time_origin_ns=origin)
+            time_origin_ns=origin, lossless=True)     # offline: wait rather than drop
         register(rec, "all", "uav1")
     try:
         flight = fly(sc, recorder=rec)

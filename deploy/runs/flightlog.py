@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.recorder import FIELDS_SUFFIX, RecordingError, iter_file, read_metadata
+from cloudwing.common.recorder import (
+    DROPPED_META,
+    FIELDS_SUFFIX,
+    RecordingError,
+    iter_file,
+    read_metadata,
+)
 from cloudwing.common.scenario import Scenario
 from cloudwing.common.settings import build
 
@@ -32,6 +38,7 @@ class FlightLog:
     signals: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     keys: dict[str, str] = field(default_factory=dict)
     truncated: list[str] = field(default_factory=list)
+    incomplete: dict[str, int] = field(default_factory=dict)   # file -> messages dropped
     meta: dict[str, dict[str, str]] = field(default_factory=dict)   # every file's metadata
 
     def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
@@ -76,6 +83,7 @@ def load(target: str | Path) -> FlightLog:
     keys: dict[str, str] = {}
     meta: dict[str, dict[str, str]] = {}
     truncated: list[str] = []
+    incomplete: dict[str, int] = {}
     for f in files:
         n = 0
         try:
@@ -93,8 +101,14 @@ def load(target: str | Path) -> FlightLog:
                         keys[topic] = chmeta["zenoh_key"]
         except RecordingError as exc:
             raise CloudwingError(str(exc)) from None
-        for k, v in read_metadata(f).items():
+        file_meta = read_metadata(f)
+        for k, v in file_meta.items():
             meta.setdefault(k, v)
+        if DROPPED_META in file_meta:
+            incomplete[f.name] = int(file_meta[DROPPED_META].get("messages", 0))
+            print(f"warning: {f} is incomplete: its recorder dropped "
+                  f"{incomplete[f.name]} messages (the writer could not keep up)",
+                  file=sys.stderr)
         if _is_truncated(f):
             truncated.append(f.name)
             print(f"warning: {f} was cut short (a killed writer?); read {n} messages up to "
@@ -105,6 +119,7 @@ def load(target: str | Path) -> FlightLog:
     profile = json.loads(meta.get("profile", {}).get("json", "{}"))
     return FlightLog(files=files, scenario=sc, profile=profile, run=meta.get("run", {}),
                      raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated,
+                     incomplete=incomplete,
                      meta=meta)
 
 

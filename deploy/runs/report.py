@@ -61,6 +61,8 @@ def compute(log: FlightLog) -> dict[str, Any]:
     ack = log.series("/uav/actuators", "ack", ticks)
     args = (sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability)
     short = "the recording ends there"
+    if log.incomplete:                   # messages missing anywhere: not the flight's end
+        short += f" and is incomplete ({sum(log.incomplete.values())} messages dropped)"
     if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
         m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args, short=short) \
             if not np.all(np.isnan(h)) else {}
@@ -115,6 +117,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
                        if (m := log.meta.get(f"received_{node}"))}
     out["reconfigurations"] = log.signals.get("/cloud/reconfig", [])   # cloud set (#10)
     out["truncated_files"] = log.truncated
+    out["incomplete_files"] = log.incomplete
     out["scenario"] = sc.name
     out["controller"] = sc.controller
     out["seed"] = int(log.run.get("seed", sc.network.seed))

@@ -85,7 +85,7 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         origin = 0 if timing == "realtime" else run_time_origin(run_dir)
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
-                       time_origin_ns=origin)
+                       time_origin_ns=origin, lossless=timing != "realtime")
     from cloudwing.common.channels import register
 
     out: Any = rec
