@@ -488,6 +488,8 @@ class CloudFlight:
             self.restart()
         if self.left_at is not None:
             return False
+        if self.cloud is not None and self.k >= self.sc.ticks:
+            return False      # the UAV's last tick is sc.ticks - 1: no deadline after it
         if self.cloud is None and self.joining is not None:
             return False                   # a joining shard starts from the state it is given
         if self.cloud is None:

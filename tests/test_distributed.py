@@ -83,7 +83,9 @@ def test_realtime_flight_at_zero_loss_meets_its_deadlines(tmp_path):
     # catch a loop that misses as a rule, and hold while the CI machine is busy
     assert u["deadline_miss_rate"] < 0.25, u
     assert u["latency_sensor_to_actuator_us_p50"] is not None
-    assert res["cloud"]["ticks"] >= 490
+    # the Cloud flies the UAV's ticks, not on after them until the UAV's token goes (the
+    # demo's "sensor drops (at the Cloud)" counted those ticks as misses: 4.4 %, lossless)
+    assert 490 <= res["cloud"]["ticks"] <= 500 and res["cloud"]["published"] <= 500
 
 
 def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
