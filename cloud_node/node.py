@@ -132,6 +132,7 @@ class CloudFlight:
         self.lockstep = s.timing == "lockstep"
         self.sensors, self.acks = TickInbox(), TickInbox()
         self.reset = False
+        self.uav_seen = False          # its token once seen: a later one is "back"
         self.cloud: Cloud | None = None
         self.phase = "start"            # start | sensor | ack
         self.deadline: int | None = None   # monotonic ns the phase gives up at (None: unset)
@@ -266,7 +267,9 @@ class CloudFlight:
         elif ch == "alive":
             node_name, up = data
             if node_name == "uav":
-                self.say("UAV is back" if up else "UAV gone: no more control packets")
+                self.say(("UAV is back" if self.uav_seen else "UAV is up") if up
+                         else "UAV gone: no more control packets")
+                self.uav_seen = self.uav_seen or up
                 self.reset = self.reset or not up
             elif node_name == "cloud" and not self.commanding:
                 self.set_timer("takeover", None if up else TAKEOVER_GRACE_NS)

@@ -57,7 +57,7 @@ def packaged_or_path(name_or_path: str, package: str, what: str) -> Path:
     packaged = Path(str(resources.files(package).joinpath(f"{name_or_path}.toml")))
     if not packaged.exists():
         names = sorted(q.stem for q in packaged.parent.glob("*.toml"))
-        raise ConfigError(name_or_path, f"<{what}>",
+        raise ConfigError(what, name_or_path,
                           f"is neither a file nor a packaged {what} (packaged: {names})")
     return packaged
 

@@ -271,8 +271,7 @@ class ZenohNode:
 
     def wait_for_router(self) -> None:
         """A client started before its router: wait (boundedly, saying for what) until one
-        of its connect endpoints accepts a TCP connection; then open as usual, which
-        reports the failure in one line if it is still not there."""
+        of its connect endpoints accepts a TCP connection, else a one-line error."""
         o = self.options
         addrs = [a for a in (_host_port(ep) for ep in o.connect) if a is not None]
         if o.mode != "client" or not addrs or o.wait_for_router_s <= 0:   # a peer needs none
@@ -288,7 +287,9 @@ class ZenohNode:
                     pass
             now = time.monotonic()
             if now >= end:
-                return
+                raise ConfigError("zenoh", ", ".join(o.connect), f"no router answered within "
+                                  f"{o.wait_for_router_s:g} s (start the relay, or the "
+                                  "router, first; or wait longer with --wait-for-router-s)")
             if now - said >= 5.0:
                 print(f"[{self.name}] waiting for the router at {', '.join(o.connect)} "
                       f"(up to {end - now:.0f} s more)", file=sys.stderr, flush=True)

@@ -329,3 +329,16 @@ def test_a_node_started_before_its_router_waits_for_it_and_says_so(tmp_path):
             n.stop()
     assert float(np.max(np.abs(dict(np.load(traj))["state"]
                                - sim_states("lossless", 0, 5.0)))) == 0.0
+
+
+def test_a_node_whose_router_never_comes_says_so_in_one_line(tmp_path):
+    """A newcomer's check: after its wait the node ended with Zenoh's raw error (a Rust
+    source path); now one line names the endpoint and what to do."""
+    from cloudwing.deploy.launch.stack import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = cloudwing("uav", "--insecure", "--connect", ep, "--wait-for-router-s", "1",
+                    "--duration-s", "1", "--no-record", timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert f"'{ep}' no router answered within 1 s" in last and ".rs" not in last, last

@@ -222,6 +222,11 @@ def fly_stack(sc_argv: list[str], timing: str, run_dir: Path, *, timeout_s: floa
     return st, rc
 
 
+def _buckets(counts: dict[str, int]) -> str:
+    """``{'used': 500, 'total': 500}`` as ``used 500, total 500``."""
+    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in counts.items()) or "none"
+
+
 def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
     return "n/a" if v is None else f"{v:{spec}}{unit}"
 
@@ -317,7 +322,7 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
             s_late = f", of which {max(s_missed - lost_s, 0)} late" if relay else ""
             print(f"  sensors not in time (Cloud)   {s_missed}{s_late}")
     rc = uav.get("received_control", {})
-    print(f"  control packets at the UAV    {rc}")
+    print(f"  control packets at the UAV    {_buckets(rc)}")
     print(f"  sensor->actuator latency      (when P(k) came in time; includes the Cloud's wait "
           "for a lost y(k))\n                                p50 "
           f"{_fmt(uav.get('latency_sensor_to_actuator_us_p50'), '.0f', ' us')}, p99 "
@@ -327,4 +332,4 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
               f"p99 {cloud['cloud_step_us_p99']:.0f} us")
     if relay:
         for ch, c in relay.get("counts", {}).items():
-            print(f"  relay {ch:<8}                {dict(c)}")
+            print(f"  relay {ch:<8}                {_buckets(c)}")
