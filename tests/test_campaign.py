@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cloudwing.common.errors import CloudwingError
 from cloudwing.common.scenario import load_scenario
 from cloudwing.deploy.experiments.engine import (
     TRAJ_EVERY,
@@ -147,6 +148,8 @@ def test_bad_campaign_input_is_one_line():
     empty = cloudwing("campaign", "fig2", "--rates", "0.3:0.1:0.1", "--out",
                       "/tmp/cw-never")
     assert empty.returncode == 2 and "the range is empty" in empty.stderr, empty.stderr
+    with pytest.raises(CloudwingError, match="the step must be > 0, got -0.1"):
+        parse_rates("0:0.5:-0.1")
 
 
 @pytest.mark.zenoh

@@ -123,7 +123,8 @@ def _uav(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stall-timeout-s", type=float, default=2.0,
                    help="lockstep: treat a tick's packet as lost after this (faults only)")
     p.add_argument("--wait-for-peers-s", type=float, default=30.0,
-                   help="wait this long for the relay and Cloud before the first tick")
+                   help="wait this long for the relay and Cloud before the first tick "
+                   "(default 30)")
     add_security_args(p)
     _fleet_args(p, "emulate")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_uav"))
@@ -174,7 +175,7 @@ def _cloud(sub: argparse._SubParsersAction) -> None:
 
 
 def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
-    g = p.add_argument_group("fleet (issue #10)")
+    g = p.add_argument_group("fleet")
     g.add_argument("--fleet", default=None, metavar="DIR",
                    help=f"{verb} every UAV of this fleet key directory (`cloudwing keys "
                    "--fleet N`) in one process; UAV i (from 0) has seed --seed + i; "
@@ -361,7 +362,7 @@ def _campaign(sub: argparse._SubParsersAction) -> None:
                        "OUT/NAME/. `all` runs every campaign and regenerates docs/results.md.")
     p.add_argument("name", choices=("fig2", "fig3", "fig4", "sensitivity", "beyond",
                                      "readings", "all"),
-                   help="readings: the paper's claims under each reading (issue #14)")
+                   help="readings: the paper's claims under each reading (README, Readings)")
     p.add_argument("--rates", default=None,
                    help="dropout rates: start:stop:step (inclusive) or a comma list")
     p.add_argument("--seeds", type=int, default=None,
@@ -442,7 +443,7 @@ def operator_parser(command: str, action: str) -> argparse.ArgumentParser:
     s.add_argument("--insecure", action="store_true", help="the node runs with --insecure")
     s.add_argument("--no-tls", action="store_true", help="the node runs with --no-tls")
     s.add_argument("--flight-id", type=int, metavar="N", help="override the flight id")
-    f = p.add_argument_group("fleet (issue #10)")
+    f = p.add_argument_group("fleet")
     f.add_argument("--fleet", metavar="DIR", help="every UAV of this fleet key directory")
     f.add_argument("--uavs", metavar="ID,ID,...", help="with --fleet: only these UAVs")
     return p

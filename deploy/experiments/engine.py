@@ -405,8 +405,8 @@ def parse_rates(text: str) -> list[float]:
     try:
         if ":" in text:
             a, b, st = (float(x) for x in text.split(":"))
-            if st <= 0:
-                raise ValueError
+            if not st > 0:
+                raise CloudwingError(f"--rates {text}: the step must be > 0, got {st:g}")
             n = int(math.floor((b - a) / st + 1e-9)) + 1
             rates = [round(a + i * st, 10) for i in range(n)]
         else:
