@@ -1,5 +1,6 @@
 """What signing costs per packet (issue #8): encode and decode, signed against insecure, and
-the HMAC-SHA256 part alone, for a sensor packet and a 10-row control packet.
+the HMAC-SHA256 part alone, for a sensor packet and a 10-row control packet; and the
+relay's check (``Codec.decode_hop``: the hop tag, then the header only).
 
 Each figure is the median, over ``--repeats`` runs, of the mean time per call of a loop
 of ``--number`` calls, in microseconds.  "sign" is the frame's tags (the sender's tag,
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=25, help="timed loops per figure")
     a = ap.parse_args(argv)
     keys = generate("uav1")
-    uav, cloud = keys.codec("uav"), keys.codec("cloud")
+    uav, cloud, relay = keys.codec("uav"), keys.codec("cloud"), keys.codec("relay")
     insecure = Codec(keys.flight_id, None)
     key, hop = keys.keys["link"], keys.keys["hop"]
     cases = {
@@ -86,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             ("enc_s", lambda m=msg, c=tx: c.encode(m)),
             ("dec_i", lambda r=raw_i: insecure.decode(r)),
             ("dec_s", lambda r=raw_s, c=rx: c.decode(r)),
-            ("sign", sign), ("verify", verify))}
+            ("sign", sign), ("verify", verify),
+            ("hop", lambda r=raw_s: relay.decode_hop(r)))}
         rows[name] = [
             f"{len(raw_i)} / {len(raw_s)}",
             f"{t['enc_i']:.2f}", f"{t['enc_s']:.2f}", f"{t['enc_s'] / t['enc_i']:.2f}x",
@@ -94,12 +96,14 @@ def main(argv: list[str] | None = None) -> int:
             f"{t['sign']:.2f} ({len(spans)} tag{'s' * (len(spans) > 1)})", f"{t['verify']:.2f}",
             f"{100 * t['sign'] / t['enc_s']:.0f} %", f"{100 * t['verify'] / t['dec_s']:.0f} %",
             f"{t['enc_s'] - t['enc_i']:+.2f}", f"{t['dec_s'] - t['dec_i']:+.2f}",
+            f"{t['hop']:.2f}",
         ]
     labels = ["bytes insecure / signed", "encode insecure [us]", "encode signed [us]",
               "  ratio signed/insecure", "decode insecure [us]", "decode signed [us]",
               "  ratio signed/insecure", "HMAC sign only [us]", "HMAC verify only [us]",
               "  HMAC share of encode", "  HMAC share of decode",
-              "signing overhead, encode [us]", "signing overhead, decode [us]"]
+              "signing overhead, encode [us]", "signing overhead, decode [us]",
+              "relay's hop check (header) [us]"]
     names = list(rows)
     print(f"medians of {a.repeats} loops of {a.number} calls")
     print(f"{'':<32}" + "".join(f"{n:>22}" for n in names))

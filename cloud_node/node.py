@@ -133,6 +133,7 @@ class CloudFlight:
         self.sensors, self.acks = TickInbox(), TickInbox()
         self.reset = False
         self.uav_seen = False          # its token once seen: a later one is "back"
+        self.past_end_said = False
         self.cloud: Cloud | None = None
         self.phase = "start"            # start | sensor | ack
         self.deadline: int | None = None   # monotonic ns the phase gives up at (None: unset)
@@ -457,6 +458,9 @@ class CloudFlight:
             return reply(False, f"the new controllers could not be built: {parts}")
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         tick = max(k, at) if at is not None else k
+        if tick >= self.sc.ticks:
+            return reply(False, f"the flight ends at tick {self.sc.ticks - 1}, before tick "
+                         f"{tick}")
         if self.handover_at is not None and tick >= self.handover_at[0]:
             return reply(False, f"a shard hand-over is scheduled at tick "
                          f"{self.handover_at[0]}; send this after it")
@@ -492,7 +496,15 @@ class CloudFlight:
         if self.left_at is not None:
             return False
         if self.cloud is not None and self.k >= self.sc.ticks:
-            return False      # the UAV's last tick is sc.ticks - 1: no deadline after it
+            # the UAV's last tick is sc.ticks - 1: no deadline after it, unless its own
+            # packets say it flies on (a longer --duration-s than this Cloud's)
+            if not self.sensors.resolved(self.k):
+                return False
+            if not self.past_end_said:
+                self.past_end_said = True
+                self.say(f"tick {self.k}: the UAV flies past this Cloud's scenario "
+                         f"({self.sc.ticks} ticks): do both have the same --duration-s?",
+                         "warning")
         if self.cloud is None and self.joining is not None:
             return False                   # a joining shard starts from the state it is given
         if self.cloud is None:
@@ -642,6 +654,8 @@ class CloudFlight:
         if self.switch_at is not None:
             k = max(k, self.switch_at[0] + 1)           # the change in force first
         busy = ("not flying this UAV" if self.cloud is None or self.left_at is not None else
+                f"the flight ends at tick {self.sc.ticks - 1}, before a hand-over at "
+                f"{k + MARGIN_TICKS}" if k + MARGIN_TICKS >= self.sc.ticks else
                 f"a hand-over is scheduled at tick {self.handover_at[0]}"
                 if self.handover_at is not None else
                 f"a change is scheduled at tick {k - 1}, too far ahead"

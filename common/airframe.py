@@ -251,7 +251,8 @@ def airframe_path(name_or_path: str) -> Path:
     try:
         return packaged_or_path(name_or_path, "cloudwing.common.airframes", "airframe")
     except ConfigError as exc:
-        raise AirframeError(exc.source, "flight.airframe", str(exc).split("' ", 1)[-1]) from None
+        raise AirframeError("scenario", "flight.airframe",
+                            f"= {name_or_path!r} {exc.detail}") from None
 
 
 _LOADED: dict[str, Airframe] = {}

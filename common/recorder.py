@@ -5,7 +5,8 @@ The control loop never writes the file.  ``Recorder.write`` serialises a message
 small frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
 writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP file.  So
 encoding, chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
-and past 16 MiB new messages are dropped and counted), and a node killed with SIGKILL leaves a
+and past 16 MiB new messages are dropped and counted; a ``lossless`` recorder first waits up
+to LOSSLESS_WAIT_S for its writer), and a node killed with SIGKILL leaves a
 complete file: the writer sees the pipe close and finishes it.  The writer itself closes
 a chunk and flushes at least every ``flush_every_s`` (+ NAP_S), so even a killed writer
 leaves a file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
@@ -49,6 +50,7 @@ NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 Mi
 READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if granted)
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
+LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
 DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
@@ -66,6 +68,7 @@ class Recorder:
         # MAX_PENDING the caller waits for the writer, now at a normal share of the CPU,
         # instead of dropping; a real-time node never waits (it drops and counts)
         self.lossless = lossless
+        self.gave_up = False      # lossless, but its writer did not catch up in time
         # added to every log time: virtual times (k*Ts in lockstep) start at the flight's
         # real start, not at 1970; 0 in real time, where log times are the wall clock
         self.time_origin_ns = time_origin_ns
@@ -129,20 +132,18 @@ class Recorder:
         return topic
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        """Record one message; never blocks, never raises in the caller's loop."""
+        """Record one message; never raises in the caller's loop, and never blocks unless
+        lossless (then at most LOSSLESS_WAIT_S, once: see _catch_up)."""
         if self.error is not None or self._w < 0:   # writer gone or closed: counted only
             self.lost += 1
             return
         buf = self._buf
-        if len(buf) >= MAX_PENDING:       # the writer cannot keep up
-            if not self.lossless:         # refuse whole messages (never a frame's tail:
-                self.dropped += 1         # the stream stays framed)
-                return
-            _foreground(self._proc.pid)
-            self._flush(block=True)
-            if self.error is not None:
+        if len(buf) >= MAX_PENDING and not (self.lossless and self._catch_up()):
+            if self.error is not None:    # the writer died meanwhile
                 self.lost += 1
-                return
+            else:                         # refuse whole messages (never a frame's tail:
+                self.dropped += 1         # the stream stays framed)
+            return
         if not isinstance(data, bytes | bytearray):
             data = orjson.dumps(data, option=_ORJ)
         buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
@@ -154,6 +155,22 @@ class Recorder:
         if (len(buf) >= FLUSH_BYTES and (not self._full or since >= RETRY_S)) or \
                 since >= FLUSH_EVERY_S:
             self._flush(block=False)
+
+    def _catch_up(self) -> bool:
+        """Lossless: wait, the writer at a normal CPU share, until half the backlog is sent
+        (True).  A writer that does not get there within LOSSLESS_WAIT_S (stopped, hung, or
+        starved where leaving SCHED_IDLE is not permitted) makes this recorder lossy from
+        then on: its drops are counted and named in the file (False)."""
+        _foreground(self._proc.pid)
+        end = time.monotonic() + LOSSLESS_WAIT_S
+        while self.error is None and time.monotonic() < end:
+            self._flush(block=False)
+            if len(self._buf) < MAX_PENDING // 2:
+                return True
+            time.sleep(0.001)
+        self.lossless = False
+        self.gave_up = self.error is None
+        return False
 
     def _flush(self, block: bool) -> None:
         self._last = time.monotonic()
@@ -208,7 +225,8 @@ class Recorder:
         if self.dropped or self.error:
             said = [self.error] if self.error else []
             if self.dropped:
-                said.append(f"{self.dropped} messages dropped (the writer could not keep up)")
+                said.append(f"{self.dropped} messages dropped (the writer could not keep up"
+                            + (f" within {LOSSLESS_WAIT_S:g} s" if self.gave_up else "") + ")")
             if self.lost or self.lost_bytes:
                 said.append(f"{self.lost} messages and {self.lost_bytes} unsent bytes not "
                             "recorded after it")

@@ -352,7 +352,8 @@ def scenario_data(name_or_path: str, _seen: tuple[str, ...] = ()) -> dict[str, A
     try:
         return merge(scenario_data(target, (*_seen, str(p.resolve()))), data)
     except ConfigError as exc:
-        if exc.key in ("<file>", "<scenario>") and exc.source in (base, target):
+        if (exc.key == "<file>" and exc.source in (base, target)) or \
+                (exc.source == "scenario" and exc.key in (base, target)):
             raise ConfigError(str(p), "extends", f"= {base!r}: {exc.detail}") from None
         raise
 

@@ -286,6 +286,8 @@ class ZenohNode:
                 except OSError:
                     pass
             now = time.monotonic()
+            if now >= end and len(addrs) < len(o.connect):
+                return            # an endpoint this cannot probe (quic, unix): Zenoh's turn
             if now >= end:
                 raise ConfigError("zenoh", ", ".join(o.connect), f"no router answered within "
                                   f"{o.wait_for_router_s:g} s (start the relay, or the "

@@ -334,3 +334,22 @@ def test_a_standby_that_lags_behind_still_waits_for_each_ack_in_lockstep():
         assert np.array_equal(x.x, y.x) and np.array_equal(x.P, y.P)
     bs, as_ = b.cloud.bc.state(), a.cloud.bc.state()
     assert (bs["tick"], bs["i"]) == (as_["tick"], as_["i"]) and np.array_equal(bs["u"], as_["u"])
+
+
+def test_a_cloud_whose_flight_is_shorter_than_the_uavs_commands_on_and_says_so():
+    """A Cloud stops ticking at its scenario's last tick (no deadline misses after the
+    UAV's flight), but not while the UAV's own packets say it flies on."""
+    short = SC.with_overrides(flight__duration_s=2.0)          # 100 ticks
+    fleet = Fleet(1, short)
+    states, taken = fly(fleet, 150)
+    assert np.array_equal(states, REF[:150]) and taken[0] == list(range(150))
+    assert fleet.clouds[0].past_end_said
+
+
+def test_a_handover_that_could_only_come_after_the_flight_is_refused():
+    short = SC.with_overrides(flight__duration_s=2.0)          # 100 ticks: T = 95 + 11
+    fleet = Fleet(2, short)
+    states, taken = fly(fleet, 100, {95: lambda fl: fl.add(short, join="primary")})
+    a, _, j = fleet.clouds
+    assert set(taken) == {0} and a.handover_at is None and not j.handovers
+    assert np.array_equal(states, REF[:100])

@@ -266,22 +266,31 @@ def test_a_failing_pipe_write_is_counted_not_raised(tmp_path):
 def test_a_lossless_recorder_waits_and_a_lossy_one_names_its_drops(tmp_path):
     """A newcomer's check: `sim --duration-s 300 --mcap` dropped a third of its messages
     (the in-process flight outruns the writer), and report then judged the flight by
-    the gap.  A lossless recorder (sim, lockstep nodes) waits for its writer instead; a
-    real-time one still drops, and the file says how many (metadata recorder_dropped)."""
+    the gap.  A lossless recorder (sim, lockstep nodes) waits for its writer instead, but
+    at most LOSSLESS_WAIT_S (a writer stopped for longer makes it drop); a real-time one
+    drops at once; a file with drops says how many (metadata recorder_dropped)."""
     import os
     import signal
     import threading
 
-    from cloudwing.common.recorder import DROPPED_META, MAX_PENDING, Recorder, read_metadata
+    from cloudwing.common.recorder import (
+        DROPPED_META,
+        LOSSLESS_WAIT_S,
+        MAX_PENDING,
+        Recorder,
+        read_metadata,
+    )
 
     blob = {"pad": "x" * 4000}
     n = 2 * MAX_PENDING // 4000                 # twice what may wait for the writer
-    for lossless in (True, False):
-        rec = Recorder(tmp_path / f"{lossless}.mcap", "t", announce=False, lossless=lossless)
+    for i, (lossless, stop_s) in enumerate(((True, LOSSLESS_WAIT_S / 4), (False, 1.0),
+                                             (True, 3 * LOSSLESS_WAIT_S))):
+        path = tmp_path / f"{i}.mcap"
+        rec = Recorder(path, "t", announce=False, lossless=lossless)
         rec.signal("/x", {"type": "object"})
         os.kill(rec._proc.pid, signal.SIGSTOP)  # a writer that cannot keep up at all
-        wake = threading.Timer(1.0, os.kill, (rec._proc.pid, signal.SIGCONT))
-        wake.start()                            # ... for a second
+        wake = threading.Timer(stop_s, os.kill, (rec._proc.pid, signal.SIGCONT))
+        wake.start()                            # ... for a while
         try:
             for k in range(n):
                 rec.write("/x", k, {"tick": k, **blob})
@@ -289,12 +298,12 @@ def test_a_lossless_recorder_waits_and_a_lossy_one_names_its_drops(tmp_path):
             wake.cancel()
             os.kill(rec._proc.pid, signal.SIGCONT)
         rec.close()
-        got = sum(1 for _ in iter_file(tmp_path / f"{lossless}.mcap"))
-        meta = read_metadata(tmp_path / f"{lossless}.mcap")
-        if lossless:
+        got = sum(1 for _ in iter_file(path))
+        meta = read_metadata(path)
+        if i == 0:
             assert rec.dropped == 0 and got == n and DROPPED_META not in meta
         else:
-            assert rec.dropped > 0 and got == n - rec.dropped
+            assert rec.dropped > 0 and got == n - rec.dropped and rec.gave_up == (i == 2)
             assert meta[DROPPED_META] == {"messages": str(rec.dropped)}
 
 

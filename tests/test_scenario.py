@@ -122,3 +122,16 @@ def test_operator_actions_have_their_own_help(action, has, lacks):
     assert bad.returncode == 2 and "unrecognized arguments: --duration-s" in bad.stderr
     args = parse([*action, *required, "--keys", "K"])
     assert args.action == action[1] and args.keys == "K" and args.mode  # node's defaults
+
+
+def test_a_missing_base_scenario_or_airframe_is_named(tmp_path):
+    """The names a user gave, in the errors (a review of the newcomer fixes)."""
+    from cloudwing.common.airframe import airframe_path
+
+    p = tmp_path / "x.toml"
+    p.write_text('extends = "nosuch"\n')
+    with pytest.raises(ConfigError, match=r"x.toml: 'extends' = 'nosuch': is neither a file"):
+        load_scenario(str(p))
+    with pytest.raises(ConfigError, match=r"'flight.airframe' = 'nosuch' is neither a file "
+                       r"nor a packaged airframe"):
+        airframe_path("nosuch")

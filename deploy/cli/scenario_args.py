@@ -23,8 +23,10 @@ _FLAGS = (("flight.duration_s", "--duration-s", "duration_s"),
 
 
 def _overlap(key: str, set_key: str) -> bool:
-    """``key`` (of an error) is ``set_key`` or a section of it, or lies inside it."""
-    return key == set_key or set_key.startswith(key + ".") or key.startswith(set_key + ".")
+    """``key`` (of an error) is ``set_key`` or a section of it, or lies inside it (a
+    sub-key, or an entry of a list)."""
+    return key == set_key or set_key.startswith(key + ".") or \
+        key.startswith((set_key + ".", set_key + "["))
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:

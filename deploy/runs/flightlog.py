@@ -105,9 +105,10 @@ def load(target: str | Path) -> FlightLog:
         for k, v in file_meta.items():
             meta.setdefault(k, v)
         if DROPPED_META in file_meta:
-            incomplete[f.name] = int(file_meta[DROPPED_META].get("messages", 0))
+            n_dropped = str(file_meta[DROPPED_META].get("messages", ""))
+            incomplete[f.name] = int(n_dropped) if n_dropped.isdigit() else 0
             print(f"warning: {f} is incomplete: its recorder dropped "
-                  f"{incomplete[f.name]} messages (the writer could not keep up)",
+                  f"{n_dropped or 'some'} messages (the writer could not keep up)",
                   file=sys.stderr)
         if _is_truncated(f):
             truncated.append(f.name)

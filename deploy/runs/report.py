@@ -62,7 +62,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     args = (sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability)
     short = "the recording ends there"
     if log.incomplete:                   # messages missing anywhere: not the flight's end
-        short += f" and is incomplete ({sum(log.incomplete.values())} messages dropped)"
+        short += " and is incomplete (its recorder dropped messages: see incomplete_files)"
     if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
         m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args, short=short) \
             if not np.all(np.isnan(h)) else {}
