@@ -135,3 +135,14 @@ def test_a_missing_base_scenario_or_airframe_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"'flight.airframe' = 'nosuch' is neither a file "
                        r"nor a packaged airframe"):
         airframe_path("nosuch")
+
+
+def test_a_check_across_keys_names_the_file_and_the_set():
+    """A --set that breaks a check across keys of its section (the error's key is the
+    other one): both the file and the --set are named."""
+    from tests.distributed import cloudwing
+
+    out = cloudwing("sim", "--set", "reference.altitude_times_s=[0,5]")
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert "paper.toml with --set reference.altitude_times_s: 'reference.altitude_values_m'" \
+        in out.stderr, out.stderr

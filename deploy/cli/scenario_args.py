@@ -63,6 +63,10 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
             raise ConfigError("command line", flag, exc.detail) from None
         if any(_overlap(exc.key, k) for k in set_keys):
             raise ConfigError("--set", exc.key, exc.detail) from None
+        near = [k for k in set_keys if k.split(".")[0] == exc.key.split(".")[0]]
+        if near:                          # a check across keys, one of them the user's
+            raise ConfigError(f"{exc.source} with --set {', '.join(near)}", exc.key,
+                              exc.detail) from None
         raise
     if sc.network.profile:
         from cloudwing.netem.profile import load_profile

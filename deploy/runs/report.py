@@ -118,6 +118,10 @@ def compute(log: FlightLog) -> dict[str, Any]:
     out["reconfigurations"] = log.signals.get("/cloud/reconfig", [])   # cloud set (#10)
     out["truncated_files"] = log.truncated
     out["incomplete_files"] = log.incomplete
+    if log.incomplete and out.get("stable") is False and "incomplete" not in str(
+            out.get("unstable_reason")):      # judged on the gaps of the dropped messages
+        out["unstable_reason"] = (f"{out.get('unstable_reason')} (the recording is "
+                                  "incomplete: its recorder dropped messages)")
     out["scenario"] = sc.name
     out["controller"] = sc.controller
     out["seed"] = int(log.run.get("seed", sc.network.seed))
