@@ -328,9 +328,6 @@ class CloudFlight:
         else:
             self.timers[name] = time.monotonic_ns() + after_ns
 
-    def on_takeover(self) -> None:
-        self.consider_takeover()
-
     def on_reask(self) -> None:
         if self.roles is not None:
             self.roles.ask_for(self)
@@ -347,7 +344,7 @@ class CloudFlight:
         self.say(f"tick {self.k}: the joining shard did not confirm; commanding again "
                  f"with epoch {self.epoch}", "warning")
 
-    def consider_takeover(self) -> None:
+    def on_takeover(self) -> None:
         """The primary's token has been gone for TAKEOVER_GRACE_NS: take over only if this
         standby still sees the UAV and the relay, i.e. it is the primary that went, not
         this standby's own link (then every token goes at once)."""
@@ -458,9 +455,9 @@ class CloudFlight:
             return reply(False, f"the new controllers could not be built: {parts}")
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         tick = max(k, at) if at is not None else k
-        if tick >= self.sc.ticks:
-            return reply(False, f"the flight ends at tick {self.sc.ticks - 1}, before tick "
-                         f"{tick}")
+        ends = self.after_flight(tick)
+        if ends:
+            return reply(False, ends)
         if self.handover_at is not None and tick >= self.handover_at[0]:
             return reply(False, f"a shard hand-over is scheduled at tick "
                          f"{self.handover_at[0]}; send this after it")
@@ -653,13 +650,7 @@ class CloudFlight:
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
         if self.switch_at is not None:
             k = max(k, self.switch_at[0] + 1)           # the change in force first
-        busy = ("not flying this UAV" if self.cloud is None or self.left_at is not None else
-                f"the flight ends at tick {self.sc.ticks - 1}, before a hand-over at "
-                f"{k + MARGIN_TICKS}" if k + MARGIN_TICKS >= self.sc.ticks else
-                f"a hand-over is scheduled at tick {self.handover_at[0]}"
-                if self.handover_at is not None else
-                f"a change is scheduled at tick {k - 1}, too far ahead"
-                if k - self.k > MAX_AHEAD_TICKS else "")
+        busy = self.cannot_hand_over(k + MARGIN_TICKS)
         if busy:
             self.answer(query, Handover(self.uav_id, self.k, req.t_ns, "refused", req.shard,
                                         req.role, message=busy))
@@ -667,6 +658,23 @@ class CloudFlight:
         self.handover_at = (k + MARGIN_TICKS, req, query, time.monotonic_ns())
         self.say(f"tick {self.k}: shard {name} joins as this UAV's {req.role}; hands over "
                  f"at tick {k + MARGIN_TICKS}")
+
+    def after_flight(self, tick: int) -> str:
+        """Why nothing can be scheduled at ``tick`` (the flight ends before it), or ""."""
+        return (f"the flight ends at tick {self.sc.ticks - 1}, before tick {tick}"
+                if tick >= self.sc.ticks else "")
+
+    def cannot_hand_over(self, T: int) -> str:
+        """Why this commander refuses a hand-over at tick T, or ""."""
+        if self.cloud is None or self.left_at is not None:
+            return "not flying this UAV"
+        if T >= self.sc.ticks:
+            return self.after_flight(T)
+        if self.handover_at is not None:
+            return f"a hand-over is scheduled at tick {self.handover_at[0]}"
+        if T - MARGIN_TICKS - self.k > MAX_AHEAD_TICKS:
+            return f"a change is scheduled at tick {T - MARGIN_TICKS - 1}, too far ahead"
+        return ""
 
     def answer(self, query: Any, msg: Handover) -> bool:
         try:

@@ -59,10 +59,14 @@ def _floats(v: Any, n: int | None, what: str) -> tuple[float, ...]:
     finite sum: an inf or NaN makes the sum inf or NaN; finite values whose sum overflows
     take the exact path, which accepts them); anything else gets :func:`_floats_exact`,
     and both agree on every input (tests/test_codec_properties.py)."""
-    if type(v) is list and (n is None or len(v) == n) and \
-            all(type(x) is float for x in v) and math.isfinite(sum(v)):
+    if type(v) is list and (n is None or len(v) == n) and _finite_floats(v):
         return tuple(v)
     return _floats_exact(v, n, what)
+
+
+def _finite_floats(v: list[Any]) -> bool:
+    """Floats only, with a finite sum (so no inf or NaN): the fast paths' test."""
+    return (not v or set(map(type, v)) == {float}) and math.isfinite(sum(v))
 
 
 def _floats_exact(v: Any, n: int | None, what: str) -> tuple[float, ...]:
@@ -174,7 +178,7 @@ def _rows(rows: list[Any]) -> np.ndarray:
     tests/test_codec_properties.py)."""
     if all(type(r) is list and len(r) == 4 for r in rows):
         flat = list(chain.from_iterable(rows))
-        if set(map(type, flat)) == {float} and math.isfinite(sum(flat)):
+        if _finite_floats(flat):
             return np.array(flat).reshape(len(rows), 4)
     return np.array([_floats_exact(r, 4, "u row") for r in rows])
 

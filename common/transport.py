@@ -286,9 +286,9 @@ class ZenohNode:
                 except OSError:
                     pass
             now = time.monotonic()
-            if now >= end and len(addrs) < len(o.connect):
-                return            # an endpoint this cannot probe (quic, unix): Zenoh's turn
             if now >= end:
+                if len(addrs) < len(o.connect):
+                    return        # an endpoint this cannot probe (quic, unix): Zenoh's turn
                 raise ConfigError("zenoh", ", ".join(o.connect), f"no router answered within "
                                   f"{o.wait_for_router_s:g} s (start the relay, or the "
                                   "router, first; or wait longer with --wait-for-router-s)")

@@ -216,6 +216,23 @@ def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
     assert [len(lanes[u]["profile_changes"]) for u in ("uav1", "uav2", "uav3")] == [1, 2, 1]
 
 
+def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: list):
+    """Shard ``shard`` of ``shard`` started with --join (appended to ``nodes``), once it
+    logged ``n`` hand-overs (within 120 s, the UAVs still flying)."""
+    import time
+
+    from cloudwing.deploy.launch.stack import spawn
+
+    node = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", str(shard),
+                           "--shard", str(shard), "--join"], tmp_path, name=name)
+    nodes.append(node)
+    end = time.monotonic() + 120
+    while node.log.read_text().count("handed over;") < n:
+        assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
+        time.sleep(0.05)
+    return node
+
+
 @pytest.mark.zenoh
 @pytest.mark.slow
 def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_path):
@@ -228,7 +245,6 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
     import time
 
     from cloudwing.cloud_node.shards import assignment, shard_names
-    from cloudwing.deploy.launch.stack import spawn
     from tests.distributed import wait_for_log
 
     keys = tmp_path / "keys"
@@ -242,13 +258,7 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
     nodes: list = []
     try:
         uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
-        joiner = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", "3",
-                                 "--shard", "3", "--join"], tmp_path, name="shard3")
-        nodes.append(joiner)
-        end = time.monotonic() + 120
-        while joiner.log.read_text().count("handed over;") < len(took):   # type: ignore[union-attr]
-            assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
-            time.sleep(0.05)
+        joiner = _join(tmp_path, keys, sc, ep, 3, "shard3", uav, len(took), nodes)
         at = int(joiner.log.read_text().rsplit("tick ", 1)[1].split(":")[0])   # type: ignore[union-attr]
         kill = min(at // 250 + 2, 10) * 250          # flown on a while (the flight: 3000)
         assert kill > at, f"the hand-over came late in the flight (tick {at})"
@@ -292,7 +302,6 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
     import time
 
     from cloudwing.cloud_node.shards import assignment, shard_names
-    from cloudwing.deploy.launch.stack import spawn
 
     keys = tmp_path / "keys"
     ids = fleet_ids(4)
@@ -306,13 +315,7 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
         uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
         nodes[2].proc.send_signal(signal.SIGKILL)
         nodes[2].proc.wait(30)
-        back = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", "2",
-                               "--shard", "2", "--join"], tmp_path, name="shard2-again")
-        nodes.append(back)
-        end = time.monotonic() + 120
-        while back.log.read_text().count("handed over;") < len(ids):   # type: ignore[union-attr]
-            assert time.monotonic() < end and uav.proc.poll() is None, "no hand-over"
-            time.sleep(0.05)
+        back = _join(tmp_path, keys, sc, ep, 2, "shard2-again", uav, len(ids), nodes)
         assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
     finally:
         time.sleep(0.2)

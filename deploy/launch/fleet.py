@@ -82,16 +82,14 @@ def run_fleet(args: argparse.Namespace) -> int:
             wait_port("127.0.0.1", port)
         except CloudwingError:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
+        cloud = [*loud, "--fleet", str(keys), "--connect", ep, *batch]   # every Cloud's
         if args.shards:                    # each UAV: a primary shard and a standby shard
             for i in range(1, args.shards + 1):
-                nodes.append(_shard(i, args.shards, [*loud, "--fleet", str(keys), "--connect",
-                                                     ep, *rec, *batch], run_dir, cores["cloud"]))
+                nodes.append(_shard(i, args.shards, [*cloud, *rec], run_dir, cores["cloud"]))
         else:
-            nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep, *rec,
-                                         *batch], run_dir, cpus=cores["cloud"]))
+            nodes.append(spawn("cloud", [*cloud, *rec], run_dir, cpus=cores["cloud"]))
         if args.standby:                   # follows silently; takes over if cloud dies
-            nodes.append(spawn("cloud", [*loud, "--fleet", str(keys), "--connect", ep,
-                                         "--standby", "--no-record", *batch], run_dir,
+            nodes.append(spawn("cloud", [*cloud, "--standby", "--no-record"], run_dir,
                                name="standby", cpus=cores["cloud"]))
         for n in nodes[1:]:                # every Cloud subscribed (a standby in step from
             _wait_ready(n)                 # the first tick) before any UAV starts
@@ -113,9 +111,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                                              cpus=cores["edge"])
         join = None if args.add_shard_after_s is None else (   # joins the flying fleet
             time.monotonic() + args.add_shard_after_s,
-            lambda: nodes.append(_shard(args.shards + 1, args.shards + 1, [
-                *loud, "--fleet", str(keys), "--connect", ep, *rec, *batch], run_dir,
-                cores["cloud"], "--join")))
+            lambda: nodes.append(_shard(args.shards + 1, args.shards + 1, [*cloud, *rec],
+                                        run_dir, cores["cloud"], "--join")))
         rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
