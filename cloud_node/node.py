@@ -69,6 +69,14 @@ from cloudwing.common.transport import (
     rx_key,
     tx_key,
 )
+from cloudwing.common.trunk import (
+    CARRIES,
+    TrunkError,
+    TrunkWriter,
+    trunk_rx_key,
+    trunk_tx_key,
+    unpack,
+)
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,8 @@ class CloudNodeSettings:
     # liveliness token goes
     standby: bool = False
     epoch: int = 0                    # the epoch this Cloud commands with (the primary's)
+    # a fleet's Cloud: its UAVs' packets to and from the relay in trunks (common/trunk.py)
+    trunk: bool = False
 
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
@@ -912,6 +922,9 @@ class CloudNode:
         self.flights: dict[str, CloudFlight] = {}
         self.subs: dict[str, list[Any]] = {}
         self.tokens: dict[str, Any] = {}
+        self.trunk: TrunkWriter | None = None      # --trunk: the burst's control packets
+        # trunk entries not delivered, by reason (a UAV this process does not serve, junk)
+        self.trunk_dropped: dict[str, int] = {}
 
     # ------------------------------------------------- roles (shard hand-over, #10)
     def role(self, f: CloudFlight, name: str | None) -> None:
@@ -953,12 +966,21 @@ class CloudNode:
 
     def open(self) -> None:
         node = self.node.open()
+        if self.s.trunk:
+            name = f"{self.node.name}-{self.members[0].shard or self.members[0].uav_id}"
+            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("cloud", name)))
+            node.subscribe(trunk_rx_key("cloud"), "trunk")
         for m in self.members:
-            pub = node.publisher(tx_key(m.uav_id, "control"))
             # what it declares for this UAV, given up if it leaves the UAV (a shard joined)
-            self.subs[m.uav_id] = [
-                pub, node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor")),
-                node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack")),
+            if self.trunk is not None:
+                pub: Any = self.trunk.lane(m.uav_id, "control")
+                self.subs[m.uav_id] = []
+            else:
+                pub = node.publisher(tx_key(m.uav_id, "control"))
+                self.subs[m.uav_id] = [
+                    pub, node.subscribe(rx_key(m.uav_id, "sensor"), (m.uav_id, "sensor")),
+                    node.subscribe(rx_key(m.uav_id, "ack"), (m.uav_id, "ack"))]
+            self.subs[m.uav_id] += [
                 node.queryable(cloud_control_key(m.uav_id), (m.uav_id, "control_query")),
                 node.queryable(cloud_handover_key(m.uav_id), (m.uav_id, "handover_query"))]
             # every Cloud watches the commander's token: a hand-over can make it the standby
@@ -1002,6 +1024,8 @@ class CloudNode:
                         f.scheduled = None
                         self._schedule(f, f.advance(now), wake)
                         self._finished(f, left)
+                if self.trunk is not None:
+                    self.trunk.flush()
                 timeout = 0.2 if not wake else min(0.2, (wake[0][0] - now) / 1e9)
                 item = self.node.get(timeout)
                 if item is None:
@@ -1012,20 +1036,47 @@ class CloudNode:
                 touched: dict[str, CloudFlight] = {}
                 taken = 0
                 while item is not None:
-                    uid, ch = item.tag
-                    f = touched[uid] = flights[uid]
-                    f.pump(ch, item)
+                    if item.tag == "trunk":
+                        self._unpack_trunk(item, touched)
+                    else:
+                        uid, ch = item.tag
+                        f = touched[uid] = flights[uid]
+                        f.pump(ch, item)
                     taken += 1
                     item = self.node.get(0.0) if taken < DRAIN else None
                 for f in touched.values():
                     self._schedule(f, f.advance(time.monotonic_ns()), wake)
                     self._finished(f, left)
+                if self.trunk is not None:
+                    self.trunk.flush()
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
+        if out and self.trunk is not None:
+            out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
+                               "dropped": dict(self.trunk_dropped)}
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
+
+    def _unpack_trunk(self, item: Arrival, touched: dict[str, CloudFlight]) -> None:
+        """A trunk from the relay: each packet to its UAV's flight, as if it had come on
+        the UAV's own key (a UAV this process does not serve: counted, dropped)."""
+        dropped = self.trunk_dropped
+        try:
+            entries = unpack(item.data)
+        except TrunkError as exc:
+            dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
+            return
+        flights = self.flights
+        for uid, ch, data in entries:
+            f = flights.get(uid)
+            if f is None or ch not in CARRIES["cloud"]["rx"]:
+                why = "not_served" if f is None else "unexpected"
+                dropped[why] = dropped.get(why, 0) + 1
+                continue
+            touched[uid] = f
+            f.pump(ch, Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
 
     def _finished(self, f: CloudFlight, left: set[str]) -> None:
         if (self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks) \

@@ -20,6 +20,11 @@ session (the relay, when it is the router) is not a link and is not filtered.
     everyone     watch the flight's liveliness tokens (who is up), nothing else
 
 Every key is under ``cloudwing/<id>/``: nobody can read or write another UAV's keys.
+The fleet trunks (``common/trunk.py``) are the exception, and only for fleet-wide
+certificates: the Cloud shards' (``cloud.fleet``) read ``_trunk/cloud/rx`` and write
+``_trunk/cloud/tx/*``, the lab's emulator (``uav.fleet``) the same under ``_trunk/uav``,
+the relay the other way round.  A shard may serve any UAV of its fleet anyway; a lone
+UAV's certificates get no trunk rule.
 """
 
 from __future__ import annotations
@@ -71,6 +76,14 @@ GRANTS: dict[str, list[tuple[str, list[str], list[str]]]] = {
 NODE_ROLES = ("uav", "cloud", "relay", "operator")
 
 
+def _trunk_grants(side: str, relay: bool) -> list[tuple[str, list[str], list[str]]]:
+    """A side's trunk rules (keys under cloudwing/_trunk/): its processes write tx/* and
+    read rx, the relay the other way round."""
+    mine, theirs = (f"{side}/rx", f"{side}/tx/*") if relay else (f"{side}/tx/*", f"{side}/rx")
+    return [("ingress", ["put"], [mine]), ("egress", ["declare_subscriber"], [mine]),
+            ("ingress", ["declare_subscriber"], [theirs]), ("egress", ["put"], [theirs])]
+
+
 def router_acl(uav_ids: list[str] | tuple[str, ...],
                shared: dict[str, list[str]] | None = None) -> dict[str, Any]:
     """The ``access_control`` section of the router's Zenoh config for these UAVs.
@@ -94,5 +107,22 @@ def router_acl(uav_ids: list[str] | tuple[str, ...],
                               "key_exprs": [f"{ROOT}/{uav_id}/{s}" for s in suffixes]})
                 ids.append(rid)
             policies.append({"id": f"{role}-{uav_id}", "rules": ids, "subjects": [subject]})
+    relay = [common_name("relay", "")]
+    for side in ("cloud", "uav"):      # a fleet's certificates of that side: its trunk
+        fleet = (shared or {}).get(side, [])
+        for name, cns, grants in ((side, fleet, _trunk_grants(side, False)),
+                                  (f"relay-{side}", relay, _trunk_grants(side, True))):
+            if not fleet:
+                break
+            subject = f"{name}@_trunk"
+            subjects.append({"id": subject, "cert_common_names": list(cns)})
+            ids = []
+            for i, (flow, messages, suffixes) in enumerate(grants):
+                rid = f"{name}-_trunk-{i}"
+                rules.append({"id": rid, "permission": "allow", "flows": [flow],
+                              "messages": messages,
+                              "key_exprs": [f"{ROOT}/_trunk/{s}" for s in suffixes]})
+                ids.append(rid)
+            policies.append({"id": f"{name}-_trunk", "rules": ids, "subjects": [subject]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

@@ -179,6 +179,14 @@ def markdown() -> str:
              "| topic | node | Zenoh key | carries |", "|---|---|---|---|"]
     for t, (node, key, what) in RAW.items():
         lines.append(f"| `{t}` | {node} | `{key}` | {what} |")
+    lines += ["", "In a fleet with trunks (`cloudwing fleet`'s default, `common/trunk.py`) "
+              "the packets between the relay and the Cloud processes (and a lab's UAV "
+              "emulators) do not travel on these per-UAV keys but inside one message per "
+              "burst, `msgpack([1, [uav_id, ...], [channel, ...], [packet, ...]])` on "
+              "`cloudwing/_trunk/cloud/rx` (relay to Clouds), "
+              "`cloudwing/_trunk/cloud/tx/<process>` (a Cloud process to the relay) and the "
+              "same under `cloudwing/_trunk/uav/`; each packet is recorded on its topic "
+              "above exactly as if it had come on its key, byte for byte."]
     lines += ["", "## Well-known schemas (message encoding `protobuf`, Foxglove's own)", "",
               "What a map, a 3D view or a log panel needs, in the schemas Foxglove ships "
               "(`common/wellknown.py`, encoded with the `foxglove-sdk` package).", "",

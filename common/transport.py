@@ -92,10 +92,11 @@ def listed(ids: list[str], most: int = 5) -> str:
 
 
 def check_uav_id(uav_id: str, flag: str = "--uav-id") -> str:
-    if not uav_id or any(c in uav_id for c in "/*$?# ") or len(uav_id) > 64:
+    if not uav_id or any(c in uav_id for c in "/*$?# ") or len(uav_id) > 64 \
+            or uav_id.startswith("_"):
         raise ConfigError("command line", flag,
-                          f"must be a non-empty key chunk without / * $ ? # or spaces, "
-                          f"got {uav_id!r}")
+                          f"must be a non-empty key chunk without / * $ ? # or spaces, not "
+                          f"starting with _ (cloudwing's own keys), got {uav_id!r}")
     return uav_id
 
 

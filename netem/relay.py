@@ -19,6 +19,7 @@ from cloudwing.common.errors import ConfigError
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.transport import (
+    Arrival,
     StopFlag,
     ZenohNode,
     ZenohOptions,
@@ -28,8 +29,18 @@ from cloudwing.common.transport import (
     rx_key,
     tx_key,
 )
+from cloudwing.common.trunk import (
+    CARRIES,
+    TrunkError,
+    TrunkWriter,
+    trunk_rx_key,
+    trunk_tx_key,
+    unpack,
+)
 from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from cloudwing.netem.relay_core import Decision, RelayCore
+
+DRAIN = 256           # with a trunk: arrivals taken before the trunk goes out
 
 
 @dataclass(frozen=True)
@@ -37,6 +48,10 @@ class RelayNodeSettings:
     uav_id: str = "uav1"
     timing: str = "realtime"
     quiet: bool = False
+    # a fleet's relay: what goes to and comes from the Clouds in trunks (common/trunk.py),
+    # and (trunk_uavs) to and from a lab's emulators of many UAVs
+    trunk: bool = False
+    trunk_uavs: bool = False
 
 
 def _say(quiet: bool, msg: str) -> None:
@@ -95,9 +110,18 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     heap: list[tuple[int, int, str, str, bytes]] = []
     seq = 0
     cpu0 = time.process_time()
+    # side -> the trunk to it: each side's packets in one message per burst each way
+    trunks: dict[str, TrunkWriter] = {}
+    dropped: dict[str, int] = {}          # trunk entries not forwarded, by reason
     try:
+        for side, on in (("cloud", s.trunk), ("uav", s.trunk_uavs)):
+            if on:
+                trunks[side] = TrunkWriter(node.publisher(trunk_rx_key(side)))
+                node.subscribe(trunk_tx_key(side), f"trunk:{side}")
+        to = {c: side for side, w in CARRIES.items() for c in w["rx"] if side in trunks}
         for uid, lane in lanes.items():
-            lane.pubs = {c: node.publisher(rx_key(uid, c)) for c in CHANNEL_NAMES}
+            lane.pubs = {c: trunks[to[c]].lane(uid, c) if c in to else
+                         node.publisher(rx_key(uid, c)) for c in CHANNEL_NAMES}
             lane.events = node.publisher(relay_events_key(uid))
             for c in CHANNEL_NAMES:
                 node.subscribe(tx_key(uid, c), (uid, c))
@@ -109,21 +133,50 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
                 f"{specs[-1].seed}"))
         while not stop.set:
             _release(heap, lanes)
+            for w in trunks.values():
+                w.flush()
             timeout = 0.1 if not heap else max(0.0, (heap[0][0] - time.monotonic_ns()) / 1e9)
             item = node.get(min(timeout, 0.1))
-            if item is None:
-                continue
-            uid, ch = item.tag
-            lane = lanes[uid]
-            if ch == "control_query":
-                _answer(lane, item, s)
-                continue
-            seq = _forward(lane, ch, item, Ts_ns, heap, seq)
+            taken = 0
+            while item is not None:     # all that has come, then one trunk out
+                taken += 1
+                if isinstance(item.tag, str):          # trunk:<side>
+                    seq = _from_trunk(lanes, item, item.tag[6:], Ts_ns, heap, seq, dropped)
+                elif item.tag[1] == "control_query":
+                    _answer(lanes[item.tag[0]], item, s)
+                else:
+                    seq = _forward(lanes[item.tag[0]], item.tag[1], item, Ts_ns, heap, seq)
+                item = node.get(0.0) if trunks and taken < DRAIN else None
     finally:
         node.close()
     out = [lane.summary(s.timing) for lane in lanes.values()]
+    if trunks:
+        out[0]["trunk"] = {"sent": sum(w.sent for w in trunks.values()),
+                           "entries_sent": sum(w.entries for w in trunks.values()),
+                           "dropped": dropped}
     out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)
     return out
+
+
+def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, heap: list,
+                seq: int, dropped: dict[str, int]) -> int:
+    """A trunk from a process of ``side``: each packet through its UAV's lane, as if it
+    had come on the UAV's own key."""
+    carries = CARRIES[side]["tx"]
+    try:
+        entries = unpack(item.data)
+    except TrunkError as exc:
+        dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
+        return seq
+    for uid, ch, data in entries:
+        lane = lanes.get(uid)
+        if lane is None or ch not in carries:
+            why = "not_served" if lane is None else "unexpected"
+            dropped[why] = dropped.get(why, 0) + 1
+            continue
+        seq = _forward(lane, ch, Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data),
+                       Ts_ns, heap, seq)
+    return seq
 
 
 def _release(heap: list, lanes: dict[str, Lane]) -> None:

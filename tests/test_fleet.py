@@ -21,20 +21,23 @@ ROOT = Path(__file__).parents[1]
 
 
 def _start_shards(tmp_path: Path, keys: Path, sc: list[str], shards: int,
-                  nodes: list) -> tuple[Any, str]:
+                  nodes: list, trunk: bool = True) -> tuple[Any, str]:
     """A relay, ``shards`` Cloud shards and one emulator of the fleet in ``keys``, flying
     ``sc`` in lockstep from 5 s of flight on; every process is appended to ``nodes`` (the
-    caller stops them).  (the emulator, the router's endpoint)"""
+    caller stops them).  ``trunk``: relay and shards exchange trunks (common/trunk.py),
+    else one message per packet on each UAV's keys.  (the emulator, the router's
+    endpoint)"""
     from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
     from tests.distributed import wait_for_log
 
     port = free_port()
     ep = f"tls/127.0.0.1:{port}"
-    nodes.append(spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep], tmp_path))
+    tr = ["--trunk"] if trunk else []
+    nodes.append(spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep, *tr], tmp_path))
     wait_port("127.0.0.1", port)
     for i in range(1, shards + 1):
         nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards",
-                                     str(shards), "--shard", str(i)], tmp_path,
+                                     str(shards), "--shard", str(i), *tr], tmp_path,
                            name=f"shard{i}"))
     for n in nodes[1:]:
         wait_for_log(n, "waiting for sensors")
@@ -216,7 +219,8 @@ def test_a_fleet_relay_changes_its_profile_live_for_one_uav_or_all(tmp_path):
     assert [len(lanes[u]["profile_changes"]) for u in ("uav1", "uav2", "uav3")] == [1, 2, 1]
 
 
-def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: list):
+def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: list,
+          trunk: bool = True):
     """Shard ``shard`` of ``shard`` started with --join (appended to ``nodes``), once it
     logged ``n`` hand-overs (within 120 s, the UAVs still flying)."""
     import time
@@ -224,7 +228,8 @@ def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: lis
     from cloudwing.deploy.launch.stack import spawn
 
     node = spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--shards", str(shard),
-                           "--shard", str(shard), "--join"], tmp_path, name=name)
+                           "--shard", str(shard), "--join", *(["--trunk"] if trunk else [])],
+                 tmp_path, name=name)
     nodes.append(node)
     end = time.monotonic() + 120
     while node.log.read_text().count("handed over;") < n:
@@ -297,7 +302,8 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
     """Two shards fly four UAVs; shard 2 is SIGKILLed (its UAVs go to shard 1, epoch 1,
     and are left without a standby), then restarted with --join: it gets back the UAVs
     it ranks first (epoch 2, shard 1 follows) and follows the others as their standby.
-    Every flight stays its sim, bit for bit, with no safe-mode tick."""
+    Every flight stays its sim, bit for bit, with no safe-mode tick.  (Without trunks:
+    each UAV's packets on its own keys, as the shard tests above do not.)"""
     import signal
     import time
 
@@ -312,10 +318,11 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
           "lockstep", "--no-record"]
     nodes: list = []
     try:
-        uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
+        uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes, trunk=False)
         nodes[2].proc.send_signal(signal.SIGKILL)
         nodes[2].proc.wait(30)
-        back = _join(tmp_path, keys, sc, ep, 2, "shard2-again", uav, len(ids), nodes)
+        back = _join(tmp_path, keys, sc, ep, 2, "shard2-again", uav, len(ids), nodes,
+                     trunk=False)
         assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
     finally:
         time.sleep(0.2)

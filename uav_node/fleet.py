@@ -6,7 +6,9 @@ records); they share one Zenoh session and one clock.  Tick k: every member samp
 sends -> the process waits until every member's control outcome of tick k is known (or
 the deadline: in real time the actuation deadline, in lockstep the stall timeout; a
 member whose Cloud or relay is gone does not wait) -> every member acts and ACKs.  So
-each member's tick is exactly a lone UAV's: in lockstep, bit for bit.
+each member's tick is exactly a lone UAV's: in lockstep, bit for bit.  With ``trunk``
+the members' packets to and from the relay go in one message per burst each way
+(``common/trunk.py``; the relay with ``--trunk-uavs``).
 """
 
 from __future__ import annotations
@@ -20,7 +22,22 @@ from typing import Any
 from cloudwing.common.packets import Codec
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import Scenario
-from cloudwing.common.transport import StopFlag, ZenohNode, ZenohOptions, rx_key, tx_key
+from cloudwing.common.transport import (
+    Arrival,
+    StopFlag,
+    ZenohNode,
+    ZenohOptions,
+    rx_key,
+    tx_key,
+)
+from cloudwing.common.trunk import (
+    CARRIES,
+    TrunkError,
+    TrunkWriter,
+    trunk_rx_key,
+    trunk_tx_key,
+    unpack,
+)
 from cloudwing.uav_node.frontend import LateralFactory
 from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
 
@@ -39,8 +56,11 @@ class UavFleet:
 
     def __init__(self, sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings,
                  members: list[UavMember], stop: StopFlag | None = None,
-                 lateral: LateralFactory | None = None) -> None:
+                 lateral: LateralFactory | None = None, trunk: bool = False) -> None:
         self.sc, self.s, self.stop = sc, s, stop or StopFlag()
+        self.use_trunk = trunk
+        self.trunk: TrunkWriter | None = None
+        self.trunk_dropped: dict[str, int] = {}   # trunk entries not delivered, by reason
         self.lockstep = s.timing == "lockstep"
         self.members = {m.uav_id: UavNode(sc, m.seed, zopts, _member_settings(s, m),
                                           m.codec, self.stop, m.rec, lateral)
@@ -57,22 +77,57 @@ class UavFleet:
 
     def open(self) -> None:
         node = self.node.open()
+        if self.use_trunk:
+            first = next(iter(self.members))
+            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")))
+            node.subscribe(trunk_rx_key("uav"), "trunk")
         for u, m in self.members.items():
             m.node = node
             fid = m.codec.flight_id
-            self.pubs[u] = (node.publisher(tx_key(u, "sensor")), node.publisher(tx_key(u, "ack")))
-            node.subscribe(rx_key(u, "control"), (u, "control"))
+            if self.trunk is not None:
+                self.pubs[u] = (self.trunk.lane(u, "sensor"), self.trunk.lane(u, "ack"))
+            else:
+                self.pubs[u] = (node.publisher(tx_key(u, "sensor")),
+                                node.publisher(tx_key(u, "ack")))
+                node.subscribe(rx_key(u, "control"), (u, "control"))
             m.alive = node.watch_alive(("cloud", "relay", "standby"), uav_id=u, flight_id=fid,
                                        tag=(u, "alive"))
         for u, m in self.members.items():     # tokens after every subscriber (routes first)
             node.declare_alive(u, m.codec.flight_id)
 
-    def route(self, item: Any) -> UavNode | None:
+    def route(self, item: Any) -> list[UavNode]:
+        """An arrival to the members it is for; returns them."""
+        if item.tag == "trunk":
+            return self.unpack_trunk(item)
         uid, ch = item.tag
         m = self.members[uid]
         if ch == "control":
             m.pump(item)
-        return m
+        return [m]
+
+    def unpack_trunk(self, item: Any) -> list[UavNode]:
+        """The relay's trunk: each control packet to its member, as if it had come on the
+        member's own key (a UAV not of this process: counted, dropped)."""
+        dropped = self.trunk_dropped
+        try:
+            entries = unpack(item.data)
+        except TrunkError as exc:
+            dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
+            return []
+        out = []
+        for uid, ch, data in entries:
+            m = self.members.get(uid)
+            if m is None or ch not in CARRIES["uav"]["rx"]:
+                why = "not_served" if m is None else "unexpected"
+                dropped[why] = dropped.get(why, 0) + 1
+                continue
+            m.pump(Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
+            out.append(m)
+        return out
+
+    def flush(self) -> None:
+        if self.trunk is not None:
+            self.trunk.flush()
 
     def wait_for_peers(self) -> None:
         n = len(self.members)
@@ -90,7 +145,7 @@ class UavFleet:
                          "mode")
                 break
             item = self.node.get(0.05)
-            if item is not None and item.tag[1] == "control":
+            if item is not None and (item.tag == "trunk" or item.tag[1] == "control"):
                 early.append(item)
         time.sleep(0.3)   # let the routes of the peers' subscribers settle (NOTES §10)
         for item in early:
@@ -115,10 +170,11 @@ class UavFleet:
             item = self.node.get(left / 1e9)
             if item is None:
                 continue
-            m = self.route(item)
-            u = m.s.uav_id if m is not None else None
-            if u in waiting and (m.control.resolved(k) or (self.lockstep and not m.peers_up())):
-                waiting.discard(u)
+            for m in self.route(item):
+                u = m.s.uav_id
+                if u in waiting and (m.control.resolved(k)
+                                     or (self.lockstep and not m.peers_up())):
+                    waiting.discard(u)
         if not self.lockstep:
             for _ in range(DRAIN_MAX * len(active)):   # what is already queued, boundedly
                 item = self.node.get(0.0)
@@ -143,10 +199,12 @@ class UavFleet:
             m.look_for_cloud(k)
         self.pace(t_k, active)
         sent = [m.begin(k, self.pubs[m.s.uav_id][0]) for m in active]
+        self.flush()
         self.await_all(k, t_k, active)
         for m, t_sent in zip(active, sent, strict=True):
             if not m.finish(k, t_sent, self.pubs[m.s.uav_id][1]):
                 m.finished = True
+        self.flush()
 
     def progress(self, k: int, active: list[UavNode]) -> None:
         members = self.members.values()
@@ -188,6 +246,9 @@ class UavFleet:
                     {"control": out[-1]["received_control"]})})
         if out:
             out[0]["process_cpu_s"] = cpu
+            if self.trunk is not None:
+                out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
+                                   "dropped": dict(self.trunk_dropped)}
         return out
 
 
@@ -198,6 +259,6 @@ def _member_settings(s: UavNodeSettings, m: UavMember) -> UavNodeSettings:
 
 
 def run_fleet(sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings, members: list[UavMember],
-              stop: StopFlag | None = None, lateral: LateralFactory | None = None
-              ) -> list[dict[str, Any]]:
-    return UavFleet(sc, zopts, s, members, stop, lateral).run()
+              stop: StopFlag | None = None, lateral: LateralFactory | None = None,
+              trunk: bool = False) -> list[dict[str, Any]]:
+    return UavFleet(sc, zopts, s, members, stop, lateral, trunk).run()

@@ -134,7 +134,7 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     s = CloudNodeSettings(timing=args.timing, stall_timeout_s=args.stall_timeout_s,
                           max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False,
-                          standby=args.standby, epoch=_epoch(args))
+                          standby=args.standby, epoch=_epoch(args), trunk=args.trunk)
     sec = fleet_security(args, "cloud")
     roles = _shard_roles(args, list(sec.codecs))
     seeds = {u: seed for u, seed in _fleet_seeds(sc, sec.seeds).items() if u in roles}
@@ -190,7 +190,8 @@ def run_relay_fleet(args: argparse.Namespace) -> int:
     seeds = _fleet_seeds(sc, sec.seeds)
     recs = _fleet_recorders(args, "relay", sc, profile, seeds)
     specs = [LaneSpec(u, seeds[u], c, recs.get(u)) for u, c in sec.codecs.items()]
-    s = RelayNodeSettings(timing=args.timing, quiet=args.quiet)
+    s = RelayNodeSettings(timing=args.timing, quiet=args.quiet, trunk=args.trunk,
+                          trunk_uavs=args.trunk_uavs)
     return _fly(args, list(recs.values()), lambda: _fleet_summary(
         run_fleet(profile, sc.flight.Ts_s, sec.zenoh, s, specs, StopFlag().install())))
 
@@ -218,7 +219,8 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     members = [UavMember(u, seeds[u], c, recs.get(u), str(traj / f"{u}.npz") if traj else None)
                for u, c in sec.codecs.items()]
     return _fly(args, list(recs.values()), lambda: _fleet_summary(
-        run_fleet(sc, sec.zenoh, s, members, StopFlag().install(), onboard_lateral)))
+        run_fleet(sc, sec.zenoh, s, members, StopFlag().install(), onboard_lateral,
+                  args.trunk)))
 
 
 def run_uav(args: argparse.Namespace) -> int:

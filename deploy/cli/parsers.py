@@ -185,6 +185,16 @@ def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
     g.add_argument("--batch", action="store_true",
                    help="with --fleet: publish without Zenoh's express flag, so what is "
                    "queued leaves in batches (less CPU per packet, a little more latency)")
+    other = {"serve": "the relay", "emulate": "the relay (--trunk-uavs)",
+             "relay for": "the Clouds"}[verb]
+    g.add_argument("--trunk", action="store_true",
+                   help=f"with --fleet: the packets between this process and {other} go "
+                   "in one message per burst each way (common/trunk.py), not one per packet "
+                   "on each UAV's keys; both ends must agree")
+    if verb == "relay for":
+        g.add_argument("--trunk-uavs", action="store_true",
+                       help="with --fleet: the same with the UAV emulators (`uav --fleet "
+                       "--trunk`); UAVs on their own keys are then not heard")
 
 
 @register
@@ -281,6 +291,9 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--express", action="store_true",
                    help="the fleet processes publish with Zenoh's express flag (default: "
                    "batched, less CPU per packet)")
+    p.add_argument("--no-trunk", action="store_true",
+                   help="the relay and the Clouds exchange one Zenoh message per packet "
+                   "on each UAV's keys (default: one per burst, in trunks; docs/scaling.md)")
     p.add_argument("--timeout-s", type=float, default=1800.0,
                    help="give up if the fleet has not landed after this (default 1800)")
     g = p.add_mutually_exclusive_group()

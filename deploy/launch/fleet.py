@@ -62,6 +62,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     common = [*loud, "--quiet"]
     emulated = procs < len(ids) or args.emulate
     batch = [] if args.express else ["--batch"]
+    trunk = [] if args.no_trunk else ["--trunk"]      # relay <-> Clouds (and emulators)
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
           f"{seed0 + len(ids) - 1}), one relay, "
@@ -75,14 +76,15 @@ def run_fleet(args: argparse.Namespace) -> int:
     cores = pinned(args.pin_cores)
     t0 = time.monotonic()
     try:
-        relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch],
+        relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch,
+                              *trunk, *(["--trunk-uavs"] if trunk and emulated else [])],
                       run_dir, cpus=cores["edge"])
         nodes.append(relay)
         try:
             wait_port("127.0.0.1", port)
         except CloudwingError:
             raise CloudwingError(f"the relay did not start; see {relay.log}") from None
-        cloud = [*loud, "--fleet", str(keys), "--connect", ep, *batch]   # every Cloud's
+        cloud = [*loud, "--fleet", str(keys), "--connect", ep, *batch, *trunk]  # every Cloud's
         if args.shards:                    # each UAV: a primary shard and a standby shard
             for i in range(1, args.shards + 1):
                 nodes.append(_shard(i, args.shards, [*cloud, *rec], run_dir, cores["cloud"]))
@@ -106,7 +108,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         else:                              # emulators: many UAVs per process
             for j, part in enumerate(_split(ids, procs)):
                 argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
-                        ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch]
+                        ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch,
+                        *trunk]
                 uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}",
                                              cpus=cores["edge"])
         join = None if args.add_shard_after_s is None else (   # joins the flying fleet

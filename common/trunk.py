@@ -1,0 +1,126 @@
+"""The fleet trunk: one Zenoh message per burst between the relay and the Cloud processes.
+
+A fleet Cloud on per-UAV keys pays Zenoh's per-message cost (a callback on Zenoh's
+thread, the GIL handed over, a queue put, a ``put`` through the Rust session) three times
+per UAV and tick, and that was most of its CPU (``docs/scaling.md``).  With ``--trunk``
+the relay -- the fleet's base station -- sends every packet it has for the Clouds at one
+instant (a tick's sensor packets and ACKs, its notices) as one message on
+``cloudwing/_trunk/cloud/rx``, and each Cloud process sends the control packets of one
+burst as one message on ``cloudwing/_trunk/cloud/tx/<process>``.  The UAV side is the
+radio link, one UAV per host, on its own keys; a lab's emulator of many UAVs in one
+process (``uav --fleet --trunk``, relay ``--trunk-uavs``) may trunk its side too, on
+``cloudwing/_trunk/uav/{rx,tx/<process>}``.
+
+What a trunk carries is the packets' exact wire bytes: each is still signed end to end
+and checked by its receiver (a trunk's UAV id is only where to deliver it; the packet
+names its own UAV, and a mislabelled one is refused as ``other_uav``).  Only the fleet's
+certificates may use the trunk keys (``common/acl.py``).  Unpacking is bounded by
+:data:`MAX_ENTRIES` and :data:`MAX_TRUNK_BYTES`, whoever sent it.
+
+Layout: ``msgpack([version, [uav_id, ...], [channel, ...], [packet, ...]])``, channel
+one of ``sensor``, ``ack``, ``control`` (a receiver takes only those of :data:`CARRIES`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.packets import MAX_PACKET_BYTES
+from cloudwing.common.transport import ROOT
+
+TRUNK_VERSION = 1
+CHANNELS = ("sensor", "ack", "control")
+# the channels a side's trunk carries: to it (rx, from the relay), from it (tx)
+CARRIES = {"cloud": {"rx": ("sensor", "ack"), "tx": ("control",)},
+           "uav": {"rx": ("control",), "tx": ("sensor", "ack")}}
+MAX_ENTRIES = 8192                          # a tick of a fleet of 4096 UAVs, both halves
+MAX_TRUNK_BYTES = 32 * 1024 * 1024
+_MAX_ID = 64                                # transport.check_uav_id's limit
+
+
+class TrunkError(CloudwingError, ValueError):
+    """Bytes on a trunk key that are not a trunk; ``reason`` is counted."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(reason)
+
+
+def trunk_rx_key(side: str) -> str:
+    """The relay's trunk to every process of ``side`` (cloud, uav)."""
+    return f"{ROOT}/_trunk/{side}/rx"
+
+
+def trunk_tx_key(side: str, process: str = "*") -> str:
+    """A process's trunk to the relay (``*``: all of them, the relay's subscription)."""
+    return f"{ROOT}/_trunk/{side}/tx/{process}"
+
+
+def pack(uav_ids: list[str], channels: list[str], packets: list[bytes]) -> bytes:
+    return msgpack.packb([TRUNK_VERSION, uav_ids, channels, packets], use_bin_type=True)
+
+
+def unpack(data: bytes) -> list[tuple[str, str, bytes]]:
+    """The (uav_id, channel, packet) entries of a trunk, or :class:`TrunkError`."""
+    if len(data) > MAX_TRUNK_BYTES:
+        raise TrunkError("too_large")
+    try:
+        obj = msgpack.unpackb(data, raw=False, use_list=True, max_array_len=MAX_ENTRIES,
+                              max_bin_len=MAX_PACKET_BYTES, max_str_len=_MAX_ID,
+                              max_map_len=0, max_ext_len=0)
+    except Exception:                # msgpack's errors are many classes; all mean junk
+        raise TrunkError("malformed") from None
+    if not (isinstance(obj, list) and len(obj) == 4 and obj[0] == TRUNK_VERSION):
+        raise TrunkError("malformed")
+    _, ids, chs, pkts = obj
+    if not (isinstance(ids, list) and isinstance(chs, list) and isinstance(pkts, list)
+            and len(ids) == len(chs) == len(pkts)):
+        raise TrunkError("malformed")
+    if not (all(type(u) is str for u in ids) and all(c in CHANNELS for c in chs)
+            and all(type(p) is bytes for p in pkts)):
+        raise TrunkError("malformed")
+    return list(zip(ids, chs, pkts, strict=True))
+
+
+class TrunkWriter:
+    """The entries of one burst, put out as one trunk by :meth:`flush`."""
+
+    def __init__(self, pub: Any) -> None:
+        self.pub = pub
+        self.ids: list[str] = []
+        self.channels: list[str] = []
+        self.packets: list[bytes] = []
+        self.sent = 0                       # trunks put
+        self.entries = 0                    # packets in them
+
+    def add(self, uav_id: str, channel: str, packet: bytes) -> None:
+        self.ids.append(uav_id)
+        self.channels.append(channel)
+        self.packets.append(packet)
+        if len(self.ids) >= MAX_ENTRIES:    # a receiver refuses a longer one
+            self.flush()
+
+    def lane(self, uav_id: str, channel: str) -> TrunkLane:
+        return TrunkLane(self, uav_id, channel)
+
+    def flush(self) -> None:
+        if self.ids:
+            self.pub.put(pack(self.ids, self.channels, self.packets))
+            self.sent += 1
+            self.entries += len(self.ids)
+            self.ids, self.channels, self.packets = [], [], []
+
+
+class TrunkLane:
+    """One UAV's channel of a trunk, with a publisher's ``put``: the code that publishes
+    a UAV's packets does not know whether they go out on its key or in a trunk."""
+    __slots__ = ("writer", "uav_id", "channel")
+
+    def __init__(self, writer: TrunkWriter, uav_id: str, channel: str) -> None:
+        self.writer, self.uav_id, self.channel = writer, uav_id, channel
+
+    def put(self, packet: bytes) -> None:
+        self.writer.add(self.uav_id, self.channel, packet)

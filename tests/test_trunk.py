@@ -1,0 +1,184 @@
+"""The fleet trunk (common/trunk.py): exact bytes through, bounded whatever arrives, and
+only the fleet's certificates on its keys."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cloudwing.common.acl import router_acl
+from cloudwing.common.packets import MAX_PACKET_BYTES
+from cloudwing.common.trunk import (
+    MAX_ENTRIES,
+    TRUNK_VERSION,
+    TrunkError,
+    TrunkWriter,
+    pack,
+    unpack,
+)
+
+
+class _Pub:
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def put(self, data: bytes) -> None:
+        self.sent.append(data)
+
+
+entries = st.lists(st.tuples(st.text("abc123", min_size=1, max_size=8),
+                             st.sampled_from(["sensor", "ack", "control"]),
+                             st.binary(max_size=200)), max_size=50)
+
+
+@given(entries)
+def test_a_trunk_gives_back_every_packet_exactly_and_in_order(es):
+    writer = TrunkWriter(_Pub())
+    lanes = {}
+    for uid, ch, data in es:
+        lanes.setdefault((uid, ch), writer.lane(uid, ch)).put(data)
+    writer.flush()
+    got = [e for t in writer.pub.sent for e in unpack(t)]
+    assert got == list(es)
+    assert writer.sent == (1 if es else 0) and writer.entries == len(es)
+
+
+def test_a_full_writer_puts_out_before_a_receiver_would_refuse_it():
+    writer = TrunkWriter(_Pub())
+    for i in range(MAX_ENTRIES + 5):
+        writer.add("uav1", "ack", bytes([i % 256]))
+    writer.flush()
+    sizes = [len(unpack(t)) for t in writer.pub.sent]
+    assert sizes == [MAX_ENTRIES, 5]
+
+
+@pytest.mark.parametrize("junk", [
+    b"", b"\xc1", b"\x93\x01\x90\x90",                          # not msgpack; 3 items
+    msgpack.packb([TRUNK_VERSION + 1, [], [], []]),              # another version
+    msgpack.packb([TRUNK_VERSION, ["u"], ["sensor"], []]),       # lengths differ
+    msgpack.packb([TRUNK_VERSION, [1], ["sensor"], [b"x"]]),      # an id that is no str
+    msgpack.packb([TRUNK_VERSION, ["u"], ["lidar"], [b"x"]]),     # no such channel
+    msgpack.packb([TRUNK_VERSION, ["u"], ["ack"], ["text"]]),     # a packet that is no bytes
+    msgpack.packb([TRUNK_VERSION, ["u" * 65], ["ack"], [b"x"]]),  # an id too long
+    msgpack.packb([TRUNK_VERSION, ["u"], ["ack"], [b"x" * (MAX_PACKET_BYTES + 1)]]),
+    msgpack.packb([TRUNK_VERSION, ["u"] * (MAX_ENTRIES + 1), ["ack"] * (MAX_ENTRIES + 1),
+                   [b"x"] * (MAX_ENTRIES + 1)]),
+    msgpack.packb({"a": 1}),
+])
+def test_anything_else_on_a_trunk_key_is_refused_with_a_reason(junk):
+    with pytest.raises(TrunkError) as exc:
+        unpack(junk)
+    assert exc.value.reason == "malformed"
+
+
+def test_pack_is_the_documented_layout():
+    raw = pack(["uav1"], ["sensor"], [b"\x02\x00"])
+    assert msgpack.unpackb(raw) == [TRUNK_VERSION, ["uav1"], ["sensor"], [b"\x02\x00"]]
+
+
+def test_only_a_fleets_certificates_get_trunk_rules():
+    def trunk_subjects(acl):
+        return {s["id"]: s["cert_common_names"] for s in acl["subjects"]
+                if s["id"].endswith("@_trunk")}
+    assert trunk_subjects(router_acl(["uav1", "uav2"])) == {}     # a lone flight: none
+    acl = router_acl(["uav1", "uav2"], {"cloud": ["cloud.fleet"], "uav": ["uav.fleet"]})
+    assert trunk_subjects(acl) == {"cloud@_trunk": ["cloud.fleet"],
+                                   "relay-cloud@_trunk": ["relay"],
+                                   "uav@_trunk": ["uav.fleet"], "relay-uav@_trunk": ["relay"]}
+    rules = {r["id"]: r for r in acl["rules"]}
+
+    def grants(policy):
+        return {(r["flows"][0], m, k) for p in acl["policies"] if p["id"] == policy
+                for r in (rules[i] for i in p["rules"])
+                for m in r["messages"] for k in r["key_exprs"]}
+    # the shards read what the relay sends and write their own: never the other way round
+    t = "cloudwing/_trunk"
+    assert grants("cloud-_trunk") == {
+        ("ingress", "put", f"{t}/cloud/tx/*"), ("egress", "declare_subscriber", f"{t}/cloud/tx/*"),
+        ("ingress", "declare_subscriber", f"{t}/cloud/rx"), ("egress", "put", f"{t}/cloud/rx")}
+    assert grants("relay-uav-_trunk") == {
+        ("ingress", "put", f"{t}/uav/rx"), ("egress", "declare_subscriber", f"{t}/uav/rx"),
+        ("ingress", "declare_subscriber", f"{t}/uav/tx/*"), ("egress", "put", f"{t}/uav/tx/*")}
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_in_a_trunked_fleet_only_the_fleets_certificates_reach_the_trunk(tmp_path):
+    """Relay, Cloud and emulator with trunks over mutual TLS, the fleet's access control:
+    a UAV's own certificate and a lone Cloud's (cloud.uav1) can neither read a trunk nor
+    put on one; the fleet's certificates read theirs (so the test can fail).  Both UAVs
+    fly their sim to the bit, and no end saw a trunk it could not unpack."""
+    import json
+    import subprocess
+
+    import numpy as np
+
+    from cloudwing.deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+    from tests.test_attacks import sim_states
+    from tests.test_tls import intruder, result
+
+    keys = tmp_path / "keys"
+    make_fleet_dir(keys, fleet_ids(2), keep_ca_key=False)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = ["--timing", "lockstep", "--duration-s", "10", "--profile", "bernoulli30",
+          "--seed", "3", "--no-record"]
+    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep, "--trunk",
+                             "--trunk-uavs"], tmp_path)]
+    procs: dict[str, subprocess.Popen] = {}
+    until = tmp_path / "flown"
+    try:
+        wait_port("127.0.0.1", port)
+        nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, "--trunk"],
+                           tmp_path))
+        wait_for_log(nodes[1], "waiting for sensors")
+        t = "cloudwing/_trunk"
+        junk = [{"name": f"{side}_{d}", "op": "put", "key": f"{t}/{side}/{d}", "count": 30}
+                for side in ("cloud", "uav") for d in ("rx", "tx/evil")]
+        look = [{"name": "rx", "op": "subscribe", "key": f"{t}/cloud/rx"},
+                {"name": "uav_rx", "op": "subscribe", "key": f"{t}/uav/rx"},
+                {"name": "all", "op": "subscribe", "key": f"{t}/**"}]
+        procs["own"] = intruder("own", ep, keys / "uav1", "uav", tmp_path, [*look, *junk],
+                                ready=str(tmp_path / "own.ready"), until=str(until))
+        procs["lone"] = intruder("lone", ep, keys / "uav1", "cloud", tmp_path,
+                                 [*look, *junk], ready=str(tmp_path / "lone.ready"),
+                                 until=str(until))
+        procs["fleet"] = intruder("fleet", ep, keys, "cloud", tmp_path, look[:1],
+                                  ready=str(tmp_path / "fleet.ready"), until=str(until))
+        procs["lab"] = intruder("lab", ep, keys, "uav", tmp_path, look[1:2],
+                                ready=str(tmp_path / "lab.ready"), until=str(until))
+        end = time.monotonic() + 60
+        while not all((tmp_path / f"{n}.ready").exists() for n in procs):
+            assert time.monotonic() < end and all(p.poll() is None for p in procs.values())
+            time.sleep(0.05)
+        uav = spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep, "--trajectory",
+                            str(tmp_path / "traj"), "--trunk"], tmp_path, name="uavs")
+        nodes.append(uav)
+        assert uav.proc.wait(300) == 0, uav.log.read_text()[-2000:]
+        until.write_text("done\n")
+        got = {n: result(p, n, tmp_path) for n, p in procs.items()}
+    finally:
+        until.write_text("done\n")
+        for n in reversed(nodes):
+            n.stop()
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert got["own"]["received"] == {"rx": 0, "uav_rx": 0, "all": 0}, got
+    assert got["lone"]["received"] == {"rx": 0, "uav_rx": 0, "all": 0}, got
+    assert got["fleet"]["received"]["rx"] > 100, got        # the trunks did flow
+    assert got["lab"]["received"]["uav_rx"] > 100, got
+    for role in ("relay", "cloud", "uavs"):
+        summary = json.loads((tmp_path / f"{role}.summary.json").read_text())["fleet"]
+        assert summary[0]["trunk"]["dropped"] == {}, summary[0]["trunk"]
+        assert summary[0]["trunk"]["entries_sent"] > 0
+    for i, u in enumerate(("uav1", "uav2")):
+        got_states = dict(np.load(tmp_path / "traj" / f"{u}.npz"))["state"]
+        assert float(np.max(np.abs(got_states - sim_states("bernoulli30", 3 + i, 10.0)))) \
+            == 0.0, u
