@@ -6,9 +6,12 @@
    (UAVs per core = Ts / cost).  Goal for the Cloud: <= 40 us per UAV-tick at N_c = 1.
 2. Real time: the whole stack on this host, the fraction of late ticks (deadline misses
    the relay did not cause) per N.  Goal: >= 100 UAVs with <= 1 % late.
-Medians over ``--repeats``.  Run: ``python -m bench.bench_fleet [--sizes 1 10 50]
-[--realtime 10 20 30] [--nc 1 5] [--duration-s 10] [--repeats 1] [--plot FILE.png]``
-(the plot: CPU per UAV-tick of each process against the fleet size, per N_c).
+``--links``: ``trunk`` (the fleet's default: one message per burst between the relay and
+each process, ``common/trunk.py``) and/or ``keys`` (``fleet --no-trunk``: one message per
+packet on each UAV's keys), interleaved per size.  Medians over ``--repeats``.  Run:
+``python -m bench.bench_fleet [--sizes 1 10 50] [--realtime 10 20 30] [--nc 1 5]
+[--links trunk keys] [--duration-s 10] [--repeats 1] [--plot FILE.png]`` (the plot: CPU
+per UAV-tick of each process against the fleet size, per N_c and links).
 """
 
 from __future__ import annotations
@@ -25,14 +28,14 @@ ROOT = Path(__file__).parents[1]
 
 
 def fly(n: int, timing: str, duration_s: float, nc: int,
-        env: dict[str, str] | None = None) -> dict:
+        env: dict[str, str] | None = None, links: str = "trunk") -> dict:
     """One emulated fleet of ``n`` UAVs (``env``: the processes' environment)."""
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
         cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", "fleet", "--uavs", str(n),
                "--uav-procs", "1", "--emulate", "--timing", timing, "--duration-s", str(duration_s),
                "--profile", "lossless", "--no-record", "--out", str(out),
-               "--set", f"mpc.Nc={nc}"]
+               "--set", f"mpc.Nc={nc}", *(["--no-trunk"] if links == "keys" else [])]
         res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600,
                              env=env)
         if res.returncode != 0:
@@ -50,57 +53,71 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 10, 50])
     ap.add_argument("--realtime", type=int, nargs="*", default=[10, 20, 30])
     ap.add_argument("--nc", type=int, nargs="+", default=[1])
+    ap.add_argument("--links", nargs="+", choices=("trunk", "keys"), default=["trunk"])
     ap.add_argument("--duration-s", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--plot", default=None, metavar="FILE.png")
     a = ap.parse_args(argv)
-    table: dict[int, dict[int, dict[str, float]]] = {}
+    table: dict[tuple[str, int], dict[int, dict[str, float]]] = {}
     ticks = int(round(a.duration_s / 0.02))
     print(f"lockstep, {a.duration_s:g} s flights ({ticks} ticks), CPU us per UAV-tick "
           f"(median of {a.repeats}); UAVs per core at 50 Hz = 20000 us / cost")
-    print(f"{'N_c':>3} {'UAVs':>5} {'cloud us':>9} {'relay us':>9} {'uav us':>8} "
+    print(f"{'links':>5} {'N_c':>3} {'UAVs':>5} {'cloud us':>9} {'relay us':>9} {'uav us':>8} "
           f"{'cloud UAVs/core':>16}")
     for nc in a.nc:
         for n in a.sizes:
-            runs = [fly(n, "lockstep", a.duration_s, nc) for _ in range(a.repeats)]
-            us = {k: statistics.median(r["cpu"][k] * 1e6 / (n * ticks) for r in runs)
-                  for k in ("cloud", "relay", "uav")}
-            table.setdefault(nc, {})[n] = us
-            print(f"{nc:>3} {n:>5} {us['cloud']:>9.0f} {us['relay']:>9.0f} {us['uav']:>8.0f} "
-                  f"{20000 / us['cloud']:>16.0f}", flush=True)
+            runs: dict[str, list[dict]] = {m: [] for m in a.links}
+            for _ in range(a.repeats):          # interleaved: the hour's noise hits both
+                for m in a.links:
+                    runs[m].append(fly(n, "lockstep", a.duration_s, nc, links=m))
+            for m in a.links:
+                us = {k: statistics.median(r["cpu"][k] * 1e6 / (n * ticks) for r in runs[m])
+                      for k in ("cloud", "relay", "uav")}
+                table.setdefault((m, nc), {})[n] = us
+                print(f"{m:>5} {nc:>3} {n:>5} {us['cloud']:>9.0f} {us['relay']:>9.0f} "
+                      f"{us['uav']:>8.0f} {20000 / us['cloud']:>16.0f}", flush=True)
     if a.realtime:
         print(f"\nreal time, {a.duration_s:g} s, lossless, relay + Cloud + one UAV emulator on "
               "this host: late ticks (deadline misses the relay did not cause)")
         for n in a.realtime:
-            late = []
+            late: dict[str, list[float]] = {m: [] for m in a.links}
             for _ in range(a.repeats):
-                agg = fly(n, "realtime", a.duration_s, a.nc[0])["fleet"]["aggregate"]
-                late.append(agg["late"] / max(agg["ticks"], 1))
-            print(f"  {n:>4} UAVs: {statistics.median(late):6.1%} late", flush=True)
+                for m in a.links:
+                    agg = fly(n, "realtime", a.duration_s, a.nc[0],
+                              links=m)["fleet"]["aggregate"]
+                    late[m].append(agg["late"] / max(agg["ticks"], 1))
+            print(f"  {n:>4} UAVs: " + ", ".join(
+                f"{statistics.median(v):6.1%} late ({m})" for m, v in late.items()),
+                flush=True)
     if a.plot:
         plot(table, a.plot)
         print(f"\nplot: {a.plot}")
     return 0
 
 
-def plot(table: dict[int, dict[int, dict[str, float]]], path: str) -> None:
+def plot(table: dict[tuple[str, int], dict[int, dict[str, float]]], path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for nc, rows in table.items():
-        ns = sorted(rows)
-        for proc, style in (("cloud", "-o"), ("relay", "--s"), ("uav", ":^")):
-            ax.plot(ns, [rows[n][proc] for n in ns], style, label=f"{proc}, N_c = {nc}")
-    ax.axhline(40, color="k", lw=0.8)
-    ax.text(1, 44, "goal for the Cloud: 40 us (500 UAVs per core)", fontsize=8)
-    ax.set_xscale("log")
-    ax.set_xlabel("UAVs served by the process (lockstep)")
-    ax.set_ylabel("CPU per UAV-tick [us]")
-    ax.set_title("cloudwing fleet: CPU per UAV-tick of each process")
-    ax.legend(fontsize=7, ncol=2)
+    procs = ("cloud", "relay", "uav")
+    fig, axes = plt.subplots(1, len(procs), figsize=(11, 3.8), sharey=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, proc in zip(axes, procs, strict=True):    # small multiples: one per process
+        for i, ((links, nc), rows) in enumerate(sorted(table.items())):
+            ns = sorted(rows)
+            ax.plot(ns, [rows[n][proc] for n in ns], "-o" if links == "trunk" else "--s",
+                    color=colours[i % len(colours)], label=f"{links}, N_c = {nc}")
+        if proc == "cloud":
+            ax.axhline(40, color="k", lw=0.8)
+            ax.text(1, 44, "goal: 40 us", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_title(proc)
+        ax.set_xlabel("UAVs in the process (lockstep)")
+    axes[0].set_ylabel("CPU per UAV-tick [us]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("cloudwing fleet: CPU per UAV-tick of each process")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 

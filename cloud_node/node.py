@@ -191,6 +191,9 @@ class CloudFlight:
         self.joiner_seen: int | None = None   # a standby: the joiner's request (its t_ns)
         self.asks = 0                      # a joiner: requests that ended without a state
         self.prebuilt: Cloud | None = None   # a joiner: its Cloud, built before the state
+        # its first Cloud, built before tick 0: a fleet's N constructions (0.5 ms each)
+        # in its first burst made every UAV's first ticks late
+        self.fresh: Cloud | None = None
         # a commander that stepped down for a joiner: its request's t_ns, until the joiner
         # says it flies (timer "done_timeout"); it keeps the commander's token meanwhile
         self.await_done: int | None = None
@@ -520,8 +523,10 @@ class CloudFlight:
             seen = [*self.sensors.packets, *self.sensors.notices]
             if not seen:
                 return False
-            self.k, self.cloud = max(seen), Cloud(self.design, self.sc, self.uav_id,
-                                                  self.m.seed)
+            fresh, self.fresh = self.fresh, None   # built before the flight (open)
+            self.k, self.cloud = max(seen), (
+                fresh if fresh is not None and fresh.sc is self.sc
+                else Cloud(self.design, self.sc, self.uav_id, self.m.seed))
             self.counts["restarts"] += int(self.flown_before)  # a new start only
             self.flown_before = True
             self.say(f"flying from tick {self.k}")
@@ -989,6 +994,8 @@ class CloudNode:
             f = self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub,
                                                      alive, node.post)
             f.roles = self
+            if m.join is None:
+                f.fresh = Cloud(self.design, self.sc, m.uav_id, m.seed)
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet).  A
         # joining shard holds its role's token before it asks (tokens of a role are one

@@ -203,6 +203,18 @@ def _flatten(eps: Any) -> list[Any]:
     return list(eps) if isinstance(eps, list) else [eps] if eps else []
 
 
+def _direct(f: Callable[[Any], None]) -> Any:
+    """``f`` run on Zenoh's own thread.  zenoh-python's default (``indirect=True``)
+    starts a Python thread per subscriber and hands it every sample: one more thread
+    wake-up per packet, and a thread per UAV and key in a fleet process.  Direct
+    callbacks cut the CPU per UAV-tick of a 50-UAV fleet on per-UAV keys by 35-45 % in
+    every process (docs/scaling.md).  Safe here because a callback only puts a tuple on
+    the inbox (or drops a query), and every zenoh-python call of the main thread
+    releases the GIL while it waits (zenoh-python 1.10: ``utils::wait``), so Zenoh's
+    thread cannot wait for the GIL behind a lock the main thread holds."""
+    return zenoh.handlers.Callback(f, indirect=False)
+
+
 class Arrival(NamedTuple):   # one per packet, made on Zenoh's thread: a tuple is cheapest
     tag: Any            # what the subscription was declared with (a name, or (uav, name))
     t_mono_ns: int
@@ -348,7 +360,7 @@ class ZenohNode:
         def on_sample(sample: Any) -> None:
             self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
                               sample.payload.to_bytes()), capped=True)
-        sub = self.session.declare_subscriber(key, on_sample)
+        sub = self.session.declare_subscriber(key, _direct(on_sample))
         self._keep.append(sub)
         return sub
 
@@ -357,7 +369,7 @@ class ZenohNode:
             if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query),
                              capped=True):
                 query.drop()
-        q = self.session.declare_queryable(key, on_query)
+        q = self.session.declare_queryable(key, _direct(on_query))
         self._keep.append(q)
         return q
 
@@ -428,7 +440,7 @@ class ZenohNode:
                     on_change(node, up)
         self._keep.append(self.session.liveliness().declare_subscriber(
             alive_key(uav_id or self.uav_id, "*", self.flight_id if flight_id is None
-                      else flight_id), on_sample, history=True))
+                      else flight_id), _direct(on_sample), history=True))
         return alive
 
     def get(self, timeout_s: float) -> Arrival | None:
