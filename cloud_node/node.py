@@ -1044,12 +1044,12 @@ class CloudNode:
                 taken = 0
                 while item is not None:
                     if item.tag == "trunk":
-                        self._unpack_trunk(item, touched)
+                        taken += self._unpack_trunk(item, touched)
                     else:
                         uid, ch = item.tag
                         f = touched[uid] = flights[uid]
                         f.pump(ch, item)
-                    taken += 1
+                        taken += 1
                     item = self.node.get(0.0) if taken < DRAIN else None
                 for f in touched.values():
                     self._schedule(f, f.advance(time.monotonic_ns()), wake)
@@ -1061,20 +1061,24 @@ class CloudNode:
         out = [f.summary() for f in flights.values()]
         if out and self.trunk is not None:
             out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
+                               "too_large_not_sent": self.trunk.too_large,
                                "dropped": dict(self.trunk_dropped)}
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
 
-    def _unpack_trunk(self, item: Arrival, touched: dict[str, CloudFlight]) -> None:
+    def _unpack_trunk(self, item: Arrival, touched: dict[str, CloudFlight]) -> int:
         """A trunk from the relay: each packet to its UAV's flight, as if it had come on
-        the UAV's own key (a UAV this process does not serve: counted, dropped)."""
+        the UAV's own key (a UAV this process does not serve: counted, dropped); returns
+        the entries taken, which count against the burst's DRAIN."""
         dropped = self.trunk_dropped
         try:
-            entries = unpack(item.data)
+            entries, bad = unpack(item.data)
         except TrunkError as exc:
             dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
-            return
+            return 1
+        if bad:
+            dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
         flights = self.flights
         for uid, ch, data in entries:
             f = flights.get(uid)
@@ -1084,6 +1088,7 @@ class CloudNode:
                 continue
             touched[uid] = f
             f.pump(ch, Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
+        return max(1, len(entries))
 
     def _finished(self, f: CloudFlight, left: set[str]) -> None:
         if (self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks) \

@@ -28,7 +28,6 @@ from typing import Any
 import msgpack
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.packets import MAX_PACKET_BYTES
 from cloudwing.common.transport import ROOT
 
 TRUNK_VERSION = 1
@@ -38,7 +37,8 @@ CARRIES = {"cloud": {"rx": ("sensor", "ack"), "tx": ("control",)},
            "uav": {"rx": ("control",), "tx": ("sensor", "ack")}}
 MAX_ENTRIES = 8192                          # a tick of a fleet of 4096 UAVs, both halves
 MAX_TRUNK_BYTES = 32 * 1024 * 1024
-_MAX_ID = 64                                # transport.check_uav_id's limit
+WRITE_BYTES = 8 * 1024 * 1024               # a writer puts out a trunk at this size
+_MAX_STR_BYTES = 256                        # a UAV id of 64 characters in UTF-8, or less
 
 
 class TrunkError(CloudwingError, ValueError):
@@ -63,14 +63,32 @@ def pack(uav_ids: list[str], channels: list[str], packets: list[bytes]) -> bytes
     return msgpack.packb([TRUNK_VERSION, uav_ids, channels, packets], use_bin_type=True)
 
 
-def unpack(data: bytes) -> list[tuple[str, str, bytes]]:
-    """The (uav_id, channel, packet) entries of a trunk, or :class:`TrunkError`."""
+class _Lists:
+    """msgpack's list hook: a trunk is exactly four lists, so a fifth (nested junk,
+    which msgpack's per-array limits do not bound) stops the decode at once."""
+    __slots__ = ("n",)
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, items: list[Any]) -> list[Any]:
+        self.n += 1
+        if self.n > 4:
+            raise TrunkError("malformed")
+        return items
+
+
+def unpack(data: bytes) -> tuple[list[tuple[str, str, bytes]], int]:
+    """The (uav_id, channel, packet) entries of a trunk, and how many entries were not
+    one (skipped, so one bad entry costs no other UAV its packet); :class:`TrunkError`
+    for bytes that are not a trunk.  Time and memory are bounded by the size: one pass,
+    at most four lists, no maps.  A packet's own size is its receiver's to refuse."""
     if len(data) > MAX_TRUNK_BYTES:
         raise TrunkError("too_large")
     try:
-        obj = msgpack.unpackb(data, raw=False, use_list=True, max_array_len=MAX_ENTRIES,
-                              max_bin_len=MAX_PACKET_BYTES, max_str_len=_MAX_ID,
-                              max_map_len=0, max_ext_len=0)
+        obj = msgpack.unpackb(data, raw=False, use_list=True, list_hook=_Lists(),
+                              max_array_len=MAX_ENTRIES, max_bin_len=MAX_TRUNK_BYTES,
+                              max_str_len=_MAX_STR_BYTES, max_map_len=0, max_ext_len=0)
     except Exception:                # msgpack's errors are many classes; all mean junk
         raise TrunkError("malformed") from None
     if not (isinstance(obj, list) and len(obj) == 4 and obj[0] == TRUNK_VERSION):
@@ -79,10 +97,9 @@ def unpack(data: bytes) -> list[tuple[str, str, bytes]]:
     if not (isinstance(ids, list) and isinstance(chs, list) and isinstance(pkts, list)
             and len(ids) == len(chs) == len(pkts)):
         raise TrunkError("malformed")
-    if not (all(type(u) is str for u in ids) and all(c in CHANNELS for c in chs)
-            and all(type(p) is bytes for p in pkts)):
-        raise TrunkError("malformed")
-    return list(zip(ids, chs, pkts, strict=True))
+    out = [(u, c, p) for u, c, p in zip(ids, chs, pkts, strict=True)
+           if type(u) is str and c in CHANNELS and type(p) is bytes]
+    return out, len(ids) - len(out)
 
 
 class TrunkWriter:
@@ -93,14 +110,22 @@ class TrunkWriter:
         self.ids: list[str] = []
         self.channels: list[str] = []
         self.packets: list[bytes] = []
+        self.bytes = 0                      # of the packets waiting
         self.sent = 0                       # trunks put
         self.entries = 0                    # packets in them
+        self.too_large = 0                  # packets no trunk could carry, dropped
 
     def add(self, uav_id: str, channel: str, packet: bytes) -> None:
+        if len(packet) > WRITE_BYTES:       # junk forwarded unread: no trunk carries it
+            self.too_large += 1
+            return
+        if self.bytes + len(packet) > WRITE_BYTES:
+            self.flush()                    # a receiver refuses a trunk past its limits
         self.ids.append(uav_id)
         self.channels.append(channel)
         self.packets.append(packet)
-        if len(self.ids) >= MAX_ENTRIES:    # a receiver refuses a longer one
+        self.bytes += len(packet)
+        if len(self.ids) >= MAX_ENTRIES:
             self.flush()
 
     def lane(self, uav_id: str, channel: str) -> TrunkLane:
@@ -111,7 +136,7 @@ class TrunkWriter:
             self.pub.put(pack(self.ids, self.channels, self.packets))
             self.sent += 1
             self.entries += len(self.ids)
-            self.ids, self.channels, self.packets = [], [], []
+            self.ids, self.channels, self.packets, self.bytes = [], [], [], 0
 
 
 class TrunkLane:

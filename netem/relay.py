@@ -41,6 +41,7 @@ from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from cloudwing.netem.relay_core import Decision, RelayCore
 
 DRAIN = 256           # with a trunk: arrivals taken before the trunk goes out
+RELEASE_EVERY = 32    # a trunk's entries between two looks at the delayed packets
 
 
 @dataclass(frozen=True)
@@ -146,13 +147,18 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
                     _answer(lanes[item.tag[0]], item, s)
                 else:
                     seq = _forward(lanes[item.tag[0]], item.tag[1], item, Ts_ns, heap, seq)
+                if heap:
+                    _release(heap, lanes)              # delays stay as the profile says
                 item = node.get(0.0) if trunks and taken < DRAIN else None
+        for w in trunks.values():       # what the last burst left (stopped in a drain)
+            w.flush()
     finally:
         node.close()
     out = [lane.summary(s.timing) for lane in lanes.values()]
     if trunks:
         out[0]["trunk"] = {"sent": sum(w.sent for w in trunks.values()),
                            "entries_sent": sum(w.entries for w in trunks.values()),
+                           "too_large_not_sent": sum(w.too_large for w in trunks.values()),
                            "dropped": dropped}
     out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)
     return out
@@ -161,14 +167,19 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
 def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, heap: list,
                 seq: int, dropped: dict[str, int]) -> int:
     """A trunk from a process of ``side``: each packet through its UAV's lane, as if it
-    had come on the UAV's own key."""
+    had come on the UAV's own key (the delayed packets that fall due meanwhile go out
+    every RELEASE_EVERY entries, so a long trunk does not hold them)."""
     carries = CARRIES[side]["tx"]
     try:
-        entries = unpack(item.data)
+        entries, bad = unpack(item.data)
     except TrunkError as exc:
         dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
         return seq
-    for uid, ch, data in entries:
+    if bad:
+        dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
+    for i, (uid, ch, data) in enumerate(entries):
+        if heap and i % RELEASE_EVERY == 0:
+            _release(heap, lanes)
         lane = lanes.get(uid)
         if lane is None or ch not in carries:
             why = "not_served" if lane is None else "unexpected"

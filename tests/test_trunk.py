@@ -11,10 +11,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cloudwing.common.acl import router_acl
-from cloudwing.common.packets import MAX_PACKET_BYTES
 from cloudwing.common.trunk import (
     MAX_ENTRIES,
+    MAX_TRUNK_BYTES,
     TRUNK_VERSION,
+    WRITE_BYTES,
     TrunkError,
     TrunkWriter,
     pack,
@@ -42,7 +43,7 @@ def test_a_trunk_gives_back_every_packet_exactly_and_in_order(es):
     for uid, ch, data in es:
         lanes.setdefault((uid, ch), writer.lane(uid, ch)).put(data)
     writer.flush()
-    got = [e for t in writer.pub.sent for e in unpack(t)]
+    got = [e for t in writer.pub.sent for e in unpack(t)[0]]
     assert got == list(es)
     assert writer.sent == (1 if es else 0) and writer.entries == len(es)
 
@@ -52,27 +53,46 @@ def test_a_full_writer_puts_out_before_a_receiver_would_refuse_it():
     for i in range(MAX_ENTRIES + 5):
         writer.add("uav1", "ack", bytes([i % 256]))
     writer.flush()
-    sizes = [len(unpack(t)) for t in writer.pub.sent]
-    assert sizes == [MAX_ENTRIES, 5]
+    assert [len(unpack(t)[0]) for t in writer.pub.sent] == [MAX_ENTRIES, 5]
+    big = TrunkWriter(_Pub())                 # by bytes too: 3 packets of 3 MiB, then junk
+    for _ in range(3):
+        big.add("uav1", "sensor", b"x" * (3 << 20))
+    big.add("uav2", "sensor", b"x" * (WRITE_BYTES + 1))   # no trunk could carry it
+    big.flush()
+    assert [len(unpack(t)[0]) for t in big.pub.sent] == [2, 1]
+    assert big.too_large == 1 and all(len(t) <= MAX_TRUNK_BYTES for t in big.pub.sent)
+
+
+def _raw(ids, chs, pkts, version=TRUNK_VERSION):
+    return msgpack.packb([version, ids, chs, pkts], use_bin_type=True)
 
 
 @pytest.mark.parametrize("junk", [
-    b"", b"\xc1", b"\x93\x01\x90\x90",                          # not msgpack; 3 items
-    msgpack.packb([TRUNK_VERSION + 1, [], [], []]),              # another version
-    msgpack.packb([TRUNK_VERSION, ["u"], ["sensor"], []]),       # lengths differ
-    msgpack.packb([TRUNK_VERSION, [1], ["sensor"], [b"x"]]),      # an id that is no str
-    msgpack.packb([TRUNK_VERSION, ["u"], ["lidar"], [b"x"]]),     # no such channel
-    msgpack.packb([TRUNK_VERSION, ["u"], ["ack"], ["text"]]),     # a packet that is no bytes
-    msgpack.packb([TRUNK_VERSION, ["u" * 65], ["ack"], [b"x"]]),  # an id too long
-    msgpack.packb([TRUNK_VERSION, ["u"], ["ack"], [b"x" * (MAX_PACKET_BYTES + 1)]]),
-    msgpack.packb([TRUNK_VERSION, ["u"] * (MAX_ENTRIES + 1), ["ack"] * (MAX_ENTRIES + 1),
-                   [b"x"] * (MAX_ENTRIES + 1)]),
+    b"", b"\xc1", b"\x93\x01\x90\x90",                       # not msgpack; 3 items
+    _raw([], [], [], version=TRUNK_VERSION + 1),                 # another version
+    _raw(["u"], ["sensor"], []),                                 # lengths differ
+    _raw(["u" * 300], ["ack"], [b"x"]),                          # a string past any id
+    _raw(["u"] * (MAX_ENTRIES + 1), ["ack"] * (MAX_ENTRIES + 1), [b"x"] * (MAX_ENTRIES + 1)),
     msgpack.packb({"a": 1}),
+    msgpack.packb([TRUNK_VERSION, [[]], [], []]),                # a fifth list
+    b"\x91" * 4_000_000 + b"\x90",                              # 4 MB of nested lists
+    b"\x94\x01\xdc\x1f\xff" + b"\x90" * 8191 + b"\x90\x90",       # 8191 lists in one
 ])
 def test_anything_else_on_a_trunk_key_is_refused_with_a_reason(junk):
     with pytest.raises(TrunkError) as exc:
         unpack(junk)
     assert exc.value.reason == "malformed"
+
+
+def test_a_bad_entry_costs_no_other_uav_its_packet():
+    good = ("uav1", "sensor", b"\x02\x00")
+    raw = _raw(["uav1", 7, "uav3", "uav4"], ["sensor", "ack", "lidar", "ack"],
+               [good[2], b"x", b"y", "text"])
+    assert unpack(raw) == ([good], 3)
+    huge = _raw(["uav1", "uav2"], ["sensor", "sensor"], [good[2], b"x" * (1 << 20)])
+    assert unpack(huge)[0][0] == good and len(unpack(huge)[0]) == 2   # its receiver refuses
+    assert pytest.raises(TrunkError, unpack, b"\x90" * (MAX_TRUNK_BYTES + 1)).value.reason \
+        == "too_large"
 
 
 def test_pack_is_the_documented_layout():

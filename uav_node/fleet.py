@@ -110,10 +110,12 @@ class UavFleet:
         member's own key (a UAV not of this process: counted, dropped)."""
         dropped = self.trunk_dropped
         try:
-            entries = unpack(item.data)
+            entries, bad = unpack(item.data)
         except TrunkError as exc:
             dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
             return []
+        if bad:
+            dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
         out = []
         for uid, ch, data in entries:
             m = self.members.get(uid)
@@ -248,6 +250,7 @@ class UavFleet:
             out[0]["process_cpu_s"] = cpu
             if self.trunk is not None:
                 out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
+                                   "too_large_not_sent": self.trunk.too_large,
                                    "dropped": dict(self.trunk_dropped)}
         return out
 

@@ -223,13 +223,24 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
                   args.trunk)))
 
 
+def _check_trunk(args: argparse.Namespace) -> None:
+    """Trunks are between a fleet's processes: without --fleet the flag would do nothing."""
+    for flag in ("trunk", "trunk_uavs"):
+        if getattr(args, flag, False) and not args.fleet:
+            raise ConfigError("command line", f"--{flag.replace('_', '-')}",
+                              "needs --fleet DIR (trunks carry a fleet's packets; a lone "
+                              "flight uses its own keys)")
+
+
 def run_uav(args: argparse.Namespace) -> int:
+    _check_trunk(args)
     return run_uav_fleet(args) if args.fleet else _run_uav(args)
 
 
 def run_cloud(args: argparse.Namespace) -> int:
     if args.action == "set":
         return cloud_set(args)
+    _check_trunk(args)
     if args.join and not args.fleet:
         raise ConfigError("command line", "--join", "needs --fleet DIR --shards S --shard I "
                           "(a shard joins a fleet's shards)")
@@ -300,6 +311,7 @@ def _run_cloud(args: argparse.Namespace) -> int:
 def run_relay(args: argparse.Namespace) -> int:
     if args.action in ("set", "status"):
         return relay_control(args)
+    _check_trunk(args)
     return run_relay_fleet(args) if args.fleet else _run_relay(args)
 
 

@@ -194,7 +194,7 @@ def _fleet_args(p: argparse.ArgumentParser, verb: str) -> None:
     if verb == "relay for":
         g.add_argument("--trunk-uavs", action="store_true",
                        help="with --fleet: the same with the UAV emulators (`uav --fleet "
-                       "--trunk`); UAVs on their own keys are then not heard")
+                       "--trunk`); a UAV on its own keys then gets no control packets")
 
 
 @register
