@@ -71,11 +71,10 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    TrunkError,
     TrunkWriter,
+    entries_of,
     trunk_rx_key,
     trunk_tx_key,
-    unpack,
 )
 
 
@@ -1072,13 +1071,7 @@ class CloudNode:
         the UAV's own key (a UAV this process does not serve: counted, dropped); returns
         the entries taken, which count against the burst's DRAIN."""
         dropped = self.trunk_dropped
-        try:
-            entries, bad = unpack(item.data)
-        except TrunkError as exc:
-            dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
-            return 1
-        if bad:
-            dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
+        entries = entries_of(item.data, dropped)
         flights = self.flights
         for uid, ch, data in entries:
             f = flights.get(uid)

@@ -89,40 +89,34 @@ def router_acl(uav_ids: list[str] | tuple[str, ...],
     """The ``access_control`` section of the router's Zenoh config for these UAVs.
     ``shared``: role -> certificate names that hold the role for *every* one of them (a
     fleet's Cloud shards ``cloud.fleet``, its lab emulator ``uav.fleet``; issue #10)."""
-    rules: list[dict[str, Any]] = []
-    subjects: list[dict[str, Any]] = []
-    policies: list[dict[str, Any]] = []
+    acl: dict[str, Any] = {"enabled": True, "default_permission": "deny", "rules": [],
+                           "subjects": [], "policies": []}
     for uav_id in uav_ids:
         for role in NODE_ROLES:
             cn = common_name(role, uav_id)
-            subject = f"{cn}@{uav_id}"
-            if not any(s["id"] == subject for s in subjects):
-                subjects.append({"id": subject, "cert_common_names": [
-                    cn, *((shared or {}).get(role, []))]})
-            ids = []
-            for i, (flow, messages, suffixes) in enumerate(GRANTS[role]):
-                rid = f"{role}-{uav_id}-{i}"
-                rules.append({"id": rid, "permission": "allow", "flows": [flow],
-                              "messages": messages,
-                              "key_exprs": [f"{ROOT}/{uav_id}/{s}" for s in suffixes]})
-                ids.append(rid)
-            policies.append({"id": f"{role}-{uav_id}", "rules": ids, "subjects": [subject]})
+            _policy(acl, role, uav_id, [cn, *((shared or {}).get(role, []))], GRANTS[role],
+                    subject=f"{cn}@{uav_id}")
     relay = [common_name("relay", "")]
     for side in ("cloud", "uav"):      # a fleet's certificates of that side: its trunk
         fleet = (shared or {}).get(side, [])
-        for name, cns, grants in ((side, fleet, _trunk_grants(side, False)),
-                                  (f"relay-{side}", relay, _trunk_grants(side, True))):
-            if not fleet:
-                break
-            subject = f"{name}@_trunk"
-            subjects.append({"id": subject, "cert_common_names": list(cns)})
-            ids = []
-            for i, (flow, messages, suffixes) in enumerate(grants):
-                rid = f"{name}-_trunk-{i}"
-                rules.append({"id": rid, "permission": "allow", "flows": [flow],
-                              "messages": messages,
-                              "key_exprs": [f"{ROOT}/_trunk/{s}" for s in suffixes]})
-                ids.append(rid)
-            policies.append({"id": f"{name}-_trunk", "rules": ids, "subjects": [subject]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}
+        if fleet:
+            _policy(acl, side, "_trunk", fleet, _trunk_grants(side, False))
+            _policy(acl, f"relay-{side}", "_trunk", relay, _trunk_grants(side, True))
+    return acl
+
+
+def _policy(acl: dict[str, Any], role: str, chunk: str, cns: list[str],
+            grants: list[tuple[str, list[str], list[str]]], subject: str = "") -> None:
+    """``grants`` (keys under cloudwing/<chunk>/) for the certificates ``cns``: their
+    rules, their subject (once) and the policy joining them."""
+    subject = subject or f"{role}@{chunk}"
+    if not any(s["id"] == subject for s in acl["subjects"]):
+        acl["subjects"].append({"id": subject, "cert_common_names": list(cns)})
+    ids = []
+    for i, (flow, messages, suffixes) in enumerate(grants):
+        rid = f"{role}-{chunk}-{i}"
+        acl["rules"].append({"id": rid, "permission": "allow", "flows": [flow],
+                             "messages": messages,
+                             "key_exprs": [f"{ROOT}/{chunk}/{s}" for s in suffixes]})
+        ids.append(rid)
+    acl["policies"].append({"id": f"{role}-{chunk}", "rules": ids, "subjects": [subject]})

@@ -102,6 +102,19 @@ def unpack(data: bytes) -> tuple[list[tuple[str, str, bytes]], int]:
     return out, len(ids) - len(out)
 
 
+def entries_of(data: bytes, dropped: dict[str, int]) -> list[tuple[str, str, bytes]]:
+    """:func:`unpack` for a receiver: what is not a trunk, or not an entry, is counted in
+    ``dropped`` by reason (its summary's ``trunk.dropped``) and left out."""
+    try:
+        entries, bad = unpack(data)
+    except TrunkError as exc:
+        dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
+        return []
+    if bad:
+        dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
+    return entries
+
+
 class TrunkWriter:
     """The entries of one burst, put out as one trunk by :meth:`flush`."""
 

@@ -31,11 +31,10 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    TrunkError,
     TrunkWriter,
+    entries_of,
     trunk_rx_key,
     trunk_tx_key,
-    unpack,
 )
 from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from cloudwing.netem.relay_core import Decision, RelayCore
@@ -170,14 +169,7 @@ def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, he
     had come on the UAV's own key (the delayed packets that fall due meanwhile go out
     every RELEASE_EVERY entries, so a long trunk does not hold them)."""
     carries = CARRIES[side]["tx"]
-    try:
-        entries, bad = unpack(item.data)
-    except TrunkError as exc:
-        dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
-        return seq
-    if bad:
-        dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
-    for i, (uid, ch, data) in enumerate(entries):
+    for i, (uid, ch, data) in enumerate(entries_of(item.data, dropped)):
         if heap and i % RELEASE_EVERY == 0:
             _release(heap, lanes)
         lane = lanes.get(uid)

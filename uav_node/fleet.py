@@ -32,11 +32,10 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    TrunkError,
     TrunkWriter,
+    entries_of,
     trunk_rx_key,
     trunk_tx_key,
-    unpack,
 )
 from cloudwing.uav_node.frontend import LateralFactory
 from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
@@ -109,15 +108,8 @@ class UavFleet:
         """The relay's trunk: each control packet to its member, as if it had come on the
         member's own key (a UAV not of this process: counted, dropped)."""
         dropped = self.trunk_dropped
-        try:
-            entries, bad = unpack(item.data)
-        except TrunkError as exc:
-            dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
-            return []
-        if bad:
-            dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
         out = []
-        for uid, ch, data in entries:
+        for uid, ch, data in entries_of(item.data, dropped):
             m = self.members.get(uid)
             if m is None or ch not in CARRIES["uav"]["rx"]:
                 why = "not_served" if m is None else "unexpected"
