@@ -72,10 +72,11 @@ from cloudwing.common.transport import (
 from cloudwing.common.trunk import (
     CARRIES,
     TrunkWriter,
-    entries_of,
+    arrivals,
     trunk_rx_key,
     trunk_tx_key,
 )
+from cloudwing.common.trunk import summary as trunk_summary
 
 
 @dataclass(frozen=True)
@@ -189,10 +190,10 @@ class CloudFlight:
         self.last_handover_ns = 0
         self.joiner_seen: int | None = None   # a standby: the joiner's request (its t_ns)
         self.asks = 0                      # a joiner: requests that ended without a state
-        self.prebuilt: Cloud | None = None   # a joiner: its Cloud, built before the state
-        # its first Cloud, built before tick 0: a fleet's N constructions (0.5 ms each)
-        # in its first burst made every UAV's first ticks late
-        self.fresh: Cloud | None = None
+        # its Cloud, built before it is needed: a joiner's before the state comes, the
+        # others' before tick 0 (a fleet's N constructions, 0.5 ms each, in its first
+        # burst made every UAV's first ticks late)
+        self.prebuilt: Cloud | None = None
         # a commander that stepped down for a joiner: its request's t_ns, until the joiner
         # says it flies (timer "done_timeout"); it keeps the commander's token meanwhile
         self.await_done: int | None = None
@@ -522,9 +523,9 @@ class CloudFlight:
             seen = [*self.sensors.packets, *self.sensors.notices]
             if not seen:
                 return False
-            fresh, self.fresh = self.fresh, None   # built before the flight (open)
+            ready, self.prebuilt = self.prebuilt, None
             self.k, self.cloud = max(seen), (
-                fresh if fresh is not None and fresh.sc is self.sc
+                ready if ready is not None and ready.sc is self.sc
                 else Cloud(self.design, self.sc, self.uav_id, self.m.seed))
             self.counts["restarts"] += int(self.flown_before)  # a new start only
             self.flown_before = True
@@ -993,8 +994,8 @@ class CloudNode:
             f = self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub,
                                                      alive, node.post)
             f.roles = self
-            if m.join is None:
-                f.fresh = Cloud(self.design, self.sc, m.uav_id, m.seed)
+            if m.join is None:             # a joiner's is built when it asks (ask_for)
+                f.prebuilt = Cloud(self.design, self.sc, m.uav_id, m.seed)
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet).  A
         # joining shard holds its role's token before it asks (tokens of a role are one
@@ -1059,9 +1060,7 @@ class CloudNode:
             self.node.close()
         out = [f.summary() for f in flights.values()]
         if out and self.trunk is not None:
-            out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
-                               "too_large_not_sent": self.trunk.too_large,
-                               "dropped": dict(self.trunk_dropped)}
+            out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
@@ -1070,18 +1069,12 @@ class CloudNode:
         """A trunk from the relay: each packet to its UAV's flight, as if it had come on
         the UAV's own key (a UAV this process does not serve: counted, dropped); returns
         the entries taken, which count against the burst's DRAIN."""
-        dropped = self.trunk_dropped
-        entries = entries_of(item.data, dropped)
-        flights = self.flights
-        for uid, ch, data in entries:
-            f = flights.get(uid)
-            if f is None or ch not in CARRIES["cloud"]["rx"]:
-                why = "not_served" if f is None else "unexpected"
-                dropped[why] = dropped.get(why, 0) + 1
-                continue
-            touched[uid] = f
-            f.pump(ch, Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
-        return max(1, len(entries))
+        got, n = arrivals(item, CARRIES["cloud"]["rx"], self.flights, self.trunk_dropped)
+        for a in got:
+            uid, ch = a.tag
+            f = touched[uid] = self.flights[uid]
+            f.pump(ch, a)
+        return max(1, n)
 
     def _finished(self, f: CloudFlight, left: set[str]) -> None:
         if (self.s.max_ticks is not None and f.ticks_done >= self.s.max_ticks) \

@@ -12,10 +12,10 @@ process (``uav --fleet --trunk``, relay ``--trunk-uavs``) may trunk its side too
 ``cloudwing/_trunk/uav/{rx,tx/<process>}``.
 
 What a trunk carries is the packets' exact wire bytes: each is still signed end to end
-and checked by its receiver (a trunk's UAV id is only where to deliver it; the packet
-names its own UAV, and a mislabelled one is refused as ``other_uav``).  Only the fleet's
-certificates may use the trunk keys (``common/acl.py``).  Unpacking is bounded by
-:data:`MAX_ENTRIES` and :data:`MAX_TRUNK_BYTES`, whoever sent it.
+and checked by its receiver (a trunk's UAV id is only where to deliver it; a packet filed
+under another UAV fails that UAV's check: ``bad_mac``, or ``other_uav`` with
+``--insecure``).  Only the fleet's certificates may use the trunk keys
+(``common/acl.py``).  Unpacking is bounded by the size whoever sent it (:func:`unpack`).
 
 Layout: ``msgpack([version, [uav_id, ...], [channel, ...], [packet, ...]])``, channel
 one of ``sensor``, ``ack``, ``control`` (a receiver takes only those of :data:`CARRIES`).
@@ -23,12 +23,13 @@ one of ``sensor``, ``ack``, ``control`` (a receiver takes only those of :data:`C
 
 from __future__ import annotations
 
+from collections.abc import Container, Iterable
 from typing import Any
 
 import msgpack
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.transport import ROOT
+from cloudwing.common.transport import ROOT, Arrival
 
 TRUNK_VERSION = 1
 CHANNELS = ("sensor", "ack", "control")
@@ -102,17 +103,34 @@ def unpack(data: bytes) -> tuple[list[tuple[str, str, bytes]], int]:
     return out, len(ids) - len(out)
 
 
-def entries_of(data: bytes, dropped: dict[str, int]) -> list[tuple[str, str, bytes]]:
-    """:func:`unpack` for a receiver: what is not a trunk, or not an entry, is counted in
-    ``dropped`` by reason (its summary's ``trunk.dropped``) and left out."""
+def arrivals(item: Arrival, carries: tuple[str, ...], served: Container[str],
+             dropped: dict[str, int]) -> tuple[list[Arrival], int]:
+    """A trunk that arrived as ``item``, as the arrivals its packets would have been on
+    their UAVs' keys: only channels in ``carries`` (its receiver's side, :data:`CARRIES`)
+    and UAVs in ``served``.  What is left out is counted in ``dropped`` by reason (the
+    summary's ``trunk.dropped``).  Returns them and the trunk's number of entries."""
     try:
-        entries, bad = unpack(data)
+        entries, bad = unpack(item.data)
     except TrunkError as exc:
         dropped[exc.reason] = dropped.get(exc.reason, 0) + 1
-        return []
+        return [], 0
     if bad:
         dropped["bad_entry"] = dropped.get("bad_entry", 0) + bad
-    return entries
+    out = []
+    for uid, ch, data in entries:
+        if uid in served and ch in carries:
+            out.append(Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
+        else:
+            why = "not_served" if uid not in served else "unexpected"
+            dropped[why] = dropped.get(why, 0) + 1
+    return out, len(entries)
+
+
+def summary(writers: Iterable[TrunkWriter], dropped: dict[str, int]) -> dict[str, Any]:
+    """A process's trunks for its summary: what its writers put out, what it dropped."""
+    ws = list(writers)
+    return {"sent": sum(w.sent for w in ws), "entries_sent": sum(w.entries for w in ws),
+            "too_large_not_sent": sum(w.too_large for w in ws), "dropped": dict(dropped)}
 
 
 class TrunkWriter:

@@ -32,10 +32,11 @@ from cloudwing.common.transport import (
 from cloudwing.common.trunk import (
     CARRIES,
     TrunkWriter,
-    entries_of,
+    arrivals,
     trunk_rx_key,
     trunk_tx_key,
 )
+from cloudwing.common.trunk import summary as trunk_summary
 from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from cloudwing.netem.relay_core import Decision, RelayCore
 
@@ -155,10 +156,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
         node.close()
     out = [lane.summary(s.timing) for lane in lanes.values()]
     if trunks:
-        out[0]["trunk"] = {"sent": sum(w.sent for w in trunks.values()),
-                           "entries_sent": sum(w.entries for w in trunks.values()),
-                           "too_large_not_sent": sum(w.too_large for w in trunks.values()),
-                           "dropped": dropped}
+        out[0]["trunk"] = trunk_summary(trunks.values(), dropped)
     out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)
     return out
 
@@ -168,17 +166,12 @@ def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, he
     """A trunk from a process of ``side``: each packet through its UAV's lane, as if it
     had come on the UAV's own key (the delayed packets that fall due meanwhile go out
     every RELEASE_EVERY entries, so a long trunk does not hold them)."""
-    carries = CARRIES[side]["tx"]
-    for i, (uid, ch, data) in enumerate(entries_of(item.data, dropped)):
+    got, _ = arrivals(item, CARRIES[side]["tx"], lanes, dropped)
+    for i, a in enumerate(got):
         if heap and i % RELEASE_EVERY == 0:
             _release(heap, lanes)
-        lane = lanes.get(uid)
-        if lane is None or ch not in carries:
-            why = "not_served" if lane is None else "unexpected"
-            dropped[why] = dropped.get(why, 0) + 1
-            continue
-        seq = _forward(lane, ch, Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data),
-                       Ts_ns, heap, seq)
+        uid, ch = a.tag
+        seq = _forward(lanes[uid], ch, a, Ts_ns, heap, seq)
     return seq
 
 

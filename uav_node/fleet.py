@@ -23,7 +23,6 @@ from cloudwing.common.packets import Codec
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import Scenario
 from cloudwing.common.transport import (
-    Arrival,
     StopFlag,
     ZenohNode,
     ZenohOptions,
@@ -33,10 +32,11 @@ from cloudwing.common.transport import (
 from cloudwing.common.trunk import (
     CARRIES,
     TrunkWriter,
-    entries_of,
+    arrivals,
     trunk_rx_key,
     trunk_tx_key,
 )
+from cloudwing.common.trunk import summary as trunk_summary
 from cloudwing.uav_node.frontend import LateralFactory
 from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
 
@@ -55,9 +55,8 @@ class UavFleet:
 
     def __init__(self, sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings,
                  members: list[UavMember], stop: StopFlag | None = None,
-                 lateral: LateralFactory | None = None, trunk: bool = False) -> None:
+                 lateral: LateralFactory | None = None) -> None:
         self.sc, self.s, self.stop = sc, s, stop or StopFlag()
-        self.use_trunk = trunk
         self.trunk: TrunkWriter | None = None
         self.trunk_dropped: dict[str, int] = {}   # trunk entries not delivered, by reason
         self.lockstep = s.timing == "lockstep"
@@ -76,7 +75,7 @@ class UavFleet:
 
     def open(self) -> None:
         node = self.node.open()
-        if self.use_trunk:
+        if self.s.trunk:
             first = next(iter(self.members))
             self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")))
             node.subscribe(trunk_rx_key("uav"), "trunk")
@@ -107,15 +106,11 @@ class UavFleet:
     def unpack_trunk(self, item: Any) -> list[UavNode]:
         """The relay's trunk: each control packet to its member, as if it had come on the
         member's own key (a UAV not of this process: counted, dropped)."""
-        dropped = self.trunk_dropped
+        got, _ = arrivals(item, CARRIES["uav"]["rx"], self.members, self.trunk_dropped)
         out = []
-        for uid, ch, data in entries_of(item.data, dropped):
-            m = self.members.get(uid)
-            if m is None or ch not in CARRIES["uav"]["rx"]:
-                why = "not_served" if m is None else "unexpected"
-                dropped[why] = dropped.get(why, 0) + 1
-                continue
-            m.pump(Arrival((uid, ch), item.t_mono_ns, item.t_wall_ns, data))
+        for a in got:
+            m = self.members[a.tag[0]]
+            m.pump(a)
             out.append(m)
         return out
 
@@ -241,9 +236,7 @@ class UavFleet:
         if out:
             out[0]["process_cpu_s"] = cpu
             if self.trunk is not None:
-                out[0]["trunk"] = {"sent": self.trunk.sent, "entries_sent": self.trunk.entries,
-                                   "too_large_not_sent": self.trunk.too_large,
-                                   "dropped": dict(self.trunk_dropped)}
+                out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         return out
 
 
@@ -254,6 +247,6 @@ def _member_settings(s: UavNodeSettings, m: UavMember) -> UavNodeSettings:
 
 
 def run_fleet(sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings, members: list[UavMember],
-              stop: StopFlag | None = None, lateral: LateralFactory | None = None,
-              trunk: bool = False) -> list[dict[str, Any]]:
-    return UavFleet(sc, zopts, s, members, stop, lateral, trunk).run()
+              stop: StopFlag | None = None, lateral: LateralFactory | None = None
+              ) -> list[dict[str, Any]]:
+    return UavFleet(sc, zopts, s, members, stop, lateral).run()

@@ -60,6 +60,7 @@ class UavNodeSettings:
     progress_every_s: float = 5.0
     trajectory: str | None = None         # .npz of every tick (common.tick_record)
     quiet: bool = False
+    trunk: bool = False                   # an emulator of many: trunks (uav_node.fleet)
 
 
 class UavNode:

@@ -209,7 +209,8 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     _check_fraction("--actuation-deadline", args.actuation_deadline)
     s = UavNodeSettings(timing=args.timing, actuation_deadline=args.actuation_deadline,
                         stall_timeout_s=args.stall_timeout_s,
-                        wait_for_peers_s=args.wait_for_peers_s, quiet=args.quiet)
+                        wait_for_peers_s=args.wait_for_peers_s, quiet=args.quiet,
+                        trunk=args.trunk)
     sec = fleet_security(args, "uav")
     traj = Path(args.trajectory) if args.trajectory else None
     if traj is not None:
@@ -219,8 +220,7 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     members = [UavMember(u, seeds[u], c, recs.get(u), str(traj / f"{u}.npz") if traj else None)
                for u, c in sec.codecs.items()]
     return _fly(args, list(recs.values()), lambda: _fleet_summary(
-        run_fleet(sc, sec.zenoh, s, members, StopFlag().install(), onboard_lateral,
-                  args.trunk)))
+        run_fleet(sc, sec.zenoh, s, members, StopFlag().install(), onboard_lateral)))
 
 
 def _check_trunk(args: argparse.Namespace) -> None:
