@@ -32,7 +32,8 @@ from cloudwing.cloud_node.design import (
     lq_servo,
     outer_pid,
 )
-from cloudwing.cloud_node.kfln import KflnState
+from cloudwing.cloud_node.kfln import KflnState, _correct, _predict
+from cloudwing.cloud_node.mpc import _closed_form_step
 from cloudwing.cloud_node.pid import PidState
 from cloudwing.common.angles import wrap_angle
 from cloudwing.common.flight_model import AIL, ELEV, RUD, THR
@@ -97,6 +98,63 @@ def _absolute_sequence(u0: np.ndarray, lon: np.ndarray, lat: np.ndarray,
         seq[j, RUD] = u0[RUD] + lat[j, 1]
         seq[j, THR] = u0[THR]
     return seq
+
+
+@njit(cache=True)
+def _correct_axes(yv: tuple, x_lon: np.ndarray, P_lon: np.ndarray, C_lon: np.ndarray,
+                  R_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.ndarray, C_lat: np.ndarray,
+                  R_lat: np.ndarray, d_lon: np.ndarray, d_lat: np.ndarray, theta0: float,
+                  phi0: float, h0: float) -> tuple:
+    """Eq. (12) with mu = 1 on both axes from y(k), and eq. (8)'s d(k) = y_p(k) -
+    y_hat(k|k-1) from the priors (into ``d_lon``, ``d_lat``): one compiled call, the
+    KFLN's own arithmetic (:func:`cloud_node.kfln._correct`)."""
+    theta, phi = yv[Y_THETA] - theta0, yv[Y_PHI] - phi0
+    y_lon, y_lat = np.empty(3), np.empty(3)
+    y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], theta, yv[Y_H] - h0
+    y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], phi
+    d_lon[0] = theta - x_lon[LON_THETA]
+    d_lat[0] = phi - x_lat[LAT_PHI]
+    xl, Pl = _correct(x_lon, P_lon, y_lon, C_lon, R_lon)
+    xa, Pa = _correct(x_lat, P_lat, y_lat, C_lat, R_lat)
+    return xl, Pl, xa, Pa
+
+
+@njit(cache=True)
+def _predict_axes(x_lon: np.ndarray, P_lon: np.ndarray, A_lon: np.ndarray, B_lon: np.ndarray,
+                  Q_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.ndarray, A_lat: np.ndarray,
+                  B_lat: np.ndarray, Q_lat: np.ndarray, du: np.ndarray, psi_hat: float,
+                  Ts: float, theta0: float, phi0: float) -> tuple:
+    """Eq. (11) on both axes with u_KF(k) (``du``: from trim), and the heading carried
+    between measurements, psi_dot = (q sin(phi) + r cos(phi)) / cos(theta) (not wrapped)."""
+    xl, Pl = _predict(x_lon, P_lon, du[ELEV:AIL], A_lon, B_lon, Q_lon)
+    xa, Pa = _predict(x_lat, P_lat, du[AIL:THR], A_lat, B_lat, Q_lat)
+    theta = theta0 + xl[LON_THETA]
+    phi = phi0 + xa[LAT_PHI]
+    psi = psi_hat + Ts * (xl[LON_Q] * math.sin(phi) + xa[LAT_R] * math.cos(phi)) / math.cos(theta)
+    return xl, Pl, xa, Pa, psi
+
+
+@njit(cache=True)
+def _mpc_sequence(u0: np.ndarray, u_kf: np.ndarray, n_b: int, x_lon: np.ndarray,
+                  r_lon: np.ndarray, d_lon: np.ndarray, Kx: np.ndarray, Ku: np.ndarray,
+                  Kr: np.ndarray, H: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
+                  du_max: np.ndarray, has_du: bool, Np: int, with_lat: bool,
+                  x_lat: np.ndarray, r_lat: np.ndarray, d_lat: np.ndarray, Kx_a: np.ndarray,
+                  Ku_a: np.ndarray, Kr_a: np.ndarray, H_a: np.ndarray, u_min_a: np.ndarray,
+                  u_max_a: np.ndarray, du_max_a: np.ndarray, has_du_a: bool,
+                  Np_a: int) -> np.ndarray:
+    """P(k) from the N_c = 1 MPCs of both axes (eq. (3)-(9), the exact box QP of
+    :func:`cloud_node.mpc._closed_form_step`) in one compiled call; without ``with_lat``
+    (the lateral loop onboard) trim aileron and rudder, and the ``_a`` arguments unread."""
+    u_prev = u_kf - u0
+    lon = _closed_form_step(Kx, Ku, Kr, H, x_lon[:LON_Z], u_prev[ELEV:AIL], r_lon, d_lon,
+                            u_min, u_max, du_max, has_du, Np)
+    if with_lat:
+        la = _closed_form_step(Kx_a, Ku_a, Kr_a, H_a, x_lat, u_prev[AIL:THR], r_lat, d_lat,
+                               u_min_a, u_max_a, du_max_a, has_du_a, Np_a)
+    else:
+        la = np.zeros((n_b, 2))
+    return _absolute_sequence(u0, lon, la, n_b)
 
 
 # issue #10: the scenario keys a flying Cloud may change (``cloudwing cloud set``): the MPC's
@@ -182,6 +240,15 @@ class Cloud:
         ask (the MPC's rate limit still binds the first move)."""
         for k, v in parts.items():
             setattr(self, k, v)
+        self._closed = self._closed_form()
+
+    def _closed_form(self) -> tuple | None:
+        """The MPCs' constants for :func:`_mpc_sequence`, when every MPC of this Cloud is
+        the N_c = 1 closed form (else None: OSQP, or the LQ baselines)."""
+        lon, lat = self.mpc_lon, self.mpc_lat
+        if lon is None or not lon.closed_form or (lat is not None and not lat.closed_form):
+            return None
+        return lon.step_constants(), lat is not None, (lat or lon).step_constants()
 
     # ---------------------------------------------------- shard hand-over (#10)
     def state(self) -> dict[str, Any]:
@@ -234,16 +301,13 @@ class Cloud:
         self.u_kf = u_applied.copy()
         self.bc.resync(k, ba_tick)
 
-    def _correct(self, yv: tuple[float, ...] | list[float]) -> None:
+    def _correct(self, yv: tuple[float, ...]) -> None:
         """Eq. (11) with mu = 1, and eq. (8)'s d(k) = y_p(k) - y_hat(k|k-1) from the prior."""
-        y_lon, y_lat = self._y_lon, self._y_lat
-        theta, phi = yv[Y_THETA] - self._theta0, yv[Y_PHI] - self._phi0
-        y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], theta, yv[Y_H] - self._h0
-        y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], phi
-        self.d_lon[0] = theta - self.s_lon.x[LON_THETA]
-        self.d_lat[0] = phi - self.s_lat.x[LAT_PHI]
-        self.s_lon = self.kf_lon.correct(self.s_lon, y_lon, 1)
-        self.s_lat = self.kf_lat.correct(self.s_lat, y_lat, 1)
+        kl, ka, sl, sa = self.kf_lon, self.kf_lat, self.s_lon, self.s_lat
+        xl, Pl, xa, Pa = _correct_axes(yv, sl.x, sl.P, kl.C, kl.R, sa.x, sa.P, ka.C, ka.R,
+                                       self.d_lon, self.d_lat, self._theta0, self._phi0,
+                                       self._h0)
+        self.s_lon, self.s_lat = KflnState(xl, Pl), KflnState(xa, Pa)
         self.psi_hat = yv[Y_PSI]
 
     def _inner(self, x_lon: np.ndarray, x_lat: np.ndarray, theta_ref: float, phi_ref: float,
@@ -253,6 +317,12 @@ class Cloud:
         u0 = d.u0
         r_lon, r_lat = self._r_lon, self._r_lat
         r_lon[0], r_lat[0] = theta_ref, phi_ref
+        if self._closed is not None:
+            lon, with_lat, lat = self._closed
+            seq = self._seq = _mpc_sequence(
+                u0, self.u_kf, self.N_B, x_lon, r_lon, self.d_lon if self.use_d else self._zero1,
+                *lon, with_lat, x_lat, r_lat, self.d_lat if self.use_d else self._zero2, *lat)
+            return seq, "solved_closed_form"
         if self.mpc_lon is not None:
             u_prev = self.u_kf - u0
             res_lon = self.mpc_lon.solve(x_lon[:LON_Z], u_prev[ELEV:AIL], r_lon,
@@ -306,15 +376,11 @@ class Cloud:
     def on_ack(self, k: int, acked_tick: int) -> BcTick:
         """Bc with the ACK of tick k (acked_tick = k: ACK = 1), then predict to k+1."""
         u_kf = self.u_kf = self.bc.step(k, self._seq, None, acked_tick)
-        du = u_kf - self.d.u0
-        self.s_lon = self.kf_lon.predict(self.s_lon, du[ELEV:AIL])
-        self.s_lat = self.kf_lat.predict(self.s_lat, du[AIL:THR])
-        x, x_lon = self.s_lat.x, self.s_lon.x
-        xa, xl = x.tolist(), x_lon.tolist()        # Python floats: cheaper than numpy scalars
-        # heading between measurements: psi_dot = (q sin(phi) + r cos(phi)) / cos(theta)
-        theta = self._theta0 + xl[LON_THETA]
-        phi = self._phi0 + xa[LAT_PHI]
-        self.psi_hat = wrap_angle(self.psi_hat + self.Ts * (
-            xl[LON_Q] * math.sin(phi) + xa[LAT_R] * math.cos(phi)) / math.cos(theta))
+        kl, ka, sl, sa = self.kf_lon, self.kf_lat, self.s_lon, self.s_lat
+        xl, Pl, xa, Pa, psi = _predict_axes(sl.x, sl.P, kl.A, kl.B, kl.Q, sa.x, sa.P, ka.A, ka.B,
+                                            ka.Q, u_kf - self.d.u0, self.psi_hat, self.Ts,
+                                            self._theta0, self._phi0)
+        self.s_lon, self.s_lat = KflnState(xl, Pl), KflnState(xa, Pa)
+        self.psi_hat = wrap_angle(psi)
         return BcTick(k, acked_tick, int(acked_tick == k), self.bc.tick, self.bc.index, u_kf,
-                      x_lon, x, self.s_lon.P.diagonal())
+                      xl, xa, Pl.diagonal())

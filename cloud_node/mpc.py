@@ -284,6 +284,13 @@ class Mpc:
                              polishing=False, eps_abs=eps, eps_rel=eps, max_iter=20000,
                              rho=RHO0)
 
+    def step_constants(self) -> tuple:
+        """What :func:`_closed_form_step` takes besides the estimate, input, reference and
+        d: (Kx, Ku, Kr, Hqp, u_min, u_max, du_max, has_du, Np), for a caller that fuses
+        the step into its own compiled call (:mod:`cloud_node.cloud`)."""
+        return (self.Kx, self.Ku, self.Kr, self.Hqp, self.u_min, self.u_max, self._du,
+                self.du_max is not None, self.Np)
+
     def _bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _osqp_bounds(u_prev, self.u_min, self.u_max, self._du, self.du_max is not None,
                             self.Nc)
@@ -297,9 +304,8 @@ class Mpc:
               d: np.ndarray) -> MpcResult:
         """Optimal moves for estimate ``x_hat``, previous input ``u_prev`` (deviations)."""
         if self._osqp is None:
-            seq = _closed_form_step(self.Kx, self.Ku, self.Kr, self.Hqp, x_hat, u_prev, y_ref, d,
-                                    self.u_min, self.u_max, self._du, self.du_max is not None,
-                                    self.Np)
+            seq = _closed_form_step(*self.step_constants()[:4], x_hat, u_prev, y_ref, d,
+                                    *self.step_constants()[4:])
             return MpcResult(u_seq=seq, u_prev=u_prev, Nc=1, status="solved_closed_form",
                              iterations=0)
         g = self.gradient(x_hat, u_prev, y_ref, d)

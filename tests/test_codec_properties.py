@@ -637,3 +637,14 @@ def test_fast_control_rows_and_stamps_agree_with_the_exact_checks(rows, T):
         lambda: np.array([P._floats_exact(r, 4, "u row") for r in rows]))
     assert _verdict(P._stamps, T) == _verdict(
         lambda: tuple(P._int_exact(t, "seq_t_ns", 0, MAX_T_NS) for t in T))
+
+
+@CI
+@given(st.binary(max_size=200), st.binary(max_size=600))
+@example(b"k" * 64, b"")               # a key of exactly one block
+@example(b"k" * 65, b"x" * 100)        # a key longer than a block: hashed first
+def test_the_codecs_tag_is_hmac_sha256_truncated(key, data):
+    from cloudwing.common import packets as P
+    assert P._tag(P._prepare(key), data) == _mac(key, data)
+    prepared = P._prepare(key)                # the prepared state is never consumed
+    assert P._tag(prepared, data) == P._tag(prepared, data) == _mac(key, data)
