@@ -71,12 +71,15 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
     trunk_rx_key,
     trunk_tx_key,
 )
 from cloudwing.common.trunk import summary as trunk_summary
+
+SILENT_HINT_S = 10.0     # nothing from an up relay this long: say what is usually wrong
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,9 @@ class CloudNodeSettings:
     # liveliness token goes
     standby: bool = False
     epoch: int = 0                    # the epoch this Cloud commands with (the primary's)
-    # a fleet's Cloud: its UAVs' packets to and from the relay in trunks (common/trunk.py)
+    # a fleet's Cloud (``--fleet``); its UAVs' packets to and from the relay in trunks
+    # (common/trunk.py)
+    fleet: bool = False
     trunk: bool = False
 
 
@@ -974,7 +979,7 @@ class CloudNode:
         if self.s.trunk:
             name = f"{self.node.name}-{self.members[0].shard or self.members[0].uav_id}"
             self.trunk = TrunkWriter(node.publisher(trunk_tx_key("cloud", name)))
-            node.subscribe(trunk_rx_key("cloud"), "trunk")
+            node.subscribe(trunk_rx_key("cloud"), "trunk", MAX_TRUNK_BYTES)
         for m in self.members:
             # what it declares for this UAV, given up if it leaves the UAV (a shard joined)
             if self.trunk is not None:
@@ -1019,6 +1024,7 @@ class CloudNode:
             self.open()
             cpu0 = time.process_time()
             left = set(flights)               # the flights still to finish: O(1) a wake
+            quiet_since: int | None = time.monotonic_ns()   # until the first packet
             for f in flights.values():
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
                 self._finished(f, left)
@@ -1035,6 +1041,8 @@ class CloudNode:
                     self.trunk.flush()
                 timeout = 0.2 if not wake else min(0.2, (wake[0][0] - now) / 1e9)
                 item = self.node.get(timeout)
+                if quiet_since is not None:
+                    quiet_since = self._silent(quiet_since, item, now)
                 if item is None:
                     continue
                 # everything that has arrived, then each flight it touched once: a burst
@@ -1059,11 +1067,32 @@ class CloudNode:
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
+        if out:
+            out[0].update(self.node.drops())     # the process's inbox, not one flight's
         if out and self.trunk is not None:
             out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
+
+    def _silent(self, since: int, item: Arrival | None, now: int) -> int | None:
+        """Until the first packet: after SILENT_HINT_S with a UAV and its relay up but
+        nothing from them, say once what usually causes it (None: no more checks)."""
+        if item is not None and (item.tag == "trunk" or item.tag[1] in ("sensor", "ack")):
+            return None
+        if now - since < SILENT_HINT_S * 1e9:
+            return since
+        up = [f.uav_id for f in self.flights.values()
+              if f.alive.get("uav") and f.alive.get("relay")]
+        if up:
+            self.say(f"{listed(up)} and the relay are up, but no packet has come in "
+                     f"{SILENT_HINT_S:g} s: "
+                     + ("a fleet's relay and its Clouds must agree on trunks (this Cloud "
+                        f"{'has' if self.s.trunk else 'has no'} --trunk; start the relay "
+                        f"{'with' if self.s.trunk else 'without'} it)" if self.s.fleet else
+                        "is the relay serving this flight's UAV id and keys?"))
+            return None
+        return since
 
     def _unpack_trunk(self, item: Arrival, touched: dict[str, CloudFlight]) -> int:
         """A trunk from the relay: each packet to its UAV's flight, as if it had come on

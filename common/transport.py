@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import zenoh
 
 from cloudwing.common.errors import ConfigError
+from cloudwing.common.packets import MAX_PACKET_BYTES
 from cloudwing.common.pki import TlsFiles
 
 ROOT = "cloudwing"
@@ -46,6 +47,12 @@ CLOSE_TIMEOUT_S = 4.0
 # interpreter's own exit could wait on the stuck Zenoh runtime
 SESSIONS_LEFT_OPEN: list[str] = []
 MAX_INBOX = 20_000          # arrivals waiting to be read; beyond, dropped and counted
+# and the bytes they hold: 20 000 packets of 64 KiB, or a few trunks of 32 MiB, would
+# otherwise be gigabytes a sender decides (a lockstep burst of 1000 UAVs is ~0.5 MB)
+MAX_INBOX_BYTES = 128 * 1024 * 1024
+# the largest message a session reassembles (Zenoh's default: 1 GiB, which one sender
+# could make every receiver buffer); above a trunk's 32 MiB (common.trunk)
+MAX_MESSAGE_BYTES = 40 * 1024 * 1024
 # a fleet process (tags (uav, name)): at most this many waiting per UAV, so a flood on one
 # UAV's keys cannot crowd out the others' packets (issue #10 review)
 PER_UAV_INBOX = 2_000
@@ -158,6 +165,8 @@ class ZenohOptions:
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
             conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
             conf.insert_json5("transport/link/tx/keep_alive", "4")
+            if int(conf.get_json("transport/link/rx/max_message_size")) > MAX_MESSAGE_BYTES:
+                conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
             if self.listen:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             if self.connect:
@@ -201,6 +210,11 @@ def _flatten(eps: Any) -> list[Any]:
     if isinstance(eps, dict):
         return [e for v in eps.values() for e in _flatten(v)]
     return list(eps) if isinstance(eps, list) else [eps] if eps else []
+
+
+def _count(counts: dict[str, int], tag: Any) -> None:
+    name = tag if isinstance(tag, str) else "/".join(map(str, tag))
+    counts[name] = counts.get(name, 0) + 1
 
 
 def _direct(f: Callable[[Any], None]) -> Any:
@@ -278,6 +292,9 @@ class ZenohNode:
     inbox: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
     alive: dict[str, bool] = field(default_factory=dict)
     inbox_full: dict[str, int] = field(default_factory=dict)   # arrivals dropped, by tag
+    # payloads larger than their subscription takes: dropped before they are copied
+    too_large: dict[str, int] = field(default_factory=dict)
+    _bytes: int = 0                                          # of the payloads waiting
     _keep: list[Any] = field(default_factory=list)
     _queued: dict[str, int] = field(default_factory=dict)   # a fleet's waiting, per UAV
     _lock: threading.Lock = field(default_factory=threading.Lock)
@@ -338,31 +355,46 @@ class ZenohNode:
 
     def post(self, item: Arrival, capped: bool = False) -> bool:
         """Into the inbox, unless it is full (``capped``: a packet or query, which a
-        stranger can send; liveliness and internal events always go in); False if
-        dropped, and counted in ``inbox_full``.  A fleet's arrivals also count against
-        their UAV's PER_UAV_INBOX."""
+        stranger can send; liveliness and internal events always go in): MAX_INBOX
+        arrivals or MAX_INBOX_BYTES of payload waiting; False if dropped, and counted in
+        ``inbox_full``.  A fleet's arrivals also count against their UAV's
+        PER_UAV_INBOX."""
         tag = item.tag
-        full = capped and self.inbox.qsize() >= MAX_INBOX  # a flood cannot grow the memory
-        if not full and isinstance(tag, tuple):
-            with self._lock:
+        size = len(item.data) if isinstance(item.data, bytes) else 0
+        with self._lock:
+            full = capped and (self.inbox.qsize() >= MAX_INBOX
+                               or self._bytes + size > MAX_INBOX_BYTES)
+            if not full and isinstance(tag, tuple):
                 n = self._queued.get(tag[0], 0)
                 full = capped and n >= PER_UAV_INBOX
                 if not full:
                     self._queued[tag[0]] = n + 1
-        if full:
-            name = tag if isinstance(tag, str) else "/".join(map(str, tag))
-            self.inbox_full[name] = self.inbox_full.get(name, 0) + 1
-            return False
+            if full:
+                _count(self.inbox_full, tag)
+                return False
+            self._bytes += size
         self.inbox.put(item)
         return True
 
-    def subscribe(self, key: str, tag: Any) -> Any:
+    def subscribe(self, key: str, tag: Any, max_bytes: int = MAX_PACKET_BYTES) -> Any:
+        """Arrivals on ``key``, tagged ``tag``; a payload over ``max_bytes`` is dropped
+        (counted in ``too_large``) before it is copied out of Zenoh."""
         def on_sample(sample: Any) -> None:
-            self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
-                              sample.payload.to_bytes()), capped=True)
+            payload = sample.payload
+            if len(payload) > max_bytes:
+                with self._lock:
+                    _count(self.too_large, tag)
+                return
+            self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), payload.to_bytes()),
+                      capped=True)
         sub = self.session.declare_subscriber(key, _direct(on_sample))
         self._keep.append(sub)
         return sub
+
+    def drops(self) -> dict[str, dict[str, int]]:
+        """What this node's inbox refused, by tag: for the summaries."""
+        with self._lock:
+            return {"inbox_full": dict(self.inbox_full), "inbox_too_large": dict(self.too_large)}
 
     def queryable(self, key: str, tag: Any) -> Any:
         def on_query(query: Any) -> None:
@@ -450,9 +482,12 @@ class ZenohNode:
             return None
         if item is _WAKE:
             return None
-        if isinstance(item.tag, tuple):
+        if isinstance(item.tag, tuple) or isinstance(item.data, bytes):
             with self._lock:
-                self._queued[item.tag[0]] -= 1
+                if isinstance(item.tag, tuple):
+                    self._queued[item.tag[0]] -= 1
+                if isinstance(item.data, bytes):
+                    self._bytes -= len(item.data)
         return item
 
     def close(self) -> None:

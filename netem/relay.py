@@ -31,6 +31,7 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
     trunk_rx_key,
@@ -118,7 +119,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
         for side, on in (("cloud", s.trunk), ("uav", s.trunk_uavs)):
             if on:
                 trunks[side] = TrunkWriter(node.publisher(trunk_rx_key(side)))
-                node.subscribe(trunk_tx_key(side), f"trunk:{side}")
+                node.subscribe(trunk_tx_key(side), f"trunk:{side}", MAX_TRUNK_BYTES)
         to = {c: side for side, w in CARRIES.items() for c in w["rx"] if side in trunks}
         for uid, lane in lanes.items():
             lane.pubs = {c: trunks[to[c]].lane(uid, c) if c in to else
@@ -155,6 +156,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     finally:
         node.close()
     out = [lane.summary(s.timing) for lane in lanes.values()]
+    out[0].update(node.drops())
     if trunks:
         out[0]["trunk"] = trunk_summary(trunks.values(), dropped)
     out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)

@@ -10,7 +10,7 @@ writes how many packets each step sent::
 A step: ``{"name": ..., "what": "control" | "sensor" | "notice" | "garbage" | "alive",
 "key": "uav_rx" | "cloud_rx_sensor" | "cloud_rx_ack" | "relay_control" | "relay_sensor",
 "sign": "none" | "foreign", "tick": "now" | "now+N" | N, "count": N, "rate_hz": R,
-"flight": "real" | "other"}``.
+"flight": "real" | "other", "size": bytes of garbage (64)}``.
 """
 
 from __future__ import annotations
@@ -105,7 +105,8 @@ class Attacker:
             return codec.encode(SensorPacket(self.uav_id, tick, 0, (0.0,) * 11))
         if what == "notice":
             return codec.encode(RelayNotice(self.uav_id, tick, 0, step["channel"], "dropped"))
-        return bytes(np.random.default_rng(len(self.pubs)).integers(0, 256, 64, np.uint8))
+        size = step.get("size", 64)             # garbage; "size" beyond a packet's limit
+        return bytes(np.random.default_rng(len(self.pubs)).integers(0, 256, size, np.uint8))
 
     def raw_frame(self, what: str, tick: int, flight: int) -> bytes:
         """An unsigned frame built by hand (the attacker's own encoder)."""

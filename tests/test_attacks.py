@@ -91,6 +91,13 @@ def test_strangers_packets_change_nothing_and_are_counted(tmp_path):
          "rate_hz": 20000},
         {"name": "flood_cloud", "what": "garbage", "key": "cloud_rx_sensor", "count": 2000,
          "rate_hz": 20000},
+        # payloads over a packet's 64 KiB: dropped before they are copied out of Zenoh
+        {"name": "big_uav", "what": "garbage", "key": "uav_rx", "size": 1 << 20, "count": 20,
+         "rate_hz": 200},
+        {"name": "big_cloud", "what": "garbage", "key": "cloud_rx_sensor", "size": 1 << 20,
+         "count": 20, "rate_hz": 200},
+        {"name": "big_relay", "what": "garbage", "key": "relay_control", "size": 1 << 20,
+         "count": 20, "rate_hz": 200},
     ]
     res = fly_attacked(ARGV, "lockstep", plan, tmp_path)
     sent = res["sent"]
@@ -104,6 +111,9 @@ def test_strangers_packets_change_nothing_and_are_counted(tmp_path):
     assert got["unsigned"] == sent["ctl_uav"] + sent["notice_uav"], got
     assert got["bad_mac"] == sent["ctl_foreign"] + sent["ctl_future"], got
     assert "out_of_window" not in got and uav["deadline_misses"] == 0
+    assert uav["inbox_too_large"] == {"control": sent["big_uav"]}, uav["inbox_too_large"]
+    assert cloud["inbox_too_large"] == {"uav1/sensor": sent["big_cloud"]}
+    assert relay["inbox_too_large"] == {"uav1/control": sent["big_relay"]}
     # the Cloud
     s = cloud["received"]["sensor"]
     assert s["bad_mac"] == sent["notice_cloud"] and s["unsigned"] == sent["sensor_2e40"]

@@ -87,6 +87,8 @@ def test_a_bad_set_is_blamed_on_set_not_on_the_scenario_file():
     (["--duration-s", "0"], "command line: '--duration-s' must be > 0.0"),
     (["--duration-s", "0.01"], "command line: '--duration-s' must be at least one tick"),
     (["--duration-s", "nan"], "command line: '--duration-s' must be finite"),
+    (["--set", "flight.airframe=foo"], "--set: 'flight.airframe' = 'foo' is neither a file "
+     "nor a packaged airframe"),
 ])
 def test_a_bad_flag_is_blamed_on_the_flag(argv, says):
     """A newcomer's check: an unknown --set section, and a --duration-s out of range or of

@@ -97,3 +97,17 @@ def test_a_flood_on_one_uav_of_a_fleet_process_cannot_crowd_out_the_others():
     assert not arrive("uav1")                          # the event holds the freed slot
     node.get(0.0)
     assert arrive("uav1")
+
+
+def test_the_inbox_is_bounded_in_bytes_as_well_as_in_arrivals():
+    node = transport.ZenohNode("relay", "uav1", transport.ZenohOptions())
+    big = b"\0" * (1 << 20)
+    n = transport.MAX_INBOX_BYTES // len(big)
+    assert all(node.post(transport.Arrival("trunk:cloud", 0, 0, big), capped=True)
+               for _ in range(n))
+    assert not node.post(transport.Arrival("trunk:cloud", 0, 0, b"x"), capped=True)
+    assert node.drops()["inbox_full"] == {"trunk:cloud": 1}
+    assert node.post(transport.Arrival("alive", 0, 0, ("cloud", True)))   # events go in
+    assert node.get(0.0).data is big                    # reading frees its bytes ...
+    assert node.post(transport.Arrival("trunk:cloud", 0, 0, big), capped=True)  # ... for one
+    assert not node.post(transport.Arrival("trunk:cloud", 0, 0, b"x"), capped=True)

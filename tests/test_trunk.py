@@ -202,3 +202,47 @@ def test_in_a_trunked_fleet_only_the_fleets_certificates_reach_the_trunk(tmp_pat
         got_states = dict(np.load(tmp_path / "traj" / f"{u}.npz"))["state"]
         assert float(np.max(np.abs(got_states - sim_states("bernoulli30", 3 + i, 10.0)))) \
             == 0.0, u
+
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+@pytest.mark.parametrize("relay_trunk", [True, False])
+def test_a_cloud_whose_trunk_flag_differs_from_the_relays_says_so(tmp_path, relay_trunk):
+    """The relay with --trunk and the Cloud without (and the other way round): nothing
+    reaches the Cloud, which says after SILENT_HINT_S what to change instead of waiting
+    in silence."""
+    from cloudwing.deploy.cli.fleet_keys import fleet_ids, make_fleet_dir
+    from cloudwing.deploy.launch.stack import free_port, spawn, wait_port
+    from tests.distributed import wait_for_log
+
+    keys = tmp_path / "keys"
+    make_fleet_dir(keys, fleet_ids(2), keep_ca_key=False)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = ["--timing", "lockstep", "--duration-s", "10", "--no-record"]
+    relay = ["--trunk"] if relay_trunk else []
+    cloud = [] if relay_trunk else ["--trunk"]
+    nodes = [spawn("relay", [*sc, "--fleet", str(keys), "--listen", ep, *relay], tmp_path)]
+    try:
+        wait_port("127.0.0.1", port)
+        nodes.append(spawn("cloud", [*sc, "--fleet", str(keys), "--connect", ep, *cloud],
+                           tmp_path))
+        wait_for_log(nodes[1], "waiting for sensors")
+        nodes.append(spawn("uav", [*sc, "--fleet", str(keys), "--connect", ep], tmp_path,
+                           name="uavs"))
+        wait_for_log(nodes[1], "must agree on trunks", timeout_s=60)
+    finally:
+        for n in reversed(nodes):
+            n.stop()
+    said = nodes[1].log.read_text()
+    assert f"this Cloud {'has no' if relay_trunk else 'has'} --trunk" in said, said[-1500:]
+    assert "uav1, uav2 and the relay are up" in said, said[-1500:]
+
+def test_a_session_reassembles_a_trunk_but_not_a_gigabyte():
+    from cloudwing.common.transport import MAX_MESSAGE_BYTES, ZenohOptions
+    from cloudwing.common.trunk import MAX_TRUNK_BYTES, WRITE_BYTES
+
+    assert WRITE_BYTES < MAX_TRUNK_BYTES < MAX_MESSAGE_BYTES
+    conf = ZenohOptions(connect=("tcp/127.0.0.1:7447",)).config()
+    assert int(conf.get_json("transport/link/rx/max_message_size")) == MAX_MESSAGE_BYTES

@@ -31,6 +31,7 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
     trunk_rx_key,
@@ -78,7 +79,7 @@ class UavFleet:
         if self.s.trunk:
             first = next(iter(self.members))
             self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")))
-            node.subscribe(trunk_rx_key("uav"), "trunk")
+            node.subscribe(trunk_rx_key("uav"), "trunk", MAX_TRUNK_BYTES)
         for u, m in self.members.items():
             m.node = node
             fid = m.codec.flight_id
@@ -235,6 +236,7 @@ class UavFleet:
                     {"control": out[-1]["received_control"]})})
         if out:
             out[0]["process_cpu_s"] = cpu
+            out[0].update(self.node.drops())
             if self.trunk is not None:
                 out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         return out

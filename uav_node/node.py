@@ -370,7 +370,8 @@ class UavNode:
             "received_control": self.received(),
             "epochs": {str(e): v for e, v in sorted(self.epochs.items())},
             "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
-            "inbox_full": dict(self.node.inbox_full) if self.node is not None else {},
+            **(self.node.drops() if self.node is not None
+               else {"inbox_full": {}, "inbox_too_large": {}}),
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))

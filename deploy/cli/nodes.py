@@ -134,7 +134,8 @@ def run_cloud_fleet(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     s = CloudNodeSettings(timing=args.timing, stall_timeout_s=args.stall_timeout_s,
                           max_ticks=args.max_ticks, quiet=args.quiet, quiet_ids=False,
-                          standby=args.standby, epoch=_epoch(args), trunk=args.trunk)
+                          standby=args.standby, epoch=_epoch(args), fleet=True,
+                          trunk=args.trunk)
     sec = fleet_security(args, "cloud")
     roles = _shard_roles(args, list(sec.codecs))
     seeds = {u: seed for u, seed in _fleet_seeds(sc, sec.seeds).items() if u in roles}

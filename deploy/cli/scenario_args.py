@@ -72,4 +72,17 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         from cloudwing.netem.profile import load_profile
 
         load_profile(sc.network.profile)  # fail now, with the profile's own error
+    _check_airframe(sc, args.scenario, set_keys)
     return sc
+
+
+def _check_airframe(sc: Scenario, scenario: str, set_keys: list[str]) -> None:
+    """Fail now on an airframe that is not there, naming whoever chose it."""
+    from cloudwing.common.airframe import airframe_path
+
+    try:
+        airframe_path(sc.flight.airframe)
+    except ConfigError as exc:
+        by_set = any(_overlap("flight.airframe", k) for k in set_keys)
+        raise ConfigError("--set" if by_set else f"scenario {scenario!r}", exc.key,
+                          exc.detail) from None
