@@ -43,7 +43,7 @@ from cloudwing.common.errors import CloudwingError
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
 _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
-K_RAW, K_JSON, K_MSG, K_META, K_TYPED = 1, 2, 3, 4, 5
+K_RAW, K_JSON, K_MSG, K_META, K_TYPED, K_END = 1, 2, 3, 4, 5, 6
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
 NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 MiB of pipe)
@@ -52,6 +52,9 @@ RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
 LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
 DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
+# metadata the writer adds when its node's pipe closed without the node's end: the node
+# died (SIGKILL, a crash), and what it had not yet handed over is missing (its drops too)
+UNFINISHED_META = "recorder_unfinished"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
 
@@ -205,6 +208,7 @@ class Recorder:
             return
         if self.dropped:
             self._ctl(K_META, {"name": DROPPED_META, "data": {"messages": str(self.dropped)}})
+        self._ctl(K_END, {})            # the writer knows the node ended, not died
         try:
             self._flush(block=True)
         finally:
@@ -282,6 +286,7 @@ class _Sink:
         self._ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
+        self.ended = False           # the node's end frame came (it did not die)
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
@@ -313,7 +318,8 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
                   pending: list[tuple[Any, int, bytes]]) -> int:
     """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``ids``: our
     channel id -> its channel; ``fields``: -> its ``/fields`` channel, whose packets are
-    appended to ``pending`` for :func:`_write_fields`."""
+    appended to ``pending`` for :func:`_write_fields`.  The node's end frame sets
+    ``sink.ended``."""
     pos, n = 0, len(buf)
     while pos < n:
         kind = buf[pos]
@@ -351,6 +357,8 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
                 b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
         elif kind == K_META:
             sink.writer.write_metadata(b["name"], b["data"])
+        elif kind == K_END:
+            sink.ended = True
         pos = end
     return pos
 
@@ -417,6 +425,11 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
             sink.writer.flush()
             dirty, last = False, time.monotonic()
     _write_fields(pending)                # the flight is over: decode its packets
+    if not sink.ended:
+        sink.writer.write_metadata(UNFINISHED_META, {"reason": (
+            "the node stopped without ending its recording (killed, or it crashed): what "
+            f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a backlog "
+            "it was dropping from) is missing")})
     sink.writer.close()
     return 0
 

@@ -15,7 +15,12 @@ from mcap.reader import make_reader
 
 from cloudwing.common.channels import RAW, SIGNALS
 from cloudwing.common.packets import SensorPacket, parse
-from cloudwing.common.recorder import channel_schemas, iter_file
+from cloudwing.common.recorder import (
+    UNFINISHED_META,
+    channel_schemas,
+    iter_file,
+    read_metadata,
+)
 from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key
 from cloudwing.deploy.launch.stack import free_port, spawn, start_stack, wait_port
 from tests import CLI
@@ -75,6 +80,8 @@ def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
             assert topic in {"uav": uav, "cloud": cloud, "relay": relay}[owner], topic
     assert json.loads((lockstep_run / "scenario.json").read_text())["name"] == "paper"
     assert json.loads((lockstep_run / "profile.json").read_text())["name"] == "bernoulli30"
+    for n in ("uav", "cloud", "relay"):    # every node ended its recording: none unfinished
+        assert UNFINISHED_META not in read_metadata(lockstep_run / f"{n}.mcap"), n
 
 
 @pytest.mark.zenoh
@@ -187,6 +194,11 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     rep = cloudwing("report", str(tmp_path / "uav.mcap"), "--json", "--no-plots")
     assert rep.returncode == 0, rep.stderr
     assert json.loads(rep.stdout)["ticks"] == len(ticks)
+    # the writer saw the node die (no end frame) and says so in the file and the report
+    assert "killed" in read_metadata(tmp_path / "uav.mcap")[UNFINISHED_META]["reason"]
+    assert json.loads(rep.stdout)["unfinished_files"] == ["uav.mcap"]
+    assert "uav.mcap is unfinished" in rep.stderr, rep.stderr
+    assert UNFINISHED_META not in read_metadata(tmp_path / "cloud.mcap")   # it was stopped
 
 
 @pytest.mark.slow    # a real writer process, 2.6 s of writing and waiting by design

@@ -20,6 +20,7 @@ from cloudwing.common.errors import CloudwingError
 from cloudwing.common.recorder import (
     DROPPED_META,
     FIELDS_SUFFIX,
+    UNFINISHED_META,
     RecordingError,
     iter_file,
     read_metadata,
@@ -39,6 +40,7 @@ class FlightLog:
     keys: dict[str, str] = field(default_factory=dict)
     truncated: list[str] = field(default_factory=list)
     incomplete: dict[str, int] = field(default_factory=dict)   # file -> messages dropped
+    unfinished: list[str] = field(default_factory=list)   # files of a node that died
     meta: dict[str, dict[str, str]] = field(default_factory=dict)   # every file's metadata
 
     def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
@@ -83,6 +85,7 @@ def load(target: str | Path) -> FlightLog:
     keys: dict[str, str] = {}
     meta: dict[str, dict[str, str]] = {}
     truncated: list[str] = []
+    unfinished: list[str] = []
     incomplete: dict[str, int] = {}
     for f in files:
         n = 0
@@ -110,6 +113,11 @@ def load(target: str | Path) -> FlightLog:
             print(f"warning: {f} is incomplete: its recorder dropped "
                   f"{n_dropped or 'some'} messages (the writer could not keep up)",
                   file=sys.stderr)
+        if UNFINISHED_META in file_meta:
+            unfinished.append(f.name)
+            print(f"warning: {f} is unfinished: "
+                  f"{file_meta[UNFINISHED_META].get('reason', 'its node died')}",
+                  file=sys.stderr)
         if _is_truncated(f):
             truncated.append(f.name)
             print(f"warning: {f} was cut short (a killed writer?); read {n} messages up to "
@@ -120,7 +128,7 @@ def load(target: str | Path) -> FlightLog:
     profile = json.loads(meta.get("profile", {}).get("json", "{}"))
     return FlightLog(files=files, scenario=sc, profile=profile, run=meta.get("run", {}),
                      raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated,
-                     incomplete=incomplete,
+                     incomplete=incomplete, unfinished=unfinished,
                      meta=meta)
 
 

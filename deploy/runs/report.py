@@ -63,6 +63,8 @@ def compute(log: FlightLog) -> dict[str, Any]:
     short = "the recording ends there"
     if log.incomplete:                   # messages missing anywhere: not the flight's end
         short += " and is incomplete (its recorder dropped messages: see incomplete_files)"
+    if log.unfinished:
+        short += (" (a node stopped without ending its recording: see unfinished_files)")
     if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
         m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args, short=short) \
             if not np.all(np.isnan(h)) else {}
@@ -118,6 +120,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     out["reconfigurations"] = log.signals.get("/cloud/reconfig", [])   # cloud set (#10)
     out["truncated_files"] = log.truncated
     out["incomplete_files"] = log.incomplete
+    out["unfinished_files"] = log.unfinished
     if log.incomplete and out.get("stable") is False and "incomplete" not in str(
             out.get("unstable_reason")):      # judged on the gaps of the dropped messages
         out["unstable_reason"] = (f"{out.get('unstable_reason')} (the recording is "
