@@ -16,8 +16,17 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# numba's on-disk cache is keyed on a function's own file, not on the kernels it calls
+# (cloud._correct_axes holds kfln._correct, which holds smallmat's): the suite compiles
+# into a cache named after every kernel source, so an edit of one cannot leave another
+# stale.  Older caches are removed.
+KERNELS   := $(shell grep -l '@njit' common/*.py cloud_node/*.py uav_node/*.py netem/*.py 2>/dev/null)
+NUMBA_DIR := .cache/numba/$(shell cat $(KERNELS) | sha1sum | cut -c1-12)
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	@mkdir -p $(NUMBA_DIR)
+	@find .cache/numba -mindepth 1 -maxdepth 1 ! -path '$(NUMBA_DIR)' -exec rm -rf {} +
+	NUMBA_CACHE_DIR=$(CURDIR)/$(NUMBA_DIR) $(PY) -m pytest -q
 
 demo: $(STAMP)
 	$(VENV)/bin/cloudwing demo
@@ -32,4 +41,4 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache .cache

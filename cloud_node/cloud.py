@@ -248,7 +248,8 @@ class Cloud:
         lon, lat = self.mpc_lon, self.mpc_lat
         if lon is None or not lon.closed_form or (lat is not None and not lat.closed_form):
             return None
-        return lon.step_constants(), lat is not None, (lat or lon).step_constants()
+        return (lon.step_constants(), lat is not None,
+                (lat if lat is not None else lon).step_constants())
 
     # ---------------------------------------------------- shard hand-over (#10)
     def state(self) -> dict[str, Any]:

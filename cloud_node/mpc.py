@@ -304,8 +304,8 @@ class Mpc:
               d: np.ndarray) -> MpcResult:
         """Optimal moves for estimate ``x_hat``, previous input ``u_prev`` (deviations)."""
         if self._osqp is None:
-            seq = _closed_form_step(*self.step_constants()[:4], x_hat, u_prev, y_ref, d,
-                                    *self.step_constants()[4:])
+            c = self.step_constants()
+            seq = _closed_form_step(*c[:4], x_hat, u_prev, y_ref, d, *c[4:])
             return MpcResult(u_seq=seq, u_prev=u_prev, Nc=1, status="solved_closed_form",
                              iterations=0)
         g = self.gradient(x_hat, u_prev, y_ref, d)

@@ -1076,23 +1076,25 @@ class CloudNode:
         return out
 
     def _silent(self, since: int, item: Arrival | None, now: int) -> int | None:
-        """Until the first packet: after SILENT_HINT_S with a UAV and its relay up but
-        nothing from them, say once what usually causes it (None: no more checks)."""
+        """Until the first packet: once a UAV, its relay and its commanding Cloud have all
+        been up for SILENT_HINT_S with nothing from them, say once what usually causes it
+        (None: no more checks).  ``since``: when that began (reset while any is down, so
+        a UAV or a primary that starts late is not a silence)."""
         if item is not None and (item.tag == "trunk" or item.tag[1] in ("sensor", "ack")):
             return None
+        up = [f.uav_id for f in self.flights.values()
+              if f.alive.get("uav") and f.alive.get("relay") and f.alive.get("cloud")]
+        if not up:
+            return now
         if now - since < SILENT_HINT_S * 1e9:
             return since
-        up = [f.uav_id for f in self.flights.values()
-              if f.alive.get("uav") and f.alive.get("relay")]
-        if up:
-            self.say(f"{listed(up)} and the relay are up, but no packet has come in "
-                     f"{SILENT_HINT_S:g} s: "
-                     + ("a fleet's relay and its Clouds must agree on trunks (this Cloud "
-                        f"{'has' if self.s.trunk else 'has no'} --trunk; start the relay "
-                        f"{'with' if self.s.trunk else 'without'} it)" if self.s.fleet else
-                        "is the relay serving this flight's UAV id and keys?"))
-            return None
-        return since
+        self.say(f"{listed(up)} and the relay are up, but no packet has come in "
+                 f"{SILENT_HINT_S:g} s: "
+                 + ("a fleet's relay and its Clouds must agree on trunks (this Cloud "
+                    f"{'has' if self.s.trunk else 'has no'} --trunk; start the relay "
+                    f"{'with' if self.s.trunk else 'without'} it)" if self.s.fleet else
+                    "is the relay serving this flight's UAV id and keys?"))
+        return None
 
     def _unpack_trunk(self, item: Arrival, touched: dict[str, CloudFlight]) -> int:
         """A trunk from the relay: each packet to its UAV's flight, as if it had come on

@@ -124,6 +124,12 @@ class Tee:
         if self.rec is not None:
             self.rec.add_metadata(name, data)
 
+    def end_input(self) -> None:
+        """The recorder's end (its writer then finishes the file, not marked unfinished);
+        the live view has nothing to end."""
+        if self.rec is not None:
+            self.rec.end_input()
+
     def close(self) -> None:
         try:
             if self.rec is not None:

@@ -53,7 +53,8 @@ MAX_PENDING = 16 * 1024 * 1024
 LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
 DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 # metadata the writer adds when its node's pipe closed without the node's end: the node
-# died (SIGKILL, a crash), and what it had not yet handed over is missing (its drops too)
+# died (SIGKILL, or its interpreter died before its clean-up: a Python exception still
+# ends the recording), and what it had not yet handed over is missing (its drops too)
 UNFINISHED_META = "recorder_unfinished"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
@@ -427,7 +428,8 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) ->
     _write_fields(pending)                # the flight is over: decode its packets
     if not sink.ended:
         sink.writer.write_metadata(UNFINISHED_META, {"reason": (
-            "the node stopped without ending its recording (killed, or it crashed): what "
+            "the node stopped without ending its recording (killed, or its process died "
+            "before its clean-up ran): what "
             f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a backlog "
             "it was dropping from) is missing")})
     sink.writer.close()

@@ -165,7 +165,8 @@ class ZenohOptions:
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
             conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
             conf.insert_json5("transport/link/tx/keep_alive", "4")
-            if int(conf.get_json("transport/link/rx/max_message_size")) > MAX_MESSAGE_BYTES:
+            if not _at_most(conf.get_json("transport/link/rx/max_message_size"),
+                            MAX_MESSAGE_BYTES):
                 conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
             if self.listen:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
@@ -212,6 +213,19 @@ def _flatten(eps: Any) -> list[Any]:
     return list(eps) if isinstance(eps, list) else [eps] if eps else []
 
 
+def _at_most(value_json: str, limit: int) -> bool:
+    """A config's size (JSON text) is a number no larger than ``limit``."""
+    try:
+        return int(json.loads(value_json)) <= limit
+    except (TypeError, ValueError):
+        return False
+
+
+def _size(item: Arrival) -> int:
+    """The bytes an arrival holds, as the inbox counts them."""
+    return len(item.data) if isinstance(item.data, bytes) else item.size
+
+
 def _count(counts: dict[str, int], tag: Any) -> None:
     name = tag if isinstance(tag, str) else "/".join(map(str, tag))
     counts[name] = counts.get(name, 0) + 1
@@ -234,6 +248,7 @@ class Arrival(NamedTuple):   # one per packet, made on Zenoh's thread: a tuple i
     t_mono_ns: int
     t_wall_ns: int
     data: Any
+    size: int = 0       # bytes held besides a bytes ``data`` (a query's payload)
 
 
 _WAKE = Arrival("wake", 0, 0, None)      # put by StopFlag.trip; ZenohNode.get drops it
@@ -360,7 +375,7 @@ class ZenohNode:
         ``inbox_full``.  A fleet's arrivals also count against their UAV's
         PER_UAV_INBOX."""
         tag = item.tag
-        size = len(item.data) if isinstance(item.data, bytes) else 0
+        size = _size(item)
         with self._lock:
             full = capped and (self.inbox.qsize() >= MAX_INBOX
                                or self._bytes + size > MAX_INBOX_BYTES)
@@ -398,8 +413,13 @@ class ZenohNode:
 
     def queryable(self, key: str, tag: Any) -> Any:
         def on_query(query: Any) -> None:
-            if not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query),
-                             capped=True):
+            n = 0 if query.payload is None else len(query.payload)
+            if n > MAX_PACKET_BYTES:          # a request is a packet: refused uncopied
+                with self._lock:
+                    _count(self.too_large, tag)
+                query.drop()
+            elif not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query, n),
+                               capped=True):
                 query.drop()
         q = self.session.declare_queryable(key, _direct(on_query))
         self._keep.append(q)
@@ -482,12 +502,12 @@ class ZenohNode:
             return None
         if item is _WAKE:
             return None
-        if isinstance(item.tag, tuple) or isinstance(item.data, bytes):
+        size = _size(item)
+        if isinstance(item.tag, tuple) or size:
             with self._lock:
                 if isinstance(item.tag, tuple):
                     self._queued[item.tag[0]] -= 1
-                if isinstance(item.data, bytes):
-                    self._bytes -= len(item.data)
+                self._bytes -= size
         return item
 
     def close(self) -> None:

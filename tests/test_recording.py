@@ -375,3 +375,33 @@ def test_channel_docs_are_generated_from_the_code():
     doc = Path(__file__).resolve().parents[1] / "docs" / "channels.md"
     assert doc.read_text().strip() == markdown().strip(), \
         "run: python -m cloudwing.common.channels > docs/channels.md"
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_a_node_that_ends_leaves_a_finished_recording_one_that_dies_does_not(tmp_path, live):
+    """_fly ends every recorder (with --live-view it is a Tee of recorder and live view):
+    its file carries no recorder_unfinished; a pipe closed without the end frame does."""
+    import argparse
+
+    from cloudwing.common.live import LiveView, Tee
+    from cloudwing.common.recorder import Recorder
+    from cloudwing.deploy.cli.nodes import _fly
+
+    def recorder(name: str):   # noqa: ANN202
+        rec = Recorder(tmp_path / f"{name}.mcap", "uav", announce=False)
+        rec.signal("/x", {"type": "object"})
+        rec.write("/x", 0, {"tick": 0})
+        return Tee(rec, LiveView(f"127.0.0.1:{free_port()}", "uav")) if live else rec
+
+    args = argparse.Namespace(summary=None)
+    assert _fly(args, recorder("ended"), lambda: {"ok": True}) == 0
+    assert UNFINISHED_META not in read_metadata(tmp_path / "ended.mcap")
+    died = recorder("died")
+    rec = died.rec if live else died
+    rec._flush(block=True)
+    os.close(rec._w)                      # as a SIGKILL of the node would: no end frame
+    rec._w = -1
+    assert rec._proc.wait(30) == 0
+    if live:
+        died.live.close()
+    assert UNFINISHED_META in read_metadata(tmp_path / "died.mcap")

@@ -246,3 +246,32 @@ def test_a_session_reassembles_a_trunk_but_not_a_gigabyte():
     assert WRITE_BYTES < MAX_TRUNK_BYTES < MAX_MESSAGE_BYTES
     conf = ZenohOptions(connect=("tcp/127.0.0.1:7447",)).config()
     assert int(conf.get_json("transport/link/rx/max_message_size")) == MAX_MESSAGE_BYTES
+
+
+def test_the_silence_hint_counts_from_when_uav_relay_and_commander_are_all_up():
+    """Not a silence: a UAV that starts late, or a standby whose primary is not up yet
+    (the UAV waits for it); one: all three up for SILENT_HINT_S with no packet."""
+    from types import SimpleNamespace
+
+    from cloudwing.cloud_node.node import SILENT_HINT_S, CloudNode, CloudNodeSettings
+    from cloudwing.common.transport import Arrival
+
+    node = CloudNode.__new__(CloudNode)          # only what _silent reads
+    said: list[str] = []
+    node.say = said.append
+    node.s = CloudNodeSettings(fleet=True, trunk=True, quiet=True)
+    f = SimpleNamespace(uav_id="uav1", alive={"uav": True, "relay": True, "cloud": False})
+    node.flights = {"uav1": f}
+    wait = int(SILENT_HINT_S * 1e9)
+    t = 10**12
+    since = node._silent(0, None, t)                     # no commander yet: no clock
+    assert since == t
+    assert node._silent(since, None, t + 5 * wait) == t + 5 * wait and not said
+    f.alive["cloud"] = True                              # the primary comes up
+    since = t + 5 * wait
+    assert node._silent(since, None, since + wait - 1) == since and not said
+    assert node._silent(since, None, since + wait) is None
+    assert len(said) == 1 and "this Cloud has --trunk" in said[0], said
+    packet = Arrival(("uav1", "sensor"), 0, 0, b"")
+    assert node._silent(since, packet, since + 2 * wait) is None    # a packet: done
+    assert len(said) == 1

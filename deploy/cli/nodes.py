@@ -185,7 +185,7 @@ def run_relay_fleet(args: argparse.Namespace) -> int:
     from cloudwing.deploy.cli.fleet_keys import fleet_security
     from cloudwing.netem.relay import LaneSpec, RelayNodeSettings, run_fleet
 
-    sc = scenario_from_args(args)
+    sc = scenario_from_args(args, airframe=False)
     profile = scenario_profile(sc)
     sec = fleet_security(args, "relay")
     seeds = _fleet_seeds(sc, sec.seeds)
@@ -335,7 +335,7 @@ def _run_relay(args: argparse.Namespace) -> int:
     from cloudwing.netem.relay import RelayNodeSettings, run
 
     uav_id = check_uav_id(args.uav_id)
-    sc = scenario_from_args(args)
+    sc = scenario_from_args(args, airframe=False)
     s = RelayNodeSettings(uav_id=uav_id, timing=args.timing, quiet=args.quiet)
     profile = scenario_profile(sc)
     sec = node_security(args, "relay", uav_id, sc.network.keys_dir)

@@ -29,7 +29,7 @@ def _overlap(key: str, set_key: str) -> bool:
         key.startswith((set_key + ".", set_key + "["))
 
 
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
+def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scenario:
     over: dict[str, Any] = parse_set(getattr(args, "set", []) or [])
     net: dict[str, Any] = {}
     lr = _rate("--loss-rate", args.loss_rate)
@@ -68,16 +68,19 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
             raise ConfigError(f"{exc.source} with --set {', '.join(near)}", exc.key,
                               exc.detail) from None
         raise
-    if sc.network.profile:
-        from cloudwing.netem.profile import load_profile
-
-        load_profile(sc.network.profile)  # fail now, with the profile's own error
-    _check_airframe(sc, args.scenario, set_keys)
+    _check_files(sc, args.scenario, set_keys, airframe)
     return sc
 
 
-def _check_airframe(sc: Scenario, scenario: str, set_keys: list[str]) -> None:
-    """Fail now on an airframe that is not there, naming whoever chose it."""
+def _check_files(sc: Scenario, scenario: str, set_keys: list[str], airframe: bool) -> None:
+    """Fail now on a profile or (``airframe``: a relay never flies one) an airframe that
+    is not there, naming whoever chose it."""
+    if sc.network.profile:
+        from cloudwing.netem.profile import load_profile
+
+        load_profile(sc.network.profile)  # with the profile's own error
+    if not airframe:
+        return
     from cloudwing.common.airframe import airframe_path
 
     try:
