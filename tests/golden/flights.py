@@ -15,7 +15,9 @@ SIMD paths numpy and scipy pick for the design's matrix algebra): on a machine w
 hash differs, a flight must match its *fingerprint* instead (``fingerprints.json.gz``:
 19 evenly spaced ticks, the mean and the largest magnitude of every hashed column) to
 ``RTOL``.  Both are written by ``--write``; the fingerprints of a CPU other than the
-hashes' were computed on the same code (see the commit that added them).
+hashes' were computed on the same code (see the commit that added them), except the
+eight ``onboard-turn`` and ``no-d-turn-vary`` cases, whose hashes and fingerprints both
+come from the hashes' CPU, on the code before the fused Cloud kernels (644e121).
 """
 
 from __future__ import annotations
@@ -62,6 +64,21 @@ def cases() -> list[tuple[str, dict[str, Any]]]:
                         {**base, "flight": mc, "network": {"sensor_loss_rate": 0.3,
                                                            "actuator_loss_rate": 0.3,
                                                            "seed": 7}}))
+    # added after the fused Cloud kernels (hashes computed on the code before them,
+    # 644e121): the lateral loop onboard, a heading to turn to, eq. (8)'s d term off, and
+    # per-seed reference steps
+    lossy = {"sensor_loss_rate": 0.3, "actuator_loss_rate": 0.3, "seed": 5}
+    for c in ("mpc", "lqg-hold"):
+        for nc in (1, 5):
+            base = {"controller": c, "mpc": {"Nc": nc}, "flight": {"duration_s": DURATION_S}}
+            out.append((f"{c}/Nc{nc}/onboard-turn",
+                        {**base, "lateral": {"placement": "onboard"},
+                         "reference": {"heading_deg": 30.0},
+                         "network": {"profile": "bernoulli30", "seed": 3}}))
+            out.append((f"{c}/Nc{nc}/no-d-turn-vary",
+                        {**base, "mpc": {"Nc": nc, "disturbance_term": False},
+                         "reference": {"heading_deg": -20.0, "vary_m": 3.0, "vary_s": 2.0},
+                         "network": lossy}))
     return out
 
 
