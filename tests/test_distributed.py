@@ -134,11 +134,12 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
         st.stop()
     res = collect(st, rc, traj)
     assert rc == 0, explain(res)
-    for node in ("uav", "cloud"):
+    for node, key in (("uav", "control"), ("cloud", "uav1/sensor")):
         errs = res[node]["decode_errors"]
-        assert sum(errs.values()) == 3 * len(bad), (node, errs)
-        assert errs == {"too_short": 6, "bad_version": 3, "unsigned": 6, "bad_crc": 3,
-                        "too_large": 3}, errs
+        assert sum(errs.values()) == 3 * (len(bad) - 1), (node, errs)
+        assert errs == {"too_short": 6, "bad_version": 3, "unsigned": 6, "bad_crc": 3}, errs
+        # the oversized one never reached the decoder: refused before it was copied
+        assert res[node]["inbox_too_large"] == {key: 3}, res[node]["inbox_too_large"]
     ref = sim_states("bernoulli30", 2, 60.0)
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 
@@ -182,7 +183,8 @@ def test_packets_arriving_before_the_flight_are_counted_not_dropped(tmp_path):
         uav.stop()
     res = uav.result()
     assert rc == 0 and res is not None, (tmp_path / "uav.log").read_text()[-2000:]
-    assert res["decode_errors"] == {"too_short": 2, "too_large": 1}, res["decode_errors"]
+    assert res["decode_errors"] == {"too_short": 2}, res["decode_errors"]
+    assert res["inbox_too_large"] == {"control": 1}, res    # refused before it was copied
 
 
 def test_profile_changes_while_flying(tmp_path):
