@@ -79,7 +79,7 @@ from cloudwing.common.trunk import (
 )
 from cloudwing.common.trunk import summary as trunk_summary
 
-SILENT_HINT_S = 10.0     # nothing from an up relay this long: say what is usually wrong
+SILENT_HINT_S = 5.0      # nothing from an up relay this long: say what is usually wrong
 
 
 @dataclass(frozen=True)

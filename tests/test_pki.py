@@ -151,7 +151,7 @@ def test_a_key_directory_without_certificates_is_one_line_naming_the_file(tmp_pa
     assert out.returncode == 2 and "cloud.pem" in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
     notls = cloudwing("cloud", "--keys", str(d), "--max-ticks", "1", "--no-tls",
-                      "--connect", "tcp/127.0.0.1:1")
+                      "--connect", "tcp/127.0.0.1:1", "--wait-for-router-s", "0")
     assert "WARNING: --no-tls" in notls.stderr and "cloud.pem" not in notls.stderr
 
 
