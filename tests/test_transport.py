@@ -111,3 +111,43 @@ def test_the_inbox_is_bounded_in_bytes_as_well_as_in_arrivals():
     assert node.get(0.0).data is big                    # reading frees its bytes ...
     assert node.post(transport.Arrival("trunk:cloud", 0, 0, big), capped=True)  # ... for one
     assert not node.post(transport.Arrival("trunk:cloud", 0, 0, b"x"), capped=True)
+
+
+@pytest.mark.zenoh
+def test_a_query_larger_than_a_packet_is_refused_before_it_is_queued():
+    """Two real Zenoh sessions on loopback: a request over MAX_PACKET_BYTES is dropped
+    (no reply, counted in inbox_too_large); one of a few bytes is queued with its size."""
+    from cloudwing.common.packets import MAX_PACKET_BYTES
+    from cloudwing.deploy.launch.stack import free_port
+
+    port = free_port()
+    key = "cloudwing/uav1/test/query"
+    srv = transport.ZenohNode("cloud", "uav1", transport.ZenohOptions(
+        mode="router", listen=(f"tcp/127.0.0.1:{port}",))).open()
+    cli = transport.ZenohNode("operator", "uav1", transport.ZenohOptions(
+        connect=(f"tcp/127.0.0.1:{port}",))).open()
+    try:
+        srv.queryable(key, ("uav1", "control_query"))
+        time.sleep(0.5)                          # the route to the queryable
+        cli.ask(key, b"x" * (MAX_PACKET_BYTES + 1), "big", 5.0)
+        end = time.monotonic() + 10
+        while True:                               # the big one ends with no reply
+            item = cli.get(0.1)
+            if item is not None:
+                assert item.tag == "big" and item.data is None, item
+                break
+            assert time.monotonic() < end
+        assert srv.get(0.0) is None
+        assert srv.drops()["inbox_too_large"] == {"uav1/control_query": 1}
+        cli.ask(key, b"ok", "small", 5.0)
+        while srv.inbox.qsize() == 0:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        assert srv._bytes == 2                    # queued with its payload's size ...
+        item = srv.get(0.0)
+        assert item is not None and item.tag == ("uav1", "control_query") and item.size == 2
+        assert srv._bytes == 0 and srv.drops()["inbox_full"] == {}     # ... freed when read
+        item.data.drop()
+    finally:
+        cli.close()
+        srv.close()
