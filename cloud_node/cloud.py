@@ -217,7 +217,6 @@ class Cloud:
         self.psi_ref = heading_ref_rad(d, sc)
         self.altitude_ref = AltitudeReference(sc, seed)   # the UAV's seed: its own steps
         self._seq = np.tile(d.u0, (d.N_B, 1))
-        self._y_lon, self._y_lat = np.zeros(3), np.zeros(3)
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
         self.resyncs = 0

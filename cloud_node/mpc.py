@@ -274,6 +274,9 @@ class Mpc:
         self.T = np.kron(np.tril(np.ones((Nc, Nc))), np.eye(self.m))
         rows = [self.T] if self.du_max is None else [self.T, np.eye(nz)[self.m:]]
         self.Acon = np.vstack(rows)
+        # the closed form's arguments around (x, u_prev, y_ref, d), fixed from here on
+        self._gains = (self.Kx, self.Ku, self.Kr, self.Hqp)
+        self._limits = (self.u_min, self.u_max, self._du, self.du_max is not None, self.Np)
         self._osqp: osqp.OSQP | None = None
         self._last: object = None                  # OSQP's last result (the hand-over's)
         if not self.closed_form:
@@ -288,8 +291,7 @@ class Mpc:
         """What :func:`_closed_form_step` takes besides the estimate, input, reference and
         d: (Kx, Ku, Kr, Hqp, u_min, u_max, du_max, has_du, Np), for a caller that fuses
         the step into its own compiled call (:mod:`cloud_node.cloud`)."""
-        return (self.Kx, self.Ku, self.Kr, self.Hqp, self.u_min, self.u_max, self._du,
-                self.du_max is not None, self.Np)
+        return (*self._gains, *self._limits)
 
     def _bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _osqp_bounds(u_prev, self.u_min, self.u_max, self._du, self.du_max is not None,
@@ -304,8 +306,7 @@ class Mpc:
               d: np.ndarray) -> MpcResult:
         """Optimal moves for estimate ``x_hat``, previous input ``u_prev`` (deviations)."""
         if self._osqp is None:
-            c = self.step_constants()
-            seq = _closed_form_step(*c[:4], x_hat, u_prev, y_ref, d, *c[4:])
+            seq = _closed_form_step(*self._gains, x_hat, u_prev, y_ref, d, *self._limits)
             return MpcResult(u_seq=seq, u_prev=u_prev, Nc=1, status="solved_closed_form",
                              iterations=0)
         g = self.gradient(x_hat, u_prev, y_ref, d)

@@ -396,15 +396,21 @@ class ZenohNode:
         (counted in ``too_large``) before it is copied out of Zenoh."""
         def on_sample(sample: Any) -> None:
             payload = sample.payload
-            if len(payload) > max_bytes:
-                with self._lock:
-                    _count(self.too_large, tag)
-                return
-            self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), payload.to_bytes()),
-                      capped=True)
+            if not self._too_large(tag, len(payload), max_bytes):
+                self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(),
+                                  payload.to_bytes()), capped=True)
         sub = self.session.declare_subscriber(key, _direct(on_sample))
         self._keep.append(sub)
         return sub
+
+    def _too_large(self, tag: Any, n: int, limit: int) -> bool:
+        """A payload of ``n`` bytes over ``limit``: counted in ``too_large``, to be dropped
+        before it is copied out of Zenoh."""
+        if n <= limit:
+            return False
+        with self._lock:
+            _count(self.too_large, tag)
+        return True
 
     def drops(self) -> dict[str, dict[str, int]]:
         """What this node's inbox refused, by tag: for the summaries."""
@@ -414,12 +420,8 @@ class ZenohNode:
     def queryable(self, key: str, tag: Any) -> Any:
         def on_query(query: Any) -> None:
             n = 0 if query.payload is None else len(query.payload)
-            if n > MAX_PACKET_BYTES:          # a request is a packet: refused uncopied
-                with self._lock:
-                    _count(self.too_large, tag)
-                query.drop()
-            elif not self.post(Arrival(tag, time.monotonic_ns(), time.time_ns(), query, n),
-                               capped=True):
+            if self._too_large(tag, n, MAX_PACKET_BYTES) or not self.post(   # a packet's size
+                    Arrival(tag, time.monotonic_ns(), time.time_ns(), query, n), capped=True):
                 query.drop()
         q = self.session.declare_queryable(key, _direct(on_query))
         self._keep.append(q)

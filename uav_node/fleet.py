@@ -81,7 +81,7 @@ class UavFleet:
             self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")))
             node.subscribe(trunk_rx_key("uav"), "trunk", MAX_TRUNK_BYTES)
         for u, m in self.members.items():
-            m.node, m.own_node = node, False      # the process's drops: in the first summary
+            m.node = node
             fid = m.codec.flight_id
             if self.trunk is not None:
                 self.pubs[u] = (self.trunk.lane(u, "sensor"), self.trunk.lane(u, "ack"))

@@ -90,7 +90,6 @@ class UavNode:
             "control_received": 0, "control_on_time": 0, "deadline_misses": 0, "stalls": 0,
             "overruns": 0, "safe_mode_ticks": 0, "notices": 0}
         self.node = ZenohNode("uav", s.uav_id, zopts, codec.flight_id)
-        self.own_node = True           # False in a fleet: its process reports the inbox
         self.alive = self.node.alive   # the Cloud's and relay's tokens (a fleet's: per UAV)
         self.finished = False          # a fleet member that stopped (left the envelope)
         self.epoch = 0                 # the highest authenticated Cloud epoch seen
@@ -352,7 +351,7 @@ class UavNode:
             node.close()
         if s.trajectory:
             self.record.save_npz(s.trajectory)
-        summary = self.summary()
+        summary = {**self.summary(), **node.drops()}   # the process's inbox (fleet: fleet.py)
         if self.rec is not None:           # every arrival's bucket, in the recording too
             self.rec.add_metadata("received_uav", {"json": json.dumps(
                 {"control": summary["received_control"]})})
@@ -371,8 +370,6 @@ class UavNode:
             "received_control": self.received(),
             "epochs": {str(e): v for e, v in sorted(self.epochs.items())},
             "decode_errors": {r: n for r, n in self.rx.items() if r in DECODE_REASONS},
-            **(self.node.drops() if self.node is not None and self.own_node
-               else {"inbox_full": {}, "inbox_too_large": {}}),
             "latency_sensor_to_actuator_us_p50": float(np.percentile(lat, 50))
             if len(lat) else None,
             "latency_sensor_to_actuator_us_p99": float(np.percentile(lat, 99))

@@ -64,7 +64,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     if log.incomplete:                   # messages missing anywhere: not the flight's end
         short += " and is incomplete (its recorder dropped messages: see incomplete_files)"
     if log.unfinished:
-        short += (" (a node stopped without ending its recording: see unfinished_files)")
+        short += " (a node stopped without ending its recording: see unfinished_files)"
     if np.all(np.isnan(mu)) or np.all(np.isnan(ack)) or np.all(np.isnan(h)):
         m: dict[str, Any] = tracking_metrics(h, h_ref, theta, phi, va, *args, short=short) \
             if not np.all(np.isnan(h)) else {}
