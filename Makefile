@@ -16,17 +16,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# numba's on-disk cache is keyed on a function's own file, not on the kernels it calls
-# (cloud._correct_axes holds kfln._correct, which holds smallmat's): the suite compiles
-# into a cache named after every kernel source, so an edit of one cannot leave another
-# stale.  Older caches are removed.
-KERNELS   := $(shell grep -l '@njit' common/*.py cloud_node/*.py uav_node/*.py netem/*.py 2>/dev/null)
-NUMBA_DIR := .cache/numba/$(shell cat $(KERNELS) | sha1sum | cut -c1-12)
+# Two workers: half the suite's time is real-time flights waiting on the clock, not on
+# the CPU (common/kernels.py keeps numba's cache in step with every kernel source).
+WORKERS ?= 2
 
 test: $(STAMP)
-	@mkdir -p $(NUMBA_DIR)
-	@find .cache/numba -mindepth 1 -maxdepth 1 ! -path '$(NUMBA_DIR)' -exec rm -rf {} +
-	NUMBA_CACHE_DIR=$(CURDIR)/$(NUMBA_DIR) $(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(WORKERS)
 
 demo: $(STAMP)
 	$(VENV)/bin/cloudwing demo

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from cloudwing.cloud_node.controller_buffer import ControllerBuffer
 from cloudwing.cloud_node.design import (
@@ -37,6 +36,7 @@ from cloudwing.cloud_node.mpc import _closed_form_step
 from cloudwing.cloud_node.pid import PidState
 from cloudwing.common.angles import wrap_angle
 from cloudwing.common.flight_model import AIL, ELEV, RUD, THR
+from cloudwing.common.kernels import njit
 from cloudwing.common.linearisation import LAT_PHI, LAT_R, LON_Q, LON_THETA, LON_Z
 from cloudwing.common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
 from cloudwing.common.packets import ControlPacket, SensorPacket

@@ -14,8 +14,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from cloudwing.common.kernels import njit
 from cloudwing.common.smallmat import (
     add_matvec,
     add_mul,

@@ -19,9 +19,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
 from scipy.linalg import solve_discrete_are
 
+from cloudwing.common.kernels import njit
 from cloudwing.common.smallmat import matvec
 
 

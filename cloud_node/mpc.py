@@ -20,8 +20,8 @@ from typing import Any, Literal
 import numpy as np
 import osqp
 import scipy.sparse as sp
-from numba import njit
 
+from cloudwing.common.kernels import njit
 from cloudwing.common.smallmat import matvec, solve
 
 Solver = Literal["auto", "osqp", "closed_form"]

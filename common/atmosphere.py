@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from numba import njit
+from cloudwing.common.kernels import njit
 
 T0_K = 288.15                 # sea-level temperature
 P0_PA = 101325.0              # sea-level pressure

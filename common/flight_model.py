@@ -17,11 +17,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from cloudwing.common.airframe import Airframe
 from cloudwing.common.atmosphere import density_kg_m3
 from cloudwing.common.errors import AirframeError
+from cloudwing.common.kernels import njit
 
 # state indices
 U, V, W, P, Q, R, PHI, THETA, PSI, N, E, D, OMEGA = range(13)

@@ -8,7 +8,8 @@ agree to the bit (issue #4's determinism test), so the per-tick math avoids them
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from cloudwing.common.kernels import njit
 
 
 @njit(cache=True)

@@ -7,9 +7,9 @@ position limit on the integrator.  Throttle has no dynamics, only its range.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from cloudwing.common.airframe import Actuators
+from cloudwing.common.kernels import njit
 
 # packed actuator parameters: bandwidth [rad/s], rate limit [rad/s], min, max [rad], thr min, max
 A_W, A_RATE, A_MIN, A_MAX, A_TMIN, A_TMAX = range(6)

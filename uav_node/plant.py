@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from cloudwing.common.airframe import Airframe
 from cloudwing.common.flight_model import N_STATES, derivatives, pack_params
+from cloudwing.common.kernels import njit
 from cloudwing.common.trim import Trim
 from cloudwing.uav_node.actuators import clamp_position, clamp_throttle, pack_actuators, servo_rate
 

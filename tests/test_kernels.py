@@ -1,0 +1,47 @@
+"""The compiled kernels' cache follows every kernel source (common/kernels.py): an edit
+of a callee's file alone must not leave its caller's cached machine code in use."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from cloudwing.common.kernels import KERNEL_DIRS, kernel_digest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _tree(tmp: Path) -> Path:
+    for d in KERNEL_DIRS:
+        shutil.copytree(ROOT / d, tmp / d, ignore=shutil.ignore_patterns("__pycache__"))
+    return tmp
+
+
+def test_an_edit_of_any_kernel_source_changes_the_cache_and_nothing_else_does(tmp_path):
+    root = _tree(tmp_path)
+    first = kernel_digest(root)
+    assert kernel_digest(root) == first
+    (root / "common" / "errors.py").write_text("# no kernel here\n")      # not a kernel
+    assert kernel_digest(root) == first
+    kfln = root / "cloud_node" / "kfln.py"        # a callee of cloud._correct_axes
+    kfln.write_text(kfln.read_text() + "\n# edited\n")
+    assert kernel_digest(root) != first
+
+
+def test_a_process_compiles_into_the_cache_named_after_its_sources(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    code = ("import os; from cloudwing.common.smallmat import matvec; import numpy as np; "
+            "matvec(np.eye(2), np.ones(2)); print(os.environ['NUMBA_CACHE_DIR'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.strip()
+    where = Path(out)
+    assert where == tmp_path / "cloudwing" / "numba" / kernel_digest(ROOT)
+    assert any(where.rglob("*.nbi")), list(where.rglob("*"))
+    mine = dict(env, NUMBA_CACHE_DIR=str(tmp_path / "own"))     # a user's own choice wins
+    out = subprocess.run([sys.executable, "-c", code], env=mine, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.strip()
+    assert out == str(tmp_path / "own") and any((tmp_path / "own").rglob("*.nbi"))
