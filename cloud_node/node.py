@@ -43,6 +43,7 @@ from cloudwing.cloud_node.handover import (
 )
 from cloudwing.common import wellknown
 from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.heap import settle_heap
 from cloudwing.common.measurement import N_MEASUREMENTS
 from cloudwing.common.metrics import drop_metrics
 from cloudwing.common.packets import (
@@ -1001,6 +1002,7 @@ class CloudNode:
             f.roles = self
             if m.join is None:             # a joiner's is built when it asks (ask_for)
                 f.prebuilt = Cloud(self.design, self.sc, m.uav_id, m.seed)
+        settle_heap()                      # no full collection in the flight
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet).  A
         # joining shard holds its role's token before it asks (tokens of a role are one

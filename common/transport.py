@@ -168,6 +168,12 @@ class ZenohOptions:
             if not _at_most(conf.get_json("transport/link/rx/max_message_size"),
                             MAX_MESSAGE_BYTES):
                 conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
+            if not self.config_file:
+                # Zenoh moves a payload over 3 KB through shared memory to a peer on the
+                # same host, and each link's first such message took 10-25 ms (a fleet's
+                # trunks made every UAV's first ticks late); off, a local peer is reached
+                # over its TLS link like a remote one.  A config file of the user's decides
+                conf.insert_json5("transport/shared_memory/enabled", "false")
             if self.listen:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             if self.connect:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cloudwing.common.errors import ConfigError
+from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.transport import (
@@ -128,6 +129,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
             for c in CHANNEL_NAMES:
                 node.subscribe(tx_key(uid, c), (uid, c))
             node.queryable(relay_control_key(uid), (uid, "control_query"))
+        settle_heap()                       # no full collection in the flight
         for uid, lane in lanes.items():       # tokens after every subscriber (routes first)
             node.declare_alive(uid, lane.core.codec.flight_id)
         _say(s.quiet, f"{listed(list(lanes))}: {s.timing}, profile '{profile.name}', seed "

@@ -151,3 +151,38 @@ def test_a_query_larger_than_a_packet_is_refused_before_it_is_queued():
     finally:
         cli.close()
         srv.close()
+
+
+def test_sessions_reach_local_peers_over_their_links_not_shared_memory(tmp_path):
+    """Zenoh's shared-memory path (payloads over 3 KB to a same-host peer) cost every
+    link 10-25 ms at its first such message; cloudwing's sessions, its templates and the
+    configs ``cloudwing keys`` writes turn it off, and a user's own config file decides."""
+    import zenoh
+
+    from cloudwing.deploy.cli.main import main
+
+    shm = "transport/shared_memory/enabled"
+    for o in (transport.ZenohOptions(mode="client"), transport.ZenohOptions(mode="router")):
+        assert o.config().get_json(shm) == "false"
+    own = tmp_path / "own.json5"
+    own.write_text('{ mode: "client", transport: { shared_memory: { enabled: true } } }')
+    assert transport.ZenohOptions(mode="client",
+                                  config_file=str(own)).config().get_json(shm) == "true"
+    root = Path(__file__).resolve().parents[1] / "deploy" / "launch" / "zenoh"
+    assert main(["keys", "--out", str(tmp_path / "k")]) == 0
+    made = sorted((tmp_path / "k" / "zenoh").glob("*.json5"))
+    assert made
+    for f in [*root.glob("*.json5"), *made]:
+        conf = zenoh.Config.from_file(str(f))
+        assert conf.get_json(shm) == "false", f
+
+
+def test_a_settled_heap_leaves_later_collections_only_what_came_after():
+    """common/heap.py: what a node built before its flight is frozen, so a full
+    collection in flight walks only the flight's own objects."""
+    code = ("import gc; from cloudwing.common.heap import settle_heap; "
+            "junk = [[i] for i in range(50000)]; settle_heap(); "
+            "print(gc.get_freeze_count() >= 50000, len(gc.get_objects()) < 50000)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    assert out == ["True", "True"], out

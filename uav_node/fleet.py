@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import Scenario
@@ -91,6 +92,7 @@ class UavFleet:
                 node.subscribe(rx_key(u, "control"), (u, "control"))
             m.alive = node.watch_alive(("cloud", "relay", "standby"), uav_id=u, flight_id=fid,
                                        tag=(u, "alive"))
+        settle_heap()                 # no full collection in the flight (common/heap.py)
         for u, m in self.members.items():     # tokens after every subscriber (routes first)
             node.declare_alive(u, m.codec.flight_id)
 

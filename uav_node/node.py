@@ -25,6 +25,7 @@ import numpy as np
 from cloudwing.common import wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.flight_model import PHI, THETA, D
+from cloudwing.common.heap import settle_heap
 from cloudwing.common.measurement import Y_VA
 from cloudwing.common.metrics import StopEnvelope, drop_metrics, tracking_metrics
 from cloudwing.common.packets import (
@@ -331,6 +332,7 @@ class UavNode:
             pub_a = node.publisher(tx_key(s.uav_id, "ack"))
             node.subscribe(rx_key(s.uav_id, "control"), "control")
             node.watch_alive(("cloud", "relay", "standby"))
+            settle_heap()              # no full collection in the flight (common/heap.py)
             node.declare_alive()
             self.wait_for_peers()
             self.t0 = time.monotonic_ns()
