@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {off:.2f} s ({d / off:.1f}x), with recording {on:.2f} s "
               f"({d / on:.1f}x); recording costs {100 * (on / off - 1):+.1f} % (medians), "
               f"{100 * (paired - 1):+.1f} % (paired), goal <= 10 %")
-        print(f"{name}: MCAP per flight-minute (uav + cloud + relay, zstd): "
+        print(f"{name}: MCAP per flight-minute (uav + cloud + relay): "
               f"{statistics.median(r['size']) / 1e6 * 60 / d:.2f} MB")
     return 0
 

@@ -1,17 +1,18 @@
 """MCAP flight recorder: every packet as bytes on the wire, every signal as JSON.
 
-The control loop never writes the file.  ``Recorder.write`` serialises a message
-(orjson for the JSON channels: NaN becomes null, numpy arrays are lists) and appends a
-small frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
-writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP file.  So
-encoding, chunking and zstd never hold this process's GIL, a full pipe never blocks (frames wait,
-and past 16 MiB new messages are dropped and counted; a ``lossless`` recorder first waits up
-to LOSSLESS_WAIT_S for its writer), and a node killed with SIGKILL leaves a
-complete file: the writer sees the pipe close and finishes it.  The writer itself closes
-a chunk and flushes at least every ``flush_every_s`` (+ NAP_S), so even a killed writer
-leaves a file readable up to its last chunk.  The writer is foxglove-sdk's compiled MCAP writer,
-scheduled SCHED_IDLE and reading its pipe a few times a second (issue #13: on two cores
-every microsecond it runs is taken from a lockstep flight's critical path).
+The control loop never writes the file. ``Recorder.write`` serialises a message (orjson
+for the JSON channels: NaN becomes null, numpy arrays are lists) and appends a small
+frame to a buffer that goes, a few times a second or every 64 KiB, down a pipe to a
+writer *process* (``python -m cloudwing.common.recorder``) that owns the MCAP file. So
+encoding, chunking and compression never hold this process's GIL, a full pipe never
+blocks (frames wait, and past 16 MiB new messages are dropped and counted; a
+``lossless`` recorder first waits up to LOSSLESS_WAIT_S for its writer), and a node
+killed with SIGKILL leaves a complete file: the writer sees the pipe close and finishes
+it. The writer itself closes a chunk and flushes at least every ``flush_every_s`` (+
+NAP_S), so even a killed writer leaves a file readable up to its last chunk. The writer
+is foxglove-sdk's compiled MCAP writer, scheduled SCHED_IDLE and reading its pipe a few
+times a second (issue #13: on two cores every microsecond it runs is taken from a
+lockstep flight's critical path).
 
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
@@ -51,6 +52,13 @@ READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if g
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
 LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
+# chunks compressed with LZ4 by default: the writers share the nodes' two cores, and a
+# lockstep flight's recording cost +7.6 % of its wall time (medians; +5.0 % paired) with
+# LZ4 against +9.2 % (+9.3 %) with zstd, for files 30 % larger (9.3 against 7.2 MB per
+# flight-minute): bench_recording --against, 5 interleaved 60 s flights each.  Every MCAP
+# reader takes both
+COMPRESSIONS = ("lz4", "zstd")
+COMPRESSION = "lz4"
 DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 # metadata the writer adds when its node's pipe closed without the node's end: the node
 # died (SIGKILL, or its interpreter died before its clean-up: a Python exception still
@@ -66,7 +74,9 @@ class Recorder:
                  metadata: dict[str, dict[str, str]] | None = None,
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
                  announce: bool = True, time_origin_ns: int = 0,
-                 lossless: bool = False) -> None:
+                 lossless: bool = False, compression: str = COMPRESSION) -> None:
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
         self.node = node
         # lossless (an in-process sim, a lockstep node: exactness, not timeliness): past
         # MAX_PENDING the caller waits for the writer, now at a normal share of the CPU,
@@ -85,7 +95,7 @@ class Recorder:
             pass
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "cloudwing.common.recorder", str(self.path), node,
-             str(flush_every_s), str(chunk_size)], stdin=r, close_fds=True)
+             str(flush_every_s), str(chunk_size), compression], stdin=r, close_fds=True)
         os.close(r)
         os.set_blocking(w, False)
         self._w = w
@@ -276,14 +286,15 @@ class _Sink:
     writer rather than the pure-Python ``mcap`` writer (issue #13: on two cores the
     writers' CPU is taken from the nodes').  Files are read back with ``mcap``."""
 
-    def __init__(self, path: str, chunk_size: int) -> None:
+    def __init__(self, path: str, chunk_size: int, compression: str = COMPRESSION) -> None:
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         self._fg = foxglove
-        # one thread: zstd's worker threads would compete with the nodes for the cores
+        how = MCAPCompression.Lz4 if compression == "lz4" else MCAPCompression.Zstd
+        # one thread: compression worker threads would compete with the nodes for the cores
         opts = MCAPWriteOptions(profile=PROFILE_KEY, chunk_size=chunk_size,
-                                compression=MCAPCompression.Zstd, compression_threads=0)
+                                compression=how, compression_threads=0)
         self._ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
@@ -387,14 +398,15 @@ def _foreground(pid: int) -> None:
         pass
 
 
-def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int) -> int:
+def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
+                 compression: str = COMPRESSION) -> int:
     """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the node closes the pipe; then we finish
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _background()
-    sink = _Sink(path, chunk_size)
+    sink = _Sink(path, chunk_size, compression)
     sink.writer.write_metadata("recorder", {"node": node})
     ids: dict[int, Any] = {}
     fields: dict[int, Any] = {}
@@ -511,4 +523,5 @@ def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
 
 
 if __name__ == "__main__":
-    sys.exit(_writer_main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])))
+    sys.exit(_writer_main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]),
+                          *sys.argv[5:6]))

@@ -17,6 +17,7 @@ from cloudwing.common.channels import RAW, SIGNALS
 from cloudwing.common.packets import SensorPacket, parse
 from cloudwing.common.recorder import (
     UNFINISHED_META,
+    Recorder,
     channel_schemas,
     iter_file,
     read_metadata,
@@ -405,3 +406,27 @@ def test_a_node_that_ends_leaves_a_finished_recording_one_that_dies_does_not(tmp
     if live:
         died.live.close()
     assert UNFINISHED_META in read_metadata(tmp_path / "died.mcap")
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd"])
+def test_both_chunk_compressions_read_back_whole(tmp_path, compression):
+    """LZ4 is the default (cheaper for a flight's writers), zstd on request: the mcap
+    library reads every message of either, and its chunks say which."""
+    path = tmp_path / f"{compression}.mcap"
+    rec = Recorder(path, "t", announce=False, compression=compression)
+    rec.raw("/t/raw", fields=False)
+    for k in range(2000):
+        rec.write("/t/raw", k, bytes([k % 256]) * 40)
+    rec.close()
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        got = [m.data for _, _, m in reader.iter_messages()]
+        chunks = reader.get_summary().chunk_indexes
+    assert got == [bytes([k % 256]) * 40 for k in range(2000)]
+    assert chunks and {c.compression for c in chunks} == {compression}
+
+
+def test_an_unknown_compression_is_refused_before_a_writer_starts(tmp_path):
+    with pytest.raises(ValueError, match="lz4"):
+        Recorder(tmp_path / "x.mcap", "t", announce=False, compression="gzip")
+    assert not (tmp_path / "x.mcap").exists()
