@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# Two workers: half the suite's time is real-time flights waiting on the clock, not on
+# Two workers (WORKERS=0: in one process): half the suite's time is real-time flights waiting on the clock, not on
 # the CPU (common/kernels.py keeps numba's cache in step with every kernel source).
 WORKERS ?= 2
 
@@ -37,3 +37,4 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .cache
+	rm -rf $${XDG_CACHE_HOME:-$$HOME/.cache}/cloudwing/numba

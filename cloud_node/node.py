@@ -1000,8 +1000,9 @@ class CloudNode:
             f = self.flights[m.uav_id] = CloudFlight(self.design, self.sc, self.s, m, pub,
                                                      alive, node.post)
             f.roles = self
-            if m.join is None:             # a joiner's is built when it asks (ask_for)
-                f.prebuilt = Cloud(self.design, self.sc, m.uav_id, m.seed)
+            # a joiner's too, before the heap is settled: restoring its state is then all
+            # that is left when the answer comes (ask_for)
+            f.prebuilt = Cloud(self.design, f.sc, m.uav_id, m.seed)
         settle_heap()                      # no full collection in the flight
         # the tokens last: a UAV starts when it sees one, and every subscriber of the
         # process must exist by then (a sensor packet of tick 0 had no route yet).  A

@@ -1,11 +1,14 @@
 """numba's ``njit``, compiled into a cache that an edit cannot leave stale.
 
-numba keys a cached kernel on its own file's time stamp only: ``cloud._correct_axes`` holds
-``kfln._correct``, which holds ``smallmat``'s products, so an edit of ``kfln.py`` alone
-would leave ``cloud.py``'s cached machine code flying the old filter, silently.  Every
-kernel module imports ``njit`` from here; the first import points numba's cache at a
-directory named after the contents of every kernel source together (a user's own
-``NUMBA_CACHE_DIR`` wins), so any edit of any kernel compiles all of them afresh.
+numba keys a cached kernel on its own file's time stamp only, and it bakes the module
+constants a kernel reads into its machine code: ``cloud._correct_axes`` holds
+``kfln._correct`` (which holds ``smallmat``'s products) and reads ``measurement.Y_*``, so
+an edit of ``kfln.py`` or ``measurement.py`` alone would leave ``cloud.py``'s cached code
+flying the old filter, silently.  Every kernel module imports ``njit`` from here; the
+first import points numba's cache at a directory named after the contents of every
+source of the packages kernels live in, so any edit there compiles them all afresh.  A
+``NUMBA_CACHE_DIR`` of the user's own wins (one this module exported to a parent process
+is not the user's: it is recomputed).
 """
 
 from __future__ import annotations
@@ -13,50 +16,62 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
 KERNEL_DIRS = ("common", "cloud_node", "uav_node", "netem")
 STALE_AFTER_S = 7 * 86400      # an unused cache of older sources is removed after a week
+_OURS = "CLOUDWING_NUMBA_CACHE_DIR"   # what this module exported (not the user's choice)
 
 
 def kernel_digest(root: Path) -> str:
-    """Hash of every source under ``root``'s kernel folders that compiles with numba."""
+    """Hash of every source under ``root``'s kernel folders (a kernel's callees and the
+    constants it reads are there too)."""
     h = hashlib.sha1()
     for d in KERNEL_DIRS:
         for f in sorted((root / d).glob("*.py")):
-            text = f.read_bytes()
-            if b"@njit" in text:
-                h.update(f.name.encode() + b"\0" + text)
+            h.update(f"{d}/{f.name}".encode() + b"\0" + f.read_bytes())
     return h.hexdigest()[:12]
 
 
-def _cache_dir() -> Path:
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "cloudwing" / "numba" / kernel_digest(Path(__file__).resolve().parents[1])
-
-
-def _use(path: Path) -> None:
-    """Point numba (and the processes this one starts) at ``path``; prune old caches."""
+def _bases() -> list[Path]:
+    out = []
     try:
-        fresh = not path.exists()
-        path.mkdir(parents=True, exist_ok=True)
-        os.utime(path)          # in use: not pruned by another version's first run
-    except OSError:
-        return                  # not writable: numba's own default (__pycache__) it is
-    if fresh:
-        now = time.time()
-        for old in path.parent.iterdir():
-            try:
-                if old != path and now - old.stat().st_mtime > STALE_AFTER_S:
-                    shutil.rmtree(old, ignore_errors=True)
-            except OSError:
-                pass
-    os.environ["NUMBA_CACHE_DIR"] = str(path)
+        out.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+                   / "cloudwing" / "numba")
+    except RuntimeError:            # no home directory to be found
+        pass
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    out.append(Path(tempfile.gettempdir()) / f"cloudwing-numba-{uid}")
+    return out
 
 
-if "NUMBA_CACHE_DIR" not in os.environ:
-    _use(_cache_dir())
+def _use(digest: str) -> None:
+    """Point numba (and the processes this one starts) at the cache of ``digest`` in the
+    first writable place; prune that place's caches unused for a week."""
+    for base in _bases():
+        path = base / digest
+        try:
+            fresh = not path.exists()
+            path.mkdir(parents=True, exist_ok=True)
+            os.utime(path)          # in use: not pruned by another version's first run
+        except OSError:
+            continue
+        if fresh:
+            now = time.time()
+            for old in base.iterdir():
+                try:
+                    if old != path and now - old.stat().st_mtime > STALE_AFTER_S:
+                        shutil.rmtree(old, ignore_errors=True)
+                except OSError:
+                    pass
+        os.environ["NUMBA_CACHE_DIR"] = os.environ[_OURS] = str(path)
+        return
+
+
+if os.environ.get("NUMBA_CACHE_DIR") in (None, "", os.environ.get(_OURS)):
+    _use(kernel_digest(Path(__file__).resolve().parents[1]))
 
 from numba import config as _config  # noqa: E402  (reads NUMBA_CACHE_DIR: after it is set)
 from numba import njit  # noqa: E402

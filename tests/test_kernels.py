@@ -20,19 +20,25 @@ def _tree(tmp: Path) -> Path:
     return tmp
 
 
-def test_an_edit_of_any_kernel_source_changes_the_cache_and_nothing_else_does(tmp_path):
+def test_an_edit_of_a_kernel_its_callee_or_a_constant_it_reads_changes_the_cache(tmp_path):
     root = _tree(tmp_path)
     first = kernel_digest(root)
     assert kernel_digest(root) == first
-    (root / "common" / "errors.py").write_text("# no kernel here\n")      # not a kernel
-    assert kernel_digest(root) == first
-    kfln = root / "cloud_node" / "kfln.py"        # a callee of cloud._correct_axes
-    kfln.write_text(kfln.read_text() + "\n# edited\n")
-    assert kernel_digest(root) != first
+    for rel in ("cloud_node/kfln.py",          # a callee of cloud._correct_axes
+                "common/measurement.py"):      # its Y_* indices, baked into its code
+        f = root / rel
+        before = kernel_digest(root)
+        f.write_text(f.read_text() + "\n# edited\n")
+        assert kernel_digest(root) != before, rel
+    before = kernel_digest(root)
+    (root / "deploy").mkdir()                  # outside the kernel packages: no recompile
+    (root / "deploy" / "x.py").write_text("# not a kernel's\n")
+    assert kernel_digest(root) == before
 
 
 def test_a_process_compiles_into_the_cache_named_after_its_sources(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CACHE_DIR", "CLOUDWING_NUMBA_CACHE_DIR")}
     env["XDG_CACHE_HOME"] = str(tmp_path)
     code = ("import os; from cloudwing.common.smallmat import matvec; import numpy as np; "
             "matvec(np.eye(2), np.ones(2)); print(os.environ['NUMBA_CACHE_DIR'])")
@@ -45,3 +51,23 @@ def test_a_process_compiles_into_the_cache_named_after_its_sources(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=mine, capture_output=True,
                          text=True, timeout=300, check=True).stdout.strip()
     assert out == str(tmp_path / "own") and any((tmp_path / "own").rglob("*.nbi"))
+    # one this module exported for a parent is not the user's: recomputed, not obeyed
+    inherited = dict(env, NUMBA_CACHE_DIR=str(tmp_path / "stale"),
+                     CLOUDWING_NUMBA_CACHE_DIR=str(tmp_path / "stale"))
+    out = subprocess.run([sys.executable, "-c", code], env=inherited, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.strip()
+    assert Path(out) == where
+
+
+def test_without_a_home_the_cache_goes_to_the_temporary_directory(tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CACHE_DIR", "CLOUDWING_NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    (tmp_path / "home").write_text("")       # a file: no cache can be made under it
+    env["HOME"] = str(tmp_path / "home")
+    env["TMPDIR"] = str(tmp_path / "tmp")
+    (tmp_path / "tmp").mkdir()
+    code = "import os; import cloudwing.common.kernels; print(os.environ['NUMBA_CACHE_DIR'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.strip()
+    assert Path(out) == tmp_path / "tmp" / f"cloudwing-numba-{os.getuid()}" / kernel_digest(ROOT)
+    assert Path(out).is_dir()
