@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# Two workers (WORKERS=0: in one process): half the suite's time is real-time flights waiting on the clock, not on
-# the CPU (common/kernels.py keeps numba's cache in step with every kernel source).
+# Two workers (WORKERS=0: in one process): half the suite's time is real-time flights
+# waiting on the clock, not on the CPU (common/kernels.py keeps numba's cache in step with
+# the kernels' sources).
 WORKERS ?= 2
 
 test: $(STAMP)

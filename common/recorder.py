@@ -57,7 +57,7 @@ LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, th
 # LZ4 against +9.2 % (+9.3 %) with zstd, for files 30 % larger (9.3 against 7.2 MB per
 # flight-minute): bench_recording --against, 5 interleaved 60 s flights each.  Every MCAP
 # reader takes both
-COMPRESSIONS = ("lz4", "zstd")
+COMPRESSIONS = ("lz4", "zstd")   # foxglove's MCAPCompression.Lz4 and .Zstd
 COMPRESSION = "lz4"
 DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 # metadata the writer adds when its node's pipe closed without the node's end: the node
@@ -286,15 +286,15 @@ class _Sink:
     writer rather than the pure-Python ``mcap`` writer (issue #13: on two cores the
     writers' CPU is taken from the nodes').  Files are read back with ``mcap``."""
 
-    def __init__(self, path: str, chunk_size: int, compression: str = COMPRESSION) -> None:
+    def __init__(self, path: str, chunk_size: int, compression: str) -> None:
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         self._fg = foxglove
-        how = MCAPCompression.Lz4 if compression == "lz4" else MCAPCompression.Zstd
         # one thread: compression worker threads would compete with the nodes for the cores
         opts = MCAPWriteOptions(profile=PROFILE_KEY, chunk_size=chunk_size,
-                                compression=how, compression_threads=0)
+                                compression=getattr(MCAPCompression, compression.capitalize()),
+                                compression_threads=0)
         self._ctx = foxglove.Context()
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
@@ -399,7 +399,7 @@ def _foreground(pid: int) -> None:
 
 
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
-                 compression: str = COMPRESSION) -> int:
+                 compression: str) -> int:
     """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
     import signal
 
@@ -524,4 +524,4 @@ def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
 
 if __name__ == "__main__":
     sys.exit(_writer_main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]),
-                          *sys.argv[5:6]))
+                          sys.argv[5]))

@@ -112,6 +112,28 @@ def check_uav_id(uav_id: str, flag: str = "--uav-id") -> str:
 # a node starved of CPU for a second on a loaded machine must not lose its session (and
 # the packets in flight with it), which made lockstep flights differ from in-process ones.
 LEASE_MS = {"realtime": 1000, "lockstep": 10000}
+KEEP_ALIVE = 4          # keep-alive messages per lease
+
+
+def link_settings(lease_ms: int, tls: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The Zenoh ``transport`` settings of every cloudwing session, and of the config files
+    ``cloudwing keys`` writes.  Shared memory is off: Zenoh moves a payload over 3 KB to a
+    peer on the same host through it, and each link's first such message took 10-25 ms (a
+    fleet's trunks made every UAV's first ticks late); off, a local peer is reached over
+    its TLS link like a remote one."""
+    link: dict[str, Any] = {"tx": {"lease": lease_ms, "keep_alive": KEEP_ALIVE}}
+    if tls is not None:
+        link["tls"] = tls
+    return {"link": link, "shared_memory": {"enabled": False}}
+
+
+def _insert(conf: zenoh.Config, path: str, values: dict[str, Any]) -> None:
+    """Each leaf of ``values`` under ``path``: a config file's other settings stay."""
+    for k, v in values.items():
+        if isinstance(v, dict):
+            _insert(conf, f"{path}/{k}", v)
+        else:
+            conf.insert_json5(f"{path}/{k}", json.dumps(v))
 
 
 @dataclass(frozen=True)
@@ -121,7 +143,7 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()
     config_file: str | None = None
     scouting: bool = False
-    lease_ms: int = 1000
+    lease_ms: int = LEASE_MS["realtime"]
     # congestion control of every publisher: DROP in real time (a put never blocks the
     # control loop; a packet that cannot leave now is a lost packet, which is what the
     # buffers are for); BLOCK in lockstep and for tools (exactness, not timeliness: a
@@ -163,17 +185,13 @@ class ZenohOptions:
             # multicast scouting stays off unless asked for, by the flag or by the file
             if self.scouting or conf.get_json("scouting/multicast/enabled") in ("null", "false"):
                 conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.scouting)))
-            conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
-            conf.insert_json5("transport/link/tx/keep_alive", "4")
+            settings = link_settings(int(self.lease_ms))
+            _insert(conf, "transport/link", settings["link"])
             if not _at_most(conf.get_json("transport/link/rx/max_message_size"),
                             MAX_MESSAGE_BYTES):
                 conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
-            if not self.config_file:
-                # Zenoh moves a payload over 3 KB through shared memory to a peer on the
-                # same host, and each link's first such message took 10-25 ms (a fleet's
-                # trunks made every UAV's first ticks late); off, a local peer is reached
-                # over its TLS link like a remote one.  A config file of the user's decides
-                conf.insert_json5("transport/shared_memory/enabled", "false")
+            if not self.config_file:          # a config file of the user's decides
+                _insert(conf, "transport/shared_memory", settings["shared_memory"])
             if self.listen:
                 conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             if self.connect:

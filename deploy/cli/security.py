@@ -22,7 +22,14 @@ from cloudwing.common.auth import HOLDS, FlightKeys, flight_uav_id, generate, lo
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.packets import MAX_FLIGHT_ID, Codec
 from cloudwing.common.pki import ROLES, TlsFiles, common_name, describe, load_ca, write_pki
-from cloudwing.common.transport import DEFAULT_PORT, ZenohOptions, default_endpoint, zenoh_options
+from cloudwing.common.transport import (
+    DEFAULT_PORT,
+    LEASE_MS,
+    ZenohOptions,
+    default_endpoint,
+    link_settings,
+    zenoh_options,
+)
 
 KEYS_ENV = "CLOUDWING_KEYS"
 
@@ -259,18 +266,14 @@ def write_zenoh_configs(out: Path, uav_id: str,
                      "ROUTER_HOST with the router's address (a name in tls/router.pem)\n"
                      + json.dumps(conf, indent=2) + "\n")
         files.append(p)
-    # shared memory off: as cloudwing's own sessions (common/transport.py) have it
-    base = {"scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tx": {"lease": 1000, "keep_alive": 4}},
-                          "shared_memory": {"enabled": False}}}
+    scouting = {"multicast": {"enabled": False}}
     if "relay" in roles:
         tls = {"root_ca_certificate": str(tls_dir / "ca.pem"), "enable_mtls": True,
                "listen_certificate": str(tls_dir / "router.pem"),
                "listen_private_key": str(tls_dir / "router-key.pem")}
-        router = {"mode": "router", "listen": {"endpoints": ["tls/0.0.0.0:7447"]}, **base,
+        router = {"mode": "router", "listen": {"endpoints": ["tls/0.0.0.0:7447"]},
+                  "scouting": scouting, "transport": link_settings(LEASE_MS["realtime"], tls),
                   "access_control": router_acl(fleet or [uav_id], shared)}
-        router["transport"] = {**base["transport"],
-                               "link": {**base["transport"]["link"], "tls": tls}}
         dump("router.json5", router, "the router of this flight: `zenohd -c router.json5`, "
              "or `cloudwing relay --zenoh-config router.json5`")
     for role in roles:
@@ -278,8 +281,7 @@ def write_zenoh_configs(out: Path, uav_id: str,
                "connect_certificate": str(tls_dir / f"{role}.pem"),
                "connect_private_key": str(tls_dir / f"{role}-key.pem"),
                "verify_name_on_connect": True}
-        client = {"mode": "client", "connect": {"endpoints": ["tls/ROUTER_HOST:7447"]}, **base}
-        client["transport"] = {**base["transport"],
-                               "link": {**base["transport"]["link"], "tls": tls}}
+        client = {"mode": "client", "connect": {"endpoints": ["tls/ROUTER_HOST:7447"]},
+                  "scouting": scouting, "transport": link_settings(LEASE_MS["realtime"], tls)}
         dump(f"{role}.json5", client, f"a client with the {role}'s certificate")
     return files
