@@ -12,12 +12,12 @@ this class holds only the state that changes from tick to tick.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from cloudwing.cloud_node import tick_kernel
 from cloudwing.cloud_node.controller_buffer import ControllerBuffer
 from cloudwing.cloud_node.design import (
     CloudDesign,
@@ -31,20 +31,29 @@ from cloudwing.cloud_node.design import (
     lq_servo,
     outer_pid,
 )
-from cloudwing.cloud_node.kfln import KflnState, _correct, _predict
-from cloudwing.cloud_node.mpc import _closed_form_step
+from cloudwing.cloud_node.kfln import KflnState
 from cloudwing.cloud_node.pid import PidState
-from cloudwing.common.angles import wrap_angle
-from cloudwing.common.flight_model import AIL, ELEV, RUD, THR
-from cloudwing.common.kernels import njit
-from cloudwing.common.linearisation import LAT_PHI, LAT_R, LON_Q, LON_THETA, LON_Z
-from cloudwing.common.measurement import Y_H, Y_P, Y_PHI, Y_PSI, Y_Q, Y_R, Y_THETA
+from cloudwing.cloud_node.tick_kernel import (
+    N_INPUTS,
+    NO_Y,
+    S_D_LAT,
+    S_D_LON,
+    S_P_LAT,
+    S_P_LON,
+    S_PID_H,
+    S_PID_PSI,
+    S_PSI,
+    S_U_KF,
+    S_X_LAT,
+    S_X_LON,
+    _absolute_sequence,
+)
+from cloudwing.common.flight_model import AIL, ELEV, THR
+from cloudwing.common.linearisation import LON_Z
 from cloudwing.common.packets import ControlPacket, SensorPacket
 from cloudwing.common.reference import AltitudeReference
 from cloudwing.common.scenario import Scenario
 from cloudwing.common.smallmat import matvec
-
-N_INPUTS = 4     # a control packet's row: elevator, aileron, rudder [rad], throttle
 
 
 @dataclass(slots=True)
@@ -58,11 +67,26 @@ class CloudTick:
     theta_ref_rad: float          # absolute (trim + the altitude PID's output)
     phi_ref_rad: float
     psi_hat_rad: float
-    x_lon: np.ndarray             # deviations from trim (w, q, theta, z_down)
-    x_lat: np.ndarray             # (v, p, r, phi)
-    P_lon: np.ndarray             # their covariances (never modified: the KFLN makes new)
-    P_lat: np.ndarray
+    s: np.ndarray                 # the Cloud's state vector after it (never modified)
     solver_status: str            # the longitudinal MPC's, "" for the LQ
+
+    @property
+    def x_lon(self) -> np.ndarray:
+        """Deviations from trim (w, q, theta, z_down)."""
+        return self.s[S_X_LON:S_X_LON + 4]
+
+    @property
+    def x_lat(self) -> np.ndarray:
+        """(v, p, r, phi)."""
+        return self.s[S_X_LAT:S_X_LAT + 4]
+
+    @property
+    def P_lon(self) -> np.ndarray:
+        return self.s[S_P_LON:S_P_LON + 16].reshape(4, 4)
+
+    @property
+    def P_lat(self) -> np.ndarray:
+        return self.s[S_P_LAT:S_P_LAT + 16].reshape(4, 4)
 
     @property
     def P_lon_diag(self) -> np.ndarray:
@@ -82,79 +106,20 @@ class BcTick:
     bc_tick: int
     bc_index: int
     u_kf: np.ndarray              # absolute
-    x_lon_prior: np.ndarray       # the KFLN's prediction x_hat(k+1|k) made with u_KF(k)
-    x_lat_prior: np.ndarray
-    P_lon_prior_diag: np.ndarray
+    s: np.ndarray                 # the state vector with the prediction x_hat(k+1|k)
 
+    @property
+    def x_lon_prior(self) -> np.ndarray:
+        """The KFLN's prediction x_hat(k+1|k) made with u_KF(k)."""
+        return self.s[S_X_LON:S_X_LON + 4]
 
-@njit(cache=True)
-def _absolute_sequence(u0: np.ndarray, lon: np.ndarray, lat: np.ndarray,
-                       n_b: int) -> np.ndarray:
-    """P(k): trim + the first N_B moves of both axes; throttle held at trim."""
-    seq = np.empty((n_b, N_INPUTS))
-    for j in range(n_b):
-        seq[j, ELEV] = u0[ELEV] + lon[j, 0]
-        seq[j, AIL] = u0[AIL] + lat[j, 0]
-        seq[j, RUD] = u0[RUD] + lat[j, 1]
-        seq[j, THR] = u0[THR]
-    return seq
+    @property
+    def x_lat_prior(self) -> np.ndarray:
+        return self.s[S_X_LAT:S_X_LAT + 4]
 
-
-@njit(cache=True)
-def _correct_axes(yv: tuple, x_lon: np.ndarray, P_lon: np.ndarray, C_lon: np.ndarray,
-                  R_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.ndarray, C_lat: np.ndarray,
-                  R_lat: np.ndarray, d_lon: np.ndarray, d_lat: np.ndarray, theta0: float,
-                  phi0: float, h0: float) -> tuple:
-    """Eq. (12) with mu = 1 on both axes from y(k), and eq. (8)'s d(k) = y_p(k) -
-    y_hat(k|k-1) from the priors (into ``d_lon``, ``d_lat``): one compiled call, the
-    KFLN's own arithmetic (:func:`cloud_node.kfln._correct`)."""
-    theta, phi = yv[Y_THETA] - theta0, yv[Y_PHI] - phi0
-    y_lon, y_lat = np.empty(3), np.empty(3)
-    y_lon[0], y_lon[1], y_lon[2] = yv[Y_Q], theta, yv[Y_H] - h0
-    y_lat[0], y_lat[1], y_lat[2] = yv[Y_P], yv[Y_R], phi
-    d_lon[0] = theta - x_lon[LON_THETA]
-    d_lat[0] = phi - x_lat[LAT_PHI]
-    xl, Pl = _correct(x_lon, P_lon, y_lon, C_lon, R_lon)
-    xa, Pa = _correct(x_lat, P_lat, y_lat, C_lat, R_lat)
-    return xl, Pl, xa, Pa
-
-
-@njit(cache=True)
-def _predict_axes(x_lon: np.ndarray, P_lon: np.ndarray, A_lon: np.ndarray, B_lon: np.ndarray,
-                  Q_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.ndarray, A_lat: np.ndarray,
-                  B_lat: np.ndarray, Q_lat: np.ndarray, du: np.ndarray, psi_hat: float,
-                  Ts: float, theta0: float, phi0: float) -> tuple:
-    """Eq. (11) on both axes with u_KF(k) (``du``: from trim), and the heading carried
-    between measurements, psi_dot = (q sin(phi) + r cos(phi)) / cos(theta) (not wrapped)."""
-    xl, Pl = _predict(x_lon, P_lon, du[ELEV:AIL], A_lon, B_lon, Q_lon)
-    xa, Pa = _predict(x_lat, P_lat, du[AIL:THR], A_lat, B_lat, Q_lat)
-    theta = theta0 + xl[LON_THETA]
-    phi = phi0 + xa[LAT_PHI]
-    psi = psi_hat + Ts * (xl[LON_Q] * math.sin(phi) + xa[LAT_R] * math.cos(phi)) / math.cos(theta)
-    return xl, Pl, xa, Pa, psi
-
-
-@njit(cache=True)
-def _mpc_sequence(u0: np.ndarray, u_kf: np.ndarray, n_b: int, x_lon: np.ndarray,
-                  r_lon: np.ndarray, d_lon: np.ndarray, Kx: np.ndarray, Ku: np.ndarray,
-                  Kr: np.ndarray, H: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
-                  du_max: np.ndarray, has_du: bool, Np: int, with_lat: bool,
-                  x_lat: np.ndarray, r_lat: np.ndarray, d_lat: np.ndarray, Kx_a: np.ndarray,
-                  Ku_a: np.ndarray, Kr_a: np.ndarray, H_a: np.ndarray, u_min_a: np.ndarray,
-                  u_max_a: np.ndarray, du_max_a: np.ndarray, has_du_a: bool,
-                  Np_a: int) -> np.ndarray:
-    """P(k) from the N_c = 1 MPCs of both axes (eq. (3)-(9), the exact box QP of
-    :func:`cloud_node.mpc._closed_form_step`) in one compiled call; without ``with_lat``
-    (the lateral loop onboard) trim aileron and rudder, and the ``_a`` arguments unread."""
-    u_prev = u_kf - u0
-    lon = _closed_form_step(Kx, Ku, Kr, H, x_lon[:LON_Z], u_prev[ELEV:AIL], r_lon, d_lon,
-                            u_min, u_max, du_max, has_du, Np)
-    if with_lat:
-        la = _closed_form_step(Kx_a, Ku_a, Kr_a, H_a, x_lat, u_prev[AIL:THR], r_lat, d_lat,
-                               u_min_a, u_max_a, du_max_a, has_du_a, Np_a)
-    else:
-        la = np.zeros((n_b, 2))
-    return _absolute_sequence(u0, lon, la, n_b)
+    @property
+    def P_lon_prior_diag(self) -> np.ndarray:
+        return self.s[S_P_LON:S_P_LON + 16].reshape(4, 4).diagonal()
 
 
 # issue #10: the scenario keys a flying Cloud may change (``cloudwing cloud set``): the MPC's
@@ -183,7 +148,11 @@ def lateral_key(key: str) -> bool:
 
 
 class Cloud:
-    """KFLN + PID + MPC/LQ + Bc for one UAV."""
+    """KFLN + PID + MPC/LQ + Bc for one UAV.
+
+    Its tick-to-tick numbers are one state vector (:mod:`cloud_node.tick_kernel`), new
+    at each half tick, and its design one constants vector; ``s_lon`` and friends are
+    views of the current state."""
 
     def __init__(self, d: CloudDesign, sc: Scenario, uav_id: str = "uav1",
                  seed: int | None = None) -> None:
@@ -193,9 +162,14 @@ class Cloud:
         self.kind = sc.controller
         self.N_B = d.N_B
         self.kf_lon, self.kf_lat = lon_kfln(d, sc.kfln), lat_kfln(d, sc.kfln)
-        self.s_lon: KflnState = self.kf_lon.initial()
-        self.s_lat: KflnState = self.kf_lat.initial()
-        self.ps_h, self.ps_psi = PidState(), PidState()
+        lon0, lat0 = self.kf_lon.initial(), self.kf_lat.initial()
+        self._theta0, self._phi0, self._h0 = d.trim.theta_rad, d.trim.phi_rad, d.trim.altitude_m
+        self.psi_ref = heading_ref_rad(d, sc)
+        # the state vector: KFLN, eq. (8)'s d(k) ((phi, v) laterally; v is not measured:
+        # d_v = 0), u_KF (absolute, what the actuator applied last), the PIDs, psi_hat
+        self._s = tick_kernel.state(lon0.x, lon0.P, lat0.x, lat0.P, np.zeros(1), np.zeros(2),
+                                    d.u0, tuple(PidState()), tuple(PidState()),
+                                    d.trim.psi_rad)
         # issue #14: with the lateral loop onboard the Cloud commands only the elevator;
         # its packets carry trim aileron and rudder, which the UAV replaces with its own
         self.lat_onboard = sc.lateral.placement == "onboard"
@@ -209,17 +183,54 @@ class Cloud:
         self.bc = ControllerBuffer(d.N_B, d.u0, sync_late=sc.network.bc_sync_late,
                                    follow_reports=sc.network.bc_sync_from_sensor)
         self.sync_from_sensor = sc.network.bc_sync_from_sensor
-        self.u_kf = d.u0.copy()                    # absolute, what the actuator applied last
-        self.d_lon = np.zeros(1)                   # disturbance terms of eq. (8)
-        self.d_lat = np.zeros(2)                   # (phi, v); v is not measured: d_v = 0
-        self.psi_hat = d.trim.psi_rad
-        self._theta0, self._phi0, self._h0 = d.trim.theta_rad, d.trim.phi_rad, d.trim.altitude_m
-        self.psi_ref = heading_ref_rad(d, sc)
         self.altitude_ref = AltitudeReference(sc, seed)   # the UAV's seed: its own steps
         self._seq = np.tile(d.u0, (d.N_B, 1))
         self._r_lon, self._r_lat = np.zeros(1), np.zeros(2)
         self._zero1, self._zero2 = np.zeros(1), np.zeros(2)
         self.resyncs = 0
+
+    # ------------------------------------------------- views of the state vector
+    def _set(self, at: int, value: Any) -> None:
+        """Copy on write: views handed out before (ticks a caller keeps) stay as they were."""
+        s = self._s.copy()
+        v = np.ravel(value)
+        s[at:at + v.size] = v
+        self._s = s
+
+    @property
+    def s_lon(self) -> KflnState:
+        s = self._s
+        return KflnState(s[S_X_LON:S_X_LON + 4], s[S_P_LON:S_P_LON + 16].reshape(4, 4))
+
+    @property
+    def s_lat(self) -> KflnState:
+        s = self._s
+        return KflnState(s[S_X_LAT:S_X_LAT + 4], s[S_P_LAT:S_P_LAT + 16].reshape(4, 4))
+
+    @property
+    def ps_h(self) -> PidState:
+        return PidState(float(self._s[S_PID_H]), float(self._s[S_PID_H + 1]))
+
+    @property
+    def ps_psi(self) -> PidState:
+        return PidState(float(self._s[S_PID_PSI]), float(self._s[S_PID_PSI + 1]))
+
+    @property
+    def psi_hat(self) -> float:
+        return float(self._s[S_PSI])
+
+    @property
+    def u_kf(self) -> np.ndarray:
+        """Absolute: what the actuator applied last, as Bc says."""
+        return self._s[S_U_KF:S_U_KF + 4]
+
+    @property
+    def d_lon(self) -> np.ndarray:
+        return self._s[S_D_LON:S_D_LON + 1]
+
+    @property
+    def d_lat(self) -> np.ndarray:
+        return self._s[S_D_LAT:S_D_LAT + 2]
 
     # ---------------------------------------------------------- reconfiguration
     def controllers(self, sc: Scenario) -> dict[str, object]:
@@ -239,16 +250,21 @@ class Cloud:
         ask (the MPC's rate limit still binds the first move)."""
         for k, v in parts.items():
             setattr(self, k, v)
-        self._closed = self._closed_form()
+        closed = self._closed_form()
+        self._closed = closed is not None
+        self._kc = tick_kernel.constants(
+            self.kf_lon, self.kf_lat, self.d.u0, (self._theta0, self._phi0, self._h0),
+            self.Ts, self.psi_ref, self.pid_h, self.pid_psi, self.lat_onboard, self.use_d,
+            closed, self.N_B)
 
     def _closed_form(self) -> tuple | None:
-        """The MPCs' constants for :func:`_mpc_sequence`, when every MPC of this Cloud is
-        the N_c = 1 closed form (else None: OSQP, or the LQ baselines)."""
+        """The MPCs' constants, when every MPC of this Cloud is the N_c = 1 closed form
+        (else None: OSQP, or the LQ baselines)."""
         lon, lat = self.mpc_lon, self.mpc_lat
         if lon is None or not lon.closed_form or (lat is not None and not lat.closed_form):
             return None
         return (lon.step_constants(), lat is not None,
-                (lat if lat is not None else lon).step_constants())
+                None if lat is None else lat.step_constants())
 
     # ---------------------------------------------------- shard hand-over (#10)
     def state(self) -> dict[str, Any]:
@@ -257,9 +273,10 @@ class Cloud:
         scenario goes on from here exactly (:mod:`cloud_node.handover` puts it on the
         wire)."""
         mpcs = (self.mpc_lon, self.mpc_lat)
-        return {"x_lon": self.s_lon.x, "P_lon": self.s_lon.P, "x_lat": self.s_lat.x,
-                "P_lat": self.s_lat.P, "pid_h": tuple(self.ps_h), "pid_psi": tuple(self.ps_psi),
-                "xi": self.xi, "u_kf": self.u_kf, "d_lon": self.d_lon, "d_lat": self.d_lat,
+        lon, lat = self.s_lon, self.s_lat
+        return {"x_lon": lon.x, "P_lon": lon.P, "x_lat": lat.x, "P_lat": lat.P,
+                "pid_h": tuple(self.ps_h), "pid_psi": tuple(self.ps_psi), "xi": self.xi,
+                "u_kf": self.u_kf, "d_lon": self.d_lon, "d_lat": self.d_lat,
                 "psi_hat": self.psi_hat, "resyncs": self.resyncs, "bc": self.bc.state(),
                 "warm": [None if m is None else m.warm_state() for m in mpcs]}
 
@@ -271,11 +288,10 @@ class Cloud:
 
     def restore(self, st: dict[str, Any]) -> None:
         """Go on from :meth:`state` (checked by the caller: shapes, types, finiteness)."""
-        self.s_lon = KflnState(st["x_lon"], st["P_lon"])
-        self.s_lat = KflnState(st["x_lat"], st["P_lat"])
-        self.ps_h, self.ps_psi = PidState(*st["pid_h"]), PidState(*st["pid_psi"])
-        self.xi, self.psi_hat, self.resyncs = st["xi"], st["psi_hat"], st["resyncs"]
-        self.u_kf, self.d_lon, self.d_lat = st["u_kf"], st["d_lon"], st["d_lat"]
+        self._s = tick_kernel.state(st["x_lon"], st["P_lon"], st["x_lat"], st["P_lat"],
+                                    st["d_lon"], st["d_lat"], st["u_kf"], st["pid_h"],
+                                    st["pid_psi"], st["psi_hat"])
+        self.xi, self.resyncs = st["xi"], st["resyncs"]
         self.bc.restore(st["bc"])
         for m, warm in zip((self.mpc_lon, self.mpc_lat), st["warm"], strict=True):
             if m is not None:
@@ -296,33 +312,19 @@ class Cloud:
         if not np.any(du):
             return
         self.resyncs += 1
-        self.s_lon = KflnState(self.s_lon.x + matvec(self.kf_lon.B, du[ELEV:AIL]), self.s_lon.P)
-        self.s_lat = KflnState(self.s_lat.x + matvec(self.kf_lat.B, du[AIL:THR]), self.s_lat.P)
-        self.u_kf = u_applied.copy()
+        self._set(S_X_LON, self.s_lon.x + matvec(self.kf_lon.B, du[ELEV:AIL]))
+        self._set(S_X_LAT, self.s_lat.x + matvec(self.kf_lat.B, du[AIL:THR]))
+        self._set(S_U_KF, u_applied)
         self.bc.resync(k, ba_tick)
-
-    def _correct(self, yv: tuple[float, ...]) -> None:
-        """Eq. (11) with mu = 1, and eq. (8)'s d(k) = y_p(k) - y_hat(k|k-1) from the prior."""
-        kl, ka, sl, sa = self.kf_lon, self.kf_lat, self.s_lon, self.s_lat
-        xl, Pl, xa, Pa = _correct_axes(yv, sl.x, sl.P, kl.C, kl.R, sa.x, sa.P, ka.C, ka.R,
-                                       self.d_lon, self.d_lat, self._theta0, self._phi0,
-                                       self._h0)
-        self.s_lon, self.s_lat = KflnState(xl, Pl), KflnState(xa, Pa)
-        self.psi_hat = yv[Y_PSI]
 
     def _inner(self, x_lon: np.ndarray, x_lat: np.ndarray, theta_ref: float, phi_ref: float,
                h_ref: float) -> tuple[np.ndarray, str]:
-        """The inner loop: P(k), (N_B, 4) absolute, and the MPC's status."""
+        """The inner loop but the closed-form MPC's (the compiled tick's): P(k), (N_B, 4)
+        absolute, and the MPC's status."""
         d = self.d
         u0 = d.u0
         r_lon, r_lat = self._r_lon, self._r_lat
         r_lon[0], r_lat[0] = theta_ref, phi_ref
-        if self._closed is not None:
-            lon, with_lat, lat = self._closed
-            seq = self._seq = _mpc_sequence(
-                u0, self.u_kf, self.N_B, x_lon, r_lon, self.d_lon if self.use_d else self._zero1,
-                *lon, with_lat, x_lat, r_lat, self.d_lat if self.use_d else self._zero2, *lat)
-            return seq, "solved_closed_form"
         if self.mpc_lon is not None:
             u_prev = self.u_kf - u0
             res_lon = self.mpc_lon.solve(x_lon[:LON_Z], u_prev[ELEV:AIL], r_lon,
@@ -331,9 +333,8 @@ class Cloud:
             if self.mpc_lat is not None:
                 lat = self.mpc_lat.solve(x_lat, u_prev[AIL:THR], r_lat,
                                          self.d_lat if self.use_d else self._zero2).u_seq
-            seq = self._seq = _absolute_sequence(u0, res_lon.u_seq, lat, self.N_B)
-            return seq, res_lon.status
-        seq = self._seq = np.empty((self.N_B, N_INPUTS))
+            return _absolute_sequence(u0, res_lon.u_seq, lat, self.N_B), res_lon.status
+        seq = np.empty((self.N_B, N_INPUTS))
         seq[:, THR] = u0[THR]                  # throttle held at trim
         if self.servo is not None:        # altitude directly; the PID's theta_ref unused
             h_ref_dev = h_ref - self._h0
@@ -351,23 +352,20 @@ class Cloud:
 
     def on_sensor(self, k: int, pkt: SensorPacket | None) -> CloudTick:
         """Correct with y(k) if its packet arrived on time (mu = 1), then compute P(k)."""
-        if pkt is not None:
-            if self.sync_from_sensor:
-                self._resync(k, pkt.ba_tick, pkt.ba_index)
-            self._correct(pkt.y)
-        s_lon, s_lat = self.s_lon, self.s_lat
-        x_lon, x_lat = s_lon.x, s_lat.x
-        h_hat = self._h0 - float(x_lon[LON_Z])
+        if pkt is not None and self.sync_from_sensor:
+            self._resync(k, pkt.ba_tick, pkt.ba_index)
         h_ref = self.altitude_ref(k)
-        self.ps_h, theta_ref = self.pid_h.step(self.ps_h, h_ref - h_hat, h_hat)
-        phi_ref = 0.0                                 # the UAV's own, when onboard
-        if not self.lat_onboard:
-            self.ps_psi, phi_ref = self.pid_psi.step(
-                self.ps_psi, wrap_angle(self.psi_ref - self.psi_hat), self.psi_hat)
-        seq, status = self._inner(x_lon, x_lat, theta_ref, phi_ref, h_ref)
+        s, seq, theta_ref, phi_ref, h_hat = tick_kernel.sensor_tick(
+            self._kc, self._s, NO_Y if pkt is None else pkt.y, pkt is not None, h_ref)
+        self._s = s
+        status = "solved_closed_form"
+        if not self._closed:
+            seq, status = self._inner(s[S_X_LON:S_X_LON + 4], s[S_X_LAT:S_X_LAT + 4],
+                                      theta_ref, phi_ref, h_ref)
+        self._seq = seq
         return CloudTick(k, 0 if pkt is None else 1, seq, h_ref, h_hat,
-                         self._theta0 + theta_ref, self._phi0 + phi_ref, self.psi_hat,
-                         x_lon, x_lat, s_lon.P, s_lat.P, status)
+                         self._theta0 + theta_ref, self._phi0 + phi_ref, float(s[S_PSI]),
+                         s, status)
 
     def control_packet(self, t: CloudTick, t_ns: int) -> ControlPacket:
         """P(k) as it goes on the wire (row j is for tick k + j)."""
@@ -375,12 +373,7 @@ class Cloud:
 
     def on_ack(self, k: int, acked_tick: int) -> BcTick:
         """Bc with the ACK of tick k (acked_tick = k: ACK = 1), then predict to k+1."""
-        u_kf = self.u_kf = self.bc.step(k, self._seq, None, acked_tick)
-        kl, ka, sl, sa = self.kf_lon, self.kf_lat, self.s_lon, self.s_lat
-        xl, Pl, xa, Pa, psi = _predict_axes(sl.x, sl.P, kl.A, kl.B, kl.Q, sa.x, sa.P, ka.A, ka.B,
-                                            ka.Q, u_kf - self.d.u0, self.psi_hat, self.Ts,
-                                            self._theta0, self._phi0)
-        self.s_lon, self.s_lat = KflnState(xl, Pl), KflnState(xa, Pa)
-        self.psi_hat = wrap_angle(psi)
+        u_kf = self.bc.step(k, self._seq, None, acked_tick)
+        s = self._s = tick_kernel.ack_tick(self._kc, self._s, u_kf)
         return BcTick(k, acked_tick, int(acked_tick == k), self.bc.tick, self.bc.index, u_kf,
-                      xl, xa, Pl.diagonal())
+                      s)

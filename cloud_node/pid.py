@@ -18,27 +18,37 @@ class PidState(NamedTuple):
     last_measurement: float = math.nan
 
 
+def pid_update(kp: float, ki: float, kd: float, Ts: float, limit: float, integral: float,
+               last: float, error: float, measurement: float) -> tuple[float, float, float]:
+    """One step on plain floats, (integral, measurement, output); ``limit`` inf for none.
+    The one source of the PID's arithmetic: :class:`Pid` calls it, and the Cloud's
+    compiled tick (:mod:`cloud_node.tick_kernel`) compiles it."""
+    deriv = 0.0
+    if kd != 0.0 and not math.isnan(last):
+        deriv = -(measurement - last) / Ts
+    new = integral + ki * Ts * error
+    out = kp * error + new + kd * deriv
+    if out > limit:
+        out = limit
+        if error > 0.0:
+            new = integral
+    elif out < -limit:
+        out = -limit
+        if error < 0.0:
+            new = integral
+    return new, measurement, out
+
+
 class Pid:
     def __init__(self, kp: float, ki: float, kd: float, Ts: float,
                  limit: float | None) -> None:
         if limit is not None and not limit > 0.0:
             raise ValueError(f"PID output limit must be > 0 or None, got {limit}")
         self.kp, self.ki, self.kd, self.Ts, self.limit = kp, ki, kd, Ts, limit
+        self.bound = math.inf if limit is None else limit     # pid_update's limit
 
     def step(self, s: PidState, error: float, measurement: float) -> tuple[PidState, float]:
         """Output for this tick and the next state."""
-        deriv = 0.0
-        if self.kd != 0.0 and not math.isnan(s.last_measurement):
-            deriv = -(measurement - s.last_measurement) / self.Ts
-        integral = s.integral + self.ki * self.Ts * error
-        out = self.kp * error + integral + self.kd * deriv
-        if self.limit is not None:
-            if out > self.limit:
-                out = self.limit
-                if error > 0.0:
-                    integral = s.integral
-            elif out < -self.limit:
-                out = -self.limit
-                if error < 0.0:
-                    integral = s.integral
-        return PidState(integral, measurement), out
+        integral, last, out = pid_update(self.kp, self.ki, self.kd, self.Ts, self.bound,
+                                         s.integral, s.last_measurement, error, measurement)
+        return PidState(integral, last), out
