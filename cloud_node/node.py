@@ -72,6 +72,7 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -979,7 +980,8 @@ class CloudNode:
         node = self.node.open()
         if self.s.trunk:
             name = f"{self.node.name}-{self.members[0].shard or self.members[0].uav_id}"
-            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("cloud", name)))
+            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("cloud", name)),
+                                     None if self.s.timing == "lockstep" else CHUNK_ENTRIES)
             node.subscribe(trunk_rx_key("cloud"), "trunk", MAX_TRUNK_BYTES)
         for m in self.members:
             # what it declares for this UAV, given up if it leaves the UAV (a shard joined)

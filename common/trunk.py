@@ -39,6 +39,11 @@ CARRIES = {"cloud": {"rx": ("sensor", "ack"), "tx": ("control",)},
 MAX_ENTRIES = 8192                          # a tick of a fleet of 4096 UAVs, both halves
 MAX_TRUNK_BYTES = 32 * 1024 * 1024
 WRITE_BYTES = 8 * 1024 * 1024               # a writer puts out a trunk at this size
+# real time: a writer puts out a trunk every CHUNK_ENTRIES packets, so the next process
+# starts on a burst's first UAVs while this one goes on with the rest (a burst in one
+# trunk reaches the Cloud, and its answer the UAVs, all at once: every UAV of a tick
+# late, or none).  Not in lockstep, where only CPU counts: each trunk costs a message
+CHUNK_ENTRIES = 32
 _MAX_STR_BYTES = 256                        # a UAV id of 64 characters in UTF-8, or less
 
 
@@ -134,10 +139,14 @@ def summary(writers: Iterable[TrunkWriter], dropped: dict[str, int]) -> dict[str
 
 
 class TrunkWriter:
-    """The entries of one burst, put out as one trunk by :meth:`flush`."""
+    """The entries of one burst, put out as one trunk by :meth:`flush` (or in trunks of
+    ``chunk`` entries: :data:`CHUNK_ENTRIES`)."""
 
-    def __init__(self, pub: Any) -> None:
+    def __init__(self, pub: Any, chunk: int | None = None) -> None:
+        if chunk is not None and not 1 <= chunk <= MAX_ENTRIES:
+            raise ValueError(f"a trunk chunk must be 1 to {MAX_ENTRIES} entries, got {chunk}")
         self.pub = pub
+        self.chunk = MAX_ENTRIES if chunk is None else chunk
         self.ids: list[str] = []
         self.channels: list[str] = []
         self.packets: list[bytes] = []
@@ -156,7 +165,7 @@ class TrunkWriter:
         self.channels.append(channel)
         self.packets.append(packet)
         self.bytes += len(packet)
-        if len(self.ids) >= MAX_ENTRIES:
+        if len(self.ids) >= self.chunk:
             self.flush()
 
     def lane(self, uav_id: str, channel: str) -> TrunkLane:

@@ -32,6 +32,7 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -119,7 +120,8 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     try:
         for side, on in (("cloud", s.trunk), ("uav", s.trunk_uavs)):
             if on:
-                trunks[side] = TrunkWriter(node.publisher(trunk_rx_key(side)))
+                trunks[side] = TrunkWriter(node.publisher(trunk_rx_key(side)),
+                                           None if lockstep else CHUNK_ENTRIES)
                 node.subscribe(trunk_tx_key(side), f"trunk:{side}", MAX_TRUNK_BYTES)
         to = {c: side for side, w in CARRIES.items() for c in w["rx"] if side in trunks}
         for uid, lane in lanes.items():

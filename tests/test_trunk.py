@@ -63,6 +63,25 @@ def test_a_full_writer_puts_out_before_a_receiver_would_refuse_it():
     assert big.too_large == 1 and all(len(t) <= MAX_TRUNK_BYTES for t in big.pub.sent)
 
 
+@given(entries, st.integers(1, 60))
+def test_a_chunked_writer_puts_out_every_chunk_in_order(es, chunk):
+    """Real time: the next process starts on a burst's first packets (CHUNK_ENTRIES)."""
+    writer = TrunkWriter(_Pub(), chunk)
+    for uid, ch, data in es:
+        writer.add(uid, ch, data)
+        assert len(writer.ids) < chunk          # a full chunk is out before the next add
+    writer.flush()
+    sizes = [len(unpack(t)[0]) for t in writer.pub.sent]
+    assert sizes == [chunk] * (len(es) // chunk) + ([len(es) % chunk] if len(es) % chunk else [])
+    assert [e for t in writer.pub.sent for e in unpack(t)[0]] == list(es)
+
+
+@pytest.mark.parametrize("chunk", [0, -1, MAX_ENTRIES + 1])
+def test_a_chunk_outside_a_trunk_s_limits_is_refused(chunk):
+    with pytest.raises(ValueError, match="chunk"):
+        TrunkWriter(_Pub(), chunk)
+
+
 def _raw(ids, chs, pkts, version=TRUNK_VERSION):
     return msgpack.packb([version, ids, chs, pkts], use_bin_type=True)
 

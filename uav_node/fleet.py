@@ -32,6 +32,7 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
+    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -79,7 +80,8 @@ class UavFleet:
         node = self.node.open()
         if self.s.trunk:
             first = next(iter(self.members))
-            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")))
+            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")),
+                                     None if self.lockstep else CHUNK_ENTRIES)
             node.subscribe(trunk_rx_key("uav"), "trunk", MAX_TRUNK_BYTES)
         for u, m in self.members.items():
             m.node = node
