@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from cloudwing.common.acl import router_acl
 from cloudwing.common.errors import ConfigError
@@ -54,7 +55,8 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     out = tmp_path / "run"
     res = subprocess.run([*CLI, "fleet", "--uavs", "3",
                           "--timing", "lockstep", "--duration-s", "20", "--profile",
-                          "bernoulli30", "--seed", "4", "--out", str(out)],
+                          "bernoulli30", "--seed", "4", "--out", str(out),
+                          "--compression", "zstd"],
                          capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     fleet = json.loads((out / "fleet.json").read_text())
@@ -64,7 +66,9 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
         got = dict(np.load(out / u / "uav.npz"))["state"]
         assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 20.0)))) == 0.0, u
         for node in ("uav", "cloud", "relay"):         # a lone flight's run directory each
-            assert (out / u / f"{node}.mcap").stat().st_size > 0, (u, node)
+            with open(out / u / f"{node}.mcap", "rb") as fh:   # in the chunks asked for
+                chunks = make_reader(fh).get_summary().chunk_indexes
+            assert chunks and {c.compression for c in chunks} == {"zstd"}, (u, node)
     cloud = json.loads((out / "cloud.summary.json").read_text())["fleet"]
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
     assert all(c["ticks"] == 1000 and c["published"] > 0 for c in cloud)

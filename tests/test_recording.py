@@ -430,3 +430,21 @@ def test_an_unknown_compression_is_refused_before_a_writer_starts(tmp_path):
     with pytest.raises(ValueError, match="lz4"):
         Recorder(tmp_path / "x.mcap", "t", announce=False, compression="gzip")
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("flag,want", [([], "lz4"), (["--compression", "zstd"], "zstd")])
+def test_the_command_line_picks_the_recordings_compression(tmp_path, flag, want):
+    """``--compression`` (sim, the nodes, demo, fleet) reaches the writer; a bad value is
+    argparse's error, not a traceback."""
+    path = tmp_path / "sim.mcap"
+    r = subprocess.run([*CLI, "sim",
+                        "--duration-s", "1", "--mcap", str(path), "--json", *flag],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with open(path, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    assert chunks and {c.compression for c in chunks} == {want}
+    bad = subprocess.run([*CLI, "sim",
+                          "--compression", "gzip"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "invalid choice: 'gzip'" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -115,7 +115,8 @@ def _fleet_recorders(args: argparse.Namespace, node: str, sc: Any, profile: Any,
     base = Path(args.out) if args.out else default_run_dir()
     out = {}
     for u, seed in seeds.items():
-        where = argparse.Namespace(out=str(base / u), mcap=None, no_record=False)
+        where = argparse.Namespace(out=str(base / u), mcap=None, no_record=False,
+                                   compression=getattr(args, "compression", None))
         out[u] = recorder_for(where, node, sc.with_overrides(network__seed=seed), profile,
                               args.timing, u, stem)
     return out

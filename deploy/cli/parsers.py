@@ -82,9 +82,17 @@ def _sim(sub: argparse._SubParsersAction) -> None:
     add_scenario_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--mcap", default=None, metavar="FILE", help="record the flight to MCAP")
+    _compression_arg(p)
     p.add_argument("--trajectory", default=None, metavar="FILE.npz",
                    help="save every per-tick signal to a NumPy .npz file")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.sim"))
+
+
+def _compression_arg(p: argparse._ActionsContainer) -> None:
+    """The recordings' chunk compression (common/recorder.py COMPRESSIONS)."""
+    p.add_argument("--compression", choices=("lz4", "zstd"), default=None,
+                   help="MCAP chunk compression: lz4 (default; cheaper to write, files "
+                   "about 30 %% larger) or zstd")
 
 
 def _node_common(p: argparse.ArgumentParser) -> None:
@@ -100,6 +108,7 @@ def _node_common(p: argparse.ArgumentParser) -> None:
                    "(default runs/<timestamp>)")
     g.add_argument("--mcap", default=None, metavar="FILE", help="record to this file instead")
     g.add_argument("--no-record", action="store_true", help="do not record")
+    _compression_arg(g)
     g.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
                    help="serve the node's recorded channels live to Foxglove on this port "
                    "(host default 127.0.0.1; README, 'Watching a flight live')")
@@ -288,6 +297,7 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=0, help="relay port (default: a free one)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.add_argument("--no-record", action="store_true", help="no MCAP recordings")
+    _compression_arg(p)
     p.add_argument("--express", action="store_true",
                    help="the fleet processes publish with Zenoh's express flag (default: "
                    "batched, less CPU per packet)")
@@ -319,6 +329,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                    help="fly without authentication or TLS (default: fresh keys and "
                    "certificates in the run directory)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
+    _compression_arg(p)
     p.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
                    help="watch it live in Foxglove: the UAV's channels on PORT, the Cloud's "
                    "on PORT+1 (e.g. 8765; README, 'Watching a flight live')")

@@ -19,14 +19,15 @@ def run(args: argparse.Namespace) -> int:
     rec = None
     if args.mcap:
         from cloudwing.common.channels import register
-        from cloudwing.common.recorder import Recorder
+        from cloudwing.common.recorder import COMPRESSION, Recorder
         from cloudwing.deploy.runs.rundir import run_metadata
         from cloudwing.netem.profile import scenario_profile
 
         origin = time.time_ns()                    # virtual times from the real start
         rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
             sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1", origin),
-            time_origin_ns=origin, lossless=True)     # offline: wait rather than drop
+            time_origin_ns=origin, lossless=True,     # offline: wait rather than drop
+            compression=args.compression or COMPRESSION)
         register(rec, "all", "uav1")
     try:
         flight = fly(sc, recorder=rec)

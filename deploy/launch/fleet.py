@@ -63,7 +63,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     emulated = procs < len(ids) or args.emulate
     batch = [] if args.express else ["--batch"]
     trunk = [] if args.no_trunk else ["--trunk"]      # relay <-> Clouds (and emulators)
-    rec = ["--no-record"] if args.no_record else ["--out", str(run_dir)]
+    rec = ["--no-record"] if args.no_record else ["--out", str(run_dir), *(
+        ["--compression", args.compression] if args.compression else [])]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
           f"{seed0 + len(ids) - 1}), one relay, "
           + (f"{args.shards} Cloud shards" if args.shards else "one Cloud process"
@@ -103,7 +104,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                         "--connect", ep,
                         "--trajectory", str(d / "uav.npz"),
                         *(["--keys", str(keys / u)] if not args.insecure else []),
-                        *(["--no-record"] if args.no_record else ["--out", str(d)])]
+                        *(["--no-record"] if args.no_record else ["--out", str(d), *rec[2:]])]
                 uavs[u] = spawn("uav", argv, d, cpus=cores["edge"])
         else:                              # emulators: many UAVs per process
             for j, part in enumerate(_split(ids, procs)):

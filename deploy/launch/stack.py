@@ -244,7 +244,8 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"cloudwing demo: relay, Cloud and UAV as three processes on 127.0.0.1:{port}, "
           f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
-    sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else [])
+    sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else []) + (
+        ["--compression", args.compression] if args.compression else [])
     if not args.insecure:
         print(f"  fresh keys and certificates of this flight in {ensure_keys(run_dir)}/: "
               "every packet signed, every link mutual TLS with the router's access control "

@@ -14,7 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from cloudwing.common.recorder import Recorder
+from cloudwing.common.recorder import COMPRESSION, Recorder
 from cloudwing.common.scenario import Scenario, scenario_table
 from cloudwing.netem.profile import Profile
 
@@ -85,7 +85,8 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         origin = 0 if timing == "realtime" else run_time_origin(run_dir)
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
-                       time_origin_ns=origin, lossless=timing != "realtime")
+                       time_origin_ns=origin, lossless=timing != "realtime",
+                       compression=getattr(args, "compression", None) or COMPRESSION)
     from cloudwing.common.channels import register
 
     out: Any = rec
