@@ -237,12 +237,20 @@ class Cloud:
         """The controllers of ``sc`` (only :data:`IN_FLIGHT` keys may differ from the
         flying scenario), built without touching this Cloud: off the control path."""
         law = self.d.loss.law
-        return {"sc": sc, "use_d": sc.mpc.disturbance_term,
-                "pid_h": outer_pid(sc.outer.altitude, self.Ts),
-                "pid_psi": outer_pid(sc.outer.heading, self.Ts),
-                "mpc_lon": lon_mpc(self.d, sc.mpc) if law == "mpc" else None,
-                "mpc_lat": lat_mpc(self.d, sc.mpc) if law == "mpc" and not self.lat_onboard
-                else None}
+        parts: dict[str, Any] = {
+            "sc": sc, "use_d": sc.mpc.disturbance_term,
+            "pid_h": outer_pid(sc.outer.altitude, self.Ts),
+            "pid_psi": outer_pid(sc.outer.heading, self.Ts),
+            "mpc_lon": lon_mpc(self.d, sc.mpc) if law == "mpc" else None,
+            "mpc_lat": lat_mpc(self.d, sc.mpc) if law == "mpc" and not self.lat_onboard
+            else None}
+        closed = self._closed_form(parts["mpc_lon"], parts["mpc_lat"])
+        parts["_closed"] = closed is not None
+        parts["_kc"] = tick_kernel.constants(          # what the compiled tick reads
+            self.kf_lon, self.kf_lat, self.d.u0, (self._theta0, self._phi0, self._h0),
+            self.Ts, self.psi_ref, parts["pid_h"], parts["pid_psi"], self.lat_onboard,
+            parts["use_d"], closed, self.N_B)
+        return parts
 
     def switch(self, parts: dict[str, object]) -> None:
         """Fly with :meth:`controllers`' output from the next ``on_sensor`` on; the KFLN,
@@ -250,17 +258,11 @@ class Cloud:
         ask (the MPC's rate limit still binds the first move)."""
         for k, v in parts.items():
             setattr(self, k, v)
-        closed = self._closed_form()
-        self._closed = closed is not None
-        self._kc = tick_kernel.constants(
-            self.kf_lon, self.kf_lat, self.d.u0, (self._theta0, self._phi0, self._h0),
-            self.Ts, self.psi_ref, self.pid_h, self.pid_psi, self.lat_onboard, self.use_d,
-            closed, self.N_B)
 
-    def _closed_form(self) -> tuple | None:
-        """The MPCs' constants, when every MPC of this Cloud is the N_c = 1 closed form
-        (else None: OSQP, or the LQ baselines)."""
-        lon, lat = self.mpc_lon, self.mpc_lat
+    @staticmethod
+    def _closed_form(lon: Any, lat: Any) -> tuple | None:
+        """The MPCs' constants, when every MPC of these is the N_c = 1 closed form (else
+        None: OSQP, or the LQ baselines)."""
         if lon is None or not lon.closed_form or (lat is not None and not lat.closed_form):
             return None
         return (lon.step_constants(), lat is not None,
@@ -274,9 +276,10 @@ class Cloud:
         wire)."""
         mpcs = (self.mpc_lon, self.mpc_lat)
         lon, lat = self.s_lon, self.s_lat
-        return {"x_lon": lon.x, "P_lon": lon.P, "x_lat": lat.x, "P_lat": lat.P,
-                "pid_h": tuple(self.ps_h), "pid_psi": tuple(self.ps_psi), "xi": self.xi,
-                "u_kf": self.u_kf, "d_lon": self.d_lon, "d_lat": self.d_lat,
+        return {"x_lon": lon.x.copy(), "P_lon": lon.P.copy(), "x_lat": lat.x.copy(),
+                "P_lat": lat.P.copy(), "pid_h": tuple(self.ps_h), "pid_psi": tuple(self.ps_psi),
+                "xi": self.xi, "u_kf": self.u_kf.copy(), "d_lon": self.d_lon.copy(),
+                "d_lat": self.d_lat.copy(),
                 "psi_hat": self.psi_hat, "resyncs": self.resyncs, "bc": self.bc.state(),
                 "warm": [None if m is None else m.warm_state() for m in mpcs]}
 

@@ -9,7 +9,8 @@ that changes from tick to tick into one state vector, and a tick is
   for the N_c = 1 MPC the input sequence P(k) (eq. (3)-(9));
 - :func:`ack_tick`: the KFLN prediction with u_KF(k) (eq. (11)) and the heading carried.
 
-Each returns a new state vector (the ticks a caller keeps stay as they were), and reuses
+Each returns a new state vector (the ticks a caller keeps stay as they were: a caller
+reads them and never writes; :meth:`Cloud.state` hands out copies), and reuses
 the kernels and the PID and angle sources the Cloud flew with before, so a flight is the
 same to the bit (the golden hashes).
 """
@@ -119,9 +120,13 @@ def constants(kf_lon: Kfln, kf_lat: Kfln, u0: np.ndarray, trim: tuple[float, flo
 def state(x_lon: np.ndarray, P_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.ndarray,
           d_lon: np.ndarray, d_lat: np.ndarray, u_kf: np.ndarray,
           pid_h: tuple[float, float], pid_psi: tuple[float, float], psi: float) -> np.ndarray:
-    """The state vector of these parts."""
-    return np.concatenate([np.ravel(a) for a in (x_lon, P_lon, x_lat, P_lat, d_lon, d_lat,
-                                                 u_kf, pid_h, pid_psi, (psi,))]).astype(float)
+    """The state vector of these parts (the kernels, which compile no bounds checks, read
+    it by fixed offsets: its length is checked)."""
+    s = np.concatenate([np.ravel(a) for a in (x_lon, P_lon, x_lat, P_lat, d_lon, d_lat,
+                                              u_kf, pid_h, pid_psi, (psi,))]).astype(float)
+    if s.shape != (S_LEN,):
+        raise ValueError(f"the Cloud's state holds {S_LEN} numbers, not {s.size}")
+    return s
 
 
 @njit(cache=True)

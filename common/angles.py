@@ -8,7 +8,8 @@ import math
 def wrap_angle(a: float) -> float:
     """Wrap to (-pi, pi].  Python's float ``%`` (fmod, then moved into [0, 2 pi)) rather
     than ``math.fmod``, which numba cannot compile: the Cloud's compiled tick compiles
-    this source (:mod:`cloud_node.tick_kernel`), and both give the same bits."""
+    this source (:mod:`cloud_node.tick_kernel`), and both give the same bits for every
+    finite angle (an infinite one gives NaN, where ``math.fmod`` raised)."""
     w = (a + math.pi) % (2.0 * math.pi)
     if w <= 0.0:
         w += 2.0 * math.pi

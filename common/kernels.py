@@ -1,10 +1,10 @@
 """numba's ``njit``, compiled into a cache that an edit cannot leave stale.
 
 numba keys a cached kernel on its own file's time stamp only, and it bakes the module
-constants a kernel reads into its machine code: ``cloud._correct_axes`` holds
-``kfln._correct`` (which holds ``smallmat``'s products) and reads ``measurement.Y_*``, so
-an edit of ``kfln.py`` or ``measurement.py`` alone would leave ``cloud.py``'s cached code
-flying the old filter, silently.  Every kernel module imports ``njit`` from here; the
+constants a kernel reads into its machine code: ``tick_kernel._correct_axes`` holds
+``kfln._correct`` (which holds ``smallmat``'s products) and reads ``measurement.Y_*``,
+so an edit of ``kfln.py`` or ``measurement.py`` alone would leave ``tick_kernel.py``'s
+cached code flying the old filter, silently.  Every kernel module imports ``njit`` from here; the
 first import points numba's cache at a directory named after the contents of every
 source of the packages kernels live in, so any edit there compiles them all afresh.  A
 ``NUMBA_CACHE_DIR`` of the user's own wins (one this module exported to a parent process

@@ -4,7 +4,8 @@ A fleet Cloud on per-UAV keys pays Zenoh's per-message cost (a callback on Zenoh
 thread, the GIL handed over, a queue put, a ``put`` through the Rust session) three times
 per UAV and tick, and that was most of its CPU (``docs/scaling.md``).  With ``--trunk``
 the relay -- the fleet's base station -- sends every packet it has for the Clouds at one
-instant (a tick's sensor packets and ACKs, its notices) as one message on
+instant (a tick's sensor packets and ACKs, its notices) as one message (in real time, one
+per CHUNK_ENTRIES packets) on
 ``cloudwing/_trunk/cloud/rx``, and each Cloud process sends the control packets of one
 burst as one message on ``cloudwing/_trunk/cloud/tx/<process>``.  The UAV side is the
 radio link, one UAV per host, on its own keys; a lab's emulator of many UAVs in one

@@ -24,7 +24,7 @@ def test_an_edit_of_a_kernel_its_callee_or_a_constant_it_reads_changes_the_cache
     root = _tree(tmp_path)
     first = kernel_digest(root)
     assert kernel_digest(root) == first
-    for rel in ("cloud_node/kfln.py",          # a callee of cloud._correct_axes
+    for rel in ("cloud_node/kfln.py",          # a callee of tick_kernel._correct_axes
                 "common/measurement.py"):      # its Y_* indices, baked into its code
         f = root / rel
         before = kernel_digest(root)

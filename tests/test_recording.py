@@ -448,3 +448,26 @@ def test_the_command_line_picks_the_recordings_compression(tmp_path, flag, want)
                           "--compression", "gzip"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "invalid choice: 'gzip'" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_compression_is_refused_where_nothing_is_recorded_and_offers_what_the_writer_has():
+    """A flag that would be ignored is an error that names it; the choices are the
+    writer's own (common/recorder.py COMPRESSIONS)."""
+    from cloudwing.common.recorder import COMPRESSIONS
+    from cloudwing.deploy.cli.main import build_parser
+
+    for argv in (["sim", "--compression", "zstd"],
+                 ["fleet", "--uavs", "2", "--no-record", "--compression", "zstd"],
+                 ["relay", "--no-record", "--compression", "zstd", "--insecure"]):
+        r = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and "'--compression'" in r.stderr, (argv, r.stderr[-500:])
+        assert "records nothing" in r.stderr and "Traceback" not in r.stderr
+    for cmd in ("sim", "uav", "cloud", "relay", "demo", "fleet"):
+        args = build_parser().parse_args([cmd, "--compression", COMPRESSIONS[-1]])
+        assert args.compression == COMPRESSIONS[-1]
+        with pytest.raises(SystemExit):
+            build_parser().parse_args([cmd, "--compression", "gzip"])
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    choices = {tuple(a.choices) for p in sub.choices.values() for a in p._actions
+               if a.dest == "compression"}
+    assert choices == {COMPRESSIONS}

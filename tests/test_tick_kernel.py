@@ -31,6 +31,13 @@ from cloudwing.common.scenario import load_scenario
 SC = load_scenario("paper")
 DESIGN = design(load_named_airframe(SC.flight.airframe), SC)
 PSI_REF = heading_ref_rad(DESIGN, SC)
+# the switches the compiled tick reads from its constants: the lateral loop's placement,
+# eq. (8)'s d(k), and the two PIDs' limits (hit, and unequal, so that one read for the
+# other shows)
+VARIANTS = {"paper": {}, "lateral-onboard": {"lateral__placement": "onboard"},
+            "no-d": {"mpc__disturbance_term": False},
+            "limits-hit": {"outer__altitude__output_limit_deg": 0.02,
+                           "outer__heading__output_limit_deg": 0.001}}
 
 
 def _bits(a: object) -> bytes:
@@ -53,22 +60,24 @@ def _by_hand(c: Cloud, k: int, y: tuple[float, ...] | None) -> tuple:
     h_hat = h0 - float(lon.x[LON_Z])
     h_ref = c.altitude_ref(k)
     ps_h, theta_ref = c.pid_h.step(c.ps_h, h_ref - h_hat, h_hat)
-    ps_psi, phi_ref = c.pid_psi.step(c.ps_psi, wrap_angle(PSI_REF - psi),
-                                     psi)
+    ps_psi, phi_ref = c.ps_psi, 0.0                 # the UAV's own, when onboard
+    if not c.lat_onboard:
+        ps_psi, phi_ref = c.pid_psi.step(c.ps_psi, wrap_angle(PSI_REF - psi), psi)
     u_prev = c.u_kf - DESIGN.u0
     r_lon, r_lat = np.array([theta_ref]), np.array([phi_ref, 0.0])
     if not c.use_d:
         d_lon, d_lat = np.zeros(1), np.zeros(2)
     m_lon = c.mpc_lon.solve(lon.x[:LON_Z], u_prev[ELEV:AIL], r_lon, d_lon)
-    m_lat = c.mpc_lat.solve(lat.x, u_prev[AIL:THR], r_lat, d_lat)
-    seq = _absolute_sequence(DESIGN.u0, m_lon.u_seq, m_lat.u_seq, DESIGN.N_B)
+    u_lat = (np.zeros((DESIGN.N_B, 2)) if c.mpc_lat is None
+             else c.mpc_lat.solve(lat.x, u_prev[AIL:THR], r_lat, d_lat).u_seq)
+    seq = _absolute_sequence(DESIGN.u0, m_lon.u_seq, u_lat, DESIGN.N_B)
     return lon, lat, (ps_h, ps_psi, psi), (theta_ref, phi_ref, h_hat), seq
 
 
-def _perturbed(seed: int) -> Cloud:
+def _perturbed(seed: int, variant: str = "paper") -> Cloud:
     """A Cloud in a state of its own: estimate, covariance, integrators, last input."""
     rng = np.random.default_rng(seed)
-    c = Cloud(DESIGN, SC)
+    c = Cloud(DESIGN, SC.with_overrides(**VARIANTS[variant]))
     A = rng.normal(size=(4, 4)) * 0.1
     st = c.state()
     st.update(x_lon=rng.normal(size=4) * [0.01, 1e-4, 1e-4, 0.05],  # the MPC's box not hit
@@ -83,10 +92,11 @@ def _perturbed(seed: int) -> Cloud:
     return c
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("with_y", [True, False])
-def test_the_fused_sensor_half_is_the_objects_arithmetic_bit_for_bit(seed, with_y):
-    c = _perturbed(seed)
+def test_the_fused_sensor_half_is_the_objects_arithmetic_bit_for_bit(seed, with_y, variant):
+    c = _perturbed(seed, variant)
     rng = np.random.default_rng(100 + seed)
     tr = DESIGN.trim
     y0 = np.zeros(N_MEASUREMENTS)
@@ -104,8 +114,13 @@ def test_the_fused_sensor_half_is_the_objects_arithmetic_bit_for_bit(seed, with_
                       (ct.P_lat, lat.P), (ct.seq, seq)):
         assert _bits(got) == _bits(want)
     assert _bits([*c.ps_h, *c.ps_psi, c.psi_hat]) == _bits([*pids[0], *pids[1], pids[2]])
-    du = np.abs(np.diff(np.vstack([c.u_kf[:THR], seq[0, :THR]]), axis=0))
+    du = np.abs(seq[0, :THR] - c.u_kf[:THR])
     assert np.all(du < DESIGN.du_max_rad)       # a move inside the box: P(k) tells
+    if variant == "limits-hit":                 # each PID at its own limit
+        assert abs(refs[0]) == c.pid_h.limit and abs(refs[1]) == c.pid_psi.limit
+    if variant == "lateral-onboard":            # no heading loop, trim aileron and rudder
+        assert refs[1] == 0.0 and _bits(seq[:, AIL:THR]) == _bits(
+            np.tile(DESIGN.u0[AIL:THR], (DESIGN.N_B, 1)))
 
 
 def test_the_ack_half_is_the_kflns_prediction_bit_for_bit():
@@ -163,9 +178,10 @@ def test_wrap_angle_gives_the_bits_math_fmod_gave():
     rng = np.random.default_rng(0)
     vals = [0.0, -0.0, 5e-324, -5e-324, 1e300, -1e300, *rng.uniform(-50, 50, 20000),
             *(k * math.pi + e for k in range(-40, 41) for e in (-1e-15, 0.0, 1e-15))]
-    got = [struct.pack("d", wrap_angle(float(v))) for v in vals]
-    assert got == [struct.pack("d", _fmod_wrap(float(v))) for v in vals]
-    assert math.isnan(wrap_angle(math.nan))
+    want = [struct.pack("d", _fmod_wrap(float(v))) for v in vals]
+    assert [struct.pack("d", wrap_angle(float(v))) for v in vals] == want
+    assert [struct.pack("d", tick_kernel._wrap(float(v))) for v in vals] == want  # compiled
+    assert math.isnan(wrap_angle(math.nan)) and math.isnan(wrap_angle(math.inf))
 
 
 def _old_pid(p: Pid, s: PidState, error: float, meas: float) -> tuple[PidState, float]:
@@ -192,7 +208,12 @@ def test_the_pid_function_gives_the_bits_the_method_gave(limit):
     rng = np.random.default_rng(1)
     p = Pid(0.8, 0.3, 0.05, 0.02, limit)
     s_new = s_old = PidState()
+    c_int, c_last = 0.0, math.nan                   # the compiled function, alongside
     for e, m in rng.normal(size=(500, 2)):
         s_new, o_new = p.step(s_new, float(e), float(m))
         s_old, o_old = _old_pid(p, s_old, float(e), float(m))
-        assert struct.pack("3d", *s_new, o_new) == struct.pack("3d", *s_old, o_old)
+        c_int, c_last, o_c = tick_kernel._pid(p.kp, p.ki, p.kd, p.Ts, p.bound, c_int, c_last,
+                                              float(e), float(m))
+        want = struct.pack("3d", *s_old, o_old)
+        assert struct.pack("3d", *s_new, o_new) == want
+        assert struct.pack("3d", c_int, c_last, o_c) == want

@@ -13,13 +13,16 @@ from cloudwing.deploy.inprocess import fly
 
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
+    from cloudwing.deploy.runs.rundir import compression_of
+
+    compression = compression_of(args, bool(args.mcap))
     if not args.json:
         print(f"flying '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
               f"seed {sc.network.seed} ...", file=sys.stderr)
     rec = None
     if args.mcap:
         from cloudwing.common.channels import register
-        from cloudwing.common.recorder import COMPRESSION, Recorder
+        from cloudwing.common.recorder import Recorder
         from cloudwing.deploy.runs.rundir import run_metadata
         from cloudwing.netem.profile import scenario_profile
 
@@ -27,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
         rec = Recorder(args.mcap, "sim", announce=not args.json, metadata=run_metadata(
             sc, scenario_profile(sc), "sim", "inprocess", sc.network.seed, "uav1", origin),
             time_origin_ns=origin, lossless=True,     # offline: wait rather than drop
-            compression=args.compression or COMPRESSION)
+            compression=compression)
         register(rec, "all", "uav1")
     try:
         flight = fly(sc, recorder=rec)

@@ -29,7 +29,7 @@ from cloudwing.deploy.launch.stack import (
     spawn,
     wait_port,
 )
-from cloudwing.deploy.runs.rundir import default_run_dir
+from cloudwing.deploy.runs.rundir import compression_of, default_run_dir
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
@@ -63,8 +63,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     emulated = procs < len(ids) or args.emulate
     batch = [] if args.express else ["--batch"]
     trunk = [] if args.no_trunk else ["--trunk"]      # relay <-> Clouds (and emulators)
-    rec = ["--no-record"] if args.no_record else ["--out", str(run_dir), *(
-        ["--compression", args.compression] if args.compression else [])]
+    compress = ["--compression", compression_of(args, not args.no_record)]
+    rec = ["--no-record"] if args.no_record else ["--out", str(run_dir), *compress]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
           f"{seed0 + len(ids) - 1}), one relay, "
           + (f"{args.shards} Cloud shards" if args.shards else "one Cloud process"
@@ -104,7 +104,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                         "--connect", ep,
                         "--trajectory", str(d / "uav.npz"),
                         *(["--keys", str(keys / u)] if not args.insecure else []),
-                        *(["--no-record"] if args.no_record else ["--out", str(d), *rec[2:]])]
+                        *(["--no-record"] if args.no_record else ["--out", str(d), *compress])]
                 uavs[u] = spawn("uav", argv, d, cpus=cores["edge"])
         else:                              # emulators: many UAVs per process
             for j, part in enumerate(_split(ids, procs)):
@@ -201,6 +201,7 @@ def _check_args(args: argparse.Namespace, ids: list[str]) -> int:
     """Refuse what cannot fly before anything starts; the number of UAV processes."""
     procs: int = args.uav_procs if args.uav_procs is not None else (
         len(ids) if len(ids) <= 8 else 1)
+    compression_of(args, not args.no_record)
     if args.shards is not None:
         _check_shards(args, ids)
     elif args.add_shard_after_s is not None:

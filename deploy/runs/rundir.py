@@ -14,6 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from cloudwing.common.errors import ConfigError
 from cloudwing.common.recorder import COMPRESSION, Recorder
 from cloudwing.common.scenario import Scenario, scenario_table
 from cloudwing.netem.profile import Profile
@@ -63,6 +64,17 @@ def run_time_origin(run_dir: Path) -> int:
         return now
 
 
+def compression_of(args: Any, recording: bool) -> str:
+    """``--compression``, or the default; refused where nothing is recorded (a flag that
+    would be ignored silently)."""
+    chosen = getattr(args, "compression", None)
+    if chosen is not None and not recording:
+        raise ConfigError("command line", "--compression", "names how recordings are "
+                          "compressed, and this records nothing (--no-record, or sim "
+                          "without --mcap)")
+    return chosen or COMPRESSION
+
+
 def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: str,
                  uav_id: str, stem: str | None = None) -> Any:
     """The node's recorder from ``--out``/``--mcap``/``--no-record``, behind a live view
@@ -70,6 +82,7 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
     the node: a hot standby's is ``standby.mcap``, beside ``cloud.mcap``)."""
     live_ep = getattr(args, "live_view", None)
     record = not getattr(args, "no_record", False)
+    compression = compression_of(args, record)
     if not record and not live_ep:
         return None
     rec = None
@@ -86,7 +99,7 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
                        time_origin_ns=origin, lossless=timing != "realtime",
-                       compression=getattr(args, "compression", None) or COMPRESSION)
+                       compression=compression)
     from cloudwing.common.channels import register
 
     out: Any = rec
