@@ -38,8 +38,6 @@ from cloudwing.cloud_node.tick_kernel import (
     NO_Y,
     S_D_LAT,
     S_D_LON,
-    S_P_LAT,
-    S_P_LON,
     S_PID_H,
     S_PID_PSI,
     S_PSI,
@@ -47,6 +45,7 @@ from cloudwing.cloud_node.tick_kernel import (
     S_X_LAT,
     S_X_LON,
     _absolute_sequence,
+    kfln_view,
 )
 from cloudwing.common.flight_model import AIL, ELEV, THR
 from cloudwing.common.linearisation import LON_Z
@@ -73,20 +72,20 @@ class CloudTick:
     @property
     def x_lon(self) -> np.ndarray:
         """Deviations from trim (w, q, theta, z_down)."""
-        return self.s[S_X_LON:S_X_LON + 4]
+        return kfln_view(self.s, "lon").x
 
     @property
     def x_lat(self) -> np.ndarray:
         """(v, p, r, phi)."""
-        return self.s[S_X_LAT:S_X_LAT + 4]
+        return kfln_view(self.s, "lat").x
 
     @property
     def P_lon(self) -> np.ndarray:
-        return self.s[S_P_LON:S_P_LON + 16].reshape(4, 4)
+        return kfln_view(self.s, "lon").P
 
     @property
     def P_lat(self) -> np.ndarray:
-        return self.s[S_P_LAT:S_P_LAT + 16].reshape(4, 4)
+        return kfln_view(self.s, "lat").P
 
     @property
     def P_lon_diag(self) -> np.ndarray:
@@ -111,15 +110,15 @@ class BcTick:
     @property
     def x_lon_prior(self) -> np.ndarray:
         """The KFLN's prediction x_hat(k+1|k) made with u_KF(k)."""
-        return self.s[S_X_LON:S_X_LON + 4]
+        return kfln_view(self.s, "lon").x
 
     @property
     def x_lat_prior(self) -> np.ndarray:
-        return self.s[S_X_LAT:S_X_LAT + 4]
+        return kfln_view(self.s, "lat").x
 
     @property
     def P_lon_prior_diag(self) -> np.ndarray:
-        return self.s[S_P_LON:S_P_LON + 16].reshape(4, 4).diagonal()
+        return kfln_view(self.s, "lon").P.diagonal()
 
 
 # issue #10: the scenario keys a flying Cloud may change (``cloudwing cloud set``): the MPC's
@@ -190,22 +189,22 @@ class Cloud:
         self.resyncs = 0
 
     # ------------------------------------------------- views of the state vector
-    def _set(self, at: int, value: Any) -> None:
-        """Copy on write: views handed out before (ticks a caller keeps) stay as they were."""
+    def _set(self, *parts: tuple[int, Any]) -> None:
+        """(offset, value) pairs into a copy of the state: views handed out before (ticks a
+        caller keeps) stay as they were."""
         s = self._s.copy()
-        v = np.ravel(value)
-        s[at:at + v.size] = v
+        for at, value in parts:
+            v = np.ravel(value)
+            s[at:at + v.size] = v
         self._s = s
 
     @property
     def s_lon(self) -> KflnState:
-        s = self._s
-        return KflnState(s[S_X_LON:S_X_LON + 4], s[S_P_LON:S_P_LON + 16].reshape(4, 4))
+        return kfln_view(self._s, "lon")
 
     @property
     def s_lat(self) -> KflnState:
-        s = self._s
-        return KflnState(s[S_X_LAT:S_X_LAT + 4], s[S_P_LAT:S_P_LAT + 16].reshape(4, 4))
+        return kfln_view(self._s, "lat")
 
     @property
     def ps_h(self) -> PidState:
@@ -265,8 +264,7 @@ class Cloud:
         None: OSQP, or the LQ baselines)."""
         if lon is None or not lon.closed_form or (lat is not None and not lat.closed_form):
             return None
-        return (lon.step_constants(), lat is not None,
-                None if lat is None else lat.step_constants())
+        return lon.step_constants(), None if lat is None else lat.step_constants()
 
     # ---------------------------------------------------- shard hand-over (#10)
     def state(self) -> dict[str, Any]:
@@ -315,9 +313,9 @@ class Cloud:
         if not np.any(du):
             return
         self.resyncs += 1
-        self._set(S_X_LON, self.s_lon.x + matvec(self.kf_lon.B, du[ELEV:AIL]))
-        self._set(S_X_LAT, self.s_lat.x + matvec(self.kf_lat.B, du[AIL:THR]))
-        self._set(S_U_KF, u_applied)
+        self._set((S_X_LON, self.s_lon.x + matvec(self.kf_lon.B, du[ELEV:AIL])),
+                  (S_X_LAT, self.s_lat.x + matvec(self.kf_lat.B, du[AIL:THR])),
+                  (S_U_KF, u_applied))
         self.bc.resync(k, ba_tick)
 
     def _inner(self, x_lon: np.ndarray, x_lat: np.ndarray, theta_ref: float, phi_ref: float,
@@ -363,7 +361,7 @@ class Cloud:
         self._s = s
         status = "solved_closed_form"
         if not self._closed:
-            seq, status = self._inner(s[S_X_LON:S_X_LON + 4], s[S_X_LAT:S_X_LAT + 4],
+            seq, status = self._inner(kfln_view(s, "lon").x, kfln_view(s, "lat").x,
                                       theta_ref, phi_ref, h_ref)
         self._seq = seq
         return CloudTick(k, 0 if pkt is None else 1, seq, h_ref, h_hat,

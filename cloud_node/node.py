@@ -72,7 +72,6 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -80,6 +79,7 @@ from cloudwing.common.trunk import (
     trunk_tx_key,
 )
 from cloudwing.common.trunk import summary as trunk_summary
+from cloudwing.common.trunk import writer as trunk_writer
 
 SILENT_HINT_S = 5.0      # nothing from an up relay this long: say what is usually wrong
 
@@ -980,8 +980,8 @@ class CloudNode:
         node = self.node.open()
         if self.s.trunk:
             name = f"{self.node.name}-{self.members[0].shard or self.members[0].uav_id}"
-            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("cloud", name)),
-                                     None if self.s.timing == "lockstep" else CHUNK_ENTRIES)
+            self.trunk = trunk_writer(node.publisher(trunk_tx_key("cloud", name)),
+                                      self.s.timing == "lockstep")
             node.subscribe(trunk_rx_key("cloud"), "trunk", MAX_TRUNK_BYTES)
         for m in self.members:
             # what it declares for this UAV, given up if it leaves the UAV (a shard joined)

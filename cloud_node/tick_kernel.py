@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from cloudwing.cloud_node.kfln import Kfln, _correct, _predict
+from cloudwing.cloud_node.kfln import Kfln, KflnState, _correct, _predict
 from cloudwing.cloud_node.mpc import _closed_form_step
 from cloudwing.cloud_node.pid import Pid, pid_update
 from cloudwing.common.angles import wrap_angle
@@ -57,6 +57,7 @@ _S, S_LEN = _offsets((("x_lon", 4), ("P_lon", 16), ("x_lat", 4), ("P_lat", 16),
 S_X_LON, S_P_LON, S_X_LAT, S_P_LAT = _S["x_lon"], _S["P_lon"], _S["x_lat"], _S["P_lat"]
 S_D_LON, S_D_LAT, S_U_KF = _S["d_lon"], _S["d_lat"], _S["u_kf"]
 S_PID_H, S_PID_PSI, S_PSI = _S["pid_h"], _S["pid_psi"], _S["psi"]   # PID: integral, last
+_AXES = {"lon": (S_X_LON, S_P_LON), "lat": (S_X_LAT, S_P_LAT)}    # kfln_view's
 
 # ------------------------------------------------------------- the constants vector
 # matrices row-major; the lateral MPC's are zeros when it is absent (LQ, OSQP, onboard)
@@ -83,8 +84,9 @@ NO_Y = (0.0,) * N_MEASUREMENTS     # y(k) of a tick whose sensor packet did not 
 def constants(kf_lon: Kfln, kf_lat: Kfln, u0: np.ndarray, trim: tuple[float, float, float],
               Ts: float, psi_ref: float, pid_h: Pid, pid_psi: Pid, lat_onboard: bool,
               use_d: bool, closed: tuple | None, n_b: int) -> np.ndarray:
-    """The constants vector; ``closed``: the MPCs' :meth:`step_constants` (lon, with_lat,
-    lat) when they are the N_c = 1 closed form, else None (P(k) is the caller's)."""
+    """The constants vector; ``closed``: the MPCs' :meth:`step_constants` (lon, and lat or
+    None without a lateral MPC) when they are the N_c = 1 closed form, else None (P(k) is
+    the caller's)."""
     v = np.zeros(K_LEN)
 
     def put(name: str, a: object) -> None:
@@ -103,9 +105,9 @@ def constants(kf_lon: Kfln, kf_lat: Kfln, u0: np.ndarray, trim: tuple[float, flo
     for ax, p in (("h", pid_h), ("psi", pid_psi)):
         sc.update({f"kp_{ax}": p.kp, f"ki_{ax}": p.ki, f"kd_{ax}": p.kd, f"lim_{ax}": p.bound})
     if closed is not None:
-        lon, with_lat, lat = closed
-        sc["with_lat"] = with_lat
-        for ax, consts in (("lon", lon), ("lat", lat if with_lat else None)):
+        lon, lat = closed
+        sc["with_lat"] = lat is not None
+        for ax, consts in (("lon", lon), ("lat", lat)):
             if consts is None:
                 continue
             Kx, Ku, Kr, H, umin, umax, du, has_du, Np = consts
@@ -127,6 +129,12 @@ def state(x_lon: np.ndarray, P_lon: np.ndarray, x_lat: np.ndarray, P_lat: np.nda
     if s.shape != (S_LEN,):
         raise ValueError(f"the Cloud's state holds {S_LEN} numbers, not {s.size}")
     return s
+
+
+def kfln_view(s: np.ndarray, axis: str) -> KflnState:
+    """One axis's (``lon``, ``lat``) estimate and covariance in state vector ``s``: views."""
+    x, P = _AXES[axis]
+    return KflnState(s[x:x + 4], s[P:P + 16].reshape(4, 4))
 
 
 @njit(cache=True)
@@ -209,6 +217,16 @@ def _m(v: np.ndarray, at: int, r: int, c: int) -> np.ndarray:
 
 
 @njit(cache=True)
+def _store_axes(s: np.ndarray, xl: np.ndarray, Pl: np.ndarray, xa: np.ndarray,
+                Pa: np.ndarray) -> None:
+    """Both axes' estimates and covariances into state vector ``s``."""
+    s[S_X_LON:S_X_LON + 4] = xl
+    s[S_P_LON:S_P_LON + 16] = Pl.ravel()
+    s[S_X_LAT:S_X_LAT + 4] = xa
+    s[S_P_LAT:S_P_LAT + 16] = Pa.ravel()
+
+
+@njit(cache=True)
 def sensor_tick(kc: np.ndarray, s0: np.ndarray, y: tuple, has_y: bool,
                 h_ref: float) -> tuple:
     """The sensor half of a tick: (state, P(k) or an empty (0, 4) for a caller's own
@@ -221,10 +239,7 @@ def sensor_tick(kc: np.ndarray, s0: np.ndarray, y: tuple, has_y: bool,
             _m(kc, K_R_LON, 3, 3), s[S_X_LAT:S_X_LAT + 4], _m(s, S_P_LAT, 4, 4),
             _m(kc, K_C_LAT, 3, 4), _m(kc, K_R_LAT, 3, 3), s[S_D_LON:S_D_LON + 1],
             s[S_D_LAT:S_D_LAT + 2], theta0, phi0, h0)
-        s[S_X_LON:S_X_LON + 4] = xl
-        s[S_P_LON:S_P_LON + 16] = Pl.ravel()
-        s[S_X_LAT:S_X_LAT + 4] = xa
-        s[S_P_LAT:S_P_LAT + 16] = Pa.ravel()
+        _store_axes(s, xl, Pl, xa, Pa)
         s[S_PSI] = y[Y_PSI]
     x_lon, x_lat = s[S_X_LON:S_X_LON + 4], s[S_X_LAT:S_X_LAT + 4]
     h_hat = h0 - x_lon[LON_Z]
@@ -266,10 +281,7 @@ def ack_tick(kc: np.ndarray, s0: np.ndarray, u_kf: np.ndarray) -> np.ndarray:
         _m(s, S_P_LAT, 4, 4), _m(kc, K_A_LAT, 4, 4), _m(kc, K_B_LAT, 4, 2),
         _m(kc, K_Q_LAT, 4, 4), u_kf - kc[K_U0:K_U0 + 4], s[S_PSI], kc[C_TS], kc[C_THETA0],
         kc[C_PHI0])
-    s[S_X_LON:S_X_LON + 4] = xl
-    s[S_P_LON:S_P_LON + 16] = Pl.ravel()
-    s[S_X_LAT:S_X_LAT + 4] = xa
-    s[S_P_LAT:S_P_LAT + 16] = Pa.ravel()
+    _store_axes(s, xl, Pl, xa, Pa)
     s[S_U_KF:S_U_KF + 4] = u_kf
     s[S_PSI] = _wrap(psi)
     return s

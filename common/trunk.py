@@ -180,6 +180,12 @@ class TrunkWriter:
             self.ids, self.channels, self.packets, self.bytes = [], [], [], 0
 
 
+def writer(pub: Any, lockstep: bool) -> TrunkWriter:
+    """A process's trunk writer: in chunks of CHUNK_ENTRIES in real time, one trunk per
+    burst in lockstep."""
+    return TrunkWriter(pub, None if lockstep else CHUNK_ENTRIES)
+
+
 class TrunkLane:
     """One UAV's channel of a trunk, with a publisher's ``put``: the code that publishes
     a UAV's packets does not know whether they go out on its key or in a trunk."""

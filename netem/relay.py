@@ -32,7 +32,6 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -40,6 +39,7 @@ from cloudwing.common.trunk import (
     trunk_tx_key,
 )
 from cloudwing.common.trunk import summary as trunk_summary
+from cloudwing.common.trunk import writer as trunk_writer
 from cloudwing.netem.profile import CHANNEL_NAMES, Profile, profile_from_text
 from cloudwing.netem.relay_core import Decision, RelayCore
 
@@ -120,8 +120,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     try:
         for side, on in (("cloud", s.trunk), ("uav", s.trunk_uavs)):
             if on:
-                trunks[side] = TrunkWriter(node.publisher(trunk_rx_key(side)),
-                                           None if lockstep else CHUNK_ENTRIES)
+                trunks[side] = trunk_writer(node.publisher(trunk_rx_key(side)), lockstep)
                 node.subscribe(trunk_tx_key(side), f"trunk:{side}", MAX_TRUNK_BYTES)
         to = {c: side for side, w in CARRIES.items() for c in w["rx"] if side in trunks}
         for uid, lane in lanes.items():

@@ -32,7 +32,6 @@ from cloudwing.common.transport import (
 )
 from cloudwing.common.trunk import (
     CARRIES,
-    CHUNK_ENTRIES,
     MAX_TRUNK_BYTES,
     TrunkWriter,
     arrivals,
@@ -40,6 +39,7 @@ from cloudwing.common.trunk import (
     trunk_tx_key,
 )
 from cloudwing.common.trunk import summary as trunk_summary
+from cloudwing.common.trunk import writer as trunk_writer
 from cloudwing.uav_node.frontend import LateralFactory
 from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
 
@@ -80,8 +80,8 @@ class UavFleet:
         node = self.node.open()
         if self.s.trunk:
             first = next(iter(self.members))
-            self.trunk = TrunkWriter(node.publisher(trunk_tx_key("uav", f"uavs-{first}")),
-                                     None if self.lockstep else CHUNK_ENTRIES)
+            self.trunk = trunk_writer(node.publisher(trunk_tx_key("uav", f"uavs-{first}")),
+                                      self.lockstep)
             node.subscribe(trunk_rx_key("uav"), "trunk", MAX_TRUNK_BYTES)
         for u, m in self.members.items():
             m.node = node

@@ -89,10 +89,12 @@ def _sim(sub: argparse._SubParsersAction) -> None:
 
 
 def _compression_arg(p: argparse._ActionsContainer) -> None:
-    """The recordings' chunk compression (common/recorder.py COMPRESSIONS)."""
-    p.add_argument("--compression", choices=("lz4", "zstd"), default=None,
-                   help="MCAP chunk compression: lz4 (default; cheaper to write, files "
-                   "about 30 %% larger) or zstd")
+    """The recordings' chunk compression, one of the writer's own."""
+    from cloudwing.common.recorder import COMPRESSION, COMPRESSIONS
+
+    p.add_argument("--compression", choices=COMPRESSIONS, default=None,
+                   help=f"MCAP chunk compression (default {COMPRESSION}; lz4 is cheaper to "
+                   "write, zstd's files are about 23 %% smaller)")
 
 
 def _node_common(p: argparse.ArgumentParser) -> None:

@@ -29,7 +29,7 @@ from cloudwing.deploy.launch.stack import (
     spawn,
     wait_port,
 )
-from cloudwing.deploy.runs.rundir import compression_of, default_run_dir
+from cloudwing.deploy.runs.rundir import compression_argv, compression_of, default_run_dir
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
@@ -63,7 +63,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     emulated = procs < len(ids) or args.emulate
     batch = [] if args.express else ["--batch"]
     trunk = [] if args.no_trunk else ["--trunk"]      # relay <-> Clouds (and emulators)
-    compress = ["--compression", compression_of(args, not args.no_record)]
+    compress = compression_argv(args)              # refused with --no-record: _check_args
     rec = ["--no-record"] if args.no_record else ["--out", str(run_dir), *compress]
     print(f"cloudwing fleet: {len(ids)} UAVs ({ids[0]} .. {ids[-1]}, seeds {seed0} .. "
           f"{seed0 + len(ids) - 1}), one relay, "

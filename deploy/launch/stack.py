@@ -233,6 +233,7 @@ def _fmt(v: Any, spec: str = ".3f", unit: str = "") -> str:
 
 def run_demo(args: argparse.Namespace) -> int:
     from cloudwing.deploy.cli.scenario_args import scenario_from_args
+    from cloudwing.deploy.runs.rundir import compression_argv
 
     if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
                                               "actuator_loss_rate", "profile")):
@@ -244,8 +245,8 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"cloudwing demo: relay, Cloud and UAV as three processes on 127.0.0.1:{port}, "
           f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
-    sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else []) + (
-        ["--compression", args.compression] if args.compression else [])
+    sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else []) \
+        + compression_argv(args)
     if not args.insecure:
         print(f"  fresh keys and certificates of this flight in {ensure_keys(run_dir)}/: "
               "every packet signed, every link mutual TLS with the router's access control "

@@ -75,6 +75,12 @@ def compression_of(args: Any, recording: bool) -> str:
     return chosen or COMPRESSION
 
 
+def compression_argv(args: Any) -> list[str]:
+    """``--compression`` as given, for the nodes a launcher starts (none: theirs)."""
+    chosen = getattr(args, "compression", None)
+    return [] if chosen is None else ["--compression", chosen]
+
+
 def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: str,
                  uav_id: str, stem: str | None = None) -> Any:
     """The node's recorder from ``--out``/``--mcap``/``--no-record``, behind a live view
