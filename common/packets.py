@@ -325,6 +325,7 @@ SENDER = {K_SENSOR: "uav", K_ACK: "uav", K_CONTROL: "cloud", K_NOTICE: "relay",
           K_RELAY_CONTROL: "operator", K_RELAY_REPLY: "relay", K_HANDOVER: "cloud"}
 ROLE_IDS = {"uav": 1, "cloud": 2, "relay": 3, "operator": 4}      # the link id on the wire
 ROLES = {v: k for k, v in ROLE_IDS.items()}
+_LINK = {kind: bytes((ROLE_IDS[role],)) for kind, role in SENDER.items()}   # on the wire
 TAG_BYTES = 16           # HMAC-SHA256 truncated to 128 bits
 _SIG = 1 + TAG_BYTES     # link id + tag
 F_SIGNED = 1
@@ -360,20 +361,26 @@ def _tag(prepared: tuple[Any, Any], data: bytes) -> bytes:
     return o.digest()[:TAG_BYTES]
 
 
+# one Packer for every frame: msgpack.packb builds a new one per call (1.5 us here).  Its
+# pack holds the GIL throughout and resets itself on an error, so threads can share it.
+_PACK = msgpack.Packer(use_bin_type=True).pack
+_PREFIX = tuple(bytes((SCHEMA_VERSION, flags)) for flags in range(4))
+
+
 def _frame(msg: Message, flight_id: int, key: Any, hop: Any) -> bytes:
     """``key``, ``hop``: prepared HMAC states (:func:`_prepare`), or None."""
-    if not (-1 <= msg.tick <= MAX_TICK and 0 <= msg.t_ns <= MAX_T_NS):
-        raise ValueError(f"tick {msg.tick} or t_ns {msg.t_ns} out of the wire's range")
-    payload = msgpack.packb([msg.KIND, msg.uav_id, flight_id, int(msg.tick), int(msg.t_ns),
-                             *msg.body()], use_bin_type=True)
+    tick, t_ns = msg.tick, msg.t_ns
+    if not (-1 <= tick <= MAX_TICK and 0 <= t_ns <= MAX_T_NS):
+        raise ValueError(f"tick {tick} or t_ns {t_ns} out of the wire's range")
+    payload = _PACK([msg.KIND, msg.uav_id, flight_id, int(tick), int(t_ns), *msg.body()])
     if len(payload) > MAX_PACKET_BYTES - 64:
         raise ValueError(f"a {type(msg).__name__} of {len(payload)} bytes does not fit in "
                          f"a packet ({MAX_PACKET_BYTES} bytes)")
-    flags = (F_SIGNED if key is not None else 0) | (F_HOP if hop is not None else 0)
-    head = bytes((SCHEMA_VERSION, flags)) + payload
+    head = _PREFIX[(F_SIGNED if key is not None else 0) | (F_HOP if hop is not None else 0)] \
+        + payload
     framed = head + _CRC.pack(zlib.crc32(head))
     if key is not None:
-        framed += bytes((ROLE_IDS[SENDER[msg.KIND]],))
+        framed += _LINK[msg.KIND]
         framed += _tag(key, framed)
     if hop is not None:
         framed += _tag(hop, framed)
@@ -465,6 +472,9 @@ def peek(raw: bytes) -> HopHead:
 
 
 HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE)     # what crosses the relay
+_SIGNED_HOP = F_SIGNED | F_HOP
+_FAST_MIN = 7 + _SIG + TAG_BYTES    # the shortest signed, hop-tagged frame (as in _split)
+_FAST_LINK = {kind: ROLE_IDS[SENDER[kind]] for kind in HOP_KINDS}   # its signer's link id
 
 
 class Codec:
@@ -485,6 +495,9 @@ class Codec:
         self.hop = None if keys is None else keys.get("hop")
         self._prep = {} if keys is None else {r: _prepare(k) for r, k in keys.items()}
         self._hop = self._prep.get("hop")
+        # the fast decode's keys by link id (None: no fast path, insecure or no hop key)
+        self._links = None if self._hop is None else {
+            ROLE_IDS[r]: k for r, k in self._prep.items() if r in ROLE_IDS}
 
     @property
     def secure(self) -> bool:
@@ -509,6 +522,61 @@ class Codec:
         """Bytes from the wire to a message of this flight, signed by its sender; else a
         DecodeError with a countable reason.  Tags are checked before the bytes are
         parsed, so nothing of an unauthenticated packet is looked at."""
+        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP:
+            msg = self._decode_fast(raw)
+            if msg is not None:
+                return msg
+        return self._decode(raw)
+
+    def _decode_fast(self, raw: bytes) -> Message | None:
+        """:meth:`_decode` in one pass for what a node receives all the time: a packet of
+        this flight, signed and hop-tagged, of a kind that crosses the relay.  None at the
+        first doubt, and :meth:`_decode` then gives the reason (both agree on every input:
+        tests/test_codec_properties.py).  A stranger's packet costs a failed check and the
+        full path's, at most twice a good one."""
+        got = self._fast_frame(raw)
+        if got is None:
+            return None
+        obj, end = got
+        n = len(raw)
+        link, kind, flight = raw[end], obj[0], obj[2]
+        key = self._links.get(link)       # type: ignore[union-attr]
+        if key is None or _FAST_LINK.get(kind) != link or type(flight) is not int \
+                or flight != self.flight_id or not hmac.compare_digest(
+                    raw[end + 1:n - TAG_BYTES], _tag(key, raw[:n - 2 * TAG_BYTES])):
+            return None
+        try:
+            return _TYPES[kind].from_body(Header(obj[1], obj[3], obj[4]), obj[5:])
+        except DecodeError:
+            return None
+
+    def _fast_frame(self, raw: bytes) -> tuple[list[Any], int] | None:
+        """The checks both one-pass decodes share: a signed, hop-tagged frame of a kind
+        that crosses the relay, its CRC and hop tag good, its header's uav id, tick and
+        t_ns in range; (the message array, the CRC's end), or None."""
+        n = len(raw)
+        if n > MAX_PACKET_BYTES or raw[0] != SCHEMA_VERSION:
+            return None
+        end = n - _FAST_MIN + 7                   # the CRC's end (as in _split)
+        head = raw[:end - 4]
+        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big") or \
+                not hmac.compare_digest(raw[n - TAG_BYTES:],
+                                        _tag(self._hop, raw[:n - TAG_BYTES])):
+            return None
+        try:
+            obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
+        except Exception:     # msgpack raises several types for garbage
+            return None
+        if type(obj) is not list or len(obj) < 5:
+            return None
+        kind, uav_id, tick, t_ns = obj[0], obj[1], obj[3], obj[4]
+        if type(kind) is not int or kind not in _FAST_LINK or type(uav_id) is not str \
+                or len(uav_id) > 128 or type(tick) is not int or not 0 <= tick <= MAX_TICK \
+                or type(t_ns) is not int or not 0 <= t_ns <= MAX_T_NS:
+            return None
+        return obj, end
+
+    def _decode(self, raw: bytes) -> Message:
         p = _split(raw)
         if self.keys is not None:
             if p.tag is None:
@@ -533,6 +601,15 @@ class Codec:
         another flight's) of a packet that carries a valid hop tag.  The sender's tag is
         not its to check, and the body it leaves unread: what a hop-key holder signed is
         forwarded for the receiver to refuse if it is malformed."""
+        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP:
+            got = self._fast_frame(raw)      # the same checks in one pass (tested)
+            if got is not None and type(flight := got[0][2]) is int \
+                    and 0 <= flight <= MAX_FLIGHT_ID:
+                obj = got[0]
+                return HopHead(_TYPES[obj[0]], obj[1], obj[3], obj[4], flight)
+        return self._decode_hop(raw)
+
+    def _decode_hop(self, raw: bytes) -> HopHead:
         p = _split(raw)
         if self.keys is not None:
             if self.hop is None:

@@ -34,6 +34,9 @@ from cloudwing.common.packets import (
     HANDOVER_ROLES,
     HANDOVER_WHAT,
     HOP_KINDS,
+    K_ACK,
+    K_CONTROL,
+    K_SENSOR,
     MAX_EPOCH,
     MAX_FLIGHT_ID,
     MAX_PACKET_BYTES,
@@ -354,7 +357,25 @@ def check_decoders(raw: bytes, genuine: bytes | None = None) -> Report:
         if name in VERIFYING and genuine is not None and raw != genuine:
             where = r.gaps if _hop_tag_only(raw, genuine, CODECS.get(name, RELAY)) else r.problems
             where.append(f"{name}: verified a mutated frame {raw!r} of {genuine!r}")
+    r.problems += check_fast_paths(raw)
     return r
+
+
+def check_fast_paths(raw: bytes, codecs: dict[str, Codec] = CODECS) -> list[str]:
+    """Each codec's one-pass decode of the common packet, then its full checks, give what
+    the full checks alone give (the same message, or the same refusal and reason)."""
+    def verdict(fn: Callable[[bytes], Any]) -> tuple[Any, ...]:
+        try:
+            m = fn(raw)
+        except DecodeError as exc:
+            return ("refused", exc.reason, str(exc))
+        return ("accepted", type(m), repr(m),     # a float's repr is exact; u's bits too
+                m.u.tobytes() if isinstance(m, ControlPacket) else None)
+
+    pairs = [(role, c.decode, c._decode) for role, c in codecs.items()]
+    pairs.append(("relay hop", codecs["relay"].decode_hop, codecs["relay"]._decode_hop))
+    return [f"{name}: fast decode {fast} != full decode {full} for {raw!r}"
+            for name, fn, full_fn in pairs if (fast := verdict(fn)) != (full := verdict(full_fn))]
 
 
 def check_round_trip(msg: Any) -> Report:
@@ -648,3 +669,40 @@ def test_the_codecs_tag_is_hmac_sha256_truncated(key, data):
     assert P._tag(P._prepare(key), data) == _mac(key, data)
     prepared = P._prepare(key)                # the prepared state is never consumed
     assert P._tag(prepared, data) == P._tag(prepared, data) == _mac(key, data)
+
+
+Y = [0.5] * N_MEASUREMENTS
+# the header fields the one-pass decode checks itself, each just out of its range, in a
+# packet with good tags (the body: a sensor packet's, or an ACK's)
+EDGES = [[K_SENSOR, "u", FLIGHT, MAX_TICK + 1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, -1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, 1, -1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, 1, MAX_T_NS + 1, Y, 1, 0, False],
+         [K_SENSOR, "u" * 129, FLIGHT, 1, 1, Y, 1, 0, False],
+         [K_SENSOR, b"u", FLIGHT, 1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT + 1, 1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", float(FLIGHT), 1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, True, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, 1.0, 1, Y, 1, 0, False],
+         [True, "u", FLIGHT, 1, 1, Y, 1, 0, False],
+         [K_ACK, "u", FLIGHT, 1, 1, 1, 1, MAX_SEQUENCE + 1, False],
+         [K_CONTROL, "u", FLIGHT, 1, 1, [1], [[0.0] * 4]],      # signed by the UAV
+         [K_SENSOR, "u", -1, 1, 1, Y, 1, 0, False],            # the relay's range
+         [K_SENSOR, "u", MAX_FLIGHT_ID + 1, 1, 1, Y, 1, 0, False],
+         [K_SENSOR, "u", FLIGHT, 1, 1, Y, 1, 0, False]]         # good: both accept it
+
+
+# flight id 1: a bool or a float equal to it in value is still not an integer
+FLIGHT_1 = {role: FlightKeys(KEYS.uav_id, 1, KEYS.keys).codec(role) for role in HOLDS}
+
+
+@pytest.mark.parametrize("obj", EDGES, ids=range(len(EDGES)))
+def test_the_one_pass_decode_refuses_each_header_field_out_of_range(obj):
+    raw = frame(msgpack.packb(obj, use_bin_type=True), key=KEY_OF["uav"],
+                link=ROLE_IDS["uav"], hop=HOP)
+    assert check_fast_paths(raw) == []
+    assert check_decoders(raw).problems == []
+    for flight in (True, 1.0, 1):
+        raw = frame(msgpack.packb([*obj[:2], flight, *obj[3:]], use_bin_type=True),
+                    key=KEY_OF["uav"], link=ROLE_IDS["uav"], hop=HOP)
+        assert check_fast_paths(raw, FLIGHT_1) == []
