@@ -31,7 +31,8 @@ def references(ct: CloudTick) -> dict[str, Any]:
 
 
 def mpc(ct: CloudTick, controller: str, solve_us: float) -> dict[str, Any]:
-    return {"tick": ct.tick, "controller": controller, "sequence": ct.seq.tolist(),
+    return {"tick": ct.tick, "controller": controller,
+            "sequence": [dict(zip(INPUTS, row, strict=True)) for row in ct.seq.tolist()],
             "status": ct.solver_status, "solve_us": solve_us}
 
 

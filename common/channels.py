@@ -35,17 +35,23 @@ RAW: dict[str, tuple[str, str, str]] = {
 }
 
 
+# Every schema keeps to what Foxglove's JSON Schema reader understands (parseJsonSchema of
+# Foxglove Studio and its fork Lichtblick): one type per field, no null, and arrays of
+# scalars or objects only; it refuses a whole channel otherwise (seen in Lichtblick 1.28:
+# 'Unsupported type ["number","null"]').  tests/test_recording.py checks that subset.  A
+# value with nothing to say (latency_us of a late tick) is left out, not null.
 def _num(desc: str = "") -> dict[str, Any]:
-    return {"type": ["number", "null"], "description": desc}
+    return {"type": "number", "description": desc}
 
 
 def _int(desc: str = "") -> dict[str, Any]:
     return {"type": "integer", "description": desc}
 
 
-def _obj(props: dict[str, Any], desc: str = "") -> dict[str, Any]:
+def _obj(props: dict[str, Any], desc: str = "", optional: tuple[str, ...] = ()
+         ) -> dict[str, Any]:
     return {"type": "object", "description": desc, "properties": props,
-            "required": sorted(props), "additionalProperties": False}
+            "required": sorted(set(props) - set(optional)), "additionalProperties": False}
 
 
 def _vec(names: tuple[str, ...], desc: str = "") -> dict[str, Any]:
@@ -78,8 +84,10 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
         "acked_tick": _int("packet taken this tick (-1: none); = tick means ACK = 1"),
         "ack": _int("1 when this tick's own packet was taken"),
         "on_time": _int("1 when P(k) arrived before the actuation deadline"),
-        "latency_us": _num("sensor send -> P(k) arrival on the UAV clock"),
-        "safe_mode": {"type": "boolean"}}, "actuator buffer Ba and what it applied")),
+        "latency_us": _num("sensor send -> P(k) arrival on the UAV clock (absent: P(k) "
+                           "did not arrive in time)"),
+        "safe_mode": {"type": "boolean"}}, "actuator buffer Ba and what it applied",
+        optional=("latency_us",))),
     "/cloud/estimate": ("cloud", _obj({
         "tick": _int(), "mu": _int("1 when y(k) arrived in time (eq. (12))"),
         "x_lon": _vec(LON, "KFLN a-posteriori estimate, deviation from trim"),
@@ -95,10 +103,9 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
         "phi_ref_rad": _num("outer PID output")}, "references of the outer and inner loops")),
     "/cloud/mpc": ("cloud", _obj({
         "tick": _int(), "controller": {"type": "string"},
-        "sequence": {"type": "array", "items": {"type": "array", "items": {"type": "number"},
-                                                 "minItems": 4, "maxItems": 4},
-                     "description": "the input sequence sent (rows elevator, aileron, "
-                     "rudder, throttle)"},
+        "sequence": {"type": "array", "items": _vec(INPUTS),
+                     "description": "the input sequence sent, row j for tick k + j "
+                     "(objects, not arrays of four: Foxglove reads no nested arrays)"},
         "status": {"type": "string", "description": "solver status"},
         "solve_us": _num("time of on_sensor (KFLN correction, PIDs, MPC/LQ)")},
         "the control sequence P(k) and how it was solved")),

@@ -113,7 +113,12 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
     # every panel of the layout has data in this run's recordings
     layout = json.loads(LAYOUT.read_text())
     for pid, cfg in layout["configById"].items():
+        # the toolbar's title: Foxglove's key and Lichtblick's (a Plot's "title" is neither)
+        assert cfg["foxglovePanelTitle"] == cfg["lichtblickPanelTitle"] != "", pid
         if pid.startswith("Plot!"):
+            # series that can coincide (Ba and Bc, h and h_hat) stay apart by width or colour
+            looks = [(p.get("color"), p.get("lineSize")) for p in cfg["paths"]]
+            assert len(set(looks)) == len(looks), pid
             for path in cfg["paths"]:
                 topic, _, field = path["value"].partition(".")
                 msgs = signals[topic]
@@ -122,7 +127,7 @@ def test_recordings_carry_the_well_known_schemas_and_fill_every_layout_panel(tmp
         elif pid.startswith("map!"):
             assert uav[cfg["followTopic"]]
         elif pid.startswith("3D!"):
-            assert all(uav[t] for t in cfg["topics"]) and cfg["followTfFrame"] == "uav"
+            assert all(uav[t] for t in cfg["topics"]) and cfg["followTf"] == "uav"
         elif pid.startswith("RosOut!"):
             assert uav[cfg["topicToRender"]] and cloud[cfg["topicToRender"]]
         else:

@@ -102,6 +102,65 @@ def test_json_channels_validate_against_their_own_schemas(lockstep_run, sim_file
         assert n > 0
 
 
+def foxglove_refuses(schema: dict, where: str = "") -> list[str]:
+    """What Foxglove's JSON Schema reader (``parseJsonSchema`` of Foxglove Studio and of
+    its fork Lichtblick, packages/mcap-support) would refuse in ``schema``: it throws for
+    the whole channel, so none of its fields reaches a panel.  It reads an object's
+    properties, each of one type (boolean, string, number, integer, object, or an array of
+    boolean, string, number, integer or object items) or a oneOf of numeric consts."""
+    if schema.get("type") != "object":
+        return [f"{where or 'root'}: not an object"]
+    out = []
+    for name, f in (schema.get("properties") or {}).items():
+        at = f"{where}.{name}".lstrip(".")
+        if "oneOf" in f:
+            if not all(isinstance(a.get("const"), int | float) for a in f["oneOf"]):
+                out.append(f"{at}: oneOf of non-numbers")
+            continue
+        t = f.get("type")
+        if t == "object":
+            out += foxglove_refuses(f, at)
+        elif t == "array":
+            item = f.get("items") or {}
+            if item.get("type") == "object":
+                out += foxglove_refuses(item, at + "[]")
+            elif item.get("type") not in ("boolean", "string", "number", "integer"):
+                out.append(f"{at}: array of {item.get('type')!r}")
+        elif t == "string":
+            if f.get("contentEncoding") not in (None, "base64"):
+                out.append(f"{at}: contentEncoding {f['contentEncoding']!r}")
+        elif t not in ("boolean", "number", "integer"):
+            out.append(f"{at}: type {t!r}")
+    return out
+
+
+def test_the_foxglove_check_refuses_what_foxglove_refuses():
+    ok = {"type": "object", "properties": {
+        "a": {"type": "number"}, "b": {"type": "array", "items": {"type": "object",
+                                                                   "properties": {}}},
+        "c": {"oneOf": [{"const": 1}, {"const": 2}]}, "d": {"type": "string",
+                                                          "contentEncoding": "base64"}}}
+    assert foxglove_refuses(ok) == []
+    for bad in ({"type": ["number", "null"]}, {"type": "null"},
+                {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+                {"oneOf": [{"type": "number"}, {"type": "null"}]}, {"anyOf": []},
+                {"type": "object", "properties": {"x": {"type": ["integer", "null"]}}}):
+        assert foxglove_refuses({"type": "object", "properties": {"f": bad}}), bad
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_every_json_channel_is_one_foxglove_can_read(lockstep_run, sim_file):
+    """Found by opening a demo's recording in Lichtblick 1.28 (headless Chromium): five
+    channels with nullable numbers, and /cloud/mpc's rows as arrays, were refused whole,
+    and the layout's four plots stayed empty."""
+    for f in [*(lockstep_run / f"{n}.mcap" for n in ("uav", "cloud", "relay")), sim_file]:
+        schemas = channel_schemas(f)
+        assert schemas
+        problems = {t: p for t, s in schemas.items() if (p := foxglove_refuses(s))}
+        assert problems == {}, f
+
+
 @pytest.mark.zenoh
 @pytest.mark.slow
 def test_report_of_a_lockstep_run_equals_sim(lockstep_run):

@@ -37,11 +37,12 @@ def sensors(k: int, y: Any) -> dict[str, Any]:
 
 def actuators(k: int, uav: UavFrontEnd, acked: int, on_time: bool,
               latency_us: float) -> dict[str, Any]:
-    return {"tick": k, "u_a": dict(zip(INPUTS, uav.u_a.tolist(), strict=True)),
-            "ba_tick": int(uav.ba.tick), "ba_index": int(uav.ba.index), "acked_tick": acked,
-            "ack": int(acked == k), "on_time": int(on_time),
-            "latency_us": latency_us if math.isfinite(latency_us) else None,
-            "safe_mode": bool(uav.safe_mode)}
+    out = {"tick": k, "u_a": dict(zip(INPUTS, uav.u_a.tolist(), strict=True)),
+           "ba_tick": int(uav.ba.tick), "ba_index": int(uav.ba.index), "acked_tick": acked,
+           "ack": int(acked == k), "on_time": int(on_time), "safe_mode": bool(uav.safe_mode)}
+    if math.isfinite(latency_us):       # absent, not null (common/channels.py)
+        out["latency_us"] = latency_us
+    return out
 
 
 def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,

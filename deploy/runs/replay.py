@@ -26,6 +26,7 @@ import numpy as np
 from cloudwing.cloud_node.cloud import Cloud
 from cloudwing.cloud_node.design import design
 from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.channels import INPUTS
 from cloudwing.common.errors import CloudwingError
 from cloudwing.common.packets import DecodeError, SensorPacket, parse
 from cloudwing.common.settings import merge
@@ -67,7 +68,7 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
         if mu and pkt is None:
             raise CloudwingError(f"tick {k}: mu = 1 recorded but its sensor packet is missing")
         seq = cloud.on_sensor(k, pkt).seq
-        rec = np.array(mpc[k]["sequence"])
+        rec = _sequence(mpc[k]["sequence"])
         d = float(np.max(np.abs(seq - rec))) if seq.shape == rec.shape else float("inf")
         if d > 0.0:
             diffs.append({"tick": k, "max_abs_diff": d})
@@ -77,6 +78,12 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
             "identical": not diffs, "differing_ticks": len(diffs),
             "first_differing_tick": diffs[0]["tick"] if diffs else None,
             "max_abs_diff": worst, "differences": diffs}
+
+
+def _sequence(rows: list[Any]) -> np.ndarray:
+    """A recorded P(k): rows of named inputs (recordings since the Foxglove check of
+    issue #13), or of four numbers (earlier ones)."""
+    return np.array([[r[n] for n in INPUTS] if isinstance(r, dict) else r for r in rows])
 
 
 def republish(log: FlightLog, args: argparse.Namespace) -> int:
