@@ -344,3 +344,22 @@ def test_a_node_whose_router_never_comes_says_so_in_one_line(tmp_path):
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert f"'{ep}' no router answered within 1 s" in last and ".rs" not in last, last
+
+
+def test_free_ports_come_from_outside_the_ephemeral_range_and_are_free(monkeypatch):
+    import socket
+
+    from cloudwing.deploy.launch import stack
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    held = taken.getsockname()[1]
+    try:
+        ports = [free_port() for _ in range(20)]
+        assert all(stack.PORT_RANGE[0] <= p < stack.PORT_RANGE[1] for p in ports)
+        # a port already bound is passed over, never handed out
+        picks = iter([held, held, ports[0]])
+        monkeypatch.setattr(stack.random.SystemRandom, "randrange",
+                            lambda self, a, b: next(picks))
+        assert free_port() == ports[0]
+    finally:
+        taken.close()

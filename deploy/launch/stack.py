@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -24,9 +25,26 @@ from typing import Any, TextIO
 from cloudwing.common.errors import CloudwingError
 from cloudwing.common.transport import STOP_ON_EOF
 
+# below the kernels' ephemeral ranges (Linux 32768-60999, macOS and Windows 49152-65535)
+PORT_RANGE = (20000, 32000)
+
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    """A free loopback port for a router to listen on, chosen at random outside the
+    ephemeral range: a port the kernel hands out for ``bind(0)`` comes from the range it
+    also takes outgoing connections' source ports from, so in the second or two before the
+    router binds it, another flight's Zenoh client could connect from it (two test workers
+    start a stack every few seconds)."""
+    pick = random.SystemRandom()
+    for _ in range(200):
+        port = pick.randrange(*PORT_RANGE)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:           # taken (or lingering): another one
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:   # a crowded range
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
