@@ -32,7 +32,7 @@ def references(ct: CloudTick) -> dict[str, Any]:
 
 def mpc(ct: CloudTick, controller: str, solve_us: float) -> dict[str, Any]:
     return {"tick": ct.tick, "controller": controller,
-            "sequence": [dict(zip(INPUTS, row, strict=True)) for row in ct.seq.tolist()],
+            "sequence": dict(zip(INPUTS, ct.seq.T.tolist(), strict=True)),
             "status": ct.solver_status, "solve_us": solve_us}
 
 

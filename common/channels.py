@@ -103,9 +103,10 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
         "phi_ref_rad": _num("outer PID output")}, "references of the outer and inner loops")),
     "/cloud/mpc": ("cloud", _obj({
         "tick": _int(), "controller": {"type": "string"},
-        "sequence": {"type": "array", "items": _vec(INPUTS),
-                     "description": "the input sequence sent, row j for tick k + j "
-                     "(objects, not arrays of four: Foxglove reads no nested arrays)"},
+        "sequence": _obj({n: {"type": "array", "items": {"type": "number"}} for n in INPUTS},
+                         "the input sequence sent, one array per input, element j for tick "
+                         "k + j (columns, not rows of four: Foxglove reads no nested "
+                         "arrays)"),
         "status": {"type": "string", "description": "solver status"},
         "solve_us": _num("time of on_sensor (KFLN correction, PIDs, MPC/LQ)")},
         "the control sequence P(k) and how it was solved")),

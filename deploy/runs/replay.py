@@ -80,10 +80,12 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
             "max_abs_diff": worst, "differences": diffs}
 
 
-def _sequence(rows: list[Any]) -> np.ndarray:
-    """A recorded P(k): rows of named inputs (recordings since the Foxglove check of
-    issue #13), or of four numbers (earlier ones)."""
-    return np.array([[r[n] for n in INPUTS] if isinstance(r, dict) else r for r in rows])
+def _sequence(seq: dict[str, list[float]] | list[list[float]]) -> np.ndarray:
+    """A recorded P(k), (N_B, 4): one column per input (recordings since the Foxglove check
+    of issue #13), or rows of four (earlier ones)."""
+    if isinstance(seq, dict):
+        return np.array([seq[n] for n in INPUTS]).T
+    return np.array(seq)
 
 
 def republish(log: FlightLog, args: argparse.Namespace) -> int:
