@@ -431,12 +431,19 @@ class HopHead(NamedTuple):
     flight: int
 
 
-def _head(head: bytes) -> tuple[type, Header, int, list[Any]]:
-    """The message array unpacked, its kind, header and flight id checked; the body not."""
+def _unpack(head: bytes) -> Any:
     try:
-        obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
+        return msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several types for garbage
         raise DecodeError("not_msgpack", type(exc).__name__) from None
+
+
+def _head(head: bytes) -> tuple[type, Header, int, list[Any]]:
+    """The message array unpacked, its kind, header and flight id checked; the body not."""
+    return _check_head(_unpack(head))
+
+
+def _check_head(obj: Any) -> tuple[type, Header, int, list[Any]]:
     if not isinstance(obj, list) or len(obj) < 5:
         raise DecodeError("bad_field", "not a message array")
     kind = obj[0]
@@ -495,9 +502,10 @@ class Codec:
         self.hop = None if keys is None else keys.get("hop")
         self._prep = {} if keys is None else {r: _prepare(k) for r, k in keys.items()}
         self._hop = self._prep.get("hop")
-        # the fast decode's keys by link id (None: no fast path, insecure or no hop key)
-        self._links = None if self._hop is None else {
-            ROLE_IDS[r]: k for r, k in self._prep.items() if r in ROLE_IDS}
+        # the one-pass decode's sender keys by link id, as _decode looks them up (None: no
+        # one-pass decode: insecure, or no hop key)
+        self._links = None if self._hop is None else tuple(
+            self._prep.get(ROLES.get(link, "")) for link in range(256))
 
     @property
     def secure(self) -> bool:
@@ -529,52 +537,50 @@ class Codec:
         return self._decode(raw)
 
     def _decode_fast(self, raw: bytes) -> Message | None:
-        """:meth:`_decode` in one pass for what a node receives all the time: a packet of
-        this flight, signed and hop-tagged, of a kind that crosses the relay.  None at the
-        first doubt, and :meth:`_decode` then gives the reason (both agree on every input:
-        tests/test_codec_properties.py).  A stranger's packet costs a failed check and the
-        full path's, at most twice a good one."""
-        got = self._fast_frame(raw)
-        if got is None:
-            return None
-        obj, end = got
-        n = len(raw)
-        link, kind, flight = raw[end], obj[0], obj[2]
-        key = self._links.get(link)       # type: ignore[union-attr]
-        if key is None or _FAST_LINK.get(kind) != link or type(flight) is not int \
-                or flight != self.flight_id or not hmac.compare_digest(
-                    raw[end + 1:n - TAG_BYTES], _tag(key, raw[:n - 2 * TAG_BYTES])):
-            return None
-        try:
-            return _TYPES[kind].from_body(Header(obj[1], obj[3], obj[4]), obj[5:])
-        except DecodeError:
-            return None
-
-    def _fast_frame(self, raw: bytes) -> tuple[list[Any], int] | None:
-        """The checks both one-pass decodes share: a signed, hop-tagged frame of a kind
-        that crosses the relay, its CRC and hop tag good, its header's uav id, tick and
-        t_ns in range; (the message array, the CRC's end), or None."""
+        """:meth:`_decode` in one pass for what a node receives all the time: a signed,
+        hop-tagged packet.  Its checks come in :meth:`_decode`'s order, and where that
+        order fixes the outcome (a bad CRC, an unknown link, a bad sender tag) it refuses
+        as :meth:`_decode` does, at the same cost; a bad hop tag (the full path reports a
+        parse error first) gives None and :meth:`_decode` decides.  Nothing is parsed
+        before both tags are good, and the array is parsed once: a header the quick test
+        doubts goes through :meth:`_decode`'s own checks (:meth:`_tail`).  Both agree on
+        every input (tests/test_codec_properties.py)."""
         n = len(raw)
         if n > MAX_PACKET_BYTES or raw[0] != SCHEMA_VERSION:
             return None
         end = n - _FAST_MIN + 7                   # the CRC's end (as in _split)
         head = raw[:end - 4]
-        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big") or \
-                not hmac.compare_digest(raw[n - TAG_BYTES:],
-                                        _tag(self._hop, raw[:n - TAG_BYTES])):
+        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big"):
+            raise DecodeError("bad_crc")
+        link = raw[end]
+        key = self._links[link]                   # type: ignore[index]
+        if key is None:
+            raise DecodeError("bad_mac", f"no key for link id {link}")
+        if not hmac.compare_digest(raw[end + 1:n - TAG_BYTES],
+                                   _tag(key, raw[:n - 2 * TAG_BYTES])):
+            raise DecodeError("bad_mac")
+        if not hmac.compare_digest(raw[n - TAG_BYTES:], _tag(self._hop, raw[:n - TAG_BYTES])):
             return None
-        try:
-            obj = msgpack.unpackb(head[2:], raw=False, strict_map_key=True)
-        except Exception:     # msgpack raises several types for garbage
-            return None
-        if type(obj) is not list or len(obj) < 5:
-            return None
-        kind, uav_id, tick, t_ns = obj[0], obj[1], obj[3], obj[4]
-        if type(kind) is not int or kind not in _FAST_LINK or type(uav_id) is not str \
-                or len(uav_id) > 128 or type(tick) is not int or not 0 <= tick <= MAX_TICK \
-                or type(t_ns) is not int or not 0 <= t_ns <= MAX_T_NS:
-            return None
-        return obj, end
+        obj = _unpack(head)
+        if type(obj) is list and len(obj) >= 5:
+            kind, uav_id, flight, tick, t_ns = obj[0], obj[1], obj[2], obj[3], obj[4]
+            if type(kind) is int and _FAST_LINK.get(kind) == link and type(flight) is int \
+                    and 0 <= flight <= MAX_FLIGHT_ID and flight == self.flight_id \
+                    and type(uav_id) is str and len(uav_id) <= 128 \
+                    and type(tick) is int and 0 <= tick <= MAX_TICK \
+                    and type(t_ns) is int and 0 <= t_ns <= MAX_T_NS:
+                return _TYPES[kind].from_body(Header(uav_id, tick, t_ns), obj[5:])
+        return self._tail(obj, link)
+
+    def _tail(self, obj: Any, link: int) -> Message:
+        """What :meth:`_decode` does once both tags of a signed, hop-tagged packet are
+        good: the array's checks, the body's, the kind's and the flight's."""
+        cls, h, flight, _ = _check_head(obj)
+        msg = cls.from_body(h, obj[5:])
+        if msg.KIND not in HOP_KINDS:
+            raise DecodeError("bad_field", f"a hop tag on a {type(msg).__name__}")
+        self._check(msg, flight, link)
+        return msg
 
     def _decode(self, raw: bytes) -> Message:
         p = _split(raw)
@@ -601,13 +607,31 @@ class Codec:
         another flight's) of a packet that carries a valid hop tag.  The sender's tag is
         not its to check, and the body it leaves unread: what a hop-key holder signed is
         forwarded for the receiver to refuse if it is malformed."""
-        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP:
-            got = self._fast_frame(raw)      # the same checks in one pass (tested)
-            if got is not None and type(flight := got[0][2]) is int \
-                    and 0 <= flight <= MAX_FLIGHT_ID:
-                obj = got[0]
-                return HopHead(_TYPES[obj[0]], obj[1], obj[3], obj[4], flight)
+        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP \
+                and len(raw) <= MAX_PACKET_BYTES and raw[0] == SCHEMA_VERSION:
+            return self._decode_hop_fast(raw)
         return self._decode_hop(raw)
+
+    def _decode_hop_fast(self, raw: bytes) -> HopHead:
+        """:meth:`_decode_hop` of a signed, hop-tagged packet in one pass, in its order and
+        with its refusals (tested): CRC, hop tag, then the array, parsed once."""
+        n = len(raw)
+        end = n - _FAST_MIN + 7
+        head = raw[:end - 4]
+        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big"):
+            raise DecodeError("bad_crc")
+        if not hmac.compare_digest(raw[n - TAG_BYTES:], _tag(self._hop, raw[:n - TAG_BYTES])):
+            raise DecodeError("bad_mac", "hop tag")
+        obj = _unpack(head)
+        if type(obj) is list and len(obj) >= 5:
+            kind, uav_id, flight, tick, t_ns = obj[0], obj[1], obj[2], obj[3], obj[4]
+            if type(kind) is int and kind in _TYPES and type(flight) is int \
+                    and 0 <= flight <= MAX_FLIGHT_ID and type(uav_id) is str \
+                    and len(uav_id) <= 128 and type(tick) is int and 0 <= tick <= MAX_TICK \
+                    and type(t_ns) is int and 0 <= t_ns <= MAX_T_NS:
+                return HopHead(_TYPES[kind], uav_id, tick, t_ns, flight)
+        cls, h, flight, _ = _check_head(obj)
+        return HopHead(cls, h.uav_id, h.tick, h.t_ns, flight)
 
     def _decode_hop(self, raw: bytes) -> HopHead:
         p = _split(raw)

@@ -36,6 +36,7 @@ from cloudwing.common.packets import (
     HOP_KINDS,
     K_ACK,
     K_CONTROL,
+    K_HANDOVER,
     K_SENSOR,
     MAX_EPOCH,
     MAX_FLIGHT_ID,
@@ -706,3 +707,23 @@ def test_the_one_pass_decode_refuses_each_header_field_out_of_range(obj):
         raw = frame(msgpack.packb([*obj[:2], flight, *obj[3:]], use_bin_type=True),
                     key=KEY_OF["uav"], link=ROLE_IDS["uav"], hop=HOP)
         assert check_fast_paths(raw, FLIGHT_1) == []
+
+
+def test_nothing_is_parsed_before_both_tags_are_good_and_nothing_twice(monkeypatch):
+    """A stranger's bytes cost the one-pass decode what they cost the full checks: no
+    parse of a packet whose sender's tag is bad (even with a good hop tag), and one parse,
+    not two, of a packet the quick test doubts (the security review's two findings)."""
+    from cloudwing.common import packets as P
+    calls = []
+    real = P._unpack
+    monkeypatch.setattr(P, "_unpack", lambda head: calls.append(1) or real(head))
+    body = msgpack.packb([K_SENSOR, "u", FLIGHT, 1, 1, Y, 1, 0, False], use_bin_type=True)
+    cloud = CODECS["cloud"]
+    forged = frame(body, key=bytes(32), link=ROLE_IDS["uav"], hop=HOP)   # a hop-key holder's
+    assert _reason(cloud.decode, forged) == "bad_mac" and calls == []
+    notice = frame(body, key=KEY_OF["relay"], link=ROLE_IDS["relay"], hop=HOP)  # wrong kind
+    assert _reason(cloud.decode, notice) == "wrong_sender" and calls == [1]
+    calls.clear()
+    odd = frame(msgpack.packb([K_HANDOVER, "u", FLIGHT, 1, 1], use_bin_type=True),
+                key=KEY_OF["cloud"], link=ROLE_IDS["cloud"], hop=HOP)
+    assert _reason(RELAY.decode_hop, odd) == f"flight {FLIGHT}" and calls == [1]   # once
