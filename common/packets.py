@@ -325,7 +325,8 @@ SENDER = {K_SENSOR: "uav", K_ACK: "uav", K_CONTROL: "cloud", K_NOTICE: "relay",
           K_RELAY_CONTROL: "operator", K_RELAY_REPLY: "relay", K_HANDOVER: "cloud"}
 ROLE_IDS = {"uav": 1, "cloud": 2, "relay": 3, "operator": 4}      # the link id on the wire
 ROLES = {v: k for k, v in ROLE_IDS.items()}
-_LINK = {kind: bytes((ROLE_IDS[role],)) for kind, role in SENDER.items()}   # on the wire
+_LINK_ID = {kind: ROLE_IDS[role] for kind, role in SENDER.items()}   # who must sign a kind
+_LINK = {kind: bytes((link,)) for kind, link in _LINK_ID.items()}     # as on the wire
 TAG_BYTES = 16           # HMAC-SHA256 truncated to 128 bits
 _SIG = 1 + TAG_BYTES     # link id + tag
 F_SIGNED = 1
@@ -481,7 +482,29 @@ def peek(raw: bytes) -> HopHead:
 HOP_KINDS = (K_SENSOR, K_CONTROL, K_ACK, K_NOTICE)     # what crosses the relay
 _SIGNED_HOP = F_SIGNED | F_HOP
 _FAST_MIN = 7 + _SIG + TAG_BYTES    # the shortest signed, hop-tagged frame (as in _split)
-_FAST_LINK = {kind: ROLE_IDS[SENDER[kind]] for kind in HOP_KINDS}   # its signer's link id
+_FAST_LINK = {kind: _LINK_ID[kind] for kind in HOP_KINDS}
+
+
+def _fast_crc(raw: bytes) -> tuple[bytes, int]:
+    """A signed, hop-tagged frame of a good size and version (:meth:`Codec._one_pass`):
+    (version, flags and payload; the CRC's end), or the refusal _split gives."""
+    end = len(raw) - _FAST_MIN + 7                # as in _split
+    head = raw[:end - 4]
+    if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big"):
+        raise DecodeError("bad_crc")
+    return head, end
+
+
+def _quick_head(obj: Any) -> bool:
+    """Whether ``obj`` is a message array whose kind, uav id, flight id, tick and t_ns
+    _check_head would take as they are (False: let it decide)."""
+    if type(obj) is not list or len(obj) < 5:
+        return False
+    kind, uav_id, flight, tick, t_ns = obj[0], obj[1], obj[2], obj[3], obj[4]
+    return type(kind) is int and kind in _TYPES and type(flight) is int \
+        and 0 <= flight <= MAX_FLIGHT_ID and type(uav_id) is str and len(uav_id) <= 128 \
+        and type(tick) is int and 0 <= tick <= MAX_TICK \
+        and type(t_ns) is int and 0 <= t_ns <= MAX_T_NS
 
 
 class Codec:
@@ -502,10 +525,8 @@ class Codec:
         self.hop = None if keys is None else keys.get("hop")
         self._prep = {} if keys is None else {r: _prepare(k) for r, k in keys.items()}
         self._hop = self._prep.get("hop")
-        # the one-pass decode's sender keys by link id, as _decode looks them up (None: no
-        # one-pass decode: insecure, or no hop key)
-        self._links = None if self._hop is None else tuple(
-            self._prep.get(ROLES.get(link, "")) for link in range(256))
+        # the sender keys by link id, as _decode looks them up, for the one-pass decode
+        self._links = tuple(self._prep.get(ROLES.get(link, "")) for link in range(256))
 
     @property
     def secure(self) -> bool:
@@ -530,11 +551,17 @@ class Codec:
         """Bytes from the wire to a message of this flight, signed by its sender; else a
         DecodeError with a countable reason.  Tags are checked before the bytes are
         parsed, so nothing of an unauthenticated packet is looked at."""
-        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP:
+        if self._one_pass(raw):
             msg = self._decode_fast(raw)
             if msg is not None:
                 return msg
         return self._decode(raw)
+
+    def _one_pass(self, raw: bytes) -> bool:
+        """A signed, hop-tagged frame of a good size and version, to a codec with the hop
+        key: what the one-pass decodes take."""
+        return self._hop is not None and _FAST_MIN <= len(raw) <= MAX_PACKET_BYTES \
+            and raw[1] == _SIGNED_HOP and raw[0] == SCHEMA_VERSION
 
     def _decode_fast(self, raw: bytes) -> Message | None:
         """:meth:`_decode` in one pass for what a node receives all the time: a signed,
@@ -546,14 +573,9 @@ class Codec:
         doubts goes through :meth:`_decode`'s own checks (:meth:`_tail`).  Both agree on
         every input (tests/test_codec_properties.py)."""
         n = len(raw)
-        if n > MAX_PACKET_BYTES or raw[0] != SCHEMA_VERSION:
-            return None
-        end = n - _FAST_MIN + 7                   # the CRC's end (as in _split)
-        head = raw[:end - 4]
-        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big"):
-            raise DecodeError("bad_crc")
+        head, end = _fast_crc(raw)
         link = raw[end]
-        key = self._links[link]                   # type: ignore[index]
+        key = self._links[link]
         if key is None:
             raise DecodeError("bad_mac", f"no key for link id {link}")
         if not hmac.compare_digest(raw[end + 1:n - TAG_BYTES],
@@ -562,14 +584,8 @@ class Codec:
         if not hmac.compare_digest(raw[n - TAG_BYTES:], _tag(self._hop, raw[:n - TAG_BYTES])):
             return None
         obj = _unpack(head)
-        if type(obj) is list and len(obj) >= 5:
-            kind, uav_id, flight, tick, t_ns = obj[0], obj[1], obj[2], obj[3], obj[4]
-            if type(kind) is int and _FAST_LINK.get(kind) == link and type(flight) is int \
-                    and 0 <= flight <= MAX_FLIGHT_ID and flight == self.flight_id \
-                    and type(uav_id) is str and len(uav_id) <= 128 \
-                    and type(tick) is int and 0 <= tick <= MAX_TICK \
-                    and type(t_ns) is int and 0 <= t_ns <= MAX_T_NS:
-                return _TYPES[kind].from_body(Header(uav_id, tick, t_ns), obj[5:])
+        if _quick_head(obj) and _FAST_LINK.get(obj[0]) == link and obj[2] == self.flight_id:
+            return _TYPES[obj[0]].from_body(Header(obj[1], obj[3], obj[4]), obj[5:])
         return self._tail(obj, link)
 
     def _tail(self, obj: Any, link: int) -> Message:
@@ -607,8 +623,7 @@ class Codec:
         another flight's) of a packet that carries a valid hop tag.  The sender's tag is
         not its to check, and the body it leaves unread: what a hop-key holder signed is
         forwarded for the receiver to refuse if it is malformed."""
-        if self._links is not None and len(raw) >= _FAST_MIN and raw[1] == _SIGNED_HOP \
-                and len(raw) <= MAX_PACKET_BYTES and raw[0] == SCHEMA_VERSION:
+        if self._one_pass(raw):
             return self._decode_hop_fast(raw)
         return self._decode_hop(raw)
 
@@ -616,20 +631,12 @@ class Codec:
         """:meth:`_decode_hop` of a signed, hop-tagged packet in one pass, in its order and
         with its refusals (tested): CRC, hop tag, then the array, parsed once."""
         n = len(raw)
-        end = n - _FAST_MIN + 7
-        head = raw[:end - 4]
-        if zlib.crc32(head) != int.from_bytes(raw[end - 4:end], "big"):
-            raise DecodeError("bad_crc")
+        head, _ = _fast_crc(raw)
         if not hmac.compare_digest(raw[n - TAG_BYTES:], _tag(self._hop, raw[:n - TAG_BYTES])):
             raise DecodeError("bad_mac", "hop tag")
         obj = _unpack(head)
-        if type(obj) is list and len(obj) >= 5:
-            kind, uav_id, flight, tick, t_ns = obj[0], obj[1], obj[2], obj[3], obj[4]
-            if type(kind) is int and kind in _TYPES and type(flight) is int \
-                    and 0 <= flight <= MAX_FLIGHT_ID and type(uav_id) is str \
-                    and len(uav_id) <= 128 and type(tick) is int and 0 <= tick <= MAX_TICK \
-                    and type(t_ns) is int and 0 <= t_ns <= MAX_T_NS:
-                return HopHead(_TYPES[kind], uav_id, tick, t_ns, flight)
+        if _quick_head(obj):
+            return HopHead(_TYPES[obj[0]], obj[1], obj[3], obj[4], obj[2])
         cls, h, flight, _ = _check_head(obj)
         return HopHead(cls, h.uav_id, h.tick, h.t_ns, flight)
 
@@ -642,7 +649,7 @@ class Codec:
         return _hop_head(p.head)
 
     def _check(self, msg: Message, flight: int, link: int) -> None:
-        if self.keys is not None and ROLE_IDS[SENDER[msg.KIND]] != link:
+        if self.keys is not None and _LINK_ID[msg.KIND] != link:
             raise DecodeError("wrong_sender", f"{type(msg).__name__} signed by "
                               f"{ROLES.get(link)}")
         if flight != self.flight_id:
