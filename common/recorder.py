@@ -74,7 +74,8 @@ class Recorder:
                  metadata: dict[str, dict[str, str]] | None = None,
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
                  announce: bool = True, time_origin_ns: int = 0,
-                 lossless: bool = False, compression: str = COMPRESSION) -> None:
+                 lossless: bool = False, compression: str = COMPRESSION,
+                 lossless_wait_s: float = LOSSLESS_WAIT_S) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
         self.node = node
@@ -82,6 +83,7 @@ class Recorder:
         # MAX_PENDING the caller waits for the writer, now at a normal share of the CPU,
         # instead of dropping; a real-time node never waits (it drops and counts)
         self.lossless = lossless
+        self.lossless_wait_s = lossless_wait_s
         self.gave_up = False      # lossless, but its writer did not catch up in time
         # added to every log time: virtual times (k*Ts in lockstep) start at the flight's
         # real start, not at 1970; 0 in real time, where log times are the wall clock
@@ -147,7 +149,7 @@ class Recorder:
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
-        lossless (then at most LOSSLESS_WAIT_S, once: see _catch_up)."""
+        lossless (then at most lossless_wait_s, once: see _catch_up)."""
         if self.error is not None or self._w < 0:   # writer gone or closed: counted only
             self.lost += 1
             return
@@ -172,11 +174,11 @@ class Recorder:
 
     def _catch_up(self) -> bool:
         """Lossless: wait, the writer at a normal CPU share, until half the backlog is sent
-        (True).  A writer that does not get there within LOSSLESS_WAIT_S (stopped, hung, or
+        (True).  A writer that does not get there within lossless_wait_s (stopped, hung, or
         starved where leaving SCHED_IDLE is not permitted) makes this recorder lossy from
         then on: its drops are counted and named in the file (False)."""
         _foreground(self._proc.pid)
-        end = time.monotonic() + LOSSLESS_WAIT_S
+        end = time.monotonic() + self.lossless_wait_s
         while self.error is None and time.monotonic() < end:
             self._flush(block=False)
             if len(self._buf) < MAX_PENDING // 2:
@@ -241,7 +243,7 @@ class Recorder:
             said = [self.error] if self.error else []
             if self.dropped:
                 said.append(f"{self.dropped} messages dropped (the writer could not keep up"
-                            + (f" within {LOSSLESS_WAIT_S:g} s" if self.gave_up else "") + ")")
+                            + (f" within {self.lossless_wait_s:g} s" if self.gave_up else "") + ")")
             if self.lost or self.lost_bytes:
                 said.append(f"{self.lost} messages and {self.lost_bytes} unsent bytes not "
                             "recorded after it")

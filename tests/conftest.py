@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+
 import pytest
 
 from cloudwing.common.airframe import Airframe, load_airframe
@@ -22,3 +25,28 @@ def trim(airframe: Airframe) -> Trim:
 @pytest.fixture(scope="session")
 def models(airframe: Airframe, trim: Trim) -> tuple[LinearModel, LinearModel]:
     return linearise(airframe, trim, Ts_s=0.02, altitude_form="paper")
+
+
+RT_NICE = -10    # a real-time flight's nodes against the other worker's tests: ~9:1 weight
+
+
+@pytest.fixture(autouse=True)
+def _realtime_before_the_rest(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A ``realtime`` test's nodes (children of this worker's thread, which they inherit
+    its nice value from) take the CPU before the other worker's lockstep and in-process
+    tests: their checks depend on meeting the clock, the others' only on finishing.  On a
+    CI run a real-time failover once saw 62 of its last 100 control packets late while
+    the other worker flew.  Without CAP_SYS_NICE nothing changes."""
+    if request.node.get_closest_marker("realtime") is None:
+        yield
+        return
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, before + RT_NICE)
+    except PermissionError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)

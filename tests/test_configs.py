@@ -68,8 +68,13 @@ import cloudwing.deploy.cli.main as m
 assert m.__file__.startswith({str(site)!r}), m.__file__
 sys.exit(m.main(sys.argv[1:]))
 """
+    # numba keys its cache on the kernels' file paths, so the wheel's copy would compile
+    # every kernel afresh (about a minute of this test); the compiled kernels are flown
+    # by the rest of the suite, the wheel's check is of its files and imports
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+
     def run(*argv: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-c", probe, *argv], cwd=tmp_path,
+        return subprocess.run([sys.executable, "-c", probe, *argv], cwd=tmp_path, env=env,
                               capture_output=True, text=True, timeout=300)
     listing = run("configs")
     assert listing.returncode == 0, listing.stderr[-2000:]

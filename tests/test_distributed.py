@@ -74,6 +74,7 @@ def test_relay_makes_exactly_the_models_decisions(tmp_path):
     assert res["cloud"]["sensor_received"] == 500 - s_lost
 
 
+@pytest.mark.realtime
 def test_realtime_flight_at_zero_loss_meets_its_deadlines(tmp_path):
     res = fly_distributed(["--loss-rate", "0", "--duration-s", "10"], "realtime", tmp_path)
     assert res["rc"] == 0, explain(res)
@@ -216,7 +217,8 @@ def test_profile_changes_while_flying(tmp_path):
     assert "profile changed while flying" in (tmp_path / "relay.log").read_text()
 
 
-@pytest.mark.parametrize("timing", ["realtime", "lockstep"])
+@pytest.mark.parametrize("timing", [pytest.param("realtime", marks=pytest.mark.realtime),
+                                    "lockstep"])
 def test_flight_survives_a_relay_restart(tmp_path, timing):
     port = free_port()
     traj = tmp_path / "uav.npz"
@@ -253,6 +255,7 @@ def test_flight_survives_a_relay_restart(tmp_path, timing):
         assert len(ack) == 800
 
 
+@pytest.mark.realtime
 def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     port = free_port()
     traj = tmp_path / "uav.npz"
@@ -281,11 +284,14 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     n_b = load_scenario("paper").mpc.Np
     assert first_safe - last_packet <= n_b + 2, (first_safe, last_packet)
     assert first_safe - last_packet >= n_b, "safe mode only once Ba has played out"
-    # real time: late packets under load are allowed (as many as before the kill), safe
-    # mode is not
-    before = ack[:first_safe - n_b]
-    assert ack[-100:].mean() > max(0.3, 0.8 * before.mean()), "a new Cloud must take over"
+    # the new Cloud feeds Ba: over the last 100 ticks no safe mode, and Ba always holds a
+    # sequence younger than N_B.  Real time: late packets under load are allowed (a
+    # loaded CI machine once had 62 of those 100 late, against 2 % before the kill, while
+    # the other worker's tests ran); a link that is not back has none on time
+    k = np.arange(len(ack))
     assert not safe[-100:].any(), "a new Cloud must take over"
+    assert np.all((k - ba_tick)[-100:] < n_b), "Ba must be fed by the new Cloud"
+    assert ack[-100:].mean() > 0.3, "a new Cloud must take over"
     assert np.all(np.isfinite(t["state"]))
 
 

@@ -65,11 +65,14 @@ def test_lockstep_failover_changes_nothing_in_the_flight(tmp_path):
     assert float(np.max(np.abs(state - sim_states("bernoulli30", 4, 30.0)))) == 0.0
 
 
+@pytest.mark.realtime
 @pytest.mark.zenoh
 @pytest.mark.slow
 @pytest.mark.parametrize("kill", [True, False])
 def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
-    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0, "t =   5.0 s" if kill else None)
+    # a standby that never takes over: 8 s of flight show it as well as 20
+    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0 if kill else 8.0,
+                                  "t =   5.0 s" if kill else None)
     e = uav["epochs"]
     n_b = load_scenario("paper").mpc.buffer_length or load_scenario("paper").mpc.Np
     assert uav["safe_mode_ticks"] == 0, uav
@@ -89,12 +92,13 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
     assert abs(ref - lone) <= 0.05 * lone, (ref, lone)
 
 
+@pytest.mark.realtime
 @pytest.mark.zenoh
 @pytest.mark.slow
 def test_a_standby_whose_own_link_drops_does_not_take_over(tmp_path):
     """Paused past its lease, the standby sees every token go at once: that is its own
     link, not the primary's death; the primary keeps command."""
-    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 15.0, "t =   5.0 s",
+    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 11.0, "t =   5.0 s",
                                   pause_standby=True)
     assert set(uav["epochs"]) == {"0"}, uav["epochs"]
     assert sb["took_over_at_tick"] is None and sb["published"] == 0, sb

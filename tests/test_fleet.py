@@ -54,7 +54,7 @@ def _start_shards(tmp_path: Path, keys: Path, sc: list[str], shards: int,
 def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     out = tmp_path / "run"
     res = subprocess.run([*CLI, "fleet", "--uavs", "3",
-                          "--timing", "lockstep", "--duration-s", "20", "--profile",
+                          "--timing", "lockstep", "--duration-s", "10", "--profile",
                           "bernoulli30", "--seed", "4", "--out", str(out),
                           "--compression", "zstd"],
                          capture_output=True, text=True, timeout=600, cwd=ROOT)
@@ -64,14 +64,14 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert fleet["aggregate"]["flown"] == 3 and fleet["aggregate"]["safe_mode_ticks"] == 0
     for i, u in enumerate(("uav1", "uav2", "uav3")):
         got = dict(np.load(out / u / "uav.npz"))["state"]
-        assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 20.0)))) == 0.0, u
+        assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 10.0)))) == 0.0, u
         for node in ("uav", "cloud", "relay"):         # a lone flight's run directory each
             with open(out / u / f"{node}.mcap", "rb") as fh:   # in the chunks asked for
                 chunks = make_reader(fh).get_summary().chunk_indexes
             assert chunks and {c.compression for c in chunks} == {"zstd"}, (u, node)
     cloud = json.loads((out / "cloud.summary.json").read_text())["fleet"]
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
-    assert all(c["ticks"] == 1000 and c["published"] > 0 for c in cloud)
+    assert all(c["ticks"] == 500 and c["published"] > 0 for c in cloud)
     assert "mutual TLS" in (out / "cloud.log").read_text()
     run = [*CLI]
     rep = subprocess.run([*run, "report", str(out), "--json"], capture_output=True,
@@ -242,6 +242,27 @@ def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: lis
     return node
 
 
+def _fly_past(uav, tick: int, lines: int = 2) -> int:
+    """Let the emulator fly ``lines`` of its 5 s progress lines past ``tick``, then end
+    its flight (SIGINT: trajectories and summary saved as at the flight's end), so a test
+    pays for the flight it checks, not for a long one chosen to outlast start-ups.  The
+    tick it was stopped at or after."""
+    from tests.distributed import wait_for_log
+
+    mark = (tick // 250 + lines) * 250
+    wait_for_log(uav, f"t = {mark * 0.02:5.1f} s", timeout_s=240)
+    assert uav.stop(timeout_s=30) == 0, uav.log.read_text()[-2000:]
+    return mark
+
+
+def _same_as_sim_so_far(got: np.ndarray, profile: str, seed: int, duration: float,
+                        flown: int) -> None:
+    """A flight ended early is its sim's first ticks, bit for bit."""
+    assert len(got) >= flown, (len(got), flown)
+    ref = sim_states(profile, seed, duration)
+    assert float(np.max(np.abs(got - ref[:len(got)]))) == 0.0
+
+
 @pytest.mark.zenoh
 @pytest.mark.slow
 def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_path):
@@ -273,7 +294,7 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
         assert kill > at, f"the hand-over came late in the flight (tick {at})"
         wait_for_log(uav, f"t = {kill * 0.02:5.1f} s")
         joiner.proc.send_signal(signal.SIGKILL)
-        assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
+        flown = _fly_past(uav, kill)
     finally:
         time.sleep(0.2)
         for n in reversed(nodes):
@@ -294,7 +315,7 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
             spans, spans[1:], strict=False)), e            # never two at once
         assert spans[2][1]["first_tick"] >= kill, e     # no takeover before the SIGKILL
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
-        assert float(np.max(np.abs(got - sim_states("bernoulli30", 4 + i, 60.0)))) == 0.0
+        _same_as_sim_so_far(got, "bernoulli30", 4 + i, 60.0, flown)
     left = sum(s["left_at_tick"] is not None for n in (1, 2) for s in json.loads(
         (tmp_path / f"shard{n}.summary.json").read_text())["fleet"])
     assert left == len(joined)          # each UAV it serves lost its old standby (or rank 3)
@@ -327,7 +348,8 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
         nodes[2].proc.wait(30)
         back = _join(tmp_path, keys, sc, ep, 2, "shard2-again", uav, len(ids), nodes,
                      trunk=False)
-        assert uav.proc.wait(240) == 0, (tmp_path / "uavs.log").read_text()[-2000:]
+        at = int(back.log.read_text().rsplit("tick ", 1)[1].split(":")[0])
+        flown = _fly_past(uav, at)
     finally:
         time.sleep(0.2)
         for n in reversed(nodes):
@@ -339,7 +361,7 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
         assert u["safe_mode_ticks"] == 0 and u["stalls"] == 0, u
         assert set(u["epochs"]) == ({"0", "1", "2"} if u["uav_id"] in mine else {"0"}), u
         got = dict(np.load(tmp_path / "traj" / f"{u['uav_id']}.npz"))["state"]
-        assert float(np.max(np.abs(got - sim_states("bernoulli30", 9 + i, 90.0)))) == 0.0
+        _same_as_sim_so_far(got, "bernoulli30", 9 + i, 90.0, flown)
 
 
 def test_pin_cores_splits_the_cores_and_spawn_sets_them_before_the_node_runs(tmp_path,

@@ -261,6 +261,14 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     assert UNFINISHED_META not in read_metadata(tmp_path / "cloud.mcap")   # it was stopped
 
 
+def _readable(path: Path) -> int:
+    """Messages a reader gets from a file still being written (0 while its head is not)."""
+    try:
+        return sum(1 for _ in iter_file(path))
+    except Exception:        # a chunk still being written: not readable yet
+        return 0
+
+
 @pytest.mark.slow    # a real writer process, 2.6 s of writing and waiting by design
 def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     """SIGKILL the writer process itself: no footer, no summary, still readable."""
@@ -278,8 +286,13 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
         k += 1
         time.sleep(0.001)
     rec._flush(block=True)
-    # > flush_every_s + NAP_S (and slack for a loaded machine): everything sent is in a chunk
-    time.sleep(1.0)
+    # the writer closes its chunk by itself (flush_every_s + NAP_S after its last close,
+    # once it gets the CPU: it runs SCHED_IDLE, and on a CI machine busy with other tests
+    # a fixed 1 s wait once saw 1105 of 1588 messages): kill it once the file holds all
+    end = time.monotonic() + 60
+    while _readable(tmp_path / "k.mcap") < k:
+        assert time.monotonic() < end, "the writer never closed its chunk by itself"
+        time.sleep(0.1)
     os.kill(rec._proc.pid, signal.SIGKILL)
     rec._proc.wait(5)
     rec.close()
@@ -339,26 +352,25 @@ def test_a_lossless_recorder_waits_and_a_lossy_one_names_its_drops(tmp_path):
     """A newcomer's check: `sim --duration-s 300 --mcap` dropped a third of its messages
     (the in-process flight outruns the writer), and report then judged the flight by
     the gap.  A lossless recorder (sim, lockstep nodes) waits for its writer instead, but
-    at most LOSSLESS_WAIT_S (a writer stopped for longer makes it drop); a real-time one
-    drops at once; a file with drops says how many (metadata recorder_dropped)."""
+    at most lossless_wait_s (a writer stopped for longer makes it drop); a real-time one
+    drops at once; a file with drops says how many (metadata recorder_dropped).
+
+    The waits are the test's, not LOSSLESS_WAIT_S: a writer that was stopped for 0.25 s
+    is given 30 s to catch up (on a loaded CI machine 8 MB took it more than the default
+    1 s once), and one stopped for 3 s is given 0.5 s, so neither outcome rests on the
+    machine's speed."""
     import os
     import signal
     import threading
 
-    from cloudwing.common.recorder import (
-        DROPPED_META,
-        LOSSLESS_WAIT_S,
-        MAX_PENDING,
-        Recorder,
-        read_metadata,
-    )
+    from cloudwing.common.recorder import DROPPED_META, MAX_PENDING, Recorder, read_metadata
 
     blob = {"pad": "x" * 4000}
     n = 2 * MAX_PENDING // 4000                 # twice what may wait for the writer
-    for i, (lossless, stop_s) in enumerate(((True, LOSSLESS_WAIT_S / 4), (False, 1.0),
-                                             (True, 3 * LOSSLESS_WAIT_S))):
+    for i, (lossless, stop_s, wait_s) in enumerate(((True, 0.25, 30.0), (False, 1.0, 30.0),
+                                                    (True, 3.0, 0.5))):
         path = tmp_path / f"{i}.mcap"
-        rec = Recorder(path, "t", announce=False, lossless=lossless)
+        rec = Recorder(path, "t", announce=False, lossless=lossless, lossless_wait_s=wait_s)
         rec.signal("/x", {"type": "object"})
         os.kill(rec._proc.pid, signal.SIGSTOP)  # a writer that cannot keep up at all
         wake = threading.Timer(stop_s, os.kill, (rec._proc.pid, signal.SIGCONT))

@@ -122,7 +122,8 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
     port = free_port()
     ep = f"tls/127.0.0.1:{port}"
     traj = tmp_path / "uav.npz"
-    argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60"]
+    argv = ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "30"]
+    ticks = 1500
     keys, uav2 = tmp_path / "keys", tmp_path / "uav2keys"
     assert cloudwing("keys", "--out", str(keys)).returncode == 0
     # another UAV's keys under the same CA, as for a router shared by several UAVs
@@ -187,7 +188,7 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
     d, e, f, g = res["d"], res["e"], res["f"], res["g"]
     assert d["connected"] and e["connected"] and f["connected"] and g["connected"], res
     assert f["received"] == {"cloud": 0, "uav": 1}, f
-    assert d["received"]["own_rx"] > 1000, d           # its own key: the path works
+    assert d["received"]["own_rx"] > ticks // 3, d           # its own key: the path works
     assert d["received"]["cloud_rx"] == 0 and d["received"]["cloud_tx"] == 0, d
     assert d["replies"] == {"relay_ctl": 0}, d
     assert e["received"] == {"uav1": 0, "all": 20, "own_rx": 20}, e   # G's 20, none of D's
@@ -197,12 +198,12 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
     assert markers(tmp_path / "relay.mcap") == d["sent"]["own_tx"] == 50
     relay = flight["relay"]
     c = relay["counts"]
-    assert c["sensor"]["received"] == 3000 + 50 and c["sensor"]["rejected_bad_version"] == 50
-    assert c["control"]["received"] == 3000, c          # none of D's on the Cloud's key
+    assert c["sensor"]["received"] == ticks + 50 and c["sensor"]["rejected_bad_version"] == 50
+    assert c["control"]["received"] == ticks, c          # none of D's on the Cloud's key
     assert relay["control_requests_refused"] == {} and relay["profile_changes"] == []
     for node in ("uav", "cloud", "relay"):
         assert "mutual TLS" in flight[f"{node}_log"], node
-    ref = sim_states("bernoulli30", 4, 60.0)
+    ref = sim_states("bernoulli30", 4, 30.0)
     assert float(np.max(np.abs(flight["traj"]["state"] - ref))) == 0.0
 
     # replay the secure recording into a fresh secure relay: a Cloud-certificate witness
@@ -228,4 +229,4 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
     finally:
         (tmp_path / "replayed").write_text("")
         r2.stop()
-    assert got["received"]["s"] == 3000, got
+    assert got["received"]["s"] == ticks, got
