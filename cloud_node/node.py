@@ -109,8 +109,10 @@ class CloudNodeSettings:
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
 DRAIN = 256           # arrivals taken in one burst before the flights they touched fly
 # a standby acts on the primary's absence only after this, and only if it still sees the
-# UAV and the relay: its own link's loss takes every token away at once (issue #10 review)
-TAKEOVER_GRACE_NS = 100_000_000
+# UAV and the relay: its own link's loss takes every token away at once (issue #10 review).
+# 3 ticks: with the detection of the death (a loaded CI machine: up to about 5 ticks) and
+# the next tick it stays within N_B = 10; 0.1 s (5 ticks) once gave 11 there
+TAKEOVER_GRACE_NS = 60_000_000
 TIMERS = ("takeover", "reask", "resend_done", "done_timeout")   # CloudFlight.on_<name>
 
 def _printable(text: str) -> str:

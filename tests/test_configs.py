@@ -70,7 +70,8 @@ sys.exit(m.main(sys.argv[1:]))
 """
     # numba keys its cache on the kernels' file paths, so the wheel's copy would compile
     # every kernel afresh (about a minute of this test); the compiled kernels are flown
-    # by the rest of the suite, the wheel's check is of its files and imports
+    # by the rest of the suite, the wheel's check is of its files and imports (a fault
+    # that shows only when numba compiles from the wheel's location would go unseen)
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
 
     def run(*argv: str) -> subprocess.CompletedProcess:

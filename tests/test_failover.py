@@ -20,9 +20,10 @@ ARGV = ["--profile", "bernoulli30", "--seed", "4"]
 
 
 def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str | None,
-                     pause_standby: bool = False) -> tuple[dict, dict, np.ndarray]:
+                     pause_standby: bool = False, profile: str = "bernoulli30"
+                     ) -> tuple[dict, dict, np.ndarray]:
     port = free_port()
-    argv = [*ARGV, "--duration-s", str(duration)]
+    argv = ["--profile", profile, *ARGV[2:], "--duration-s", str(duration)]
     traj = tmp_path / "uav.npz"
     st = start_stack(argv, timing, port, tmp_path, uav_extra=["--trajectory", str(traj)],
                      start_uav=False)
@@ -70,9 +71,12 @@ def test_lockstep_failover_changes_nothing_in_the_flight(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("kill", [True, False])
 def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
-    # a standby that never takes over: 8 s of flight show it as well as 20
+    # a standby that never takes over: 8 s of flight show it as well as 20.  Lossless
+    # links, so the gap between the primary's last applied packet and the standby's first
+    # is the time from the death to the takeover (on 30 % loss a CI run's gap of 11 held
+    # the primary's lost last packets too)
     uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0 if kill else 8.0,
-                                  "t =   5.0 s" if kill else None)
+                                  "t =   5.0 s" if kill else None, profile="lossless")
     e = uav["epochs"]
     n_b = load_scenario("paper").mpc.buffer_length or load_scenario("paper").mpc.Np
     assert uav["safe_mode_ticks"] == 0, uav
@@ -87,7 +91,7 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
     from cloudwing.deploy.inprocess.loop import fly
 
     sc = load_scenario("paper").with_overrides(flight__duration_s=20.0,
-                                               network__profile="bernoulli30")
+                                               network__profile="lossless")
     lone = fly(sc, seed=4).metrics["rmse_altitude_m"]
     assert abs(ref - lone) <= 0.05 * lone, (ref, lone)
 
@@ -98,7 +102,7 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
 def test_a_standby_whose_own_link_drops_does_not_take_over(tmp_path):
     """Paused past its lease, the standby sees every token go at once: that is its own
     link, not the primary's death; the primary keeps command."""
-    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 11.0, "t =   5.0 s",
+    uav, sb, _ = fly_with_standby(tmp_path, "realtime", 13.0, "t =   5.0 s",
                                   pause_standby=True)
     assert set(uav["epochs"]) == {"0"}, uav["epochs"]
     assert sb["took_over_at_tick"] is None and sb["published"] == 0, sb

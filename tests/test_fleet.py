@@ -257,10 +257,11 @@ def _fly_past(uav, tick: int, lines: int = 2) -> int:
 
 def _same_as_sim_so_far(got: np.ndarray, profile: str, seed: int, duration: float,
                         flown: int) -> None:
-    """A flight ended early is its sim's first ticks, bit for bit."""
-    assert len(got) >= flown, (len(got), flown)
-    ref = sim_states(profile, seed, duration)
-    assert float(np.max(np.abs(got - ref[:len(got)]))) == 0.0
+    """A flight ended early is its sim's first ticks, bit for bit.  (Stopped early, it is
+    checked for safe mode, stalls and epochs only so far: 250-500 ticks past the event.)"""
+    assert flown <= len(got) <= duration / 0.02, (len(got), flown)
+    ref = sim_states(profile, seed, len(got) * 0.02)
+    assert ref.shape == got.shape and float(np.max(np.abs(got - ref))) == 0.0
 
 
 @pytest.mark.zenoh

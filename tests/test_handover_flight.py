@@ -248,7 +248,8 @@ def test_a_state_with_a_bad_change_is_refused_at_both_ends_and_nothing_moves():
 
 def test_a_slow_answer_leaves_no_gap_in_the_commanders_token():
     """The commander steps down at T but holds its token until the joiner says it flies:
-    an answer that takes longer than a standby's 0.1 s grace makes nobody take over."""
+    an answer that takes longer than a standby's grace (TAKEOVER_GRACE_NS) makes nobody
+    take over."""
     fleet = Fleet()
     fleet.reply_delay_s = 0.15
     states, taken = fly(fleet, 250, {100: lambda fl: fl.add(join="primary")})

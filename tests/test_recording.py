@@ -261,15 +261,17 @@ def test_sigkill_leaves_a_readable_file(tmp_path):
     assert UNFINISHED_META not in read_metadata(tmp_path / "cloud.mcap")   # it was stopped
 
 
-def _readable(path: Path) -> int:
-    """Messages a reader gets from a file still being written (0 while its head is not)."""
+def _readable(path: Path, why: list[str]) -> int:
+    """Messages a reader gets from a file still being written (0 while its head is not;
+    the reader's complaint then goes to ``why``, for the test's message)."""
     try:
         return sum(1 for _ in iter_file(path))
-    except Exception:        # a chunk still being written: not readable yet
+    except Exception as exc:        # a chunk still being written: not readable yet
+        why[:] = [repr(exc)]
         return 0
 
 
-@pytest.mark.slow    # a real writer process, 2.6 s of writing and waiting by design
+@pytest.mark.slow    # a real writer process, 2 s of writing, then waiting for its chunk
 def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     """SIGKILL the writer process itself: no footer, no summary, still readable."""
     import os
@@ -289,9 +291,9 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     # the writer closes its chunk by itself (flush_every_s + NAP_S after its last close,
     # once it gets the CPU: it runs SCHED_IDLE, and on a CI machine busy with other tests
     # a fixed 1 s wait once saw 1105 of 1588 messages): kill it once the file holds all
-    end = time.monotonic() + 60
-    while _readable(tmp_path / "k.mcap") < k:
-        assert time.monotonic() < end, "the writer never closed its chunk by itself"
+    end, why = time.monotonic() + 60, []
+    while _readable(tmp_path / "k.mcap", why) < k:
+        assert time.monotonic() < end, f"the writer never closed its chunk by itself {why}"
         time.sleep(0.1)
     os.kill(rec._proc.pid, signal.SIGKILL)
     rec._proc.wait(5)
