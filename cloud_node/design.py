@@ -64,7 +64,7 @@ def loss_strategy(sc: Scenario) -> LossStrategy:
     """N_B: N_p (or ``mpc.buffer_length``) for the MPC, 1 for hold-input, 2 for zero-input
     (u(k), then trim).  The one place this is decided; the report reads it too."""
     law, strategy = CONTROLLER_LAWS[sc.controller]
-    n_b = {"predictive": sc.mpc.buffer_length or sc.mpc.Np, "hold": 1, "zero": 2}[strategy]
+    n_b = {"predictive": sc.mpc.n_b, "hold": 1, "zero": 2}[strategy]
     return LossStrategy(sc.controller, law, strategy, n_b)
 
 

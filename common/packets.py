@@ -439,12 +439,8 @@ def _unpack(head: bytes) -> Any:
         raise DecodeError("not_msgpack", type(exc).__name__) from None
 
 
-def _head(head: bytes) -> tuple[type, Header, int, list[Any]]:
-    """The message array unpacked, its kind, header and flight id checked; the body not."""
-    return _check_head(_unpack(head))
-
-
 def _check_head(obj: Any) -> tuple[type, Header, int, list[Any]]:
+    """A parsed message array's kind, header and flight id checked; the body not."""
     if not isinstance(obj, list) or len(obj) < 5:
         raise DecodeError("bad_field", "not a message array")
     kind = obj[0]
@@ -458,12 +454,21 @@ def _check_head(obj: Any) -> tuple[type, Header, int, list[Any]]:
 
 
 def _parse(head: bytes) -> tuple[Message, int]:
-    cls, h, flight, obj = _head(head)
+    return _message(_unpack(head))
+
+
+def _message(obj: Any) -> tuple[Message, int]:
+    """(message, flight id) of a parsed array, header and body checked."""
+    cls, h, flight, _ = _check_head(obj)
     return cls.from_body(h, obj[5:]), flight
 
 
 def _hop_head(head: bytes) -> HopHead:
-    cls, h, flight, _ = _head(head)
+    return _hop_of(_unpack(head))
+
+
+def _hop_of(obj: Any) -> HopHead:
+    cls, h, flight, _ = _check_head(obj)
     return HopHead(cls, h.uav_id, h.tick, h.t_ns, flight)
 
 
@@ -525,7 +530,7 @@ class Codec:
         self.hop = None if keys is None else keys.get("hop")
         self._prep = {} if keys is None else {r: _prepare(k) for r, k in keys.items()}
         self._hop = self._prep.get("hop")
-        # the sender keys by link id, as _decode looks them up, for the one-pass decode
+        # the sender keys by link id (the wire's byte), for both decodes
         self._links = tuple(self._prep.get(ROLES.get(link, "")) for link in range(256))
 
     @property
@@ -591,8 +596,7 @@ class Codec:
     def _tail(self, obj: Any, link: int) -> Message:
         """What :meth:`_decode` does once both tags of a signed, hop-tagged packet are
         good: the array's checks, the body's, the kind's and the flight's."""
-        cls, h, flight, _ = _check_head(obj)
-        msg = cls.from_body(h, obj[5:])
+        msg, flight = _message(obj)
         if msg.KIND not in HOP_KINDS:
             raise DecodeError("bad_field", f"a hop tag on a {type(msg).__name__}")
         self._check(msg, flight, link)
@@ -603,7 +607,7 @@ class Codec:
         if self.keys is not None:
             if p.tag is None:
                 raise DecodeError("unsigned")
-            key = self._prep.get(ROLES.get(p.link, ""))
+            key = self._links[p.link]
             if key is None:
                 raise DecodeError("bad_mac", f"no key for link id {p.link}")
             if not hmac.compare_digest(p.tag, _tag(key, raw[:p.signed_end])):
@@ -637,8 +641,7 @@ class Codec:
         obj = _unpack(head)
         if _quick_head(obj):
             return HopHead(_TYPES[obj[0]], obj[1], obj[3], obj[4], obj[2])
-        cls, h, flight, _ = _check_head(obj)
-        return HopHead(cls, h.uav_id, h.tick, h.t_ns, flight)
+        return _hop_of(obj)
 
     def _decode_hop(self, raw: bytes) -> HopHead:
         p = _split(raw)

@@ -156,6 +156,11 @@ class MpcSettings:
     buffer_length: int | None = setting(None, "N_B: sequence length sent and buffered; "
                                         "none = Np (eq. (10))", min=1, max=200)
 
+    @property
+    def n_b(self) -> int:
+        """N_B of the predictive strategy: buffer_length, or Np (eq. (10))."""
+        return self.buffer_length or self.Np
+
     def validate(self, source: str, prefix: str) -> None:
         if self.Nc > self.Np:
             raise ConfigError(source, f"{prefix}.Nc",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterator
 
@@ -37,16 +38,14 @@ def _realtime_before_the_rest(request: pytest.FixtureRequest) -> Iterator[None]:
     tests: their checks depend on meeting the clock, the others' only on finishing.  On a
     CI run a real-time failover once saw 62 of its last 100 control packets late while
     the other worker flew.  Without CAP_SYS_NICE nothing changes."""
-    if request.node.get_closest_marker("realtime") is None:
-        yield
-        return
     before = os.getpriority(os.PRIO_PROCESS, 0)
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, before + RT_NICE)
-    except PermissionError:
-        yield
-        return
+    raised = False
+    if request.node.get_closest_marker("realtime") is not None:
+        with contextlib.suppress(PermissionError):
+            os.setpriority(os.PRIO_PROCESS, 0, before + RT_NICE)
+            raised = True
     try:
         yield
     finally:
-        os.setpriority(os.PRIO_PROCESS, 0, before)
+        if raised:
+            os.setpriority(os.PRIO_PROCESS, 0, before)

@@ -281,8 +281,7 @@ def test_cloud_loss_triggers_safe_mode_and_a_new_cloud_resumes(tmp_path):
     first_safe = int(np.argmax(safe))
     assert safe.any(), "the UAV never entered safe mode"
     last_packet = int(ba_tick[first_safe])
-    mpc = load_scenario("paper").mpc
-    n_b = mpc.buffer_length or mpc.Np
+    n_b = load_scenario("paper").mpc.n_b
     assert first_safe - last_packet <= n_b + 2, (first_safe, last_packet)
     assert first_safe - last_packet >= n_b, "safe mode only once Ba has played out"
     # the new Cloud feeds Ba: over the last 100 ticks no safe mode, and Ba always holds a

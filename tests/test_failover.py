@@ -16,14 +16,14 @@ from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
 from tests.distributed import explain, wait_for_log
 from tests.test_distributed import sim_states
 
-ARGV = ["--profile", "bernoulli30", "--seed", "4"]
+SEED = ["--seed", "4"]
 
 
 def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str | None,
                      pause_standby: bool = False, profile: str = "bernoulli30"
                      ) -> tuple[dict, dict, np.ndarray]:
     port = free_port()
-    argv = ["--profile", profile, *ARGV[2:], "--duration-s", str(duration)]
+    argv = ["--profile", profile, *SEED, "--duration-s", str(duration)]
     traj = tmp_path / "uav.npz"
     st = start_stack(argv, timing, port, tmp_path, uav_extra=["--trajectory", str(traj)],
                      start_uav=False)
@@ -78,7 +78,7 @@ def test_realtime_failover_within_n_b_ticks_without_safe_mode(tmp_path, kill):
     uav, sb, _ = fly_with_standby(tmp_path, "realtime", 20.0 if kill else 8.0,
                                   "t =   5.0 s" if kill else None, profile="lossless")
     e = uav["epochs"]
-    n_b = load_scenario("paper").mpc.buffer_length or load_scenario("paper").mpc.Np
+    n_b = load_scenario("paper").mpc.n_b
     assert uav["safe_mode_ticks"] == 0, uav
     if not kill:                      # a standby that never takes over sends nothing
         assert set(e) == {"0"}, e

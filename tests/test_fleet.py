@@ -242,6 +242,11 @@ def _join(tmp_path, keys, sc, ep, shard: int, name: str, uav, n: int, nodes: lis
     return node
 
 
+def _last_tick(node) -> int:
+    """The tick of the last ``tick K:`` line in a node's log (its hand-over's)."""
+    return int(node.log.read_text().rsplit("tick ", 1)[1].split(":")[0])
+
+
 def _fly_past(uav, tick: int, lines: int = 2) -> int:
     """Let the emulator fly ``lines`` of its 5 s progress lines past ``tick``, then end
     its flight (SIGINT: trajectories and summary saved as at the flight's end), so a test
@@ -290,7 +295,7 @@ def test_a_shard_joining_in_flight_takes_its_uavs_exactly_and_covers_them(tmp_pa
     try:
         uav, ep = _start_shards(tmp_path, keys, sc, 2, nodes)
         joiner = _join(tmp_path, keys, sc, ep, 3, "shard3", uav, len(took), nodes)
-        at = int(joiner.log.read_text().rsplit("tick ", 1)[1].split(":")[0])   # type: ignore[union-attr]
+        at = _last_tick(joiner)
         kill = min(at // 250 + 2, 10) * 250          # flown on a while (the flight: 3000)
         assert kill > at, f"the hand-over came late in the flight (tick {at})"
         wait_for_log(uav, f"t = {kill * 0.02:5.1f} s")
@@ -349,7 +354,7 @@ def test_a_killed_shard_restarted_with_join_takes_its_share_back(tmp_path):
         nodes[2].proc.wait(30)
         back = _join(tmp_path, keys, sc, ep, 2, "shard2-again", uav, len(ids), nodes,
                      trunk=False)
-        at = int(back.log.read_text().rsplit("tick ", 1)[1].split(":")[0])
+        at = _last_tick(back)
         flown = _fly_past(uav, at)
     finally:
         time.sleep(0.2)
