@@ -11,6 +11,7 @@ import base64
 import json
 import struct
 import time
+from collections.abc import Callable
 from typing import Any
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -27,10 +28,13 @@ def protobuf_class(schema_name: str, schema_b64: str) -> Any:
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
 
-def watch(url: str, topics: list[str], seconds: float, connect_timeout_s: float = 60.0
+def watch(url: str, topics: list[str], seconds: float, connect_timeout_s: float = 60.0,
+          until: Callable[[dict[str, list[tuple[int, Any]]]], bool] | None = None,
           ) -> dict[str, list[tuple[int, Any]]]:
     """(log time ns, decoded message) per topic, received for ``seconds`` after the
-    subscription; retries the connection until the server is up."""
+    subscription, or until ``until(received)`` holds or the server closes; retries the
+    connection until the server is up."""
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     end = time.monotonic() + connect_timeout_s
@@ -71,9 +75,11 @@ def watch(url: str, topics: list[str], seconds: float, connect_timeout_s: float 
         while time.monotonic() < stop:
             try:
                 msg = ws.recv(timeout=max(0.01, stop - time.monotonic()))
-            except TimeoutError:
+            except (TimeoutError, ConnectionClosed):
                 break
             if isinstance(msg, bytes) and msg[:1] == b"\x01":       # message data
                 sub, t_ns = struct.unpack_from("<IQ", msg, 1)
                 out[subs[sub]].append((t_ns, decoders[sub](msg[13:])))
+                if until is not None and until(out):
+                    break
         return out

@@ -31,6 +31,13 @@ VIEW = load_scenario("paper").view
 ORIGIN = (VIEW.origin_lat_deg, VIEW.origin_lon_deg, VIEW.origin_alt_m)
 
 
+def _seen_enough(got: dict[str, list]) -> bool:
+    truth = got["/uav/truth"]
+    return (len(truth) >= 50 and (truth[-1][0] - truth[0][0]) >= 1e9
+            and len(got["/uav/location"]) >= 10
+            and any("t =" in log.message for _, log in got["/log"]))
+
+
 @REAL[0]
 @REAL[1]
 def test_the_live_view_serves_altitude_the_map_and_the_logs(tmp_path):
@@ -39,7 +46,10 @@ def test_the_live_view_serves_altitude_the_map_and_the_logs(tmp_path):
                      tmp_path, uav_extra=["--live-view", str(port), "--no-record"],
                      cloud_extra=["--no-record"], relay_extra=["--no-record"])
     try:
-        got = watch(f"ws://127.0.0.1:{port}", ["/uav/truth", "/uav/location", "/log"], 7.0)
+        # Until a second of flight and a progress line (every 5 s of flight) have come,
+        # bounded by the flight: a slow start-up must not eat the window.
+        got = watch(f"ws://127.0.0.1:{port}", ["/uav/truth", "/uav/location", "/log"], 40.0,
+                    until=_seen_enough)
     finally:
         st.stop()
     truth, fixes, logs = got["/uav/truth"], got["/uav/location"], got["/log"]
