@@ -21,7 +21,9 @@ setup: $(STAMP)
 # the kernels' sources).
 WORKERS ?= 2
 
+# The numba kernels compile once here, not in every node of the first tests at once.
 test: $(STAMP)
+	$(PY) -m cloudwing.deploy.warm
 	$(PY) -m pytest -q -n $(WORKERS)
 
 demo: $(STAMP)

@@ -41,7 +41,7 @@ from cloudwing.cloud_node.handover import (
     next_epoch,
     shard_index,
 )
-from cloudwing.common import wellknown
+from cloudwing.common import kernels, wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.measurement import N_MEASUREMENTS
@@ -927,6 +927,9 @@ class CloudNode:
         self.members = [dataclasses.replace(m, standby=m.standby or s.standby) for m in members]
         self.stop = stop or StopFlag()
         self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
+        if not kernels.is_warm():
+            print("[cloud] compiling the flight kernels (a first run of this version: a minute "
+                  "or two; `cloudwing warm` does it ahead)", file=sys.stderr, flush=True)
         warm = Cloud(self.design, sc, members[0].uav_id)  # every compiled kernel, before tick 0
         warm.on_sensor(0, SensorPacket(members[0].uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
         warm.on_ack(0, 0)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -79,4 +80,32 @@ from numba import njit  # noqa: E402
 if os.environ.get("NUMBA_CACHE_DIR"):
     _config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]   # numba imported before us
 
-__all__ = ["njit", "kernel_digest"]
+
+def _warm_mark() -> Path | None:
+    """The file that says every kernel of these sources is in the cache (written by
+    ``cloudwing warm`` once it has compiled them all), per Python, numba and machine."""
+    import platform
+
+    import numba
+
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    return (Path(d) / f"warm-py{sys.version_info[0]}.{sys.version_info[1]}-numba"
+                      f"{numba.__version__}-{platform.machine()}") if d else None
+
+
+def is_warm() -> bool:
+    """Whether a node may expect to load its kernels, not compile them (a minute each)."""
+    mark = _warm_mark()
+    return mark is not None and mark.exists()
+
+
+def mark_warm() -> None:
+    mark = _warm_mark()
+    if mark is not None:
+        try:
+            mark.touch()
+        except OSError:             # a read-only cache: the nodes compile, as before
+            pass
+
+
+__all__ = ["njit", "kernel_digest", "is_warm", "mark_warm"]

@@ -71,3 +71,35 @@ def test_without_a_home_the_cache_goes_to_the_temporary_directory(tmp_path):
                          text=True, timeout=300, check=True).stdout.strip()
     assert Path(out) == tmp_path / "tmp" / f"cloudwing-numba-{os.getuid()}" / kernel_digest(ROOT)
     assert Path(out).is_dir()
+
+
+def _python(code: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=600)
+
+
+def test_the_warm_mark_lives_in_the_cache_of_these_sources(tmp_path):
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = ("from cloudwing.common import kernels as k; print(k.is_warm()); k.mark_warm(); "
+            "print(k.is_warm())")
+    out = _python(code, env)
+    assert out.returncode == 0 and out.stdout.split() == ["False", "True"], out.stderr
+    assert _python(code, env).stdout.split() == ["True", "True"]
+    assert [p.name.startswith("warm-") for p in tmp_path.iterdir()] == [True]
+
+
+def test_the_warm_up_flights_call_every_kernel_python_calls():
+    """A kernel the warm-up misses compiles in a node while its peers wait (a fresh
+    process: the suite's own flights must not have called it first)."""
+    from cloudwing.deploy.warm import entry_kernels
+
+    entries = {f"{m}.{n}" for m, names in entry_kernels().items() for n in names}
+    for want in ("cloudwing.uav_node.plant.plant_step",
+                 "cloudwing.cloud_node.tick_kernel.sensor_tick",
+                 "cloudwing.cloud_node.lqg._lq_control"):
+        assert want in entries, want            # the finder finds the kernels it should
+    assert "cloudwing.common.smallmat.mul" not in entries     # only kernels call it
+    out = _python("from cloudwing.deploy import warm; warm.fly_warm_cases(); "
+                  "print('missed:', *warm.uncompiled())", dict(os.environ))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["missed:"], out.stdout

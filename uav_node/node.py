@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from cloudwing.common import wellknown
+from cloudwing.common import kernels, wellknown
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.flight_model import PHI, THETA, D
 from cloudwing.common.heap import settle_heap
@@ -74,6 +74,9 @@ class UavNode:
         self.stop = stop or StopFlag()
         af = load_named_airframe(sc.flight.airframe)
         self.uav = UavFrontEnd(af, sc, seed, s.uav_id, lateral)
+        if not kernels.is_warm():
+            print("[uav] compiling the flight kernels (a first run of this version: a minute "
+                  "or two; `cloudwing warm` does it ahead)", file=sys.stderr, flush=True)
         warm = UavFrontEnd(af, sc, seed, s.uav_id, lateral)   # compile every kernel first
         warm.act(0, [], warm.sense(0, 0).t_ns)
         warm.advance()

@@ -30,6 +30,18 @@ def _lazy(module: str, func: str = "run") -> Handler:
 
 
 @register
+def _warm(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("warm", help="compile the flight kernels once, before the nodes start",
+                       description="Compile every numba kernel into the cache, so that a node "
+                       "started by hand loads its kernels at once instead of compiling them for "
+                       "a minute or two while its peers wait (demo, fleet and the tests do this "
+                       "themselves). Nothing to do when the cache is warm.")
+    p.add_argument("--force", action="store_true", help="fly the warm-up flights even if the "
+                   "cache is warm, and name any kernel they did not compile (exit 1)")
+    p.set_defaults(handler=_lazy("cloudwing.deploy.warm"))
+
+
+@register
 def _trim(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("trim", help="solve the steady trim and print the linear models",
                        description="Solve the steady wings-level trim of the airframe, "

@@ -53,6 +53,9 @@ def run_fleet(args: argparse.Namespace) -> int:
     if (keys / "fleet.toml").exists():
         raise ConfigError(str(run_dir), "--out", "holds a fleet run already; choose another")
     make_fleet_dir(keys, ids, keep_ca_key=False)   # issued, then the CA's key forgotten
+    from cloudwing.deploy.warm import ensure_warm
+
+    ensure_warm()                     # once, before the processes that would each compile
     secure = not (args.insecure or args.no_tls)
     port = args.port or free_port()
     ep = endpoint("127.0.0.1", port, secure)

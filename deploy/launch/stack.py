@@ -205,6 +205,9 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
                 uav_log: bool = True) -> Stack:
     """Relay (router on 127.0.0.1:port), then Cloud, then UAV, each a real process; the
     links are mutual TLS unless the flags say --insecure or --no-tls."""
+    from cloudwing.deploy.warm import ensure_warm
+
+    ensure_warm(lambda m: print(m, file=sys.stderr, flush=True))   # once, not in each node
     ep = endpoint("127.0.0.1", port, secure_argv(
         [*sc_argv, *(uav_extra or []), *(cloud_extra or []), *(relay_extra or [])]))
     st = Stack(run_dir)
