@@ -156,6 +156,8 @@ def step_rise(A: np.ndarray, B: np.ndarray, C: np.ndarray, Ts: float,
         u = ctrl(x, u, r)
         x = A @ x + B @ u
         y[k] = (C @ x)[0]
+        if y[k] / r[0] >= 0.9:          # risen: the rest cannot change the rise time
+            return rise_time(y[:k + 1], r[0], Ts)
     return rise_time(y, r[0], Ts)
 
 
@@ -201,6 +203,8 @@ def _altitude_step_rise(lon: LinearModel, step_m: float,
     for k in range(steps):
         x = A @ x + B @ control(x)
         h[k] = -x[3]
+        if h[k] / step_m >= 0.9:        # risen: the rest cannot change the rise time
+            return rise_time(h[:k + 1], step_m, lon.Ts_s)
     return rise_time(h, step_m, lon.Ts_s)
 
 
