@@ -8,11 +8,11 @@ import sys
 import time
 
 from cloudwing.deploy.cli.scenario_args import scenario_from_args
-from cloudwing.deploy.inprocess import fly
 
 
 def run(args: argparse.Namespace) -> int:
-    sc = scenario_from_args(args)
+    sc = scenario_from_args(args)      # a mistake is told before the flight's imports (2 s)
+    from cloudwing.deploy.inprocess import fly
     from cloudwing.deploy.runs.rundir import compression_of
 
     compression = compression_of(args, bool(args.mcap))
