@@ -346,6 +346,12 @@ def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
             print(f"  sensors not in time (Cloud)   {s_missed}{s_late}")
     rc = uav.get("received_control", {})
     print(f"  control packets at the UAV    {_buckets(rc)}")
+    if uav.get("safe_mode_ticks"):
+        print(f"  safe mode (onboard hold)      {uav['safe_mode_ticks']} of {uav.get('ticks')} "
+              "ticks")
+    if not rc.get("total") and uav.get("ticks"):
+        print("  note: no control packet reached the UAV: the Cloud never commanded this "
+              "flight, which the UAV flew on its onboard safe mode (see cloud.log)")
     print(f"  sensor->actuator latency      (when P(k) came in time; includes the Cloud's wait "
           "for a lost y(k))\n                                p50 "
           f"{_fmt(uav.get('latency_sensor_to_actuator_us_p50'), '.0f', ' us')}, p99 "
