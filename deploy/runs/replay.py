@@ -23,8 +23,6 @@ from typing import Any
 
 import numpy as np
 
-from cloudwing.cloud_node.cloud import Cloud
-from cloudwing.cloud_node.design import design
 from cloudwing.common.airframe import load_named_airframe
 from cloudwing.common.channels import INPUTS
 from cloudwing.common.errors import CloudwingError
@@ -57,6 +55,9 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
             continue
         if isinstance(msg, SensorPacket):
             packets.setdefault(msg.tick, msg)
+    from cloudwing.cloud_node.cloud import Cloud  # numba: only once files are read
+    from cloudwing.cloud_node.design import design
+
     cloud = Cloud(design(load_named_airframe(sc.flight.airframe), sc), sc,
                   log.run.get("uav_id", "uav1"))
     ticks = sorted(mpc)

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from cloudwing.cloud_node.design import loss_strategy
 from cloudwing.common.errors import CloudwingError
 from cloudwing.common.metrics import flight_metrics, run_lengths, tracking_metrics
 from cloudwing.common.packets import DecodeError, SensorPacket, parse
@@ -71,6 +70,8 @@ def compute(log: FlightLog) -> dict[str, Any]:
     else:
         m = flight_metrics(h, h_ref, theta, phi, va, mu, ack, *args, short=short)
     out: dict[str, Any] = dict(m)
+    from cloudwing.cloud_node.design import loss_strategy  # numba: only once files are read
+
     n_b = loss_strategy(sc).N_B          # the Cloud's own choice (cloud_node.design)
     ncpd: dict[str, Any] = {}
     for name, arr in (("sensor", mu), ("actuator", ack)):
