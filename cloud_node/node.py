@@ -928,8 +928,9 @@ class CloudNode:
         self.stop = stop or StopFlag()
         self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
         if not kernels.is_warm():
-            print("[cloud] compiling the flight kernels (a first run of this version: a minute "
-                  "or two; `cloudwing warm` does it ahead)", file=sys.stderr, flush=True)
+            print("[cloud] the kernels' cache is not marked warm: compiling what it lacks (a "
+                  "minute or two if it holds nothing; `cloudwing warm` does it ahead)",
+                  file=sys.stderr, flush=True)
         warm = Cloud(self.design, sc, members[0].uav_id)  # every compiled kernel, before tick 0
         warm.on_sensor(0, SensorPacket(members[0].uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
         warm.on_ack(0, 0)

@@ -81,16 +81,29 @@ if os.environ.get("NUMBA_CACHE_DIR"):
     _config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]   # numba imported before us
 
 
-def _warm_mark() -> Path | None:
+def _warm_mark(root: Path | None = None) -> Path | None:
     """The file that says every kernel of these sources is in the cache (written by
-    ``cloudwing warm`` once it has compiled them all), per Python, numba and machine."""
-    import platform
+    ``cloudwing warm`` once it has compiled them all).  numba keys a cached kernel on its
+    source file's path and stamp (mtime, size) and on the CPU, so the mark does too: a
+    second checkout, a reinstall, a touched file or another CPU sharing the cache is not
+    taken for warm."""
+    import hashlib
 
     import numba
+    from llvmlite import binding
 
     d = os.environ.get("NUMBA_CACHE_DIR")
-    return (Path(d) / f"warm-py{sys.version_info[0]}.{sys.version_info[1]}-numba"
-                      f"{numba.__version__}-{platform.machine()}") if d else None
+    if not d:
+        return None
+    root = root or Path(__file__).resolve().parents[1]
+    h = hashlib.sha1(f"{sys.version_info[:2]} {numba.__version__} "
+                     f"{binding.get_host_cpu_name()} {binding.get_host_cpu_features().flatten()}"
+                     .encode())
+    for folder in KERNEL_DIRS:
+        for f in sorted((root / folder).glob("*.py")):
+            st = f.stat()
+            h.update(f"{f}\0{st.st_mtime_ns}\0{st.st_size}\0".encode())
+    return Path(d) / f"warm-{h.hexdigest()[:16]}"
 
 
 def is_warm() -> bool:
@@ -99,13 +112,16 @@ def is_warm() -> bool:
     return mark is not None and mark.exists()
 
 
-def mark_warm() -> None:
+def mark_warm() -> str:
+    """Mark the cache warm; why it could not, or ""."""
     mark = _warm_mark()
-    if mark is not None:
-        try:
-            mark.touch()
-        except OSError:             # a read-only cache: the nodes compile, as before
-            pass
+    if mark is None:
+        return "no cache directory"
+    try:
+        mark.touch()
+    except OSError as exc:          # a read-only cache: the nodes compile, as before
+        return f"{mark.parent}: {exc.strerror or exc}"
+    return ""
 
 
 __all__ = ["njit", "kernel_digest", "is_warm", "mark_warm"]

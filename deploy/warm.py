@@ -64,7 +64,14 @@ def entry_kernels() -> dict[str, set[str]]:
         return isinstance(n, ast.FunctionDef) and any("njit" in ast.unparse(d)
                                                        for d in n.decorator_list)
 
-    jitted = {m: {n.name for n in ast.walk(t) if is_kernel(n)} for m, t in trees.items()}
+    def made(n: ast.AST) -> list[str]:           # _pid = njit(cache=True)(pid_update)
+        if (isinstance(n, ast.Assign) and isinstance(n.value, ast.Call)
+                and "njit" in ast.unparse(n.value.func)):
+            return [t.id for t in n.targets if isinstance(t, ast.Name)]
+        return []
+
+    jitted = {m: {n.name for n in ast.walk(t) if is_kernel(n)}
+              | {x for n in ast.walk(t) for x in made(n)} for m, t in trees.items()}
     used: dict[str, set[str]] = {m: set() for m in trees}
     for m, tree in trees.items():
         inside = {id(x) for n in ast.walk(tree) if is_kernel(n) for x in ast.walk(n)}
@@ -79,7 +86,7 @@ def entry_kernels() -> dict[str, set[str]]:
         for x in ast.walk(tree):
             if id(x) in inside:
                 continue
-            if isinstance(x, ast.Name) and x.id in local:
+            if isinstance(x, ast.Name) and isinstance(x.ctx, ast.Load) and x.id in local:
                 used[local[x.id][0]].add(local[x.id][1])
             elif (isinstance(x, ast.Attribute) and isinstance(x.value, ast.Name)
                   and x.value.id in modules):
@@ -99,38 +106,43 @@ def uncompiled() -> list[str]:
     return out
 
 
-def ensure_warm(say: Callable[[str], None] = print, force: bool = False) -> bool:
-    """Compile every kernel unless the cache says they are there; whether it compiled."""
+def ensure_warm(say: Callable[[str], None] = print, force: bool = False) -> list[str]:
+    """Compile every kernel unless the cache is marked warm; the entry kernels the warm-up
+    flights missed (the cache is marked warm only when there are none)."""
     if kernels.is_warm() and not force:
-        return False
+        return []
     import os
 
     where = os.environ.get("NUMBA_CACHE_DIR", "numba's default cache")
-    say(f"compiling the flight kernels once for this version of cloudwing (a minute or two "
-        f"on a first run; cached in {where})")
+    say(f"compiling the flight kernels into {where}, or loading those it holds (a minute "
+        "or two when it holds none: a first run of this checkout)")
     t0 = time.monotonic()
     fly_warm_cases()
-    kernels.mark_warm()
-    say(f"kernels ready in {time.monotonic() - t0:.0f} s")
-    return True
+    missed = uncompiled()
+    if missed:
+        say(f"not compiled by the warm-up flights (the nodes will compile them): "
+            f"{', '.join(missed)}")
+        return missed
+    why = kernels.mark_warm()
+    say(f"kernels ready in {time.monotonic() - t0:.0f} s"
+        + (f" (the cache could not be marked warm, so the next start checks again: {why})"
+           if why else ""))
+    return []
 
 
 def run(args: argparse.Namespace) -> int:
     """``cloudwing warm``."""
-    if not ensure_warm(force=args.force):
-        print("the flight kernels are already compiled (--force to compile them again)")
-    missed = uncompiled() if args.force else []
-    if missed:
-        print(f"not compiled by the warm-up flights: {', '.join(missed)}", file=sys.stderr)
-        return 1
-    return 0
+    if not args.force and kernels.is_warm():
+        print("the flight kernels are already compiled (--force to fly the warm-up again)")
+        return 0
+    return 1 if ensure_warm(lambda m: print(m, file=sys.stderr), force=args.force) else 0
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m cloudwing.deploy.warm",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--force", action="store_true", help="fly the warm-up flights even if "
-                   "the cache says it is warm, and name any kernel they missed")
+                   "the cache is marked warm (exit 1 names any kernel they missed)")
     return run(p.parse_args(argv))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from cloudwing.cloud_node.design import (
@@ -112,3 +113,23 @@ def test_removed_limit_settings_point_to_the_airframe() -> None:
 
     with pytest.raises(ConfigError, match="actuators.position_min_deg"):
         load_scenario("paper", {"mpc": {"u_limit_deg": 20.0}})
+
+
+def test_a_step_response_stops_once_risen_and_keeps_the_full_rise_time():
+    """The early exit of step_rise is exact: 10-90 % takes the first crossings, so what
+    follows the first 90 % (here a dip below it and a second rise) cannot move it."""
+    from cloudwing.cloud_node.design import step_rise
+    from cloudwing.cloud_node.lqg import rise_time
+
+    ys = [0.0, 0.05, 0.2, 0.5, 0.95, 0.5, 0.3, 0.92, 1.0, 1.0]
+    for sign in (1.0, -1.0):                          # a negative target too
+        seq = iter(ys)
+        calls = []
+
+        def ctrl(x, u, r, seq=seq, calls=calls, sign=sign):
+            calls.append(1)
+            return np.array([sign * next(seq)])
+        r = np.array([sign])
+        got = step_rise(np.zeros((1, 1)), np.eye(1), np.eye(1), 0.02, ctrl, r, steps=len(ys))
+        assert got == rise_time(sign * np.array(ys), sign, 0.02) == 2 * 0.02
+        assert len(calls) == 5                        # stopped at the first 0.95

@@ -78,14 +78,30 @@ def _python(code: str, env: dict[str, str]) -> subprocess.CompletedProcess:
                           env=env, timeout=600)
 
 
-def test_the_warm_mark_lives_in_the_cache_of_these_sources(tmp_path):
+def test_a_cache_is_warm_once_marked(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    code = ("from cloudwing.common import kernels as k; print(k.is_warm()); k.mark_warm(); "
-            "print(k.is_warm())")
+    code = ("from cloudwing.common import kernels as k; print(k.is_warm()); "
+            "print(repr(k.mark_warm())); print(k.is_warm())")
     out = _python(code, env)
-    assert out.returncode == 0 and out.stdout.split() == ["False", "True"], out.stderr
-    assert _python(code, env).stdout.split() == ["True", "True"]
+    assert out.returncode == 0 and out.stdout.split() == ["False", "''", "True"], out.stderr
+    assert _python(code, env).stdout.split() == ["True", "''", "True"]
     assert [p.name.startswith("warm-") for p in tmp_path.iterdir()] == [True]
+
+
+def test_the_warm_mark_follows_what_numba_keys_its_cache_on(tmp_path, monkeypatch):
+    """numba keys a cached kernel on its file's path and stamp: another checkout of the
+    same sources, or a touched file, is not warm."""
+    from cloudwing.common.kernels import _warm_mark
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    here = _warm_mark()
+    assert here == _warm_mark()
+    copy = _tree(tmp_path / "checkout")
+    assert _warm_mark(copy) not in (None, here)
+    before = _warm_mark(copy)
+    f = copy / "cloud_node" / "kfln.py"
+    os.utime(f, ns=(f.stat().st_atime_ns, f.stat().st_mtime_ns + 10**9))
+    assert _warm_mark(copy) != before
 
 
 def test_the_warm_up_flights_call_every_kernel_python_calls():

@@ -75,8 +75,9 @@ class UavNode:
         af = load_named_airframe(sc.flight.airframe)
         self.uav = UavFrontEnd(af, sc, seed, s.uav_id, lateral)
         if not kernels.is_warm():
-            print("[uav] compiling the flight kernels (a first run of this version: a minute "
-                  "or two; `cloudwing warm` does it ahead)", file=sys.stderr, flush=True)
+            print("[uav] the kernels' cache is not marked warm: compiling what it lacks (a "
+                  "minute or two if it holds nothing; `cloudwing warm` does it ahead)",
+                  file=sys.stderr, flush=True)
         warm = UavFrontEnd(af, sc, seed, s.uav_id, lateral)   # compile every kernel first
         warm.act(0, [], warm.sense(0, 0).t_ns)
         warm.advance()
