@@ -23,7 +23,7 @@ WORKERS ?= 2
 
 # The numba kernels compile once here, not in every node of the first tests at once.
 test: $(STAMP)
-	$(PY) -m cloudwing.deploy.warm
+	$(VENV)/bin/cloudwing warm
 	$(PY) -m pytest -q -n $(WORKERS)
 
 demo: $(STAMP)

@@ -927,10 +927,7 @@ class CloudNode:
         self.members = [dataclasses.replace(m, standby=m.standby or s.standby) for m in members]
         self.stop = stop or StopFlag()
         self.design = design(load_named_airframe(sc.flight.airframe), sc)  # before going live
-        if not kernels.is_warm():
-            print("[cloud] the kernels' cache is not marked warm: compiling what it lacks (a "
-                  "minute or two if it holds nothing; `cloudwing warm` does it ahead)",
-                  file=sys.stderr, flush=True)
+        kernels.say_if_cold("cloud")
         warm = Cloud(self.design, sc, members[0].uav_id)  # every compiled kernel, before tick 0
         warm.on_sensor(0, SensorPacket(members[0].uav_id, 0, 0, (0.0,) * N_MEASUREMENTS))
         warm.on_ack(0, 0)

@@ -26,13 +26,17 @@ STALE_AFTER_S = 7 * 86400      # an unused cache of older sources is removed aft
 _OURS = "CLOUDWING_NUMBA_CACHE_DIR"   # what this module exported (not the user's choice)
 
 
+def kernel_sources(root: Path) -> list[tuple[str, Path]]:
+    """(folder, file) of every source under ``root``'s kernel folders (a kernel's callees
+    and the constants it reads are there too), in a fixed order."""
+    return [(d, f) for d in KERNEL_DIRS for f in sorted((root / d).glob("*.py"))]
+
+
 def kernel_digest(root: Path) -> str:
-    """Hash of every source under ``root``'s kernel folders (a kernel's callees and the
-    constants it reads are there too)."""
+    """Hash of the contents of every kernel source under ``root``."""
     h = hashlib.sha1()
-    for d in KERNEL_DIRS:
-        for f in sorted((root / d).glob("*.py")):
-            h.update(f"{d}/{f.name}".encode() + b"\0" + f.read_bytes())
+    for d, f in kernel_sources(root):
+        h.update(f"{d}/{f.name}".encode() + b"\0" + f.read_bytes())
     return h.hexdigest()[:12]
 
 
@@ -87,8 +91,6 @@ def _warm_mark(root: Path | None = None) -> Path | None:
     source file's path and stamp (mtime, size) and on the CPU, so the mark does too: a
     second checkout, a reinstall, a touched file or another CPU sharing the cache is not
     taken for warm."""
-    import hashlib
-
     import numba
     from llvmlite import binding
 
@@ -99,10 +101,9 @@ def _warm_mark(root: Path | None = None) -> Path | None:
     h = hashlib.sha1(f"{sys.version_info[:2]} {numba.__version__} "
                      f"{binding.get_host_cpu_name()} {binding.get_host_cpu_features().flatten()}"
                      .encode())
-    for folder in KERNEL_DIRS:
-        for f in sorted((root / folder).glob("*.py")):
-            st = f.stat()
-            h.update(f"{f}\0{st.st_mtime_ns}\0{st.st_size}\0".encode())
+    for _, f in kernel_sources(root):
+        st = f.stat()
+        h.update(f"{f}\0{st.st_mtime_ns}\0{st.st_size}\0".encode())
     return Path(d) / f"warm-{h.hexdigest()[:16]}"
 
 
@@ -110,6 +111,14 @@ def is_warm() -> bool:
     """Whether a node may expect to load its kernels, not compile them (a minute each)."""
     mark = _warm_mark()
     return mark is not None and mark.exists()
+
+
+def say_if_cold(node: str) -> None:
+    """A node's line, before it compiles what the cache lacks (its peers wait meanwhile)."""
+    if not is_warm():
+        print(f"[{node}] the kernels' cache is not marked warm: compiling what it lacks (a "
+              "minute or two if it holds nothing; `cloudwing warm` does it ahead)",
+              file=sys.stderr, flush=True)
 
 
 def mark_warm() -> str:
@@ -124,4 +133,4 @@ def mark_warm() -> str:
     return ""
 
 
-__all__ = ["njit", "kernel_digest", "is_warm", "mark_warm"]
+__all__ = ["njit", "kernel_digest", "kernel_sources", "is_warm", "mark_warm", "say_if_cold"]

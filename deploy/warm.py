@@ -13,6 +13,7 @@ does it ahead on a host that runs nodes by hand.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -58,7 +59,7 @@ def entry_kernels() -> dict[str, set[str]]:
 
     root = Path(kernels.__file__).resolve().parents[1]
     trees = {f"cloudwing.{d}.{f.stem}": ast.parse(f.read_text())
-             for d in kernels.KERNEL_DIRS for f in sorted((root / d).glob("*.py"))}
+             for d, f in kernels.kernel_sources(root)}
 
     def is_kernel(n: ast.AST) -> bool:
         return isinstance(n, ast.FunctionDef) and any("njit" in ast.unparse(d)
@@ -106,13 +107,15 @@ def uncompiled() -> list[str]:
     return out
 
 
-def ensure_warm(say: Callable[[str], None] = print, force: bool = False) -> list[str]:
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def ensure_warm(say: Callable[[str], None] = _say, force: bool = False) -> list[str]:
     """Compile every kernel unless the cache is marked warm; the entry kernels the warm-up
     flights missed (the cache is marked warm only when there are none)."""
     if kernels.is_warm() and not force:
         return []
-    import os
-
     where = os.environ.get("NUMBA_CACHE_DIR", "numba's default cache")
     say(f"compiling the flight kernels into {where}, or loading those it holds (a minute "
         "or two when it holds none: a first run of this checkout)")
@@ -135,16 +138,4 @@ def run(args: argparse.Namespace) -> int:
     if not args.force and kernels.is_warm():
         print("the flight kernels are already compiled (--force to fly the warm-up again)")
         return 0
-    return 1 if ensure_warm(lambda m: print(m, file=sys.stderr), force=args.force) else 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m cloudwing.deploy.warm",
-                                description=__doc__.split("\n\n")[0])
-    p.add_argument("--force", action="store_true", help="fly the warm-up flights even if "
-                   "the cache is marked warm (exit 1 names any kernel they missed)")
-    return run(p.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return 1 if ensure_warm(force=args.force) else 0

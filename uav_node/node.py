@@ -74,10 +74,7 @@ class UavNode:
         self.stop = stop or StopFlag()
         af = load_named_airframe(sc.flight.airframe)
         self.uav = UavFrontEnd(af, sc, seed, s.uav_id, lateral)
-        if not kernels.is_warm():
-            print("[uav] the kernels' cache is not marked warm: compiling what it lacks (a "
-                  "minute or two if it holds nothing; `cloudwing warm` does it ahead)",
-                  file=sys.stderr, flush=True)
+        kernels.say_if_cold("uav")
         warm = UavFrontEnd(af, sc, seed, s.uav_id, lateral)   # compile every kernel first
         warm.act(0, [], warm.sense(0, 0).t_ns)
         warm.advance()

@@ -55,7 +55,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     make_fleet_dir(keys, ids, keep_ca_key=False)   # issued, then the CA's key forgotten
     from cloudwing.deploy.warm import ensure_warm
 
-    ensure_warm(lambda m: print(m, file=sys.stderr, flush=True))   # once, not in each node
+    ensure_warm()                     # once, not in each node
     secure = not (args.insecure or args.no_tls)
     port = args.port or free_port()
     ep = endpoint("127.0.0.1", port, secure)

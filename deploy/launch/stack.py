@@ -207,7 +207,7 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     links are mutual TLS unless the flags say --insecure or --no-tls."""
     from cloudwing.deploy.warm import ensure_warm
 
-    ensure_warm(lambda m: print(m, file=sys.stderr, flush=True))   # once, not in each node
+    ensure_warm()                     # once, not in each node
     ep = endpoint("127.0.0.1", port, secure_argv(
         [*sc_argv, *(uav_extra or []), *(cloud_extra or []), *(relay_extra or [])]))
     st = Stack(run_dir)
