@@ -29,10 +29,12 @@ def fly_distributed(sc_argv: list[str], timing: str, run_dir: Path, *,
 
 
 def collect(st: Stack, rc: int, traj: Path) -> dict[str, Any]:
-    out: dict[str, Any] = {"rc": rc, "run_dir": st.run_dir}
+    out: dict[str, Any] = {"rc": rc, "run_dir": st.run_dir, "execed": {}}
     for name in ("uav", "cloud", "relay"):
         node = getattr(st, name)
         out[name] = node.result() if node else None
+        if node:                      # started by exec, not forked by the fork server
+            out["execed"][name] = isinstance(node.proc, subprocess.Popen)
         log = st.run_dir / f"{name}.log"
         out[f"{name}_log"] = log.read_text() if log.exists() else ""
     out["traj"] = dict(np.load(traj)) if traj.exists() else None

@@ -13,6 +13,7 @@ from cloudwing.common.scenario import load_scenario
 from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key
 from cloudwing.deploy.inprocess import fly
 from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
+from cloudwing.deploy.launch.zygote import SPAWN_ENV
 from cloudwing.netem.profile import ChannelFates, load_profile
 from tests.distributed import (
     cloudwing,
@@ -46,11 +47,17 @@ def sim_states(profile: str | None, seed: int, duration: float, **over) -> np.nd
     return fly(sc, seed=seed, stop_when_diverged=False).record.trimmed()["state"]
 
 
-@pytest.mark.parametrize("profile", ["bernoulli30", "ge_bursty", "wifi_jitter"])
-def test_lockstep_over_zenoh_is_identical_to_the_in_process_flight(tmp_path, profile):
+@pytest.mark.parametrize(("profile", "spawn"), [("bernoulli30", "fork"), ("ge_bursty", "fork"),
+                                                ("wifi_jitter", "exec")])
+def test_lockstep_over_zenoh_is_identical_to_the_in_process_flight(tmp_path, monkeypatch,
+                                                                   profile, spawn):
+    """Nodes forked by the launcher's fork server, and exec'd as a user starts them."""
+    if spawn == "exec":
+        monkeypatch.setenv(SPAWN_ENV, "exec")
     argv = ["--profile", profile, "--seed", "3", "--duration-s", "20"]
     res = fly_distributed(argv, "lockstep", tmp_path)
     assert res["rc"] == 0, explain(res)
+    assert set(res["execed"].values()) == {spawn == "exec"}
     ref = sim_states(profile, 3, 20.0)
     got = res["traj"]["state"]
     assert got.shape == ref.shape == (1000, 16)

@@ -1,8 +1,11 @@
 """Process launch: relay, Cloud and UAV as real OS processes; ``cloudwing demo``.
 
-Every node is started as a user would start it (``python -m cloudwing.deploy.cli.main <node>
-...``) and stopped with SIGINT, so the demo and the integration tests exercise the real
-commands.
+Every node runs the command a user would run (``cloudwing <node> ...``: the CLI's
+``main(argv)``) in a process of its own and is stopped with SIGINT, so the demo and the
+integration tests exercise the real commands.  The process is forked from the launcher's
+fork server (:mod:`deploy.launch.zygote`: the nodes' imports paid once, not in every node)
+or, where a fork cannot give what the node needs, exec'd as
+``python -m cloudwing.deploy.cli.main <node> ...``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -61,7 +65,7 @@ def wait_port(host: str, port: int, timeout_s: float = 15.0) -> None:
 @dataclass
 class Node:
     name: str
-    proc: subprocess.Popen
+    proc: Any                     # subprocess.Popen, or zygote.ForkedProc (its interface)
     summary: Path
     log: Path | None
     _fh: TextIO | None = None
@@ -147,23 +151,81 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     summary = run_dir / f"{name}.summary.json"
     if node and not {"--out", "--mcap", "--no-record"} & set(argv):
         argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
-    cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", command, *argv,
-           "--summary", str(summary)]
-    if netns:
-        cmd = ["ip", "netns", "exec", netns, *cmd]
+    args = [command, *argv, "--summary", str(summary)]
     fh = (run_dir / f"{name}.log").open("w") if log else None
     node_env = {**os.environ, **(env or {})}
     if node:
         node_env[STOP_ON_EOF] = "1"                   # Node.stop closes stdin, then signals
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if node else None,
-                            stdout=subprocess.DEVNULL, stderr=fh if fh else None,
-                            env=node_env, start_new_session=True)
-    if cpus:
-        try:
-            os.sched_setaffinity(proc.pid, cpus)
-        except OSError:            # gone already, or not allowed: it runs anywhere
-            pass
+    zygote = None if netns else _zygote(node_env)
+    proc = None if zygote is None else _fork(zygote, args, node_env, fh, node, cpus)
+    if proc is None:
+        cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", *args]
+        if netns:
+            cmd = ["ip", "netns", "exec", netns, *cmd]
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if node else None,
+                                stdout=subprocess.DEVNULL, stderr=fh if fh else None,
+                                env=node_env, start_new_session=True)
+        if cpus:
+            try:
+                os.sched_setaffinity(proc.pid, cpus)
+            except OSError:        # gone already, or not allowed: it runs anywhere
+                pass
     return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
+
+
+_ZYGOTE: list[Any] = []            # the launcher's fork server, once started (or None)
+_ZYGOTE_LOCK = threading.Lock()
+
+
+def _zygote(env: dict[str, str]) -> Any:
+    """The launcher's fork server if a node with ``env`` may be forked from it, started
+    on first use; None: exec (``CLOUDWING_SPAWN=exec``, an environment the server's imports
+    did not see, or a server that could not start, which is said once)."""
+    from cloudwing.deploy.launch.zygote import SPAWN_ENV, Zygote, ZygoteError
+
+    if env.get(SPAWN_ENV) == "exec" or os.environ.get(SPAWN_ENV) == "exec":
+        return None
+    with _ZYGOTE_LOCK:
+        if not _ZYGOTE:
+            # the kernels' module exports numba's cache directory on import: settle it here
+            # first, or the server would see another environment than every later node
+            import cloudwing.common.kernels  # noqa: F401
+
+            try:
+                _ZYGOTE.append(Zygote())
+            except (ZygoteError, OSError) as exc:
+                print(f"[launcher] no fork server ({exc}); starting each node with "
+                      f"python -m", file=sys.stderr)
+                _ZYGOTE.append(None)
+        z = _ZYGOTE[0]
+    return z if z is not None and z.fits(env) else None
+
+
+def _fork(zygote: Any, args: list[str], env: dict[str, str], fh: TextIO | None,
+          node: bool, cpus: set[int] | None) -> Any:
+    """``cloudwing args...`` forked by the server (None if it has gone), with the fds an
+    exec'd node gets: a pipe for a flying node's stdin (else the launcher's), /dev/null
+    for stdout, the log (else the launcher's stderr)."""
+    from cloudwing.deploy.launch.zygote import ZygoteError
+
+    rd, wr = os.pipe() if node else (0, -1)
+    devnull = os.open(os.devnull, os.O_RDWR)
+    try:
+        writer = os.fdopen(wr, "wb") if node else None
+        if fh is not None:
+            fh.flush()
+        try:
+            return zygote.spawn(args, env, stdin=rd, stdout=devnull,
+                                stderr=fh.fileno() if fh is not None else 2,
+                                stdin_writer=writer, cpus=cpus)
+        except ZygoteError:            # it has gone since: exec this one
+            if writer is not None:
+                writer.close()
+            return None
+    finally:
+        os.close(devnull)
+        if node:
+            os.close(rd)
 
 
 @dataclass
