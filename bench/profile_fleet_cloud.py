@@ -26,6 +26,7 @@ import timeit
 from pathlib import Path
 
 from bench.bench_fleet import fly
+from cloudwing.deploy.launch.zygote import SPAWN_ENV
 
 TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
          ("advance", "pump", "on_sensor", "on_ack", "publish")] + [
@@ -75,7 +76,8 @@ def in_fleet(uavs: int, duration_s: float) -> tuple[dict[str, list[int]], float]
         (Path(d) / "sitecustomize.py").write_text(
             f"TIMED = {TIMED!r}\nOUT = {str(out)!r}\n" + SITE)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-            [d, *filter(None, [os.environ.get("PYTHONPATH")])])}
+            [d, *filter(None, [os.environ.get("PYTHONPATH")])]),
+               SPAWN_ENV: "exec"}   # the sitecustomize reads the Cloud's own command line
         cpu = fly(uavs, "lockstep", duration_s, 1, env)["cpu"]["cloud"]
         if not out.exists():
             raise SystemExit("the Cloud process wrote no timings")

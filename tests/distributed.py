@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from cloudwing.deploy.launch.stack import Node, Stack, fly_stack
+from cloudwing.deploy.launch.stack import Node, Stack, fly_stack, run_command
 from tests import CLI
 
 FLIGHT_TIMEOUT_S = 180.0
@@ -62,13 +62,15 @@ def explain(res: dict[str, Any]) -> str:
                      for n in ("uav", "cloud", "relay"))
 
 
-def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None
+def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None,
+              env: dict[str, str] | None = None, cwd: str | Path | None = None
               ) -> subprocess.CompletedProcess:
-
-    cmd = [*CLI, *args]
+    """``cloudwing args...`` to its end, output captured: forked by the launcher's fork
+    server (the command's own ``main``, minus 2-3 s of imports), exec'd in a namespace."""
     if netns:
-        cmd = ["ip", "netns", "exec", netns, *cmd]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(["ip", "netns", "exec", netns, *CLI, *args], capture_output=True,
+                              text=True, timeout=timeout, env=env, cwd=cwd)
+    return run_command(list(args), timeout, env=env, cwd=cwd)
 
 
 def can_make_netns() -> str:

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
 
 import numpy as np
 import pytest
 
 from cloudwing.common.scenario import load_scenario
 from cloudwing.deploy.inprocess import fly
-from tests import CLI
+from tests.distributed import cloudwing
 
 # Measured with `cloudwing sim --json` (seed 0, 0 % loss) on the day this bound was set:
 # mpc 3.600 m.  The doublet's 20 m step from 110 to 90 m and the +-20 deg theta_ref limit
@@ -78,8 +77,8 @@ def test_same_seed_same_flight_different_seed_different(paper):
 
 
 def test_cli_sim_json_keys():
-    out = subprocess.run([*CLI, "sim", "--json", "--loss-rate",
-                          "0.3", "--duration-s", "10"], capture_output=True, text=True, timeout=120)
+    out = cloudwing("sim", "--json", "--loss-rate",
+                    "0.3", "--duration-s", "10", timeout=120)
     assert out.returncode == 0, out.stderr
     m = json.loads(out.stdout)
     for k in ("rmse_altitude_m", "stable", "max_abs_altitude_error_m", "sensor_drop_rate",

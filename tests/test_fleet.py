@@ -4,7 +4,6 @@ mutual TLS, the fleet's access control); in lockstep each UAV flies exactly its 
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +14,7 @@ from mcap.reader import make_reader
 from cloudwing.common.acl import router_acl
 from cloudwing.common.errors import ConfigError
 from cloudwing.deploy.cli.fleet_keys import fleet_ids, load_fleet, make_fleet_dir, select
-from tests import CLI
+from tests.distributed import cloudwing
 from tests.test_attacks import sim_states
 
 ROOT = Path(__file__).parents[1]
@@ -53,11 +52,10 @@ def _start_shards(tmp_path: Path, keys: Path, sc: list[str], shards: int,
 @pytest.mark.slow
 def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     out = tmp_path / "run"
-    res = subprocess.run([*CLI, "fleet", "--uavs", "3",
-                          "--timing", "lockstep", "--duration-s", "10", "--profile",
-                          "bernoulli30", "--seed", "4", "--out", str(out),
-                          "--compression", "zstd"],
-                         capture_output=True, text=True, timeout=600, cwd=ROOT)
+    res = cloudwing("fleet", "--uavs", "3",
+                    "--timing", "lockstep", "--duration-s", "10", "--profile",
+                    "bernoulli30", "--seed", "4", "--out", str(out),
+                    "--compression", "zstd", timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     fleet = json.loads((out / "fleet.json").read_text())
     assert [r["seed"] for r in fleet["uavs"]] == [4, 5, 6]
@@ -73,14 +71,11 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
     assert all(c["ticks"] == 500 and c["published"] > 0 for c in cloud)
     assert "mutual TLS" in (out / "cloud.log").read_text()
-    run = [*CLI]
-    rep = subprocess.run([*run, "report", str(out), "--json"], capture_output=True,
-                         text=True, timeout=120, cwd=ROOT)
+    rep = cloudwing("report", str(out), "--json", timeout=120, cwd=ROOT)
     rows = json.loads(rep.stdout)["fleet"]
     assert [r["uav_id"] for r in rows] == ["uav1", "uav2", "uav3"]
     assert [r["rmse_altitude_m"] for r in rows] == [r["rmse_altitude_m"] for r in fleet["uavs"]]
-    again = subprocess.run([*run, "replay", "--rerun-cloud", str(out)], capture_output=True,
-                           text=True, timeout=300, cwd=ROOT)
+    again = cloudwing("replay", "--rerun-cloud", str(out), timeout=300, cwd=ROOT)
     assert again.returncode == 0 and "3/3 UAVs' Clouds identical" in again.stdout, again.stdout
 
 
@@ -90,11 +85,10 @@ def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path
     """`uav --fleet`: four front-ends in one process, one session, one clock; each UAV's
     altitude steps moved by its own seed (reference.vary_m), as `sim --seed` moves them."""
     out = tmp_path / "run"
-    res = subprocess.run([*CLI, "fleet", "--uavs", "4",
-                          "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "12",
-                          "--profile", "bernoulli30", "--seed", "7", "--out", str(out),
-                          "--set", "reference.vary_m=5", "--no-record"],
-                         capture_output=True, text=True, timeout=600, cwd=ROOT)
+    res = cloudwing("fleet", "--uavs", "4",
+                    "--uav-procs", "1", "--timing", "lockstep", "--duration-s", "12",
+                    "--profile", "bernoulli30", "--seed", "7", "--out", str(out),
+                    "--set", "reference.vary_m=5", "--no-record", timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     uavs = json.loads((out / "uavs1.summary.json").read_text())["fleet"]
     assert [u["uav_id"] for u in uavs] == ["uav1", "uav2", "uav3", "uav4"]

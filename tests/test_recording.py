@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -24,7 +23,6 @@ from cloudwing.common.recorder import (
 )
 from cloudwing.common.transport import ZenohNode, ZenohOptions, rx_key
 from cloudwing.deploy.launch.stack import free_port, spawn, start_stack, wait_port
-from tests import CLI
 from tests.distributed import cloudwing, collect, explain, fly_distributed, wait_for_log
 
 ARGV = ["--profile", "bernoulli30", "--seed", "6", "--duration-s", "5"]
@@ -323,8 +321,7 @@ def test_bad_files_give_a_one_line_error(tmp_path, sim_file, what, cmd):
 
 
 def test_missing_target_is_an_error():
-    out = subprocess.run([*CLI, "report", "/nonexistent/run"],
-                         capture_output=True, text=True, timeout=60)
+    out = cloudwing("report", "/nonexistent/run", timeout=60)
     assert out.returncode == 2 and "no such file" in out.stderr
 
 
@@ -510,15 +507,14 @@ def test_the_command_line_picks_the_recordings_compression(tmp_path, flag, want)
     """``--compression`` (sim, the nodes, demo, fleet) reaches the writer; a bad value is
     argparse's error, not a traceback."""
     path = tmp_path / "sim.mcap"
-    r = subprocess.run([*CLI, "sim",
-                        "--duration-s", "1", "--mcap", str(path), "--json", *flag],
-                       capture_output=True, text=True, timeout=300)
+    r = cloudwing("sim",
+                  "--duration-s", "1", "--mcap", str(path), "--json", *flag, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     with open(path, "rb") as fh:
         chunks = make_reader(fh).get_summary().chunk_indexes
     assert chunks and {c.compression for c in chunks} == {want}
-    bad = subprocess.run([*CLI, "sim",
-                          "--compression", "gzip"], capture_output=True, text=True, timeout=60)
+    bad = cloudwing("sim",
+                    "--compression", "gzip", timeout=60)
     assert bad.returncode == 2 and "invalid choice: 'gzip'" in bad.stderr
     assert "Traceback" not in bad.stderr
 
@@ -532,7 +528,7 @@ def test_compression_is_refused_where_nothing_is_recorded_and_offers_what_the_wr
     for argv in (["sim", "--compression", "zstd"],
                  ["fleet", "--uavs", "2", "--no-record", "--compression", "zstd"],
                  ["relay", "--no-record", "--compression", "zstd", "--insecure"]):
-        r = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=120)
+        r = cloudwing(*argv, timeout=120)
         assert r.returncode == 2 and "'--compression'" in r.stderr, (argv, r.stderr[-500:])
         assert "records nothing" in r.stderr and "Traceback" not in r.stderr
     for cmd in ("sim", "uav", "cloud", "relay", "demo", "fleet"):

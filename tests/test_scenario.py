@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-
 import pytest
 
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.scenario import load_scenario
-from tests import CLI
+from tests.distributed import cloudwing
 
 
 def write(tmp_path, text):
@@ -57,16 +55,14 @@ def test_bad_choice_lists_the_choices(tmp_path):
 
 def test_cli_reports_a_bad_scenario_in_one_line(tmp_path):
     p = write(tmp_path, "[mpc]\nNc = 20\n")
-    out = subprocess.run([*CLI, "sim", "--scenario", p],
-                         capture_output=True, text=True, timeout=60)
+    out = cloudwing("sim", "--scenario", p, timeout=60)
     assert out.returncode == 2
     assert "Traceback" not in out.stderr
     assert out.stderr.strip().count("\n") == 0 and "mpc.Nc" in out.stderr
 
 
 def test_cli_set_override_is_validated():
-    out = subprocess.run([*CLI, "sim", "--set", "mpc.Np=0"],
-                         capture_output=True, text=True, timeout=60)
+    out = cloudwing("sim", "--set", "mpc.Np=0", timeout=60)
     assert out.returncode == 2 and "mpc.Np" in out.stderr and "Traceback" not in out.stderr
 
 

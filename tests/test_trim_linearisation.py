@@ -13,7 +13,7 @@ from cloudwing.common.errors import TrimError
 from cloudwing.common.flight_model import pack_params
 from cloudwing.common.linearisation import linearise, zoh
 from cloudwing.common.trim import equilibrium_residual, solve_trim
-from tests import CLI
+from tests.distributed import cloudwing
 
 
 def rel(a: float, b: float) -> float:
@@ -111,8 +111,7 @@ def test_lateral_model_shape_and_stable_modes(models):
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *args], capture_output=True,
-                          text=True, timeout=120)
+    return cloudwing(*args, timeout=120)
 
 
 def test_cli_trim_json_has_the_documented_keys(airframe):

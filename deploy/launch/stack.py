@@ -201,6 +201,21 @@ def _zygote(env: dict[str, str]) -> Any:
     return z if z is not None and z.fits(env) else None
 
 
+def run_command(args: list[str], timeout_s: float = 60.0, *, env: dict[str, str] | None = None,
+                cwd: str | Path | None = None) -> subprocess.CompletedProcess:
+    """``cloudwing args...`` to its end, its output captured as text: forked by the fork
+    server where it may be (as :func:`spawn`), else exec'd."""
+    full = {**os.environ, **(env or {})}
+    z = _zygote(full)
+    if z is not None:
+        from cloudwing.deploy.launch.zygote import ZygoteError
+
+        with contextlib.suppress(ZygoteError):
+            return z.run(args, full, timeout_s, cwd=None if cwd is None else str(cwd))
+    return subprocess.run([sys.executable, "-m", "cloudwing.deploy.cli.main", *args],
+                          capture_output=True, text=True, timeout=timeout_s, env=full, cwd=cwd)
+
+
 def _fork(zygote: Any, args: list[str], env: dict[str, str], fh: TextIO | None,
           node: bool, cpus: set[int] | None) -> Any:
     """``cloudwing args...`` forked by the server (None if it has gone), with the fds an

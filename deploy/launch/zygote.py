@@ -266,7 +266,8 @@ class Zygote:
 
     def spawn(self, argv: list[str], env: dict[str, str], *, stdin: int, stdout: int,
               stderr: int, stdin_writer: Any = None, cpus: set[int] | None = None,
-              entry: str = ENTRY, timeout_s: float = 30.0) -> ForkedProc:
+              entry: str = ENTRY, cwd: str | None = None,
+              timeout_s: float = 30.0) -> ForkedProc:
         """Fork ``cloudwing argv...`` (``entry``: the ``module:function`` called with
         ``argv``, returning the exit status); ``stdin``, ``stdout``, ``stderr`` are the
         fds it gets (sent to the server, not closed here)."""
@@ -281,7 +282,8 @@ class Zygote:
             slot: list[Any] = [ev]
             self._replies[rid] = slot
         req = {"id": rid, "entry": entry, "argv": list(argv), "env": env,
-               "cwd": os.getcwd(), "umask": umask, "cpus": sorted(cpus or os.sched_getaffinity(0)),
+               "cwd": cwd or os.getcwd(), "umask": umask,
+               "cpus": sorted(cpus or os.sched_getaffinity(0)),
                "nice": os.getpriority(os.PRIO_PROCESS, 0)}
         try:
             socket.send_fds(self.sock, [json.dumps(req).encode()], [stdin, stdout, stderr])
@@ -299,6 +301,38 @@ class Zygote:
         if early is not None:
             proc._ended(early)
         return proc
+
+    def run(self, argv: list[str], env: dict[str, str], timeout_s: float,
+            entry: str = ENTRY, cwd: str | None = None) -> subprocess.CompletedProcess:
+        """``subprocess.run(..., capture_output=True, text=True)`` of a forked command:
+        its stdin /dev/null, its stdout and stderr read to their end; killed and
+        :class:`subprocess.TimeoutExpired` after ``timeout_s``."""
+        pipes = [os.pipe(), os.pipe()]
+        null = os.open(os.devnull, os.O_RDONLY)
+        try:
+            proc = self.spawn(argv, env, stdin=null, stdout=pipes[0][1], stderr=pipes[1][1],
+                              entry=entry, cwd=cwd)
+        finally:
+            for fd in (null, pipes[0][1], pipes[1][1]):
+                os.close(fd)
+        out: list[bytes] = [b"", b""]
+
+        def drain(i: int) -> None:
+            with os.fdopen(pipes[i][0], "rb") as fh:
+                out[i] = fh.read()
+        readers = [threading.Thread(target=drain, args=(i,), daemon=True) for i in (0, 1)]
+        for t in readers:
+            t.start()
+        try:
+            rc = proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            raise
+        for t in readers:              # what its own children still hold open is theirs
+            t.join(5.0)
+        return subprocess.CompletedProcess(list(argv), rc, out[0].decode(errors="replace"),
+                                           out[1].decode(errors="replace"))
 
     def close(self) -> None:
         """Hang up (the server leaves; what it forked flies on)."""
