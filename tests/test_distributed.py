@@ -104,7 +104,7 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
     traj = tmp_path / "uav.npz"
     # plain TCP (--no-tls): the injector is a stranger who reached the router (#9 keeps
     # strangers off a TLS router: tests/test_tls.py)
-    argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "60", "--no-tls"]
+    argv = ["--profile", "bernoulli30", "--seed", "2", "--duration-s", "30", "--no-tls"]
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     bad = [b"", b"\x00\x01", b"not msgpack at all" * 3,
            Codec(0, None).encode(ControlPacket("uav1", 7, 0, (0,),
@@ -132,6 +132,8 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
                 pub_c.put(b)
                 time.sleep(0.005)
         time.sleep(0.5)
+        assert st.uav is not None and st.uav.proc.poll() is None, \
+            "the flight ended before the garbage was all in: it can no longer be counted"
     finally:
         inj.close()
     try:
@@ -148,7 +150,7 @@ def test_malformed_packets_are_counted_and_change_nothing(tmp_path):
         assert errs == {"too_short": 6, "bad_version": 3, "unsigned": 6, "bad_crc": 3}, errs
         # the oversized one never reached the decoder: refused before it was copied
         assert res[node]["inbox_too_large"] == {key: 3}, res[node]["inbox_too_large"]
-    ref = sim_states("bernoulli30", 2, 60.0)
+    ref = sim_states("bernoulli30", 2, 30.0)
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 
 

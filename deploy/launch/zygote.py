@@ -169,10 +169,13 @@ class ForkedProc:
     def _ended(self, rc: int) -> None:
         self.returncode = rc
         self._done.set()
+
+    def __del__(self) -> None:
+        # closed only here: a signal sent as the status arrives must not find the number
+        # of its pidfd reused by another file
         if self._pidfd is not None:
             with contextlib.suppress(OSError):
                 os.close(self._pidfd)
-            self._pidfd = None
 
     def poll(self) -> int | None:
         return self.returncode
