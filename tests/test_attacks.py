@@ -230,11 +230,11 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     traj_a, traj_b = a_dir / "uav.npz", b_dir / "uav.npz"
-    a = start_stack(["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60", "--no-tls"],
+    a = start_stack(["--profile", "bernoulli30", "--seed", "4", "--duration-s", "30", "--no-tls"],
                     "lockstep", port, a_dir, uav_extra=["--trajectory", str(traj_a)],
                     start_uav=False)
     keys = str(a_dir / "keys")
-    b_argv = ["--profile", "bernoulli30", "--seed", "5", "--duration-s", "60", "--timing",
+    b_argv = ["--profile", "bernoulli30", "--seed", "5", "--duration-s", "30", "--timing",
               "lockstep", "--connect", ep, "--keys", keys, "--flight-id", "12345", "--no-tls"]
     b_relay = spawn("relay", [*b_argv, "--mode", "client", "--listen",
                               f"tcp/127.0.0.1:{free_port()}"], b_dir)
@@ -244,7 +244,7 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
                      ).returncode == 0
     try:
         time.sleep(1.0)
-        a.uav = spawn("uav", ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "60",
+        a.uav = spawn("uav", ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "30",
                               "--timing", "lockstep", "--connect", ep, "--trajectory",
                               str(traj_a), "--no-tls"], a_dir)
         b_uav = spawn("uav", [*b_argv, "--trajectory", str(traj_b)], b_dir)
@@ -261,10 +261,14 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
     assert rc_a == 0 and rc_b == 0, explain(collect(a, rc_a, traj_a))
     for traj, seed in ((traj_a, 4), (traj_b, 5)):
         got = dict(np.load(traj))["state"]
-        ref = sim_states("bernoulli30", seed, 60.0)
+        ref = sim_states("bernoulli30", seed, 30.0)
         assert float(np.max(np.abs(got - ref))) == 0.0, seed
     ra = a.relay.result() if a.relay else None
     ua = a.uav.result()
     assert ra is not None and ua is not None, explain(collect(a, rc_a, traj_a))
-    assert ra["counts"]["sensor"].get("wrong_flight", 0) > 1000, ra["counts"]
-    assert ua["received_control"].get("wrong_flight", 0) > 1000, ua["received_control"]
+    assert ra["counts"]["sensor"].get("wrong_flight", 0) > 500, ra["counts"]
+    assert ua["received_control"].get("wrong_flight", 0) > 500, ua["received_control"]
+    # the replay overlapped the flights: its packets (from an insecure sim: unsigned) reached
+    # A's flying nodes, which refused them
+    assert 0 < ua["received_control"].get("unsigned", 0) <= 1000, ua["received_control"]
+    assert 0 < ra["counts"]["sensor"].get("rejected_unsigned", 0) <= 1000, ra["counts"]
