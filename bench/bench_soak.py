@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cloudwing.deploy.launch.stack import free_port, start_stack
+from cloudwing.deploy.launch.zygote import SPAWN_ENV
 
 
 def rss_kb(pid: int) -> float:
@@ -62,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-s", type=float, default=30.0)
     ap.add_argument("--out", default=None, help="also write the result as JSON here")
     a = ap.parse_args(argv)
+    # exec'd nodes: a forked node's resident memory also holds the pages it shares with
+    # the fork server, copied as they are touched, which would read as growth
+    os.environ[SPAWN_ENV] = "exec"
     with tempfile.TemporaryDirectory(prefix="cloudwing-soak-") as d:
         run = Path(d)
         argv_sc = ["--profile", a.profile, "--duration-s", str(a.duration_s), "--no-record"]

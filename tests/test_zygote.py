@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import subprocess
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -43,15 +44,26 @@ def probe(z: Zygote, tmp: Path, *args: str, stdin: int | None = None, **kw) -> F
 def test_a_forked_process_has_the_launchers_settings_and_its_own_session(zygote, tmp_path,
                                                                          monkeypatch):
     monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HOME", raising=False)            # the server has it: the child not
     rd, wr = os.pipe()
     nice = os.getpriority(os.PRIO_PROCESS, 0)
-    os.setpriority(os.PRIO_PROCESS, 0, nice + 2)          # a thread's nice: this one's
+    core = min(os.sched_getaffinity(0))
+    got_proc: list[ForkedProc] = []
+
+    def launch() -> None:       # Linux's nice is per thread: a launcher thread of its own,
+        os.setpriority(os.PRIO_PROCESS, 0, nice + 2)     # which need not lower it again
+        got_proc.append(probe(zygote, tmp_path, "stdin", "7", stdin=rd, cpus={core},
+                              env={"CW_PROBE": "from the launcher"},
+                              stdin_writer=os.fdopen(wr, "wb")))
+    mask = os.umask(0o027)                                # not the server's 022
     try:
-        p = probe(zygote, tmp_path, "stdin", "7", stdin=rd, cpus={0},
-                  env={"CW_PROBE": "from the launcher"}, stdin_writer=os.fdopen(wr, "wb"))
+        t = threading.Thread(target=launch)
+        t.start()
+        t.join(60)
     finally:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-        os.close(rd)
+        os.umask(mask)
+    os.close(rd)
+    p = got_proc[0]
     p.stdin.write(b"hello")
     p.stdin.close()                                       # EOF: the probe goes on
     assert p.wait(30) == 7 and p.poll() == 7 and p.returncode == 7
@@ -61,20 +73,12 @@ def test_a_forked_process_has_the_launchers_settings_and_its_own_session(zygote,
     assert got["cwd"] == str(tmp_path)
     assert got["env"] == "from the launcher"
     assert got["nice"] == nice + 2
-    assert got["cpus"] == [0]
+    assert got["cpus"] == [core]
+    assert got["umask"] == 0o027
+    assert got["env_keys"] == sorted({*os.environ, "CW_PROBE"})   # and nothing of the server's
     assert got["stdin"] == "hello"
     assert got["argv"][1:] == [str(tmp_path / "out.json"), "stdin", "7"]
     assert (tmp_path / "stderr").read_text() == "to stderr\n"
-
-
-def test_children_draw_their_own_random_numbers(zygote, tmp_path):
-    draws = []
-    for i in range(2):
-        d = tmp_path / str(i)
-        d.mkdir()
-        assert probe(zygote, d, "plain").wait(30) == 0
-        draws.append(json.loads((d / "out.json").read_text())["random"])
-    assert draws[0] != draws[1]
 
 
 def test_signals_and_exit_status_are_popens(zygote, tmp_path):

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import sys
 import time
+
+
+def _umask() -> int:
+    with open("/proc/self/status") as fh:
+        return next(int(ln.split()[1], 8) for ln in fh if ln.startswith("Umask:"))
 
 
 def main(argv: list[str]) -> int:
@@ -17,7 +21,8 @@ def main(argv: list[str]) -> int:
     print("to stderr", file=sys.stderr, flush=True)
     with open(out, "w") as fh:
         json.dump({"pid": os.getpid(), "sid": os.getsid(0), "cwd": os.getcwd(),
-                   "env": os.environ.get("CW_PROBE"), "nice": os.getpriority(os.PRIO_PROCESS, 0),
-                   "cpus": sorted(os.sched_getaffinity(0)), "umask": os.umask(0o22),
-                   "random": random.random(), "stdin": stdin.decode(), "argv": sys.argv}, fh)
+                   "env": os.environ.get("CW_PROBE"), "env_keys": sorted(os.environ),
+                   "nice": os.getpriority(os.PRIO_PROCESS, 0),
+                   "cpus": sorted(os.sched_getaffinity(0)), "umask": _umask(),
+                   "stdin": stdin.decode(), "argv": sys.argv}, fh)
     return int(argv[2]) if len(argv) > 2 else 0

@@ -137,21 +137,22 @@ def _uav_id_of(argv: list[str]) -> str:
 
 def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = None,
           log: bool = True, netns: str | None = None, env: dict[str, str] | None = None,
-          cpus: set[int] | None = None) -> Node:
+          cpus: set[int] | None = None, summary: bool = True) -> Node:
     """Start ``cloudwing <command> argv...`` (optionally inside a network namespace);
     ``name`` (default: the command) names its summary and log files in ``run_dir``.  A
     node given neither ``--keys`` nor ``--insecure`` gets the run's own keys (secure by
     default; :func:`ensure_keys`).  ``cpus``: the cores it may run on (set before it has
-    started any thread, so Zenoh's inherit them)."""
+    started any thread, so Zenoh's inherit them).  ``summary``: pass ``--summary`` (a
+    command without it, such as ``replay``: False)."""
     name = name or command
     run_dir.mkdir(parents=True, exist_ok=True)
     node = command in NODE_COMMANDS
     if node and not {"--keys", "--insecure", "--fleet"} & set(argv):
         argv = [*argv, "--keys", str(ensure_keys(run_dir, _uav_id_of(argv)))]
-    summary = run_dir / f"{name}.summary.json"
+    summary_path = run_dir / f"{name}.summary.json"
     if node and not {"--out", "--mcap", "--no-record"} & set(argv):
         argv = [*argv, "--out", str(run_dir)]      # recordings go with the rest of the run
-    args = [command, *argv, "--summary", str(summary)]
+    args = [command, *argv, *(["--summary", str(summary_path)] if summary else [])]
     fh = (run_dir / f"{name}.log").open("w") if log else None
     node_env = {**os.environ, **(env or {})}
     if node:
@@ -170,7 +171,7 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
                 os.sched_setaffinity(proc.pid, cpus)
             except OSError:        # gone already, or not allowed: it runs anywhere
                 pass
-    return Node(name, proc, summary, run_dir / f"{name}.log" if log else None, fh)
+    return Node(name, proc, summary_path, run_dir / f"{name}.log" if log else None, fh)
 
 
 _ZYGOTE: list[Any] = []            # the launcher's fork server, once started (or None)

@@ -10,7 +10,8 @@ its own session and its own stdin, stdout and stderr: a real OS process, the sam
 line.  The server never opens a Zenoh session, never calls a kernel (it only sets up
 numba's compiler, which every node would do on its first kernel) and starts no thread
 of its own (only the BLAS pool numpy starts at import, which forks safely), so a child is
-a fresh process in all but the modules already imported.
+a fresh process in all but the modules already imported (and what is fixed when an
+interpreter starts: the hash seed, which every child of one server shares).
 
 The launcher keeps :func:`subprocess.Popen`'s interface (:class:`ForkedProc`): the server
 reports each child's exit status over the socket, and signals go through a pidfd, so a
@@ -24,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import random
 import select
 import signal
 import socket
@@ -34,11 +34,13 @@ import threading
 import time
 from typing import Any
 
+from cloudwing.common.errors import CloudwingError
+
 SPAWN_ENV = "CLOUDWING_SPAWN"          # "exec": never fork (a user's or a benchmark's choice)
 # what an import reads from the environment: a node that sees other values than the
 # server did is exec'd, so it imports with its own
 _IMPORT_ENV = ("PYTHON", "NUMBA_", "XDG_CACHE_HOME", "CLOUDWING_NUMBA", "OPENBLAS",
-               "OMP_", "MKL_", "LD_")
+               "OMP_", "MKL_", "LD_", "TMPDIR", "LANG", "LC_", "TZ")
 _MAX_MSG = 1 << 20                     # a request: argv and environment, well under this
 ENTRY = "cloudwing.deploy.cli.main:main"   # what a forked node runs: the CLI
 _REAP_S = 0.02                         # how often the server looks for children that ended
@@ -93,7 +95,13 @@ def _serve(sock: socket.socket) -> dict[str, Any] | None:
         for fd in fds:
             os.close(fd)
         live.add(pid)
-        _send(sock, {"id": req["id"], "pid": pid})
+        try:                           # opened before the child can be reaped: its own
+            pidfd = [os.pidfd_open(pid)]
+        except OSError:                # no pidfd here: the launcher signals by pid
+            pidfd = []
+        socket.send_fds(sock, [json.dumps({"id": req["id"], "pid": pid}).encode()], pidfd)
+        for fd in pidfd:
+            os.close(fd)
 
 
 def _become(req: dict[str, Any]) -> int:
@@ -113,7 +121,6 @@ def _become(req: dict[str, Any]) -> int:
     with contextlib.suppress(OSError):
         os.setpriority(os.PRIO_PROCESS, 0, req["nice"])
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    random.seed()                      # else every child draws the server's numbers
     import importlib
 
     name, func = req["entry"].split(":")
@@ -155,16 +162,13 @@ class ForkedProc:
     """A node forked by the server, with the part of :class:`subprocess.Popen`'s interface
     the launchers use."""
 
-    def __init__(self, pid: int, stdin: Any) -> None:
+    def __init__(self, pid: int, stdin: Any, pidfd: int | None) -> None:
         self.pid = pid
         self.stdin = stdin
         self.returncode: int | None = None
         self.args: list[str] = []
         self._done = threading.Event()
-        try:
-            self._pidfd: int | None = os.pidfd_open(pid)
-        except OSError:                # ended already (its status is on its way) or no pidfd
-            self._pidfd = None
+        self._pidfd = pidfd            # the server's, opened before it could reap the child
 
     def _ended(self, rc: int) -> None:
         self.returncode = rc
@@ -186,17 +190,15 @@ class ForkedProc:
         return self.returncode if self.returncode is not None else -9
 
     def send_signal(self, sig: int) -> None:
+        """As Popen's: nothing for a process that has ended (its status may be on its
+        way)."""
         if self.returncode is not None:
             return
-        fd = self._pidfd
-        if fd is not None:
-            try:
-                signal.pidfd_send_signal(fd, sig)
-            except OSError as exc:     # ended between the check and the signal
-                if self.returncode is None:
-                    raise ProcessLookupError(str(exc)) from None
-        else:
-            os.kill(self.pid, sig)
+        with contextlib.suppress(ProcessLookupError):
+            if self._pidfd is not None:
+                signal.pidfd_send_signal(self._pidfd, sig)
+            else:
+                os.kill(self.pid, sig)
 
     def terminate(self) -> None:
         self.send_signal(signal.SIGTERM)
@@ -235,10 +237,14 @@ class Zygote:
 
     def _recv(self) -> dict[str, Any] | None:
         try:
-            data = self.sock.recv(_MAX_MSG)
+            data, fds, _, _ = socket.recv_fds(self.sock, _MAX_MSG, 1)
         except OSError:
             return None
-        return json.loads(data) if data else None
+        if not data:
+            return None
+        msg = json.loads(data)
+        msg["pidfd"] = fds[0] if fds else None
+        return msg
 
     def _read(self) -> None:
         while (msg := self._recv()) is not None:
@@ -259,7 +265,7 @@ class Zygote:
             for slot in self._replies.values():
                 slot[0].set()
             for proc in self._procs.values():
-                threading.Thread(target=_await_pidfd, args=(proc,), daemon=True).start()
+                _orphaned(proc)
             self._procs.clear()
 
     def fits(self, env: dict[str, str]) -> bool:
@@ -274,8 +280,7 @@ class Zygote:
         """Fork ``cloudwing argv...`` (``entry``: the ``module:function`` called with
         ``argv``, returning the exit status); ``stdin``, ``stdout``, ``stderr`` are the
         fds it gets (sent to the server, not closed here)."""
-        umask = os.umask(0)
-        os.umask(umask)
+        umask = _umask()
         ev = threading.Event()
         with self._lock:
             if not self.alive:
@@ -292,17 +297,23 @@ class Zygote:
             socket.send_fds(self.sock, [json.dumps(req).encode()], [stdin, stdout, stderr])
         except OSError as exc:
             raise ZygoteError(f"the fork server has gone: {exc}") from None
-        if not ev.wait(timeout_s) or len(slot) < 2:
-            raise ZygoteError("the fork server did not answer")
+        if not ev.wait(timeout_s) and len(slot) < 2:
+            # it may have forked the node all the same: exec'ing another would fly two
+            self.alive = False
+            raise CloudwingError(f"the fork server did not answer in {timeout_s:g} s")
         with self._lock:
             del self._replies[rid]
-            proc = ForkedProc(slot[1]["pid"], stdin_writer)
+            if len(slot) < 2:              # the server died before it answered
+                raise ZygoteError("the fork server has gone")
+            proc = ForkedProc(slot[1]["pid"], stdin_writer, slot[1]["pidfd"])
             proc.args = list(argv)
             early = self._early.pop(proc.pid, None)
-            if early is None:
+            if early is None and self.alive:
                 self._procs[proc.pid] = proc
         if early is not None:
             proc._ended(early)
+        elif not self.alive:               # the server died after its answer
+            _orphaned(proc)
         return proc
 
     def run(self, argv: list[str], env: dict[str, str], timeout_s: float,
@@ -318,24 +329,24 @@ class Zygote:
         finally:
             for fd in (null, pipes[0][1], pipes[1][1]):
                 os.close(fd)
-        out: list[bytes] = [b"", b""]
+        out: list[list[bytes]] = [[], []]
 
-        def drain(i: int) -> None:
-            with os.fdopen(pipes[i][0], "rb") as fh:
-                out[i] = fh.read()
+        def drain(i: int) -> None:     # in pieces: what came is kept if the wait ends first
+            with os.fdopen(pipes[i][0], "rb", buffering=0) as fh:
+                while piece := fh.read(65536):
+                    out[i].append(piece)
         readers = [threading.Thread(target=drain, args=(i,), daemon=True) for i in (0, 1)]
         for t in readers:
             t.start()
         try:
             rc = proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                proc.kill()
+        except BaseException:          # a timeout, Ctrl-C: not left running (as subprocess.run)
+            proc.kill()
             raise
         for t in readers:              # what its own children still hold open is theirs
             t.join(5.0)
-        return subprocess.CompletedProcess(list(argv), rc, out[0].decode(errors="replace"),
-                                           out[1].decode(errors="replace"))
+        text = [b"".join(o).decode(errors="replace") for o in out]
+        return subprocess.CompletedProcess(list(argv), rc, text[0], text[1])
 
     def close(self) -> None:
         """Hang up (the server leaves; what it forked flies on)."""
@@ -347,13 +358,40 @@ class Zygote:
             self.proc.wait(5.0)
 
 
-def _await_pidfd(proc: ForkedProc) -> None:
-    """A child whose server died: wait for its end through its pidfd (status unknown)."""
-    fd = proc._pidfd
-    if fd is not None:
-        with contextlib.suppress(OSError):
-            select.select([fd], [], [])
-    proc._ended(-9)
+def _umask() -> int:
+    """This process's umask, read without setting it (which would race other threads)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _orphaned(proc: ForkedProc) -> None:
+    """A child whose server died: its end is watched through its pidfd (or its pid), its
+    status unknown (-9)."""
+    def watch() -> None:
+        if proc._pidfd is not None:
+            poller = select.poll()
+            poller.register(proc._pidfd, select.POLLIN)
+            with contextlib.suppress(OSError):
+                poller.poll()
+        else:
+            while True:
+                try:
+                    os.kill(proc.pid, 0)
+                except ProcessLookupError:
+                    break
+                except OSError:
+                    pass
+                time.sleep(0.1)
+        proc._ended(-9)
+    threading.Thread(target=watch, name=f"orphan-{proc.pid}", daemon=True).start()
 
 
 if __name__ == "__main__":
