@@ -1,5 +1,6 @@
-"""cloudwing's test suite.  ``CLI`` is how a test runs the ``cloudwing`` command."""
+"""cloudwing's test suite.  ``CLI`` is how a test execs the ``cloudwing`` command
+(``tests.distributed.cloudwing`` runs it through the launcher's fork server)."""
 
-import sys
+from cloudwing.deploy.launch.stack import EXEC as CLI
 
-CLI = (sys.executable, "-m", "cloudwing.deploy.cli.main")
+__all__ = ["CLI"]

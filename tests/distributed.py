@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 
 from cloudwing.deploy.launch.stack import Node, Stack, fly_stack, run_command
-from tests import CLI
 
 FLIGHT_TIMEOUT_S = 180.0
 
@@ -67,10 +66,7 @@ def cloudwing(*args: str, timeout: float = 60.0, netns: str | None = None,
               ) -> subprocess.CompletedProcess:
     """``cloudwing args...`` to its end, output captured: forked by the launcher's fork
     server (the command's own ``main``, minus 2-3 s of imports), exec'd in a namespace."""
-    if netns:
-        return subprocess.run(["ip", "netns", "exec", netns, *CLI, *args], capture_output=True,
-                              text=True, timeout=timeout, env=env, cwd=cwd)
-    return run_command(list(args), timeout, env=env, cwd=cwd)
+    return run_command(list(args), timeout, env=env, cwd=cwd, netns=netns)
 
 
 def can_make_netns() -> str:

@@ -119,6 +119,7 @@ def ensure_keys(run_dir: Path, uav_id: str = "uav1", hosts: tuple[str, ...] = ()
     return d
 
 
+EXEC = (sys.executable, "-m", "cloudwing.deploy.cli.main")   # `cloudwing`, exec'd
 NODE_COMMANDS = ("uav", "cloud", "relay")   # the flying nodes (keys, recordings, stop on EOF)
 
 
@@ -160,10 +161,7 @@ def spawn(command: str, argv: list[str], run_dir: Path, *, name: str | None = No
     zygote = None if netns else _zygote(node_env)
     proc = None if zygote is None else _fork(zygote, args, node_env, fh, node, cpus)
     if proc is None:
-        cmd = [sys.executable, "-m", "cloudwing.deploy.cli.main", *args]
-        if netns:
-            cmd = ["ip", "netns", "exec", netns, *cmd]
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if node else None,
+        proc = subprocess.Popen(_exec_cmd(args, netns), stdin=subprocess.PIPE if node else None,
                                 stdout=subprocess.DEVNULL, stderr=fh if fh else None,
                                 env=node_env, start_new_session=True)
         if cpus:
@@ -184,7 +182,7 @@ def _zygote(env: dict[str, str]) -> Any:
     did not see, or a server that could not start, which is said once)."""
     from cloudwing.deploy.launch.zygote import SPAWN_ENV, Zygote, ZygoteError
 
-    if env.get(SPAWN_ENV) == "exec" or os.environ.get(SPAWN_ENV) == "exec":
+    if env.get(SPAWN_ENV) == "exec":      # not even started
         return None
     with _ZYGOTE_LOCK:
         if not _ZYGOTE:
@@ -202,19 +200,25 @@ def _zygote(env: dict[str, str]) -> Any:
     return z if z is not None and z.fits(env) else None
 
 
+def _exec_cmd(args: list[str], netns: str | None) -> list[str]:
+    cmd = [*EXEC, *args]
+    return ["ip", "netns", "exec", netns, *cmd] if netns else cmd
+
+
 def run_command(args: list[str], timeout_s: float = 60.0, *, env: dict[str, str] | None = None,
-                cwd: str | Path | None = None) -> subprocess.CompletedProcess:
+                cwd: str | Path | None = None,
+                netns: str | None = None) -> subprocess.CompletedProcess:
     """``cloudwing args...`` to its end, its output captured as text: forked by the fork
-    server where it may be (as :func:`spawn`), else exec'd."""
+    server where it may be (as :func:`spawn`), else exec'd (``netns``: inside it)."""
     full = {**os.environ, **(env or {})}
-    z = _zygote(full)
+    z = None if netns else _zygote(full)
     if z is not None:
         from cloudwing.deploy.launch.zygote import ZygoteError
 
         with contextlib.suppress(ZygoteError):
             return z.run(args, full, timeout_s, cwd=None if cwd is None else str(cwd))
-    return subprocess.run([sys.executable, "-m", "cloudwing.deploy.cli.main", *args],
-                          capture_output=True, text=True, timeout=timeout_s, env=full, cwd=cwd)
+    return subprocess.run(_exec_cmd(args, netns), capture_output=True, text=True,
+                          timeout=timeout_s, env=full, cwd=cwd)
 
 
 def _fork(zygote: Any, args: list[str], env: dict[str, str], fh: TextIO | None,

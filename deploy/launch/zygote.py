@@ -23,6 +23,7 @@ namespace, an environment that changes what the imports see (``PYTHON*``, ``NUMB
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import os
 import select
@@ -121,8 +122,6 @@ def _become(req: dict[str, Any]) -> int:
     with contextlib.suppress(OSError):
         os.setpriority(os.PRIO_PROCESS, 0, req["nice"])
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    import importlib
-
     name, func = req["entry"].split(":")
     mod = importlib.import_module(name)
     sys.argv = [getattr(mod, "__file__", name), *req["argv"]]
@@ -131,9 +130,6 @@ def _become(req: dict[str, Any]) -> int:
 
 def _server_main(fd: int) -> int:
     sock = socket.socket(fileno=fd)
-    import importlib
-
-    t0 = time.process_time()
     env = import_env(dict(os.environ))      # as the launcher gave it (imports may add)
     try:
         for mod in PRELOAD:
@@ -144,8 +140,7 @@ def _server_main(fd: int) -> int:
     except Exception as exc:            # the launcher execs instead
         _send(sock, {"ready": False, "error": f"{type(exc).__name__}: {exc}"})
         return 1
-    _send(sock, {"ready": True, "import_cpu_s": time.process_time() - t0,
-                 "env": env})
+    _send(sock, {"ready": True, "env": env})
     req = _serve(sock)
     if req is None:
         return 0
@@ -162,11 +157,11 @@ class ForkedProc:
     """A node forked by the server, with the part of :class:`subprocess.Popen`'s interface
     the launchers use."""
 
-    def __init__(self, pid: int, stdin: Any, pidfd: int | None) -> None:
+    def __init__(self, pid: int, args: list[str], stdin: Any, pidfd: int | None) -> None:
         self.pid = pid
+        self.args = args
         self.stdin = stdin
         self.returncode: int | None = None
-        self.args: list[str] = []
         self._done = threading.Event()
         self._pidfd = pidfd            # the server's, opened before it could reap the child
 
@@ -305,8 +300,7 @@ class Zygote:
             del self._replies[rid]
             if len(slot) < 2:              # the server died before it answered
                 raise ZygoteError("the fork server has gone")
-            proc = ForkedProc(slot[1]["pid"], stdin_writer, slot[1]["pidfd"])
-            proc.args = list(argv)
+            proc = ForkedProc(slot[1]["pid"], list(argv), stdin_writer, slot[1]["pidfd"])
             early = self._early.pop(proc.pid, None)
             if early is None and self.alive:
                 self._procs[proc.pid] = proc
