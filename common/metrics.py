@@ -181,6 +181,14 @@ class StopEnvelope:
                 and self.va_lo < airspeed < self.va_hi)
 
 
+def rmse_note(m: dict[str, Any]) -> str:
+    """What a reader needs beside an RMSE from a flight whose reference never moved (a
+    short flight: the paper's first step comes at 10 s), else ''."""
+    if m.get("reference_steps") != 0:
+        return ""
+    return " (the altitude reference did not change in this flight: nothing to track yet)"
+
+
 def drop_metrics(prefix: str, arrived: np.ndarray) -> dict[str, Any]:
     """Drop rate and longest run of drops of one channel (``arrived``: 1 or 0 per tick)."""
     lost = np.asarray(arrived) == 0
@@ -212,6 +220,9 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
         "failure_class": cls,             # what failed first (FAILURE_CLASSES), "" if stable
         "failure_tick": at,
         "rmse_ticks": int(finite.sum()),  # the ticks the RMSE is over (fewer if stopped)
+        # changes of the altitude reference within the ticks flown: 0 means there was
+        # nothing to track, and a lossless flight from trim then reads an RMSE of 0
+        "reference_steps": int(np.count_nonzero(np.diff(h_ref) != 0)),
         "ticks": len(h),
         "planned_ticks": planned_ticks,
     }

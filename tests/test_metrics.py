@@ -78,3 +78,20 @@ def test_a_lossless_flight_of_any_length_is_stable(duration):
 
     m = fly(load_scenario("paper", {"flight": {"duration_s": duration}})).metrics
     assert m["stable"], m["unstable_reason"]
+
+
+@pytest.mark.parametrize("duration,steps", [(5.0, 0), (15.0, 1)])
+def test_a_flight_whose_reference_never_moved_says_its_rmse_has_nothing_to_track(duration,
+                                                                                   steps):
+    """A 5 s lossless flight holds trim exactly (RMSE 0): the summaries say the reference
+    did not change, which a reader otherwise takes for a flight that did nothing."""
+    from cloudwing.common.metrics import rmse_note
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.inprocess import fly
+
+    m = fly(load_scenario("paper", {"flight": {"duration_s": duration},
+                                    "network": {"sensor_loss_rate": 0.0}})).metrics
+    assert m["reference_steps"] == steps
+    assert ("nothing to track" in rmse_note(m)) == (steps == 0)
+    if steps:
+        assert m["rmse_altitude_m"] > 0.1

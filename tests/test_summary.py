@@ -24,3 +24,22 @@ def test_a_commanded_flight_has_no_such_note(capsys):
     print_flight_summary(_uav(), None, None)
     out = capsys.readouterr().out
     assert "never commanded" not in out and "safe mode (onboard" not in out
+
+
+def test_the_demo_says_when_the_reference_never_moved(capsys):
+    print_flight_summary(_uav(reference_steps=0), None, None)
+    assert "did not change in this flight: nothing to track" in capsys.readouterr().out
+    print_flight_summary(_uav(reference_steps=2), None, None)
+    assert "nothing to track" not in capsys.readouterr().out
+
+
+def test_the_fleet_says_when_no_reference_moved(capsys):
+    from cloudwing.deploy.launch.fleet import print_fleet
+
+    rows = [{"uav_id": f"uav{i}", "seed": i, "stable": True, "rmse_altitude_m": 0.0,
+             "reference_steps": steps} for i, steps in enumerate((0, 0))]
+    print_fleet(rows)
+    assert "nothing to track" in capsys.readouterr().out
+    rows[1]["reference_steps"] = 1
+    print_fleet(rows)
+    assert "nothing to track" not in capsys.readouterr().out

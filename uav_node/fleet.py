@@ -41,7 +41,7 @@ from cloudwing.common.trunk import (
 from cloudwing.common.trunk import summary as trunk_summary
 from cloudwing.common.trunk import writer as trunk_writer
 from cloudwing.uav_node.frontend import LateralFactory
-from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, UavNode, UavNodeSettings
+from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, WAIT_SAY_S, UavNode, UavNodeSettings
 
 
 @dataclass
@@ -127,10 +127,18 @@ class UavFleet:
         n = len(self.members)
         self.say(f"{n} UAVs: {self.s.timing}, {self.sc.ticks} ticks; waiting for relay and "
                  "Cloud")
-        end = time.monotonic() + self.s.wait_for_peers_s
+        t0 = time.monotonic()
+        end, t_say = t0 + self.s.wait_for_peers_s, t0 + WAIT_SAY_S
         early: list[Any] = []
         while not all(m.ready() for m in self.members.values()) and not self.stop.set:
-            if time.monotonic() > end:
+            now = time.monotonic()
+            if now > t_say:
+                t_say += WAIT_SAY_S
+                down = [u for u, m in self.members.items() if not m.ready()]
+                self.say(f"still waiting for the relay or Cloud of {len(down)} UAVs "
+                         f"({down[0]} ...; {now - t0:.0f} s of {self.s.wait_for_peers_s:g} s, "
+                         "--wait-for-peers-s)")
+            if now > end:
                 down = [u for u, m in self.members.items() if not m.ready()]
                 if self.lockstep:
                     raise TimeoutError(f"relay or Cloud of {len(down)} UAVs ({down[0]} ...) "

@@ -49,6 +49,7 @@ from cloudwing.uav_node.plant import N_PLANT
 OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overrun
 LATE_WINDOW = MAX_SEQUENCE     # control packets older than this many ticks cannot matter
 DRAIN_MAX = 256                # arrivals read after the wait for one tick, at most
+WAIT_SAY_S = 5.0               # before the first tick: say what is missing this often
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,12 @@ class UavNode:
         can come first, and the primary might not have subscribed yet)."""
         return self.alive["cloud"] and self.alive["relay"]
 
+    def missing(self) -> str:
+        """Which of ``ready``'s peers has no token yet, for the waiting lines."""
+        return " and the ".join(n for n, up in (("relay", self.alive["relay"]),
+                                               ("Cloud", self.alive["cloud"])) if not up) \
+            or "relay and Cloud"
+
     def cloud_up(self) -> bool:
         """A Cloud is there: the primary, or a hot standby (issue #10)."""
         return self.alive["cloud"] or self.alive.get("standby", False)
@@ -171,14 +178,21 @@ class UavNode:
         self.say(f"{s.uav_id}: {s.timing}, {self.sc.ticks} ticks of {self.Ts * 1e3:.0f} ms, "
                  f"seed {self.seed}, lateral loop {self.sc.lateral.placement}; waiting for "
                  "relay and Cloud")
-        t_wait = time.monotonic() + s.wait_for_peers_s
+        t0 = time.monotonic()
+        t_wait, t_say = t0 + s.wait_for_peers_s, t0 + WAIT_SAY_S
         early: list[Any] = []
         while not self.ready() and not self.stop.set:
-            if time.monotonic() > t_wait:
+            now = time.monotonic()
+            if now > t_wait:
                 if self.lockstep:
-                    raise TimeoutError(f"relay or Cloud not alive after {s.wait_for_peers_s} s")
-                self.say("relay or Cloud not alive yet: flying on Ba and safe mode")
+                    raise TimeoutError(f"the {self.missing()} not alive after "
+                                       f"{s.wait_for_peers_s:g} s (--wait-for-peers-s)")
+                self.say(f"the {self.missing()} not alive yet: flying on Ba and safe mode")
                 break
+            if now > t_say:
+                t_say += WAIT_SAY_S
+                self.say(f"still waiting for the {self.missing()} ({now - t0:.0f} s of "
+                         f"{s.wait_for_peers_s:g} s, --wait-for-peers-s)")
             item = self.node.get(0.05)
             if item is not None and item.tag != "alive":
                 early.append(item)

@@ -20,6 +20,18 @@ def register(fn: SubAdder) -> SubAdder:
     return fn
 
 
+def _wait_s(text: str) -> float:
+    """A wait in seconds: a number >= 0, or ``inf``."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds or inf, got "
+                                         f"{text!r}") from None
+    if not v >= 0:                           # NaN too
+        raise argparse.ArgumentTypeError(f"must be >= 0 (or inf), got {text!r}")
+    return v
+
+
 def _lazy(module: str, func: str = "run") -> Handler:
     """A handler that imports its module only when the subcommand runs."""
     def call(args: argparse.Namespace) -> int:
@@ -145,9 +157,11 @@ def _uav(sub: argparse._SubParsersAction) -> None:
                    "the sample (default 0.6)")
     p.add_argument("--stall-timeout-s", type=float, default=2.0,
                    help="lockstep: treat a tick's packet as lost after this (faults only)")
-    p.add_argument("--wait-for-peers-s", type=float, default=30.0,
-                   help="wait this long for the relay and Cloud before the first tick "
-                   "(default 30)")
+    p.add_argument("--wait-for-peers-s", type=_wait_s, default=30.0, metavar="S",
+                   help="wait this long for the relay and Cloud before the first tick, "
+                   "saying every 5 s which is missing; 'inf' waits until they come (a UAV "
+                   "started before its Cloud on another host). Then real time flies on "
+                   "Ba and safe mode, lockstep stops (default 30)")
     add_security_args(p)
     _fleet_args(p, "emulate")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_uav"))

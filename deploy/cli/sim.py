@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
         if rec is not None:
             rec.close()
     m = flight.metrics
+    from cloudwing.common.metrics import rmse_note
     if args.trajectory:
         flight.record.save_npz(args.trajectory)
     if args.json:
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     over = (f" (over {m['rmse_ticks']} of {m['planned_ticks']} ticks)"
             if m["rmse_ticks"] < m["planned_ticks"] or not m["stable"] else "")
-    print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m{over}")
+    print(f"  altitude RMSE            {m['rmse_altitude_m']:.3f} m{over}{rmse_note(m)}")
     print(f"  max |altitude error|     {m['max_abs_altitude_error_m']:.3f} m")
     print(f"  stable                   {m['stable']}"
           + (f"  ({m['unstable_reason']}; first failure: {m['failure_class']} at t = "

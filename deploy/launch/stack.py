@@ -399,8 +399,11 @@ def _network_name(sc: Any) -> str:
 
 def print_flight_summary(uav: dict[str, Any], cloud: dict[str, Any] | None,
                          relay: dict[str, Any] | None) -> None:
+    from cloudwing.common.metrics import rmse_note
+
     print("\nflight summary")
-    print(f"  altitude RMSE                 {_fmt(uav.get('rmse_altitude_m'), '.2f', ' m')}")
+    print(f"  altitude RMSE                 {_fmt(uav.get('rmse_altitude_m'), '.2f', ' m')}"
+          f"{rmse_note(uav)}")
     print(f"  stable                        {uav.get('stable')} {uav.get('unstable_reason', '')}")
     if cloud:
         print(f"  sensor drops (at the Cloud)   {_fmt(cloud.get('sensor_drop_rate'), '.1%')}, "

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.metrics import flight_metrics, run_lengths, tracking_metrics
+from cloudwing.common.metrics import flight_metrics, rmse_note, run_lengths, tracking_metrics
 from cloudwing.common.packets import DecodeError, SensorPacket, parse
 from cloudwing.deploy.runs.flightlog import FlightLog, load
 
@@ -191,14 +191,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"report of {args.target} ({', '.join(f.name for f in log.files)})")
     for k in ("scenario", "controller", "seed", "timing", "rmse_altitude_m",
               "max_abs_altitude_error_m", "stable", "unstable_reason", "failure_class",
-              "failure_tick", "rmse_ticks", "sensor_drop_rate", "actuator_drop_rate",
+              "failure_tick", "rmse_ticks", "reference_steps", "sensor_drop_rate",
+              "actuator_drop_rate",
               "max_consecutive_drops_sensor",
               "max_consecutive_drops_actuator", "buffer_length_in_use",
               "buffer_length_implied", "control_not_on_time", "uav_deadline_misses",
               "latency_sensor_to_actuator_us_p50", "latency_sensor_to_actuator_us_p99",
               "cloud_on_sensor_us_p50", "ticks"):
         if k in m:
-            print(f"  {k:<36} {_fmt(m[k])}")
+            print(f"  {k:<36} {_fmt(m[k])}"
+                  + (rmse_note(m) if k == "rmse_altitude_m" else ""))
     for name, d in m["consecutive_drops"].items():
         print(f"  consecutive {name} drops (length: count) {d['histogram']}")
     print(f"  packets {m['packets']}")
