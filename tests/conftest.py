@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Iterator
 
 import pytest
@@ -11,6 +12,23 @@ import pytest
 from cloudwing.common.airframe import Airframe, load_airframe
 from cloudwing.common.linearisation import LinearModel, linearise
 from cloudwing.common.trim import Trim, solve_trim
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The numba kernels compiled once, before any test worker starts: a bare ``pytest -n
+    2`` on a cold cache had every worker (and the nodes of their first tests) compile the
+    same kernels at once.  ``make test`` has done it already (``cloudwing warm``), and a
+    warm cache costs only the check."""
+    if hasattr(config, "workerinput"):      # an xdist worker: its controller did it
+        return
+    from cloudwing.deploy.warm import ensure_warm
+
+    capman = config.pluginmanager.getplugin("capturemanager")
+
+    def say(msg: str) -> None:
+        with capman.global_and_fixture_disabled() if capman else contextlib.nullcontext():
+            print(f"[tests] {msg}", file=sys.stderr, flush=True)
+    ensure_warm(say)
 
 
 @pytest.fixture(scope="session")
