@@ -11,8 +11,6 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-PACKET_CHANNELS = ("sensor", "control", "ack")   # the relay's (netem.profile.CHANNEL_NAMES)
-
 # topic -> (recorded by, zenoh key pattern, what it carries)
 RAW: dict[str, tuple[str, str, str]] = {
     "/uav/tx/sensors": ("uav", "cloudwing/<uav>/uav/tx/sensors",

@@ -22,7 +22,6 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
-from cloudwing.common.signals import expand
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765
@@ -120,15 +119,6 @@ class Tee:
         if self.rec is not None:
             self.rec.write(topic, log_time_ns, data)
         self.live.write(topic, log_time_ns, data)
-
-    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
-        """A tick's packed signals: to the recorder as they are, and to the live view
-        as their messages (made here: the view shows them now)."""
-        if self.rec is not None:
-            self.rec.write_packed(kind, log_time_ns, payload, messages)
-        for topic, msg in expand(kind, payload):
-            self.live.write(topic, log_time_ns, msg if isinstance(msg, bytes)
-                            else orjson.dumps(msg, option=_ORJ))
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:

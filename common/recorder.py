@@ -14,11 +14,6 @@ is foxglove-sdk's compiled MCAP writer, scheduled SCHED_IDLE and reading its pip
 times a second (issue #13: on two cores every microsecond it runs is taken from a
 lockstep flight's critical path).
 
-A tick's signals go as one packed frame (``write_packed``: the numbers they are made of,
-:mod:`common.signals`), and the writer makes the messages: the same bytes, log times and
-order as if the node had written each, without the node building and serialising the
-dicts, one recorder call per message, on its loop.
-
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
 Foxglove and other MCAP viewers plot.  Log times are integer nanoseconds (virtual time
@@ -45,12 +40,11 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.signals import TOPICS, PackedError, expand
 
 PROFILE_KEY = "cloudwing"
-_MSG = struct.Struct("<BHqI")        # kind 3 (7), channel id (packed kind), log time, length
+_MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
 _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
-K_RAW, K_JSON, K_MSG, K_META, K_TYPED, K_END, K_PACKED = 1, 2, 3, 4, 5, 6, 7
+K_RAW, K_JSON, K_MSG, K_META, K_TYPED, K_END = 1, 2, 3, 4, 5, 6
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
 NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 MiB of pipe)
@@ -70,16 +64,11 @@ DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 # died (SIGKILL, or its interpreter died before its clean-up: a Python exception still
 # ends the recording), and what it had not yet handed over is missing (its drops too)
 UNFINISHED_META = "recorder_unfinished"
-# metadata the writer adds when it could not read some packed frames (a node's bug): each
-# such frame is left out whole, and the rest of the flight is recorded
-BAD_FRAMES_META = "recorder_bad_frames"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
 
 class Recorder:
-    """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records one
-    message and ``write_packed`` a tick's (:mod:`common.signals`); ``written``,
-    ``dropped`` and ``lost`` count messages."""
+    """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records."""
 
     def __init__(self, output: str | Path, node: str, *,
                  metadata: dict[str, dict[str, str]] | None = None,
@@ -116,7 +105,6 @@ class Recorder:
         self._last = time.monotonic()
         self._full = False
         self._ids: dict[str, int] = {}
-        self._packed_ok: set[int] = set()    # packed kinds whose topics are all declared
         self.written = 0
         self.dropped = 0          # refused: the writer could not keep up
         self.lost = 0             # written after the writer died
@@ -160,40 +148,23 @@ class Recorder:
         return topic
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        """Record one message; never raises in the caller's loop (an undeclared topic is
-        the caller's bug: KeyError, whatever the writer's state), and never blocks unless
+        """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        self._append(K_MSG, self._ids[topic], log_time_ns, data, 1)
-
-    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
-        """Record a tick's signals as one packed frame (``messages`` of them, all at
-        ``log_time_ns``): the writer process makes the messages (:mod:`common.signals`).
-        As :meth:`write`; the first frame of a kind checks that every topic it may write
-        is declared."""
-        if kind not in self._packed_ok:
-            missing = [t for t in TOPICS[kind] if t not in self._ids]
-            if missing:
-                raise KeyError(f"packed kind {kind} writes undeclared topics {missing}")
-            self._packed_ok.add(kind)
-        self._append(K_PACKED, kind, log_time_ns, payload, messages)
-
-    def _append(self, kind: int, ident: int, log_time_ns: int, data: bytes | dict[str, Any],
-                messages: int) -> None:
         if self.error is not None or self._w < 0:   # writer gone or closed: counted only
-            self.lost += messages
+            self.lost += 1
             return
         buf = self._buf
         if len(buf) >= MAX_PENDING and not (self.lossless and self._catch_up()):
             if self.error is not None:    # the writer died meanwhile
-                self.lost += messages
-            else:                         # refuse whole frames (never a frame's tail:
-                self.dropped += messages  # the stream stays framed)
+                self.lost += 1
+            else:                         # refuse whole messages (never a frame's tail:
+                self.dropped += 1         # the stream stays framed)
             return
         if not isinstance(data, bytes | bytearray):
             data = orjson.dumps(data, option=_ORJ)
-        buf += _MSG.pack(kind, ident, log_time_ns + self.time_origin_ns, len(data))
+        buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
         buf += data
-        self.written += messages
+        self.written += 1
         # a full pipe (the writer is napping) is tried again after RETRY_S, not on every
         # message
         since = time.monotonic() - self._last
@@ -330,9 +301,6 @@ class _Sink:
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
         self.ended = False           # the node's end frame came (it did not die)
-        self.topics: dict[str, int] = {}   # topic -> the node's channel id
-        self.bad_frames = 0          # packed frames it could not read (left out whole)
-        self.bad_first = ""
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
@@ -364,13 +332,12 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
                   pending: list[tuple[Any, int, bytes]]) -> int:
     """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``ids``: our
     channel id -> its channel; ``fields``: -> its ``/fields`` channel, whose packets are
-    appended to ``pending`` for :func:`_write_fields`.  A packed frame becomes its
-    messages (found by topic in ``sink.topics``), or none of them if it cannot be read
-    (counted in ``sink.bad_frames``).  The node's end frame sets ``sink.ended``."""
+    appended to ``pending`` for :func:`_write_fields`.  The node's end frame sets
+    ``sink.ended``."""
     pos, n = 0, len(buf)
     while pos < n:
         kind = buf[pos]
-        if kind == K_MSG or kind == K_PACKED:
+        if kind == K_MSG:
             if pos + _MSG.size > n:
                 break
             cid, t_ns, ln = _UNPACK_MSG(buf, pos + 1)
@@ -378,11 +345,10 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
             if end > n:
                 break
             data = buf[pos + _MSG.size:end]
-            if kind == K_MSG:
-                _log(ids, fields, pending, cid, t_ns, data)
-            else:                   # a tick's signals, packed by the node (common/signals.py)
-                for c, msg in _unpacked(sink, cid, data):
-                    _log(ids, fields, pending, c, t_ns, msg)
+            ids[cid].log(data, log_time=t_ns)
+            fid = fields.get(cid)
+            if fid is not None:
+                pending.append((fid, t_ns, data))
             pos = end
             continue
         if pos + _CTL.size > n:
@@ -390,55 +356,25 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
         end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
         if end > n:
             break
-        _declare(sink, kind, json.loads(buf[pos + _CTL.size:end]), ids, fields)
+        b = json.loads(buf[pos + _CTL.size:end])
+        if kind == K_RAW:
+            ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
+            if b.get("fields", True):
+                fields[b["id"]] = sink.channel(
+                    b["topic"] + FIELDS_SUFFIX, "json",
+                    (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
+        elif kind == K_JSON:
+            ids[b["id"]] = sink.channel(b["topic"], "json", (
+                b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
+        elif kind == K_TYPED:
+            ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
+                b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
+        elif kind == K_META:
+            sink.writer.write_metadata(b["name"], b["data"])
+        elif kind == K_END:
+            sink.ended = True
         pos = end
     return pos
-
-
-def _unpacked(sink: _Sink, kind: int, data: bytes) -> list[tuple[int, bytes]]:
-    """A packed frame's messages as (channel id, bytes), all or none: a frame the writer
-    cannot read, or with a topic the node never declared, is left out whole and counted,
-    and the rest of the flight is still recorded."""
-    try:
-        msgs = expand(kind, data)
-        out = [(sink.topics[topic], m if isinstance(m, bytes) else orjson.dumps(m, option=_ORJ))
-               for topic, m in msgs]
-    except (PackedError, KeyError, TypeError) as exc:
-        sink.bad_frames += 1
-        sink.bad_first = sink.bad_first or f"{type(exc).__name__}: {exc}"
-        return []
-    return out
-
-
-def _declare(sink: _Sink, kind: int, b: dict[str, Any], ids: dict[int, Any],
-             fields: dict[int, Any]) -> None:
-    """A control frame: a channel declared, metadata, or the node's end."""
-    if kind in (K_RAW, K_JSON, K_TYPED):
-        sink.topics[b["topic"]] = b["id"]
-    if kind == K_RAW:
-        ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
-        if b.get("fields", True):
-            fields[b["id"]] = sink.channel(
-                b["topic"] + FIELDS_SUFFIX, "json",
-                (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
-    elif kind == K_JSON:
-        ids[b["id"]] = sink.channel(b["topic"], "json", (
-            b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
-    elif kind == K_TYPED:
-        ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
-            b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
-    elif kind == K_META:
-        sink.writer.write_metadata(b["name"], b["data"])
-    elif kind == K_END:
-        sink.ended = True
-
-
-def _log(ids: dict[int, Any], fields: dict[int, Any], pending: list[tuple[Any, int, bytes]],
-         cid: int, t_ns: int, data: bytes) -> None:
-    ids[cid].log(data, log_time=t_ns)
-    fid = fields.get(cid)
-    if fid is not None:
-        pending.append((fid, t_ns, data))
 
 
 def _background() -> None:
@@ -504,10 +440,6 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
             sink.writer.flush()
             dirty, last = False, time.monotonic()
     _write_fields(pending)                # the flight is over: decode its packets
-    if sink.bad_frames:
-        sink.writer.write_metadata(BAD_FRAMES_META, {
-            "frames": str(sink.bad_frames), "first": sink.bad_first,
-            "reason": "packed frames the writer could not read were left out whole"})
     if not sink.ended:
         sink.writer.write_metadata(UNFINISHED_META, {"reason": (
             "the node stopped without ending its recording (killed, or its process died "

@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from cloudwing.common import signals
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
@@ -222,10 +221,11 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -
         t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
-        rec.write_packed(signals.RELAY, t_log, signals.pack_relay(
-            ch, item.data,
-            [(d.channel, d.tick, d.outcome, d.delay_s, d.release_tick) for d in decisions],
-            [(e.channel, e.data) for e in now]), 1 + len(decisions) + len(now))
+        rec.write(f"/relay/in/{ch}", t_log, item.data)
+        for d in decisions:
+            rec.write("/relay/decisions", t_log, d.as_dict())
+        for e in now:
+            rec.write(f"/relay/out/{e.channel}", t_log, e.data)
     return seq
 
 

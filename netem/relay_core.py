@@ -43,6 +43,10 @@ class Decision:
     delay_s: float = 0.0
     release_tick: int = -1
 
+    def as_dict(self) -> dict[str, object]:
+        return {"tick": self.tick, "channel": self.channel, "outcome": self.outcome,
+                "delay_s": self.delay_s, "release_tick": self.release_tick}
+
 
 MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory) ...
 # ... and their bytes: the relay reads only a packet's header, so a held packet may be up to

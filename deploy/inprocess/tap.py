@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from cloudwing.cloud_node import telemetry as cloud_telemetry
 from cloudwing.cloud_node.cloud import BcTick, CloudTick
-from cloudwing.common import signals
 from cloudwing.common.packets import AckPacket, Codec, ControlPacket, SensorPacket
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import ViewSettings
@@ -39,8 +38,9 @@ class RecorderTap:
         self._sent[channel] = total
         fate = self.link.last_fate[channel]
         self.rec.write(f"/relay/in/{channel}", t, raw)
-        self.rec.write("/relay/decisions", t, signals.decision(
-            k, channel, self.link.last_outcome[channel], fate.delay_s, -1))
+        self.rec.write("/relay/decisions", t, {"tick": k, "channel": channel,
+                                               "outcome": self.link.last_outcome[channel],
+                                               "delay_s": fate.delay_s, "release_tick": -1})
         if total > before and not fate.lost and not fate.corrupt and fate.delay_s == 0.0:
             for _ in range(2 if fate.duplicate else 1):
                 self.rec.write(f"/relay/out/{channel}", t, raw)
@@ -65,4 +65,4 @@ class RecorderTap:
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:
-        cloud_telemetry.write_bc(self.rec, bt.tick * self.Ts_ns, bt)
+        self.rec.write("/cloud/bc", bt.tick * self.Ts_ns, cloud_telemetry.bc(bt))

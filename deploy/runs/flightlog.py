@@ -18,7 +18,6 @@ import numpy as np
 
 from cloudwing.common.errors import CloudwingError
 from cloudwing.common.recorder import (
-    BAD_FRAMES_META,
     DROPPED_META,
     FIELDS_SUFFIX,
     UNFINISHED_META,
@@ -113,12 +112,6 @@ def load(target: str | Path) -> FlightLog:
             incomplete[f.name] = int(n_dropped) if n_dropped.isdigit() else 0
             print(f"warning: {f} is incomplete: its recorder dropped "
                   f"{n_dropped or 'some'} messages (the writer could not keep up)",
-                  file=sys.stderr)
-        if BAD_FRAMES_META in file_meta:
-            bad = file_meta[BAD_FRAMES_META]
-            incomplete[f.name] = incomplete.get(f.name, 0) + int(bad.get("frames", "0") or 0)
-            print(f"warning: {f} is incomplete: its writer left out {bad.get('frames')} "
-                  f"packed ticks it could not read (first: {bad.get('first')})",
                   file=sys.stderr)
         if UNFINISHED_META in file_meta:
             unfinished.append(f.name)
