@@ -12,10 +12,17 @@ travels off it.  This flies the stack in lockstep and prints, as medians over
 - CPU per tick of each node process while it flies (all its threads: Python, Zenoh's,
   TLS), their sum, and the speed the machine's cores would allow if nothing waited;
 - the floor: the same 4-hop chain with nothing but a Python forwarder in a Zenoh router
-  and a Python echo in a client (plain TCP, no packet work), round trip p50 and CPU.
+  and a Python echo in a client (plain TCP, no packet work), round trip p50 and CPU, for
+  each way a packet can reach that Python (``--floor-handlers``): in Zenoh's thread
+  (``callback``), through a queue to another thread as the nodes' inbox does (``queue``),
+  or from a Zenoh FIFO channel with no Python on Zenoh's thread (``fifo``);
+- with ``--calls``, one more flight whose nodes time their main methods (CPU per call,
+  against the same call in a warm loop: what the cold caches of a tick that wakes three
+  processes in turn cost).
 
 Run: ``python -m bench.profile_lockstep [--duration-s 60] [--repeats 3] [--no-record]
-[--no-tls|--insecure]``.  It prints; it never asserts.
+[--no-tls|--insecure] [--floor-handlers callback queue fifo] [--calls]``.  It prints; it
+never asserts.
 """
 
 from __future__ import annotations
@@ -33,6 +40,96 @@ from bench.common import fly_nodes
 from cloudwing.common.transport import ZenohOptions
 
 FLOOR_TRIPS = 3000
+
+# --calls: what each node's main thread spends, per call, inside a lone lockstep flight
+CALLS = {
+    "uav": [("cloudwing.uav_node.node", "UavNode", m) for m in ("begin", "finish")] + [
+        ("cloudwing.common.packets", "Codec", "decode"),
+        ("cloudwing.common.packets", "Codec", "encode"),
+        ("cloudwing.common.recorder", "Recorder", "write"),
+        ("cloudwing.common.transport", "ZenohNode", "get")],
+    "cloud": [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
+              ("advance", "pump", "publish")] + [
+        ("cloudwing.cloud_node.cloud", "Cloud", "on_sensor"),
+        ("cloudwing.cloud_node.cloud", "Cloud", "on_ack"),
+        ("cloudwing.common.packets", "Codec", "decode"),
+        ("cloudwing.common.packets", "Codec", "encode"),
+        ("cloudwing.common.recorder", "Recorder", "write"),
+        ("cloudwing.common.transport", "ZenohNode", "get")],
+    "relay": [("cloudwing.netem.relay_core", "RelayCore", "process"),
+              ("cloudwing.common.packets", "Codec", "decode_hop"),
+              ("cloudwing.common.recorder", "Recorder", "write"),
+              ("cloudwing.common.transport", "ZenohNode", "get")]}
+
+# a sitecustomize (for the nodes only, on PYTHONPATH): each timed method's main-thread CPU
+# (thread_time: two clock reads a call, about a microsecond here, are in every figure)
+SITE = '''
+import atexit, importlib, json, os, sys, time
+ROLE = next((r for r in CALLS if f"cli.main {r} " in " ".join(sys.orig_argv) + " "), None)
+if ROLE:
+    acc = {}
+    def wrap(mod, cls, name):
+        c = getattr(importlib.import_module(mod), cls)
+        f = getattr(c, name)
+        label = f"{cls}.{name}"
+        def timed(*args, **kw):
+            t = time.thread_time_ns()
+            try:
+                return f(*args, **kw)
+            finally:
+                e = acc.setdefault(label, [0, 0])
+                e[0] += time.thread_time_ns() - t
+                e[1] += 1
+        setattr(c, name, timed)
+    for m, c, n in CALLS[ROLE]:
+        wrap(m, c, n)
+    def dump():
+        with open(os.path.join(OUT, ROLE + ".json"), "w") as fh:
+            json.dump(acc, fh)
+    atexit.register(dump)
+    _exit = os._exit
+    def exiting(code):
+        dump()
+        _exit(code)
+    os._exit = exiting
+'''
+
+
+def calls(argv: list[str]) -> None:
+    """One flight with the nodes' methods timed (exec'd: the sitecustomize reads each
+    node's command line); per call against the same calls in a warm loop."""
+    import tempfile
+
+    from bench.profile_fleet_cloud import tight_loop
+    from cloudwing.deploy.launch.zygote import SPAWN_ENV
+
+    with tempfile.TemporaryDirectory() as d:
+        with open(os.path.join(d, "sitecustomize.py"), "w") as fh:
+            fh.write(f"CALLS = {CALLS!r}\nOUT = {d!r}\n" + SITE)
+        saved = {k: os.environ.get(k) for k in ("PYTHONPATH", SPAWN_ENV)}
+        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [d, saved["PYTHONPATH"]]))
+        os.environ[SPAWN_ENV] = "exec"
+        try:
+            s = fly_nodes(argv, "lockstep")
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        acc = {r: json.load(open(os.path.join(d, f"{r}.json"))) for r in CALLS}
+    ticks = s["uav"]["ticks"]
+    alone = tight_loop()
+    print(f"main-thread CPU per call inside the flight ({ticks} ticks), against the same call "
+          "in a warm loop (profile_fleet_cloud's) where there is one:")
+    for r, a in acc.items():
+        print(f"  {r}: process CPU {s[r]['process_cpu_s'] / ticks * 1e6:.0f} us per tick")
+        for label, (ns, n) in sorted(a.items(), key=lambda kv: -kv[1][0]):
+            per = ns / max(n, 1) / 1e3
+            solo = alone.get(label)
+            print(f"    {label:22} {n / ticks:5.2f} calls/tick {per:7.1f} us/call "
+                  f"{ns / 1e3 / ticks:7.1f} us/tick"
+                  + (f"   warm loop {solo:5.1f} us/call, ratio {per / solo:4.1f}" if solo else ""))
 
 
 def fly(argv: list[str]) -> dict[str, float]:
@@ -54,32 +151,59 @@ def _session(role: str, port: int):   # noqa: ANN202 (zenoh.Session)
     return zenoh.open(opts.config())
 
 
-def floor_role(role: str, port: int) -> None:
-    """A child of the floor: ``relay`` forwards tx -> rx in its subscriber callback,
-    ``cloud`` echoes; each prints its CPU when stdin closes."""
+HANDLERS = ("callback", "queue", "fifo")
+
+
+def floor_role(role: str, port: int, handler: str) -> None:
+    """A child of the floor: ``relay`` forwards tx -> rx, ``cloud`` echoes; each prints its
+    CPU when stdin closes.  ``handler``: how a packet reaches the Python that forwards it --
+    ``callback``: in Zenoh's own thread; ``queue``: Zenoh's thread puts it on a queue and
+    another thread takes it, as the nodes' inbox does; ``fifo``: a Zenoh FIFO channel that
+    the other thread receives from (no Python on Zenoh's thread)."""
+    import queue
+    import threading
+
     import zenoh
 
     s = _session(role, port)
     cc = zenoh.CongestionControl.BLOCK
     pubs = {k: s.declare_publisher(k, express=True, congestion_control=cc)
             for k in ("rx/cloud", "rx/uav", "tx/cloud")}
-    if role == "relay":
-        subs = [s.declare_subscriber("tx/uav", lambda m: pubs["rx/cloud"].put(
-                    m.payload.to_bytes())),
-                s.declare_subscriber("tx/cloud", lambda m: pubs["rx/uav"].put(
-                    m.payload.to_bytes()))]
+    route = {"tx/uav": "rx/cloud", "tx/cloud": "rx/uav", "rx/cloud": "tx/cloud"}
+    keys = ("tx/uav", "tx/cloud") if role == "relay" else ("rx/cloud",)
+    subs: list = []
+    if handler == "fifo":
+        sub = s.declare_subscriber("tx/*" if role == "relay" else "rx/cloud",
+                                   zenoh.handlers.FifoChannel(1024))
+        subs.append(sub)
+
+        def take() -> tuple[str, bytes]:
+            m = sub.recv()
+            return str(m.key_expr), m.payload.to_bytes()
     else:
-        subs = [s.declare_subscriber("rx/cloud", lambda m: pubs["tx/cloud"].put(
-                    m.payload.to_bytes()))]
+        q: queue.SimpleQueue = queue.SimpleQueue()
+
+        def on(key: str):   # noqa: ANN202 (the sample callback)
+            if handler == "callback":
+                return lambda m: pubs[route[key]].put(m.payload.to_bytes())
+            return lambda m: q.put((key, m.payload.to_bytes()))
+        for k in keys:
+            subs.append(s.declare_subscriber(k, zenoh.handlers.Callback(on(k), indirect=False)))
+        take = q.get
+    if handler != "callback":
+        def loop() -> None:
+            while True:
+                k, data = take()
+                pubs[route[k]].put(data)
+        threading.Thread(target=loop, daemon=True).start()
     print("ready", flush=True)
     cpu0 = time.process_time()
     sys.stdin.read()
     print(json.dumps({"cpu_s": time.process_time() - cpu0}), flush=True)
-    del subs
-    s.close()
+    os._exit(0)          # the loop thread may sit in a Zenoh receive
 
 
-def floor() -> dict[str, float]:
+def floor(handler: str = "queue") -> dict[str, float]:
     import queue
 
     import zenoh
@@ -90,13 +214,21 @@ def floor() -> dict[str, float]:
     kids = {}
     for role in ("relay", "cloud"):
         kids[role] = subprocess.Popen([sys.executable, "-m", "bench.profile_lockstep",
-                                       "--floor-role", role, str(port)], text=True,
+                                       "--floor-role", role, str(port), handler], text=True,
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         assert kids[role].stdout.readline().strip() == "ready"
     try:
         s = _session("uav", port)
-        q: queue.SimpleQueue = queue.SimpleQueue()
-        sub = s.declare_subscriber("rx/uav", lambda m: q.put(m.payload.to_bytes()))
+        if handler == "fifo":
+            sub = s.declare_subscriber("rx/uav", zenoh.handlers.FifoChannel(1024))
+            get = sub.recv
+        else:
+            q: queue.SimpleQueue = queue.SimpleQueue()
+            sub = s.declare_subscriber("rx/uav", zenoh.handlers.Callback(
+                lambda m: q.put(m.payload.to_bytes()), indirect=False))
+
+            def get() -> object:
+                return q.get(timeout=5.0)
         pub = s.declare_publisher("tx/uav", express=True,
                                   congestion_control=zenoh.CongestionControl.BLOCK)
         time.sleep(1.0)                       # routes settle
@@ -104,7 +236,7 @@ def floor() -> dict[str, float]:
         for _ in range(FLOOR_TRIPS):
             t = time.perf_counter_ns()
             pub.put(payload)
-            q.get(timeout=5.0)
+            get()
             rtt.append((time.perf_counter_ns() - t) / 1e3)
         cpu = {"uav": time.process_time() - cpu0}
         del sub
@@ -122,16 +254,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--loss-rate", default="0.3")
-    ap.add_argument("--floor-role", nargs=2, metavar=("ROLE", "PORT"), help=argparse.SUPPRESS)
+    ap.add_argument("--calls", action="store_true",
+                    help="then one more flight with the nodes' methods timed per call")
+    ap.add_argument("--floor-handlers", nargs="+", choices=HANDLERS, default=list(HANDLERS),
+                    help="how the floor's packets reach Python (default: all three)")
+    ap.add_argument("--floor-role", nargs=3, metavar=("ROLE", "PORT", "HANDLER"),
+                    help=argparse.SUPPRESS)
     a, extra = ap.parse_known_args(argv)
     if a.floor_role:
-        floor_role(a.floor_role[0], int(a.floor_role[1]))
+        floor_role(a.floor_role[0], int(a.floor_role[1]), a.floor_role[2])
         return 0
     runs, floors = [], []
     for i in range(a.repeats):
         runs.append(fly(["--loss-rate", a.loss_rate, "--duration-s", str(a.duration_s),
                          *extra]))
-        floors.append(floor())
+        floors.append({h: floor(h) for h in a.floor_handlers})
         print(f"  repeat {i + 1}/{a.repeats}: {a.duration_s / runs[-1]['wall_s']:.1f}x real "
               "time", file=sys.stderr, flush=True)
 
@@ -154,12 +291,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  CPU per tick, together   {total:7.0f} us  (on {cores} cores, at best "
           f"{a.duration_s / (total * 1e-6 * (a.duration_s / 0.02) / cores):.0f}x if nothing "
           "waited; 0.02 s ticks)")
-    fl = {k: statistics.median(f[k] for f in floors) for k in floors[0]}
-    print(f"  floor: the same 4 hops, Python forwarder + echo, plain TCP, no packet work: "
-          f"round trip p50 {fl['rtt_p50_us']:.0f} us; CPU per trip uav "
-          f"{fl['uav_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, cloud "
-          f"{fl['cloud_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, relay "
-          f"{fl['relay_cpu_s'] / FLOOR_TRIPS * 1e6:.0f} us")
+    for h in a.floor_handlers:
+        fl = {k: statistics.median(f[h][k] for f in floors) for k in floors[0][h]}
+        print(f"  floor, {h:<8}: the same 4 hops, a Python forwarder and echo, plain TCP, no "
+              f"packet work: round trip p50 {fl['rtt_p50_us']:.0f} us; CPU per trip uav "
+              f"{fl['uav_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, cloud "
+              f"{fl['cloud_cpu_s'] / FLOOR_TRIPS * 1e6:.0f}, relay "
+              f"{fl['relay_cpu_s'] / FLOOR_TRIPS * 1e6:.0f} us")
+    if a.calls:
+        calls(["--loss-rate", a.loss_rate, "--duration-s", str(a.duration_s), *extra])
     return 0
 
 
