@@ -15,7 +15,8 @@ travels off it.  This flies the stack in lockstep and prints, as medians over
   and a Python echo in a client (plain TCP, no packet work), round trip p50 and CPU, for
   each way a packet can reach that Python (``--floor-handlers``): in Zenoh's thread
   (``callback``), through a queue to another thread as the nodes' inbox does (``queue``),
-  or from a Zenoh FIFO channel with no Python on Zenoh's thread (``fifo``);
+  or from a Zenoh FIFO channel with no Python on Zenoh's thread (``fifo``; its receive
+  has no timeout, so a lost packet would hang that floor);
 - with ``--calls``, one more flight whose nodes time their main methods (CPU per call,
   against the same call in a warm loop: what the cold caches of a tick that wakes three
   processes in turn cost).

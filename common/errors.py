@@ -21,5 +21,9 @@ class AirframeError(ConfigError):
     """An airframe file is missing a value or holds a non-physical one."""
 
 
+class PeersTimeout(CloudwingError):
+    """A UAV's relay or Cloud did not come within ``--wait-for-peers-s``."""
+
+
 class TrimError(CloudwingError):
     """No steady trim exists at the requested flight condition."""

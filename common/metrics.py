@@ -181,10 +181,16 @@ class StopEnvelope:
                 and self.va_lo < airspeed < self.va_hi)
 
 
+RMSE_NOTE_M = 0.005       # an RMSE that the summaries print as 0.00 m
+
+
 def rmse_note(m: dict[str, Any]) -> str:
-    """What a reader needs beside an RMSE from a flight whose reference never moved (a
-    short flight: the paper's first step comes at 10 s), else ''."""
-    if m.get("reference_steps") != 0:
+    """What a reader needs beside an RMSE of about 0 from a flight whose reference never
+    moved (a short flight: the paper's first step comes at 10 s), else ''.  Not for a
+    flight that had an error to regulate (a start offset) or that stopped early."""
+    rmse = m.get("rmse_altitude_m")
+    if m.get("reference_steps") != 0 or not m.get("stable") or rmse is None \
+            or not rmse < RMSE_NOTE_M:
         return ""
     return " (the altitude reference did not change in this flight: nothing to track yet)"
 
@@ -222,7 +228,7 @@ def tracking_metrics(h: np.ndarray, h_ref: np.ndarray, theta: np.ndarray, phi: n
         "rmse_ticks": int(finite.sum()),  # the ticks the RMSE is over (fewer if stopped)
         # changes of the altitude reference within the ticks flown: 0 means there was
         # nothing to track, and a lossless flight from trim then reads an RMSE of 0
-        "reference_steps": int(np.count_nonzero(np.diff(h_ref) != 0)),
+        "reference_steps": int(np.count_nonzero(np.diff(h_ref[np.isfinite(h_ref)]))),
         "ticks": len(h),
         "planned_ticks": planned_ticks,
     }

@@ -19,7 +19,10 @@ def pytest_configure(config: pytest.Config) -> None:
     2`` on a cold cache had every worker (and the nodes of their first tests) compile the
     same kernels at once.  ``make test`` has done it already (``cloudwing warm``), and a
     warm cache costs only the check."""
-    if hasattr(config, "workerinput"):      # an xdist worker: its controller did it
+    opt = config.option
+    if hasattr(config, "workerinput") or any(   # a worker (its controller did it), or no run
+            getattr(opt, o, False) for o in ("collectonly", "help", "markers", "fixtures",
+                                             "version", "showfixtures")):
         return
     from cloudwing.deploy.warm import ensure_warm
 
@@ -28,7 +31,10 @@ def pytest_configure(config: pytest.Config) -> None:
     def say(msg: str) -> None:
         with capman.global_and_fixture_disabled() if capman else contextlib.nullcontext():
             print(f"[tests] {msg}", file=sys.stderr, flush=True)
-    ensure_warm(say)
+    try:
+        ensure_warm(say)
+    except KeyboardInterrupt:
+        pytest.exit("interrupted during the numba warm-up", returncode=2)
 
 
 @pytest.fixture(scope="session")

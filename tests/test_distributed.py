@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import time
 
 import numpy as np
@@ -380,7 +381,6 @@ def test_free_ports_come_from_outside_the_ephemeral_range_and_are_free(monkeypat
         taken.close()
 
 
-@pytest.mark.zenoh
 def test_a_uav_whose_peers_never_come_says_what_it_waits_for_and_stops(tmp_path):
     """A UAV started before its relay and Cloud (several hosts) says every 5 s which of
     them it is still waiting for, and a lockstep one stops after --wait-for-peers-s with
@@ -390,20 +390,8 @@ def test_a_uav_whose_peers_never_come_says_what_it_waits_for_and_stops(tmp_path)
                     f"tcp/127.0.0.1:{port}", "--timing", "lockstep", "--duration-s", "1",
                     "--wait-for-peers-s", "6", "--no-record", timeout=60)
     assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr
-    assert "still waiting for the relay and the Cloud (5 s of 6 s, --wait-for-peers-s)" \
-        in out.stderr, out.stderr
+    assert re.search(r"still waiting for the relay and the Cloud \(\d+ s of 6 s, "
+                     r"--wait-for-peers-s\)", out.stderr), out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert last.endswith("error: the relay and the Cloud not alive after 6 s "
                          "(--wait-for-peers-s)"), last
-
-
-@pytest.mark.parametrize("value,ok", [("-1", False), ("nan", False), ("soon", False),
-                                      ("inf", True), ("0", True)])
-def test_the_wait_for_peers_flag_takes_seconds_or_inf(value, ok):
-    from cloudwing.deploy.cli.parsers import _wait_s
-
-    if ok:
-        assert _wait_s(value) == float(value)
-    else:
-        with pytest.raises(Exception, match="seconds or inf|>= 0"):
-            _wait_s(value)

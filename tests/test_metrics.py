@@ -95,3 +95,35 @@ def test_a_flight_whose_reference_never_moved_says_its_rmse_has_nothing_to_track
     assert ("nothing to track" in rmse_note(m)) == (steps == 0)
     if steps:
         assert m["rmse_altitude_m"] > 0.1
+
+
+def _tracked(h_ref, h=None):
+    from cloudwing.common.metrics import tracking_metrics
+
+    n = len(h_ref)
+    h = np.array(h_ref, dtype=float) if h is None else np.asarray(h, dtype=float)
+    z = np.zeros(n)
+    return tracking_metrics(h, np.asarray(h_ref, dtype=float), z, z, np.full(n, 17.0), 17.0,
+                            0.02, n, S)
+
+
+def test_reference_steps_count_changes_either_way_and_not_the_gaps_of_a_recording():
+    doublet = np.repeat([100.0, 110.0, 90.0, 100.0], 600)
+    assert _tracked(doublet)["reference_steps"] == 3
+    gapped = np.full(2400, 100.0)
+    gapped[500:510] = np.nan                 # ticks a cut recording lacks
+    assert _tracked(gapped)["reference_steps"] == 0
+
+
+def test_the_note_explains_only_an_rmse_of_zero():
+    from cloudwing.common.metrics import rmse_note
+
+    ref = np.full(2400, 100.0)
+    assert "nothing to track" in rmse_note(_tracked(ref))
+    offset = ref.copy()
+    offset[:300] += np.linspace(10.0, 0.0, 300)     # a start offset: something to regulate
+    m = _tracked(ref, offset)
+    assert m["reference_steps"] == 0 and m["rmse_altitude_m"] > 0.5 and rmse_note(m) == ""
+    assert rmse_note({"reference_steps": 0, "stable": False, "rmse_altitude_m": 0.0}) == ""
+    assert rmse_note({"reference_steps": 0, "stable": True,
+                      "rmse_altitude_m": float("nan")}) == ""

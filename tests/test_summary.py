@@ -43,3 +43,11 @@ def test_the_fleet_says_when_no_reference_moved(capsys):
     rows[1]["reference_steps"] = 1
     print_fleet(rows)
     assert "nothing to track" not in capsys.readouterr().out
+
+
+def test_sim_says_when_the_reference_never_moved(capsys):
+    from cloudwing.deploy.cli.main import build_parser
+    from cloudwing.deploy.cli.sim import run
+
+    assert run(build_parser().parse_args(["sim", "--duration-s", "5", "--loss-rate", "0"])) == 0
+    assert "nothing to track" in capsys.readouterr().out

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from cloudwing.common.errors import PeersTimeout
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec
 from cloudwing.common.recorder import Recorder
@@ -41,7 +42,23 @@ from cloudwing.common.trunk import (
 from cloudwing.common.trunk import summary as trunk_summary
 from cloudwing.common.trunk import writer as trunk_writer
 from cloudwing.uav_node.frontend import LateralFactory
-from cloudwing.uav_node.node import DRAIN_MAX, OVERRUN_NS, WAIT_SAY_S, UavNode, UavNodeSettings
+from cloudwing.uav_node.node import (
+    DRAIN_MAX,
+    OVERRUN_NS,
+    WAIT_SAY_S,
+    UavNode,
+    UavNodeSettings,
+    waited,
+)
+
+
+def _missing(down: list[UavNode]) -> str:
+    """``the Cloud of 3 UAVs (uav2 ...)``: what the UAVs still waiting lack, by peer."""
+    by: dict[str, list[str]] = {}
+    for m in down:
+        by.setdefault(m.missing(), []).append(m.s.uav_id)
+    return "; ".join(f"the {what} of {len(ids)} UAV{'s' if len(ids) > 1 else ''} ({ids[0]}"
+                     + (" ...)" if len(ids) > 1 else ")") for what, ids in by.items())
 
 
 @dataclass
@@ -132,20 +149,18 @@ class UavFleet:
         early: list[Any] = []
         while not all(m.ready() for m in self.members.values()) and not self.stop.set:
             now = time.monotonic()
+            down = [m for m in self.members.values() if not m.ready()]
+            if not down:                   # all came meanwhile (tokens arrive on Zenoh's thread)
+                break
+            if now > end:
+                if self.lockstep:
+                    raise PeersTimeout(f"{_missing(down)} not alive after "
+                                       f"{self.s.wait_for_peers_s:g} s (--wait-for-peers-s)")
+                self.say(f"{_missing(down)} not alive yet: they fly on Ba and safe mode")
+                break
             if now > t_say:
                 t_say += WAIT_SAY_S
-                down = [u for u, m in self.members.items() if not m.ready()]
-                self.say(f"still waiting for the relay or Cloud of {len(down)} UAVs "
-                         f"({down[0]} ...; {now - t0:.0f} s of {self.s.wait_for_peers_s:g} s, "
-                         "--wait-for-peers-s)")
-            if now > end:
-                down = [u for u, m in self.members.items() if not m.ready()]
-                if self.lockstep:
-                    raise TimeoutError(f"relay or Cloud of {len(down)} UAVs ({down[0]} ...) "
-                                       f"not alive after {self.s.wait_for_peers_s} s")
-                self.say(f"{len(down)} UAVs without relay or Cloud: they fly on Ba and safe "
-                         "mode")
-                break
+                self.say(f"still waiting for {_missing(down)} ({waited(now - t0, self.s)})")
             item = self.node.get(0.05)
             if item is not None and (item.tag == "trunk" or item.tag[1] == "control"):
                 early.append(item)

@@ -24,6 +24,7 @@ import numpy as np
 
 from cloudwing.common import kernels, wellknown
 from cloudwing.common.airframe import load_named_airframe
+from cloudwing.common.errors import PeersTimeout
 from cloudwing.common.flight_model import PHI, THETA, D
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.measurement import Y_VA
@@ -50,6 +51,12 @@ OVERRUN_NS = 2_000_000         # real time: a tick started this late is an overr
 LATE_WINDOW = MAX_SEQUENCE     # control packets older than this many ticks cannot matter
 DRAIN_MAX = 256                # arrivals read after the wait for one tick, at most
 WAIT_SAY_S = 5.0               # before the first tick: say what is missing this often
+
+
+def waited(seconds: float, s: UavNodeSettings) -> str:
+    """How long a UAV has waited for its peers, against its limit, for the waiting lines."""
+    limit = ", no limit" if math.isinf(s.wait_for_peers_s) else f" of {s.wait_for_peers_s:g} s"
+    return f"{seconds:.0f} s{limit}, --wait-for-peers-s"
 
 
 @dataclass(frozen=True)
@@ -185,14 +192,13 @@ class UavNode:
             now = time.monotonic()
             if now > t_wait:
                 if self.lockstep:
-                    raise TimeoutError(f"the {self.missing()} not alive after "
+                    raise PeersTimeout(f"the {self.missing()} not alive after "
                                        f"{s.wait_for_peers_s:g} s (--wait-for-peers-s)")
                 self.say(f"the {self.missing()} not alive yet: flying on Ba and safe mode")
                 break
             if now > t_say:
                 t_say += WAIT_SAY_S
-                self.say(f"still waiting for the {self.missing()} ({now - t0:.0f} s of "
-                         f"{s.wait_for_peers_s:g} s, --wait-for-peers-s)")
+                self.say(f"still waiting for the {self.missing()} ({waited(now - t0, s)})")
             item = self.node.get(0.05)
             if item is not None and item.tag != "alive":
                 early.append(item)

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from cloudwing.common import transport
-from cloudwing.common.errors import CloudwingError, ConfigError
+from cloudwing.common.errors import ConfigError
 from cloudwing.common.transport import StopFlag, check_uav_id
 from cloudwing.deploy.cli.scenario_args import scenario_from_args
 from cloudwing.deploy.cli.security import control_endpoint, node_security
@@ -33,8 +33,6 @@ def _fly(args: argparse.Namespace, recs: Any, flight: Callable[[], dict[str, Any
     MCAP writer still gets the summary."""
     try:
         return _finish(args, flight())
-    except TimeoutError as exc:            # the UAV's wait for its peers
-        raise CloudwingError(str(exc)) from None
     finally:
         live = [r for r in (recs if isinstance(recs, list) else [recs]) if r is not None]
         for r in live:                     # every writer finishes at once, not in turn

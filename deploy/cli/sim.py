@@ -12,6 +12,7 @@ from cloudwing.deploy.cli.scenario_args import scenario_from_args
 
 def run(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)      # a mistake is told before the flight's imports (2 s)
+    from cloudwing.common.metrics import rmse_note
     from cloudwing.deploy.inprocess import fly
     from cloudwing.deploy.runs.rundir import compression_of
 
@@ -38,7 +39,6 @@ def run(args: argparse.Namespace) -> int:
         if rec is not None:
             rec.close()
     m = flight.metrics
-    from cloudwing.common.metrics import rmse_note
     if args.trajectory:
         flight.record.save_npz(args.trajectory)
     if args.json:

@@ -33,7 +33,7 @@ from cloudwing.deploy.runs.rundir import compression_argv, compression_of, defau
 
 COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
-           "safe_mode_ticks", "handovers", "ticks")
+           "safe_mode_ticks", "handovers", "ticks", "reference_steps")
 MAX_LAUNCHED = 64          # UAV processes one host launches (a UAV process is ~100 MiB)
 
 
