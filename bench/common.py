@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,3 +44,71 @@ def fly_nodes(argv: list[str], timing: str) -> dict[str, Any]:
     for n, s in out.items():
         out[n] = s[0] if isinstance(s, list) else s
     return {**out, "mcap_bytes": size}
+
+
+# A sitecustomize for the nodes only: each named method's main-thread CPU per call
+# (thread_time, two clock reads a call, about a microsecond here, are in every figure) and
+# the main thread's whole CPU ("main thread"), written to OUT/<role>.json at exit.  It
+# reads the node's own command line, so the nodes must be exec'd.
+_SITE = '''
+import atexit, importlib, json, os, sys, time
+ROLE = next((r for r in CALLS if f"cli.main {r} " in " ".join(sys.orig_argv) + " "), None)
+if ROLE:
+    acc = {}
+    def wrap(mod, cls, name):
+        c = getattr(importlib.import_module(mod), cls)
+        f = getattr(c, name)
+        label = f"{cls}.{name}"
+        def timed(*args, **kw):
+            t = time.thread_time_ns()
+            try:
+                return f(*args, **kw)
+            finally:
+                e = acc.setdefault(label, [0, 0])
+                e[0] += time.thread_time_ns() - t
+                e[1] += 1
+        setattr(c, name, timed)
+    for m, c, n in CALLS[ROLE]:
+        wrap(m, c, n)
+    t0 = time.thread_time_ns()
+    def dump():
+        acc["main thread"] = [time.thread_time_ns() - t0, 1]
+        with open(os.path.join(OUT, ROLE + ".json"), "w") as fh:
+            json.dump(acc, fh)
+    atexit.register(dump)
+    _exit = os._exit
+    def exiting(code):
+        dump()
+        _exit(code)
+    os._exit = exiting
+'''
+
+
+@contextlib.contextmanager
+def timed_methods(calls: dict[str, list[tuple[str, str, str]]]
+                  ) -> Iterator[Callable[[str], dict[str, list[int]]]]:
+    """Nodes started meanwhile (from this process's environment, which it sets and then
+    restores) time the methods ``calls`` names for their role (uav, cloud, relay:
+    (module, class, method)); yields the reader of a role's timings, label -> [main-thread
+    ns, calls], with "main thread" the main thread's whole CPU."""
+    from cloudwing.deploy.launch.zygote import SPAWN_ENV
+
+    with tempfile.TemporaryDirectory() as d:
+        Path(d, "sitecustomize.py").write_text(f"CALLS = {calls!r}\nOUT = {d!r}\n" + _SITE)
+        saved = {k: os.environ.get(k) for k in ("PYTHONPATH", SPAWN_ENV)}
+        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [d, saved["PYTHONPATH"]]))
+        os.environ[SPAWN_ENV] = "exec"
+
+        def read(role: str) -> dict[str, list[int]]:
+            out = Path(d, f"{role}.json")
+            if not out.exists():
+                raise SystemExit(f"the {role} process wrote no timings")
+            return json.loads(out.read_text())
+        try:
+            yield read
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v

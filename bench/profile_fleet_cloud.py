@@ -18,15 +18,11 @@ it never asserts.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 import timeit
-from pathlib import Path
 
 from bench.bench_fleet import fly
-from cloudwing.deploy.launch.zygote import SPAWN_ENV
+from bench.common import timed_methods
 
 TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
          ("advance", "pump", "on_sensor", "on_ack", "publish")] + [
@@ -36,52 +32,11 @@ TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
     ("cloudwing.common.packets", "Codec", "encode"),
     ("cloudwing.common.transport", "ZenohNode", "get")]
 
-SITE = '''
-import atexit, importlib, json, os, sys, time
-if "cli.main cloud" in " ".join(sys.orig_argv):
-    acc = {}
-    def wrap(mod, cls, name):
-        c = getattr(importlib.import_module(mod), cls)
-        f = getattr(c, name)
-        label = f"{cls}.{name}"
-        def timed(*args, **kw):
-            t = time.thread_time_ns()
-            try:
-                return f(*args, **kw)
-            finally:
-                e = acc.setdefault(label, [0, 0])
-                e[0] += time.thread_time_ns() - t
-                e[1] += 1
-        setattr(c, name, timed)
-    for m, c, n in TIMED:
-        wrap(m, c, n)
-    t0 = time.thread_time_ns()
-    def dump():
-        acc["main thread"] = [time.thread_time_ns() - t0, 1]
-        with open(OUT, "w") as fh:
-            json.dump(acc, fh)
-    atexit.register(dump)
-    _exit = os._exit
-    def exiting(code):
-        dump()
-        _exit(code)
-    os._exit = exiting
-'''
-
-
 def in_fleet(uavs: int, duration_s: float) -> tuple[dict[str, list[int]], float]:
-    """bench_fleet's lockstep fleet (N_c = 1), its Cloud timed by the sitecustomize."""
-    with tempfile.TemporaryDirectory() as d:
-        out = Path(d) / "times.json"
-        (Path(d) / "sitecustomize.py").write_text(
-            f"TIMED = {TIMED!r}\nOUT = {str(out)!r}\n" + SITE)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-            [d, *filter(None, [os.environ.get("PYTHONPATH")])]),
-               SPAWN_ENV: "exec"}   # the sitecustomize reads the Cloud's own command line
-        cpu = fly(uavs, "lockstep", duration_s, 1, env)["cpu"]["cloud"]
-        if not out.exists():
-            raise SystemExit("the Cloud process wrote no timings")
-        return json.loads(out.read_text()), cpu
+    """bench_fleet's lockstep fleet (N_c = 1), its Cloud's methods timed."""
+    with timed_methods({"cloud": TIMED}) as timings:
+        cpu = fly(uavs, "lockstep", duration_s, 1)["cpu"]["cloud"]
+        return timings("cloud"), cpu
 
 
 def tight_loop() -> dict[str, float]:

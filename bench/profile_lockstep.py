@@ -37,7 +37,7 @@ import subprocess
 import sys
 import time
 
-from bench.common import fly_nodes
+from bench.common import fly_nodes, timed_methods
 from cloudwing.common.transport import ZenohOptions
 
 FLOOR_TRIPS = 3000
@@ -62,63 +62,14 @@ CALLS = {
               ("cloudwing.common.recorder", "Recorder", "write"),
               ("cloudwing.common.transport", "ZenohNode", "get")]}
 
-# a sitecustomize (for the nodes only, on PYTHONPATH): each timed method's main-thread CPU
-# (thread_time: two clock reads a call, about a microsecond here, are in every figure)
-SITE = '''
-import atexit, importlib, json, os, sys, time
-ROLE = next((r for r in CALLS if f"cli.main {r} " in " ".join(sys.orig_argv) + " "), None)
-if ROLE:
-    acc = {}
-    def wrap(mod, cls, name):
-        c = getattr(importlib.import_module(mod), cls)
-        f = getattr(c, name)
-        label = f"{cls}.{name}"
-        def timed(*args, **kw):
-            t = time.thread_time_ns()
-            try:
-                return f(*args, **kw)
-            finally:
-                e = acc.setdefault(label, [0, 0])
-                e[0] += time.thread_time_ns() - t
-                e[1] += 1
-        setattr(c, name, timed)
-    for m, c, n in CALLS[ROLE]:
-        wrap(m, c, n)
-    def dump():
-        with open(os.path.join(OUT, ROLE + ".json"), "w") as fh:
-            json.dump(acc, fh)
-    atexit.register(dump)
-    _exit = os._exit
-    def exiting(code):
-        dump()
-        _exit(code)
-    os._exit = exiting
-'''
-
-
 def calls(argv: list[str]) -> None:
-    """One flight with the nodes' methods timed (exec'd: the sitecustomize reads each
-    node's command line); per call against the same calls in a warm loop."""
-    import tempfile
-
+    """One flight with the nodes' methods timed; per call against the same calls in a
+    warm loop."""
     from bench.profile_fleet_cloud import tight_loop
-    from cloudwing.deploy.launch.zygote import SPAWN_ENV
 
-    with tempfile.TemporaryDirectory() as d:
-        with open(os.path.join(d, "sitecustomize.py"), "w") as fh:
-            fh.write(f"CALLS = {CALLS!r}\nOUT = {d!r}\n" + SITE)
-        saved = {k: os.environ.get(k) for k in ("PYTHONPATH", SPAWN_ENV)}
-        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [d, saved["PYTHONPATH"]]))
-        os.environ[SPAWN_ENV] = "exec"
-        try:
-            s = fly_nodes(argv, "lockstep")
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-        acc = {r: json.load(open(os.path.join(d, f"{r}.json"))) for r in CALLS}
+    with timed_methods(CALLS) as timings:
+        s = fly_nodes(argv, "lockstep")
+        acc = {r: timings(r) for r in CALLS}
     ticks = s["uav"]["ticks"]
     alone = tight_loop()
     print(f"main-thread CPU per call inside the flight ({ticks} ticks), against the same call "
@@ -126,6 +77,8 @@ def calls(argv: list[str]) -> None:
     for r, a in acc.items():
         print(f"  {r}: process CPU {s[r]['process_cpu_s'] / ticks * 1e6:.0f} us per tick")
         for label, (ns, n) in sorted(a.items(), key=lambda kv: -kv[1][0]):
+            if label == "main thread":
+                continue
             per = ns / max(n, 1) / 1e3
             solo = alone.get(label)
             print(f"    {label:22} {n / ticks:5.2f} calls/tick {per:7.1f} us/call "

@@ -147,11 +147,11 @@ class UavFleet:
         t0 = time.monotonic()
         end, t_say = t0 + self.s.wait_for_peers_s, t0 + WAIT_SAY_S
         early: list[Any] = []
-        while not all(m.ready() for m in self.members.values()) and not self.stop.set:
-            now = time.monotonic()
+        while not self.stop.set:
             down = [m for m in self.members.values() if not m.ready()]
-            if not down:                   # all came meanwhile (tokens arrive on Zenoh's thread)
+            if not down:
                 break
+            now = time.monotonic()
             if now > end:
                 if self.lockstep:
                     raise PeersTimeout(f"{_missing(down)} not alive after "

@@ -357,8 +357,10 @@ def print_fleet(rows: list[dict[str, Any]]) -> None:
           f"{_f(a['rmse_altitude_m_median'], '.2f')} m, max {_f(a['rmse_altitude_m_max'], '.2f')}"
           f" m; deadline misses {a['deadline_misses']} of {a['ticks']} ticks (late, not lost "
           f"by the relay: {a['late']}); safe-mode ticks {a['safe_mode_ticks']}")
+    from cloudwing.common.metrics import rmse_note
+
     flown = [r for r in rows if r.get("rmse_altitude_m") is not None]
-    if flown and all(r.get("reference_steps") == 0 for r in flown):
+    if flown and all(rmse_note(r) for r in flown):
         print("  (no UAV's altitude reference changed in these flights: nothing to track yet, "
               "so a flight without loss reads an RMSE of 0)")
 
