@@ -16,10 +16,11 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# Two workers (WORKERS=0: in one process): half the suite's time is real-time flights
-# waiting on the clock, not on the CPU (common/kernels.py keeps numba's cache in step with
-# the kernels' sources).
-WORKERS ?= 2
+# Three workers on two cores (WORKERS=0: in one process): much of the suite's time is
+# real-time flights and node start-ups waiting on the clock, not on the CPU; a third worker
+# fills those waits (the real-time tests' nodes run at a higher priority: tests/conftest.py).
+# common/kernels.py keeps numba's cache in step with the kernels' sources.
+WORKERS ?= 3
 
 # The numba kernels compile once here, not in every node of the first tests at once.
 test: $(STAMP)

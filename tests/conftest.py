@@ -37,6 +37,18 @@ def pytest_configure(config: pytest.Config) -> None:
         pytest.exit("interrupted during the numba warm-up", returncode=2)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The modules with the most ``slow`` tests first, each module's tests in their order
+    (its module fixtures are made once a worker): xdist hands out tests in this order, so
+    the workers end on short tests together instead of one flying a 40 s stack alone."""
+    slow: dict[str, int] = {}
+    def module(it: pytest.Item) -> str:
+        return getattr(getattr(it, "module", None), "__name__", "")
+    for it in items:
+        slow[module(it)] = slow.get(module(it), 0) + (it.get_closest_marker("slow") is not None)
+    items.sort(key=lambda it: -slow[module(it)])
+
+
 @pytest.fixture(scope="session")
 def airframe() -> Airframe:
     return load_airframe()
