@@ -64,16 +64,16 @@ def models(airframe: Airframe, trim: Trim) -> tuple[LinearModel, LinearModel]:
     return linearise(airframe, trim, Ts_s=0.02, altitude_form="paper")
 
 
-RT_NICE = -10    # a real-time flight's nodes against the other worker's tests: ~9:1 weight
+RT_NICE = -10    # a real-time flight's nodes against the other workers' tests: ~9:1 weight
 
 
 @pytest.fixture(autouse=True)
 def _realtime_before_the_rest(request: pytest.FixtureRequest) -> Iterator[None]:
     """A ``realtime`` test's nodes (children of this worker's thread, which they inherit
-    its nice value from) take the CPU before the other worker's lockstep and in-process
+    its nice value from) take the CPU before the other workers' lockstep and in-process
     tests: their checks depend on meeting the clock, the others' only on finishing.  On a
     CI run a real-time failover once saw 62 of its last 100 control packets late while
-    the other worker flew.  Without CAP_SYS_NICE nothing changes."""
+    the other worker flew (two workers then).  Without CAP_SYS_NICE nothing changes."""
     before = os.getpriority(os.PRIO_PROCESS, 0)
     raised = False
     if request.node.get_closest_marker("realtime") is not None:
