@@ -55,6 +55,7 @@ class Attacker:
         self.flight, self.tick = -1, -1
         self.pubs: dict[str, Any] = {}
         self.tokens: list[Any] = []
+        self.garbage: dict[tuple[int, int], bytes] = {}
 
     def spy(self, timeout_s: float = 0.0) -> None:
         """Read the flight id and the newest tick off the UAV's sensor packets."""
@@ -106,7 +107,11 @@ class Attacker:
         if what == "notice":
             return codec.encode(RelayNotice(self.uav_id, tick, 0, step["channel"], "dropped"))
         size = step.get("size", 64)             # garbage; "size" beyond a packet's limit
-        return bytes(np.random.default_rng(len(self.pubs)).integers(0, 256, size, np.uint8))
+        key = (len(self.pubs), size)            # the same bytes each time: made once
+        if key not in self.garbage:
+            self.garbage[key] = bytes(np.random.default_rng(key[0]).integers(0, 256, size,
+                                                                             np.uint8))
+        return self.garbage[key]
 
     def raw_frame(self, what: str, tick: int, flight: int) -> bytes:
         """An unsigned frame built by hand (the attacker's own encoder)."""
@@ -142,11 +147,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="JSON of packets sent per step")
     ap.add_argument("--hold-s", type=float, default=0.0,
                     help="stay connected this long after the plan (tokens stay up)")
+    ap.add_argument("--ready", default=None,
+                    help="write this file once the plan's publishers are declared (their "
+                         "routes settled): a flight started then meets the whole attack")
     args = ap.parse_args(argv)
     plan = json.loads(Path(args.plan).read_text())
     a = Attacker(args.connect, args.uav_id)
     sent: dict[str, int] = {}
     try:
+        for step in plan:                        # routes settle before the flight, not in it
+            if step["what"] != "alive":
+                a.pub(step["key"])
+        if args.ready:
+            Path(args.ready).write_text("ready\n")
         end = time.monotonic() + 60
         while a.tick < 5:                        # wait until the flight is flying
             if time.monotonic() > end:

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from cloudwing.common.recorder import iter_file
+from cloudwing.common.scenario import load_scenario
 from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
 from tests.distributed import cloudwing, collect, explain, wait_for_log
 from tests.test_distributed import sim_states
@@ -25,23 +26,32 @@ from tests.test_distributed import sim_states
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
 
-def attack(port: int, plan: list[dict], run_dir: Path, hold_s: float = 0.0
-           ) -> subprocess.Popen:
+def attack(port: int, plan: list[dict], run_dir: Path, hold_s: float = 0.0,
+           ready: Path | None = None) -> subprocess.Popen:
     (run_dir / "plan.json").write_text(json.dumps(plan))
     return subprocess.Popen([sys.executable, "-m", "tests.attacker", "--connect",
                              f"tcp/127.0.0.1:{port}", "--plan", str(run_dir / "plan.json"),
-                             "--out", str(run_dir / "sent.json"), "--hold-s", str(hold_s)],
+                             "--out", str(run_dir / "sent.json"), "--hold-s", str(hold_s),
+                             *(["--ready", str(ready)] if ready else [])],
                             stderr=(run_dir / "attacker.log").open("w"))
 
 
-def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path,
-                 **extra) -> dict:
+def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path) -> dict:
+    """The stack, then the attacker, and the UAV once the attacker's publishers are up:
+    the attack starts with the flight, whose length (``argv``) must outlast it, which is
+    checked (a lockstep flight goes as fast as the machine)."""
     port = free_port()
     traj = tmp_path / "uav.npz"
-    st = start_stack(argv, timing, port, tmp_path, uav_extra=["--trajectory", str(traj)],
-                     **extra)
-    att = attack(port, plan, tmp_path)
+    st = start_stack(argv, timing, port, tmp_path, start_uav=False)
+    ready = tmp_path / "attacker.ready"
+    att = attack(port, plan, tmp_path, ready=ready)
     try:
+        end = time.monotonic() + 60
+        while not ready.exists() and att.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+        assert ready.exists(), (tmp_path / "attacker.log").read_text()
+        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect", f"tcp/127.0.0.1:{port}",
+                               "--trajectory", str(traj)], tmp_path)
         assert att.wait(120) == 0, (tmp_path / "attacker.log").read_text()
         rc = st.the_uav().proc.wait(180)
     finally:
@@ -50,7 +60,13 @@ def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path,
         st.stop()
     res = collect(st, rc, traj)
     assert rc == 0, explain(res)
-    res["sent"] = json.loads((tmp_path / "sent.json").read_text())["sent"]
+    out = json.loads((tmp_path / "sent.json").read_text())
+    ticks = load_scenario("paper").with_overrides(
+        flight__duration_s=float(argv[argv.index("--duration-s") + 1])).ticks
+    assert out["last_tick"] < ticks - 100, (
+        f"the flight ({ticks} ticks) ended at most 100 ticks after the attack (tick "
+        f"{out['last_tick']}): fly longer, or every count below is of a partial attack")
+    res["sent"] = out["sent"]
     return res
 
 
@@ -145,18 +161,20 @@ def test_ticks_outside_the_window_cannot_move_a_node_s_time(tmp_path):
         {"name": "sensor_2e40", "what": "sensor", "key": "cloud_rx_sensor", "tick": 2**40,
          "count": 10},
     ]
-    res = fly_attacked([*ARGV[:-1], "--insecure"], "lockstep", plan, tmp_path)
+    # 20 s: its plan is over some 100 ticks after the flight starts (fly_attacked checks)
+    argv = [*ARGV[:-2], "20", "--insecure"]
+    res = fly_attacked(argv, "lockstep", plan, tmp_path)
     sent, uav, cloud = res["sent"], res["uav"], res["cloud"]
     got, s = uav["received_control"], cloud["received"]["sensor"]
     assert got["out_of_window"] == sent["ctl_ahead"] + sent["notice_ahead"], got
     assert got["bad_field"] == sent["ctl_2e40"], got
     assert s["out_of_window"] == sent["sensor_ahead"], s
     assert s["bad_field"] == sent["sensor_2e40"], s
-    assert cloud["published"] == 3000 and cloud["ticks"] == 3000
+    assert cloud["published"] == 1000 and cloud["ticks"] == 1000
     assert (tmp_path / "cloud.mcap").stat().st_size < 5_000_000
     for node in ("uav", "cloud", "relay"):                # insecure says so on every start
         assert "WARNING: --insecure" in res[f"{node}_log"], node
-    ref = sim_states("bernoulli30", 4, 60.0)
+    ref = sim_states("bernoulli30", 4, 20.0)
     assert float(np.max(np.abs(res["traj"]["state"] - ref))) == 0.0
 
 
