@@ -148,14 +148,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hold-s", type=float, default=0.0,
                     help="stay connected this long after the plan (tokens stay up)")
     ap.add_argument("--ready", default=None,
-                    help="write this file once the plan's publishers are declared (their "
-                         "routes settled): a flight started then meets the whole attack")
+                    help="write this file once the plan's publishers are declared: a flight "
+                         "started then meets the whole attack (which waits for tick 5)")
     args = ap.parse_args(argv)
     plan = json.loads(Path(args.plan).read_text())
     a = Attacker(args.connect, args.uav_id)
     sent: dict[str, int] = {}
     try:
-        for step in plan:                        # routes settle before the flight, not in it
+        for step in plan:                        # declared before the flight, not in it
             if step["what"] != "alive":
                 a.pub(step["key"])
         if args.ready:

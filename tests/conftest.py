@@ -39,8 +39,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The modules with the most ``slow`` tests first, each module's tests in their order
-    (its module fixtures are made once a worker): xdist hands out tests in this order, so
-    the workers end on short tests together instead of one flying a 40 s stack alone."""
+    (its module fixtures are made once a worker).  ``make test``'s xdist (``--dist
+    worksteal``) gives each worker a share of this order and lets an idle one take tests
+    from the end of a busy one's, so the workers end on short tests together instead of
+    one flying a 40 s stack alone."""
     slow: dict[str, int] = {}
     def module(it: pytest.Item) -> str:
         return getattr(getattr(it, "module", None), "__name__", "")

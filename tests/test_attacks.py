@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from cloudwing.common.recorder import iter_file
-from cloudwing.common.scenario import load_scenario
-from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
+from cloudwing.deploy.launch.stack import endpoint, free_port, secure_argv, spawn, start_stack
 from tests.distributed import cloudwing, collect, explain, wait_for_log
 from tests.test_distributed import sim_states
 
@@ -29,11 +28,11 @@ pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 def attack(port: int, plan: list[dict], run_dir: Path, hold_s: float = 0.0,
            ready: Path | None = None) -> subprocess.Popen:
     (run_dir / "plan.json").write_text(json.dumps(plan))
-    return subprocess.Popen([sys.executable, "-m", "tests.attacker", "--connect",
-                             f"tcp/127.0.0.1:{port}", "--plan", str(run_dir / "plan.json"),
-                             "--out", str(run_dir / "sent.json"), "--hold-s", str(hold_s),
-                             *(["--ready", str(ready)] if ready else [])],
-                            stderr=(run_dir / "attacker.log").open("w"))
+    with (run_dir / "attacker.log").open("w") as log:     # the child keeps its own copy
+        return subprocess.Popen([sys.executable, "-m", "tests.attacker", "--connect",
+                                 f"tcp/127.0.0.1:{port}", "--plan", str(run_dir / "plan.json"),
+                                 "--out", str(run_dir / "sent.json"), "--hold-s", str(hold_s),
+                                 *(["--ready", str(ready)] if ready else [])], stderr=log)
 
 
 def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path) -> dict:
@@ -44,28 +43,32 @@ def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path)
     traj = tmp_path / "uav.npz"
     st = start_stack(argv, timing, port, tmp_path, start_uav=False)
     ready = tmp_path / "attacker.ready"
-    att = attack(port, plan, tmp_path, ready=ready)
+    att = None
     try:
+        att = attack(port, plan, tmp_path, ready=ready)
         end = time.monotonic() + 60
         while not ready.exists() and att.poll() is None and time.monotonic() < end:
             time.sleep(0.05)
         assert ready.exists(), (tmp_path / "attacker.log").read_text()
-        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect", f"tcp/127.0.0.1:{port}",
+        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect",
+                               endpoint("127.0.0.1", port, secure_argv(argv)),
                                "--trajectory", str(traj)], tmp_path)
         assert att.wait(120) == 0, (tmp_path / "attacker.log").read_text()
         rc = st.the_uav().proc.wait(180)
     finally:
         time.sleep(0.2)
-        att.kill()
+        if att is not None:
+            att.kill()
+            att.wait(10)
         st.stop()
     res = collect(st, rc, traj)
     assert rc == 0, explain(res)
     out = json.loads((tmp_path / "sent.json").read_text())
-    ticks = load_scenario("paper").with_overrides(
-        flight__duration_s=float(argv[argv.index("--duration-s") + 1])).ticks
+    ticks = res["cloud"]["ticks"]                    # the whole flight's (rc 0)
     assert out["last_tick"] < ticks - 100, (
-        f"the flight ({ticks} ticks) ended at most 100 ticks after the attack (tick "
-        f"{out['last_tick']}): fly longer, or every count below is of a partial attack")
+        f"the attack's last packet went out at about tick {out['last_tick']}, less than 100 "
+        f"ticks before the flight's end ({ticks}): fly longer, or the counts below are of a "
+        "partial attack")
     res["sent"] = out["sent"]
     return res
 
@@ -171,7 +174,7 @@ def test_ticks_outside_the_window_cannot_move_a_node_s_time(tmp_path):
     assert s["out_of_window"] == sent["sensor_ahead"], s
     assert s["bad_field"] == sent["sensor_2e40"], s
     assert cloud["published"] == 1000 and cloud["ticks"] == 1000
-    assert (tmp_path / "cloud.mcap").stat().st_size < 5_000_000
+    assert (tmp_path / "cloud.mcap").stat().st_size < 1_700_000      # 1.1 MB here
     for node in ("uav", "cloud", "relay"):                # insecure says so on every start
         assert "WARNING: --insecure" in res[f"{node}_log"], node
     ref = sim_states("bernoulli30", 4, 20.0)
