@@ -95,17 +95,23 @@ def test_signals_and_exit_status_are_popens(zygote, tmp_path):
 
 
 def test_what_a_fork_cannot_give_is_execed(tmp_path, monkeypatch):
+    # a server of its own: this worker's may have started in an environment an earlier
+    # test changed (then every node is exec'd, which is this test's subject, not its start)
+    monkeypatch.setattr(stack, "_ZYGOTE", [])
     stack._zygote(dict(os.environ))
     z = stack._ZYGOTE[0]
     assert z is not None, "the fork server did not start"
-    assert z.fits(dict(os.environ)), (z.env, import_env(dict(os.environ)))
-    assert not z.fits({**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})   # imports differ
-    assert not z.fits({**os.environ, "PYTHONPATH": str(tmp_path)})
-    assert not z.fits({**os.environ, SPAWN_ENV: "exec"})
-    bad = stack.spawn("relay", ["--set", "nosuch=1"], tmp_path, name="forked")
-    assert isinstance(bad.proc, ForkedProc) and bad.proc.wait(60) == 2
-    assert "--set" in (tmp_path / "forked.log").read_text()
-    monkeypatch.setenv(SPAWN_ENV, "exec")
-    ex = stack.spawn("relay", ["--set", "nosuch=1"], tmp_path, name="execed")
-    assert isinstance(ex.proc, subprocess.Popen) and ex.proc.wait(60) == 2
-    assert (tmp_path / "execed.log").read_text() == (tmp_path / "forked.log").read_text()
+    try:
+        assert z.fits(dict(os.environ)), (z.env, import_env(dict(os.environ)))
+        assert not z.fits({**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})  # imports differ
+        assert not z.fits({**os.environ, "PYTHONPATH": str(tmp_path)})
+        assert not z.fits({**os.environ, SPAWN_ENV: "exec"})
+        bad = stack.spawn("relay", ["--set", "nosuch=1"], tmp_path, name="forked")
+        assert isinstance(bad.proc, ForkedProc) and bad.proc.wait(60) == 2
+        assert "--set" in (tmp_path / "forked.log").read_text()
+        monkeypatch.setenv(SPAWN_ENV, "exec")
+        ex = stack.spawn("relay", ["--set", "nosuch=1"], tmp_path, name="execed")
+        assert isinstance(ex.proc, subprocess.Popen) and ex.proc.wait(60) == 2
+        assert (tmp_path / "execed.log").read_text() == (tmp_path / "forked.log").read_text()
+    finally:
+        z.close()
