@@ -19,14 +19,15 @@ setup: $(STAMP)
 # Three workers on two cores (WORKERS=0: in one process): much of the suite's time is
 # real-time flights and node start-ups waiting on the clock, not on the CPU; a third worker
 # fills those waits (the real-time tests' nodes run at a higher priority: tests/conftest.py);
-# worksteal: a worker that runs out takes tests from the end of a busy one's share.
+# worksteal: a worker that runs out takes tests from the end of a busy one's share;
+# --durations: the slowest tests of the run, where the suite's time goes.
 # common/kernels.py keeps numba's cache in step with the kernels' sources.
 WORKERS ?= 3
 
 # The numba kernels compile once here, not in every node of the first tests at once.
 test: $(STAMP)
 	$(VENV)/bin/cloudwing warm
-	$(PY) -m pytest -q -n $(WORKERS) $(if $(filter 0,$(WORKERS)),,--dist worksteal)
+	$(PY) -m pytest -q --durations=15 -n $(WORKERS) $(if $(filter 0,$(WORKERS)),,--dist worksteal)
 
 demo: $(STAMP)
 	$(VENV)/bin/cloudwing demo
