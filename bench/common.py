@@ -112,3 +112,13 @@ def timed_methods(calls: dict[str, list[tuple[str, str, str]]]
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
+
+
+def call_rows(acc: dict[str, list[int]], units: int, alone: dict[str, float]
+              ) -> Iterator[tuple[str, float, float, float, float | None]]:
+    """A role's timed methods (``timed_methods``' reader), costliest first: label, calls
+    per unit (tick or UAV-tick), us per call, us per unit, and the same call's us in a warm
+    loop (``alone``) where there is one."""
+    for label, (ns, n) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
+        if label != "main thread":
+            yield label, n / units, ns / max(n, 1) / 1e3, ns / 1e3 / units, alone.get(label)

@@ -22,7 +22,7 @@ import sys
 import timeit
 
 from bench.bench_fleet import fly
-from bench.common import timed_methods
+from bench.common import call_rows, timed_methods
 
 TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
          ("advance", "pump", "on_sensor", "on_ack", "publish")] + [
@@ -88,12 +88,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{acc['main thread'][0] / 1e3 / uav_ticks:.0f} us in the main thread")
     print(f"{'call':22} {'calls/UAV-tick':>14} {'us/call':>8} {'us/UAV-tick':>12} "
           f"{'alone us/call':>14} {'ratio':>6}")
-    for label, (ns, calls) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
-        if label == "main thread":
-            continue
-        per = ns / max(calls, 1) / 1e3
-        solo = alone.get(label)
-        print(f"{label:22} {calls / uav_ticks:14.2f} {per:8.1f} {ns / 1e3 / uav_ticks:12.1f} "
+    for label, calls, per, per_unit, solo in call_rows(acc, uav_ticks, alone):
+        print(f"{label:22} {calls:14.2f} {per:8.1f} {per_unit:12.1f} "
               + (f"{solo:14.1f} {per / solo:6.1f}" if solo else ""))
     return 0
 

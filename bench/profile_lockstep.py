@@ -37,7 +37,7 @@ import subprocess
 import sys
 import time
 
-from bench.common import fly_nodes, timed_methods
+from bench.common import call_rows, fly_nodes, timed_methods
 from cloudwing.common.transport import ZenohOptions
 
 FLOOR_TRIPS = 3000
@@ -76,13 +76,8 @@ def calls(argv: list[str]) -> None:
           "in a warm loop (profile_fleet_cloud's) where there is one:")
     for r, a in acc.items():
         print(f"  {r}: process CPU {s[r]['process_cpu_s'] / ticks * 1e6:.0f} us per tick")
-        for label, (ns, n) in sorted(a.items(), key=lambda kv: -kv[1][0]):
-            if label == "main thread":
-                continue
-            per = ns / max(n, 1) / 1e3
-            solo = alone.get(label)
-            print(f"    {label:22} {n / ticks:5.2f} calls/tick {per:7.1f} us/call "
-                  f"{ns / 1e3 / ticks:7.1f} us/tick"
+        for label, n, per, per_tick, solo in call_rows(a, ticks, alone):
+            print(f"    {label:22} {n:5.2f} calls/tick {per:7.1f} us/call {per_tick:7.1f} us/tick"
                   + (f"   warm loop {solo:5.1f} us/call, ratio {per / solo:4.1f}" if solo else ""))
 
 
