@@ -335,12 +335,15 @@ class CloudFlight:
         something arrives)."""
         if self.left_at is not None:
             return None
-        for name in TIMERS:                  # in this order when several are due
-            at = self.timers.get(name)
-            if at is not None and now >= at:
-                del self.timers[name]
-                getattr(self, f"on_{name}")()
+        if self.timers:
+            for name in TIMERS:              # in this order when several are due
+                at = self.timers.get(name)
+                if at is not None and now >= at:
+                    del self.timers[name]
+                    getattr(self, f"on_{name}")()
         at = self.fly(now)
+        if not self.timers:                  # the usual tick: no timer set
+            return at
         return min([*self.timers.values(), *([] if at is None else [at])], default=None)
 
     def set_timer(self, name: str, after_ns: int | None) -> None:

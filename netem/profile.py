@@ -79,7 +79,7 @@ class Profile:
         return to_table(self)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)   # not frozen: one per jittered packet, and frozen costs 3x (relay_core)
 class Fate:
     """What happens to one packet.  ``lost`` packets never arrive; ``corrupt`` ones arrive
     with a bad CRC; ``delay_s`` is added; ``duplicate`` sends a second copy."""

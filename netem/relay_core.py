@@ -27,14 +27,16 @@ from cloudwing.netem.loss_models import CHANNELS, S_CORRUPT_BYTE, uniform
 from cloudwing.netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_ticks
 
 
-@dataclass(frozen=True)
+# slots, not frozen: two of these per packet, and a frozen dataclass's __init__ costs three
+# times as much (1.4 against 0.4 us here); nothing writes them after construction
+@dataclass(slots=True)
 class Emit:
     channel: str
     data: bytes
     due_ns: int = 0          # real time: not before this monotonic time (0 = now)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Decision:
     """One relay decision, for the log: which packet, what happened, why."""
     channel: str
@@ -137,8 +139,8 @@ class RelayCore:
         tick, t_ns = admitted
         emits: list[Emit] = []
         decisions: list[Decision] = []
-        if self.lockstep:
-            held = self.held[channel]
+        held = self.held[channel]
+        if self.lockstep and held:
             for t in sorted(t for t in held if t <= tick):
                 for d in held.pop(t):
                     self.held_bytes[channel] -= len(d)
@@ -180,7 +182,9 @@ class RelayCore:
                                           tick + d_ticks))
                 return emits, decisions
             c["delivered"] += 1
-            emits.extend(Emit(channel, data) for _ in range(copies))
+            emits.append(Emit(channel, data))
+            if copies == 2:
+                emits.append(Emit(channel, data))
             decisions.append(Decision(channel, tick, fate.reason, fate.delay_s))
             return emits, decisions
         due = now_ns + int(fate.delay_s * 1e9) if fate.delay_s else 0
