@@ -1125,8 +1125,12 @@ class CloudNode:
 
     @staticmethod
     def _schedule(f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:
-        """One heap entry per flight and deadline: arrivals cannot grow the heap."""
-        if at is not None and at != f.scheduled:
+        """At most one live heap entry per flight, its earliest wake-up: a later one waits
+        for that entry to come due (the flight's ``advance`` then returns it again).  A
+        lockstep deadline moves later every phase (now + the stall timeout), so pushing
+        each one filled the heap with 2 N entries a tick for a stall timeout's worth of
+        ticks, and popping them cost a fleet Cloud 5 % of its CPU."""
+        if at is not None and (f.scheduled is None or at < f.scheduled):
             heapq.heappush(wake, (at, f.uav_id))
             f.scheduled = at
 
