@@ -45,22 +45,28 @@ class TickInbox:
     def take(self, k: int) -> Any | None:
         """The packet of tick k (or None); forget everything up to k."""
         pkt = self.packets.pop(k, None)
-        for t in [t for t in self.packets if t < k]:
-            self.stale.append(self.packets.pop(t))
-        for t in [t for t in self.notices if t <= k]:
-            del self.notices[t]
-        self.consumed = max(self.consumed, k)
+        if self.packets:            # (the scans only when something is held: every tick)
+            for t in [t for t in self.packets if t < k]:
+                self.stale.append(self.packets.pop(t))
+        if self.notices:
+            for t in [t for t in self.notices if t <= k]:
+                del self.notices[t]
+        if k > self.consumed:
+            self.consumed = k
         return pkt
 
     def take_all(self, k: int) -> list[Any]:
         """Every packet of tick <= k that has arrived, late ones included (for Ba)."""
         out = self.stale
         self.stale = []
-        for t in sorted(t for t in self.packets if t <= k):
-            out.append(self.packets.pop(t))
-        for t in [t for t in self.notices if t <= k]:
-            del self.notices[t]
-        self.consumed = max(self.consumed, k)
+        if self.packets:
+            for t in sorted(t for t in self.packets if t <= k):
+                out.append(self.packets.pop(t))
+        if self.notices:
+            for t in [t for t in self.notices if t <= k]:
+                del self.notices[t]
+        if k > self.consumed:
+            self.consumed = k
         return out
 
     def skip_to(self, k: int) -> int:

@@ -332,8 +332,8 @@ class UavNode:
         if not math.isfinite(sum(xs)) and not all(map(math.isfinite, xs)):
             self.say(f"tick {k}: the plant state is no longer finite; stopping")
             return True
-        if not self.envelope.contains(-x[D] - self.href(k), x[THETA], x[PHI],
-                                      self.uav.y[Y_VA]):
+        if not self.envelope.contains(-xs[D] - self.href(k), xs[THETA], xs[PHI],
+                                      float(self.uav.y[Y_VA])):   # floats: numpy's cost more
             self.say(f"tick {k}: the aircraft left the flight envelope; stopping")
             self.counts["left_envelope_at_tick"] = k
             return True
