@@ -108,6 +108,7 @@ class CloudNodeSettings:
 
 AHEAD_TICKS = 100     # packets this far ahead of the Cloud's tick are outside its window
 DRAIN = 256           # arrivals taken in one burst before the flights they touched fly
+COMPACT_PER_FLIGHT = 4  # the wake-up heap is rid of its stale entries past this many a flight
 # a standby acts on the primary's absence only after this, and only if it still sees the
 # UAV and the relay: its own link's loss takes every token away at once (issue #10 review).
 # 3 ticks: with the detection of the death (a loaded CI machine: up to about 5 ticks) and
@@ -1123,16 +1124,20 @@ class CloudNode:
                 or f.left_at is not None:
             left.discard(f.uav_id)
 
-    @staticmethod
-    def _schedule(f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:
-        """At most one live heap entry per flight, its earliest wake-up: a later one waits
-        for that entry to come due (the flight's ``advance`` then returns it again).  A
-        lockstep deadline moves later every phase (now + the stall timeout), so pushing
-        each one filled the heap with 2 N entries a tick for a stall timeout's worth of
-        ticks, and popping them cost a fleet Cloud 5 % of its CPU."""
-        if at is not None and (f.scheduled is None or at < f.scheduled):
+    def _schedule(self, f: CloudFlight, at: int | None, wake: list[tuple[int, str]]) -> None:
+        """One live heap entry per flight: the wake-up its last ``advance`` asked for (an
+        older entry is stale, and skipped when it pops).  A lockstep deadline moves later
+        every phase (now + the stall timeout), so stale entries piled up, 2 N a tick for a
+        stall timeout's worth of ticks, and popping them cost a fleet Cloud 5 % of its
+        CPU: past COMPACT_PER_FLIGHT entries a flight, the stale ones are dropped at once
+        (the wake-ups and ``advance`` calls stay exactly as they were)."""
+        if at is not None and at != f.scheduled:
             heapq.heappush(wake, (at, f.uav_id))
             f.scheduled = at
+            if len(wake) > COMPACT_PER_FLIGHT * len(self.flights):
+                flights = self.flights
+                wake[:] = [e for e in wake if flights[e[1]].scheduled == e[0]]
+                heapq.heapify(wake)
 
 
 def run(sc: Scenario, zopts: ZenohOptions, s: CloudNodeSettings, codec: Codec,

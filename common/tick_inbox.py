@@ -45,7 +45,7 @@ class TickInbox:
     def take(self, k: int) -> Any | None:
         """The packet of tick k (or None); forget everything up to k."""
         pkt = self.packets.pop(k, None)
-        if self.packets:            # (the scans only when something is held: every tick)
+        if self.packets:            # (almost every tick holds nothing: no scan then)
             for t in [t for t in self.packets if t < k]:
                 self.stale.append(self.packets.pop(t))
         if self.notices:
