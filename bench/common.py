@@ -122,3 +122,14 @@ def call_rows(acc: dict[str, list[int]], units: int, alone: dict[str, float]
     for label, (ns, n) in sorted(acc.items(), key=lambda kv: -kv[1][0]):
         if label != "main thread":
             yield label, n / units, ns / max(n, 1) / 1e3, ns / 1e3 / units, alone.get(label)
+
+
+def paper_cloud() -> Any:
+    """A lone Cloud of the paper scenario, designed (for the warm-loop timings)."""
+    from cloudwing.cloud_node.cloud import Cloud
+    from cloudwing.cloud_node.design import design
+    from cloudwing.common.airframe import load_named_airframe
+    from cloudwing.common.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    return Cloud(design(load_named_airframe(sc.flight.airframe), sc), sc)

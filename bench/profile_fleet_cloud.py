@@ -22,7 +22,7 @@ import sys
 import timeit
 
 from bench.bench_fleet import fly
-from bench.common import call_rows, timed_methods
+from bench.common import call_rows, paper_cloud, timed_methods
 
 TIMED = [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
          ("advance", "pump", "on_sensor", "on_ack", "publish")] + [
@@ -43,20 +43,15 @@ def tight_loop() -> dict[str, float]:
     """The codec and the Cloud's two halves alone, µs per call (best of 5)."""
     import numpy as np
 
-    from cloudwing.cloud_node.cloud import Cloud
-    from cloudwing.cloud_node.design import design
-    from cloudwing.common.airframe import load_named_airframe
     from cloudwing.common.auth import generate
     from cloudwing.common.packets import AckPacket, ControlPacket, SensorPacket
-    from cloudwing.common.scenario import load_scenario
 
     keys = generate("uav1")
     uav, cloud_codec = keys.codec("uav"), keys.codec("cloud")
     sensor = SensorPacket("uav1", 123, 10**18, tuple(np.linspace(0, 1, 11).tolist()), 122, 1)
     raw = [uav.encode(sensor), uav.encode(AckPacket("uav1", 123, 10**18, 123, 122, 1))]
     ctl = ControlPacket.from_array("uav1", 123, 10**18, 20_000_000, np.full((10, 4), 0.1))
-    sc = load_scenario("paper")
-    c = Cloud(design(load_named_airframe(sc.flight.airframe), sc), sc)
+    c = paper_cloud()
     n = 5000
 
     def per_call(f: object) -> float:

@@ -19,6 +19,7 @@ import timeit
 import numpy as np
 from numba import njit
 
+from bench.common import paper_cloud
 from cloudwing.cloud_node import tick_kernel as tk
 
 
@@ -47,13 +48,7 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=5)
     a = ap.parse_args()
-    from cloudwing.cloud_node.cloud import Cloud
-    from cloudwing.cloud_node.design import design
-    from cloudwing.common.airframe import load_named_airframe
-    from cloudwing.common.scenario import load_scenario
-
-    sc = load_scenario("paper")
-    c = Cloud(design(load_named_airframe(sc.flight.airframe), sc), sc)
+    c = paper_cloud()
     kc, s, n = c._kc, c._s, a.uavs
     y = tuple(np.linspace(0.0, 1.0, 11).tolist())
     u = np.full(4, 0.01)

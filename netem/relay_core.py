@@ -28,7 +28,8 @@ from cloudwing.netem.profile import CHANNEL_NAMES, ChannelFates, Profile, delay_
 
 
 # slots, not frozen: two of these per packet, and a frozen dataclass's __init__ costs three
-# times as much (1.4 against 0.4 us here); nothing writes them after construction
+# times as much (1.4 against 0.4 us here); nothing writes them after construction (a
+# duplicate's two Emits may be one object)
 @dataclass(slots=True)
 class Emit:
     channel: str
@@ -182,13 +183,11 @@ class RelayCore:
                                           tick + d_ticks))
                 return emits, decisions
             c["delivered"] += 1
-            emits.append(Emit(channel, data))
-            if copies == 2:
-                emits.append(Emit(channel, data))
+            emits += [Emit(channel, data)] * copies
             decisions.append(Decision(channel, tick, fate.reason, fate.delay_s))
             return emits, decisions
         due = now_ns + int(fate.delay_s * 1e9) if fate.delay_s else 0
         c["delayed" if fate.delay_s else "delivered"] += 1
-        emits.extend(Emit(channel, data, due) for _ in range(copies))
+        emits += [Emit(channel, data, due)] * copies
         decisions.append(Decision(channel, tick, fate.reason, fate.delay_s))
         return emits, decisions

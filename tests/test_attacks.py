@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from cloudwing.common.recorder import iter_file
-from cloudwing.deploy.launch.stack import endpoint, free_port, secure_argv, spawn, start_stack
+from cloudwing.deploy.launch.stack import free_port, spawn, start_stack
 from tests.distributed import cloudwing, collect, explain, wait_for_log
 from tests.test_distributed import sim_states
 
@@ -41,7 +41,8 @@ def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path)
     checked (a lockstep flight goes as fast as the machine)."""
     port = free_port()
     traj = tmp_path / "uav.npz"
-    st = start_stack(argv, timing, port, tmp_path, start_uav=False)
+    st = start_stack(argv, timing, port, tmp_path, uav_extra=["--trajectory", str(traj)],
+                     start_uav=False)
     ready = tmp_path / "attacker.ready"
     att = None
     try:
@@ -50,9 +51,7 @@ def fly_attacked(argv: list[str], timing: str, plan: list[dict], tmp_path: Path)
         while not ready.exists() and att.poll() is None and time.monotonic() < end:
             time.sleep(0.05)
         assert ready.exists(), (tmp_path / "attacker.log").read_text()
-        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect",
-                               endpoint("127.0.0.1", port, secure_argv(argv)),
-                               "--trajectory", str(traj)], tmp_path)
+        st.start_uav()
         assert att.wait(120) == 0, (tmp_path / "attacker.log").read_text()
         rc = st.the_uav().proc.wait(180)
     finally:
@@ -268,9 +267,7 @@ def test_two_flights_of_one_uav_id_share_a_router_and_a_replay_changes_nothing(t
         # start a second later and end sooner
         replay = spawn("replay", [str(old), "--speed", "2", "--connect", ep, "--no-tls"],
                        tmp_path, summary=False).proc
-        a.uav = spawn("uav", ["--profile", "bernoulli30", "--seed", "4", "--duration-s", "30",
-                              "--timing", "lockstep", "--connect", ep, "--trajectory",
-                              str(traj_a), "--no-tls"], a_dir)
+        a.start_uav()
         b_uav = spawn("uav", [*b_argv, "--trajectory", str(traj_b)], b_dir)
         rc_a, rc_b = a.uav.proc.wait(240), b_uav.proc.wait(240)
         replay.kill()

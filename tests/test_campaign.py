@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -103,18 +104,14 @@ def test_dask_local_cluster_equals_the_local_executor(tmp_path):
     specs = [FlightSpec("t", c, c, r, r, s, duration_s=6.0)
              for c in ("mpc", "lqg-zero") for r in (0.3, 0.6) for s in (0, 1)]
     local = Runner(workers=1).execute("local", specs, tmp_path / "local.jsonl")
-    env = dict(os.environ)
-    try:
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                      dashboard_address=None) as cluster:
-            remote = Runner(dask=cluster.scheduler_address).execute("dask", specs,
-                                                                      tmp_path / "dask.jsonl")
-    finally:
-        # a LocalCluster sets PYTHONHASHSEED, OMP_/MKL_/OPENBLAS_NUM_THREADS and more in
-        # its parent's environment: this worker's later node launches would no longer
-        # fit its fork server (tests/test_zygote.py) and be exec'd
-        os.environ.clear()
-        os.environ.update(env)
+    # a LocalCluster sets PYTHONHASHSEED, OMP_/MKL_/OPENBLAS_NUM_THREADS and more in its
+    # parent's environment: this worker's later node launches would no longer fit its fork
+    # server (tests/test_zygote.py) and be exec'd; patch.dict puts it back as it was
+    with mock.patch.dict(os.environ), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True,
+            dashboard_address=None) as cluster:
+        remote = Runner(dask=cluster.scheduler_address).execute("dask", specs,
+                                                                  tmp_path / "dask.jsonl")
     assert [r["key"] for r in local] == [r["key"] for r in remote]
     for a, b in zip(local, remote, strict=True):
         for k in METRICS:

@@ -33,8 +33,7 @@ def fly_with_standby(tmp_path: Path, timing: str, duration: float, kill_at: str 
     try:
         wait_for_log(standby, "hot standby")
         time.sleep(1.0)
-        st.uav = spawn("uav", [*argv, "--timing", timing, "--connect", ep, "--trajectory",
-                               str(traj)], tmp_path)
+        st.start_uav()
         if kill_at and pause_standby:     # the standby's own link goes quiet, not the primary
             wait_for_log(st.uav, kill_at)
             standby.proc.send_signal(signal.SIGSTOP)

@@ -172,9 +172,7 @@ def test_a_uav_certificate_reaches_only_its_own_keys(tmp_path):
             time.sleep(0.05)
         # the relay's certificate may write uav2's rx key: what E's subscriptions can see
         procs["g"] = intruder("g", ep, keys, "relay", tmp_path, g_plan)
-        st.uav = spawn("uav", [*argv, "--timing", "lockstep", "--connect", ep,
-                               "--trajectory", str(traj)], tmp_path)
-        rc = st.uav.proc.wait(240)
+        rc = st.start_uav().proc.wait(240)
         until.write_text("")
         res = {n: result(p, n, tmp_path) for n, p in procs.items()}
     finally:

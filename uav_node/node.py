@@ -327,8 +327,8 @@ class UavNode:
 
     def diverged(self, k: int) -> bool:
         """Stop a flight that left the envelope, as the in-process loop does."""
-        x = self.uav.x
-        xs = x.tolist()       # a finite sum has finite terms; only a non-finite one is looked into
+        # a finite sum has finite terms; only a non-finite one is looked into
+        xs = self.uav.x.tolist()
         if not math.isfinite(sum(xs)) and not all(map(math.isfinite, xs)):
             self.say(f"tick {k}: the plant state is no longer finite; stopping")
             return True

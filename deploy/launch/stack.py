@@ -256,6 +256,14 @@ class Stack:
     cloud: Node | None = None
     uav: Node | None = None
     extra: list[Node] = field(default_factory=list)
+    uav_argv: list[str] = field(default_factory=list)   # start_stack's, for start_uav
+    uav_log: bool = True
+
+    def start_uav(self) -> Node:
+        """The UAV of ``start_stack(..., start_uav=False)``, with the flags it would have
+        had (a test starts it once something else is ready)."""
+        self.uav = spawn("uav", self.uav_argv, self.run_dir, log=self.uav_log)
+        return self.uav
 
     def the_uav(self) -> Node:
         if self.uav is None:
@@ -292,7 +300,8 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
     ensure_warm()                     # once, not in each node
     ep = endpoint("127.0.0.1", port, secure_argv(
         [*sc_argv, *(uav_extra or []), *(cloud_extra or []), *(relay_extra or [])]))
-    st = Stack(run_dir)
+    st = Stack(run_dir, uav_argv=[*sc_argv, "--timing", timing, "--connect", ep,
+                                  *(uav_extra or [])], uav_log=uav_log)
     try:
         st.relay = spawn("relay", [*sc_argv, "--timing", timing, "--listen", ep,
                                    *(relay_extra or [])], run_dir)
@@ -305,8 +314,7 @@ def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
         st.cloud = spawn("cloud", [*sc_argv, "--timing", timing, "--connect", ep,
                                    *(cloud_extra or [])], run_dir)
         if start_uav:
-            st.uav = spawn("uav", [*sc_argv, "--timing", timing, "--connect", ep,
-                                   *(uav_extra or [])], run_dir, log=uav_log)
+            st.start_uav()
     except BaseException:
         st.stop()
         raise
