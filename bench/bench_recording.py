@@ -14,6 +14,11 @@ code of a commit::
     python -m bench.bench_recording --against /tmp/before --repeats 7
 
 Run: ``python -m bench.bench_recording [--repeats 3] [--duration-s 60] [--against DIR]``.
+
+``--writer-rates 4 8 12 16`` instead measures the writer alone: a real-time recorder fed
+4000-byte messages at each rate (MB/s) for ``--writer-s`` seconds, with the messages it
+had to drop (it never blocks its node), median of ``--repeats``.  A 50-UAV Cloud in real
+time writes about 7 MB/s.
 """
 
 from __future__ import annotations
@@ -23,6 +28,8 @@ import json
 import statistics
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 from bench.common import fly_nodes
@@ -49,6 +56,35 @@ def _one_flight(record: str, duration_s: str) -> None:
     print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"]]))
 
 
+def writer_drops(mb_s: float, seconds: float, out: Path) -> tuple[int, int]:
+    """(dropped, written) of a real-time Recorder fed ``mb_s`` MB/s for ``seconds``."""
+    from cloudwing.common.recorder import Recorder
+
+    rec = Recorder(out, "bench", announce=False)
+    rec.raw("/p", fields=False)
+    blob, n, t0 = bytes(4000), 0, time.monotonic()
+    while (elapsed := time.monotonic() - t0) < seconds:
+        while n * len(blob) < mb_s * 1e6 * elapsed:
+            rec.write("/p", n, blob)
+            n += 1
+        time.sleep(0.005)
+    rec.close()
+    if rec.error:
+        raise SystemExit(f"writer failed: {rec.error}")
+    return rec.dropped, rec.written
+
+
+def writer_table(rates: list[float], seconds: float, repeats: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        for mb_s in rates:
+            drops = [writer_drops(mb_s, seconds, Path(tmp) / f"{mb_s}-{i}.mcap")
+                     for i in range(repeats)]
+            med = statistics.median(d for d, _ in drops)
+            print(f"writer at {mb_s:g} MB/s for {seconds:g} s: dropped "
+                  f"{', '.join(str(d) for d, _ in drops)} of ~{drops[0][0] + drops[0][1]} "
+                  f"messages (median {med:g})", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -56,8 +92,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--against", type=Path, default=None, metavar="DIR",
                     help="another checkout (with DIR/.venv) to fly alternately")
+    ap.add_argument("--writer-rates", type=float, nargs="+", default=None, metavar="MB_S",
+                    help="measure the writer alone at these rates instead of flights")
+    ap.add_argument("--writer-s", type=float, default=3.0, help="seconds per writer rate")
     ap.add_argument("--one-flight", nargs=2, metavar=("RECORD", "S"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.writer_rates:
+        if min(a.writer_rates) <= 0 or a.writer_s <= 0 or a.repeats < 1:
+            ap.error("--writer-rates, --writer-s and --repeats must be positive")
+        writer_table(a.writer_rates, a.writer_s, a.repeats)
+        return 0
     if a.one_flight:
         _one_flight(*a.one_flight)
         return 0

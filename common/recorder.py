@@ -400,6 +400,14 @@ def _foreground(pid: int) -> None:
         pass
 
 
+def nap_after(read_bytes: int, pipe_bytes: int) -> float:
+    """The writer's nap after a read of ``read_bytes``: NAP_S lets the pipe gather (fewer,
+    larger wake-ups), but a read as large as the pipe means the last nap was too long for
+    this rate, so the next read comes at once and a fast node's backlog cannot grow past
+    MAX_PENDING while its writer sleeps."""
+    return 0.0 if read_bytes >= pipe_bytes else NAP_S
+
+
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
                  compression: str) -> int:
     """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
@@ -423,19 +431,17 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
     while True:
         # an open chunk is closed flush_every_s after the last close, however quiet
         wait = max(0.0, flush_every_s - (time.monotonic() - last)) if dirty else flush_every_s
-        heavy = False
         if select.select([0], [], [], wait)[0]:
             chunk = os.read(0, READ_BYTES)    # whatever the node has sent, in one go
             if not chunk:
                 break
-            # a read as large as the pipe: the last nap was too long for this rate
-            heavy, dirty = len(chunk) >= pipe_bytes, True
+            dirty = True
             buf = buf + chunk if buf else chunk
             buf = buf[_write_frames(sink, buf, ids, fields, pending):]
             if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
                 _write_fields(pending)
-            if not heavy:     # after the work, not before a read: EOF is seen at once
-                time.sleep(NAP_S)             # let it gather: fewer, larger wake-ups
+            if nap := nap_after(len(chunk), pipe_bytes):
+                time.sleep(nap)   # after the work, not before a read: EOF is seen at once
         if dirty and time.monotonic() - last >= flush_every_s:
             sink.writer.flush()
             dirty, last = False, time.monotonic()

@@ -402,23 +402,20 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
 
 
-def test_the_writer_keeps_up_with_a_fleet_rate_without_dropping(tmp_path):
-    """12 MB/s for 3 s (a 50-UAV Cloud in real time writes about 7): the writer naps
-    after each read, but not while its naps fill the pipe, so nothing piles up past
-    MAX_PENDING and nothing is dropped."""
-    from cloudwing.common.recorder import Recorder
+def test_the_writer_naps_only_while_its_pipe_is_not_full():
+    """The writer naps after a read so the pipe gathers (fewer wake-ups), but not after a
+    read as large as the pipe: it then reads again at once, so a fleet's rate (a 50-UAV
+    Cloud in real time writes about 7 MB/s) cannot pile up past MAX_PENDING while it
+    sleeps.  Whether a given machine keeps up at a given rate is a measurement, not a
+    test: `python -m bench.bench_recording --writer-rates 4 8 12 16`."""
+    from cloudwing.common.recorder import NAP_S, nap_after
 
-    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
-    rec.raw("/p", fields=False)
-    blob, n, t0 = bytes(4000), 0, time.monotonic()
-    while (elapsed := time.monotonic() - t0) < 3.0:
-        while n * len(blob) < 12e6 * elapsed:
-            rec.write("/p", n, blob)
-            n += 1
-        time.sleep(0.005)
-    rec.close()
-    assert rec.dropped == 0 and rec.error is None, (rec.dropped, rec.error)
-    assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == n == rec.written
+    pipe = 1 << 20
+    assert nap_after(pipe, pipe) == 0.0 and nap_after(pipe + 1, pipe) == 0.0
+    assert nap_after(pipe - 1, pipe) == NAP_S > 0 and nap_after(1, pipe) == NAP_S
+    # NAP_S of the pipe's bytes arriving from a 12 MB/s node would be 3 MB: more than the
+    # pipe holds, so at that rate every read fills it and the writer never naps
+    assert 12e6 * NAP_S > pipe
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="Linux scheduling classes")
