@@ -6,12 +6,15 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: setup test demo bench results lint clean
 
-# (Re)install when the venv is missing or older than pyproject.toml.
+# (Re)install when the venv is missing or older than pyproject.toml.  pip's byte-compile
+# of every installed module was 40 of its 70 s here; deploy/bytecode.py compiles only what
+# cloudwing and its suite import (12 s), even where PYTHONDONTWRITEBYTECODE is set.
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "cloudwing needs Python >= 3.11 (found " + sys.version.split()[0] + ")")'
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip
-	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
+	$(PY) -m pip install -q --disable-pip-version-check --no-compile -e '.[test]'
+	$(PY) -m cloudwing.deploy.bytecode
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -83,3 +83,24 @@ sys.exit(m.main(sys.argv[1:]))
     flight = run("sim", "--duration-s", "1", "--loss-rate", "0.3")
     assert flight.returncode == 0, flight.stderr[-2000:]
     assert "stable" in flight.stdout
+
+
+def test_the_bytecode_step_reaches_every_module_of_the_package():
+    """`make`'s install skips pip's byte-compile and runs deploy/bytecode.py instead: its
+    list must hold every module file of the user-fixed folders (an editable install's
+    namespace hides them from a plain walk of ``cloudwing``), or those modules would
+    compile again in every node where bytecode writing is off."""
+    import tomllib
+
+    from cloudwing.deploy.bytecode import cloudwing_modules
+
+    root = Path(__file__).resolve().parents[1]
+    dirs = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-dir"]
+    on_disk = set()
+    for package, folder in dirs.items():
+        for f in (root / folder).rglob("*.py"):
+            rel = f.relative_to(root / folder).with_suffix("")
+            on_disk.add(".".join([package, *(p for p in rel.parts if p != "__init__")]))
+    listed = set(cloudwing_modules())
+    assert len(on_disk) > 50 and on_disk <= listed, sorted(on_disk - listed)

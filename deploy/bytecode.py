@@ -1,0 +1,58 @@
+"""Byte-compile what cloudwing imports, once, right after it is installed.
+
+``pip install`` byte-compiles every module of every package it installs: 40 of the 70 s
+a fresh ``make`` spent installing here, most of it in parts of scipy, numba and
+matplotlib that nothing imports.  The Makefile installs with ``--no-compile`` and then
+runs this, which imports every cloudwing module and the third-party modules they (and
+the suite) import lazily, so their bytecode is written once (about 9 s).  It runs with
+bytecode writing on even where the environment turns it off (PYTHONDONTWRITEBYTECODE):
+a node that starts without bytecode for numba and scipy spends seconds compiling them
+again, every time.  A module this misses still imports, compiling on the fly.
+
+Run: ``python -m cloudwing.deploy.bytecode`` (the Makefile does).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pkgutil
+import sys
+import time
+
+TOP = ("common", "uav_node", "cloud_node", "netem", "deploy", "scenarios")   # as installed
+# imported inside functions (reports, views, tests), so not reached by importing modules
+LAZY = ("matplotlib.pyplot", "scipy.linalg", "scipy.optimize", "scipy.signal",
+        "jsonschema", "hypothesis", "hypothesis.strategies", "pytest", "xdist", "mcap.reader",
+        "mcap.writer", "foxglove", "websockets", "osqp", "orjson", "msgpack", "zenoh")
+
+
+def cloudwing_modules() -> list[str]:
+    """Every module of cloudwing's packages, in a fixed order (``cloudwing`` itself is a
+    namespace, which an editable install's finder does not list: its folders are)."""
+    out = []
+    for top in TOP:
+        pkg = importlib.import_module(f"cloudwing.{top}")
+        out.append(pkg.__name__)
+        out += [i.name for i in pkgutil.walk_packages(pkg.__path__, f"{pkg.__name__}.")]
+    return sorted(set(out))
+
+
+def main() -> int:
+    sys.dont_write_bytecode = False          # what this is for, whatever the environment
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    t0 = time.monotonic()
+    missed = []
+    for name in [*cloudwing_modules(), *LAZY]:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:     # an optional extra not installed: it compiles later
+            missed.append(f"{name} ({type(exc).__name__})")
+    print(f"byte-compiled what cloudwing imports in {time.monotonic() - t0:.0f} s"
+          + (f"; not importable here: {', '.join(missed)}" if missed else ""),
+          file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
