@@ -8,9 +8,10 @@ neither (``--insecure``), side by side.
    and missed actuation deadlines at 0 % loss.  Goals p99 <= 3 ms, misses <= 0.1 %.
 The modes alternate, so a drifting machine slows all alike; medians over ``--repeats``
 and their ratios (TLS + ACL against plain TCP is the cost of #9, plain TCP against
-insecure the cost of #8's signatures).
+insecure the cost of #8's signatures).  ``tls-fifo`` is ``tls`` with every node's threads in
+SCHED_FIFO (``--rt-priority 10``, issue #13), which needs root or CAP_SYS_NICE.
 Run: ``python -m bench.bench_distributed [--realtime-s 30] [--repeats 3] [--no-record]
-[--modes tls tcp insecure]``.
+[--modes tls tcp insecure tls-fifo]``.
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ import statistics
 
 from bench.common import fly_nodes
 
-MODES = {"tls": [], "tcp": ["--no-tls"], "insecure": ["--insecure"]}
+MODES = {"tls": [], "tcp": ["--no-tls"], "insecure": ["--insecure"],
+         # TLS with every node's threads in SCHED_FIFO (--rt-priority; root or CAP_SYS_NICE)
+         "tls-fifo": ["--rt-priority", "10"]}
+DEFAULT_MODES = ["tls", "tcp", "insecure"]
 
 
 def one(argv: list[str], timing: str) -> dict:
@@ -32,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-s", type=float, default=30.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-record", action="store_true", help="no MCAP recording (default on)")
-    ap.add_argument("--modes", nargs="+", choices=tuple(MODES), default=list(MODES))
+    ap.add_argument("--modes", nargs="+", choices=tuple(MODES), default=DEFAULT_MODES,
+                    help="default: tls tcp insecure; tls-fifo is tls with --rt-priority 10")
     a = ap.parse_args(argv)
     rec = ["--no-record"] if a.no_record else []
     modes = {m: MODES[m] for m in a.modes}
@@ -59,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
               f"p50 {p50[m]:.2f} ms, p99 {p99[m]:.2f} ms (medians of {a.repeats}; goal p99 <= "
               f"3 ms); missed deadlines {miss} of {ticks} ({miss / max(ticks, 1):.2%})")
     for a_m, b_m, what in (("tls", "tcp", "TLS + ACL vs plain TCP"),
-                           ("tcp", "insecure", "signatures vs none")):
+                           ("tcp", "insecure", "signatures vs none"),
+                           ("tls-fifo", "tls", "SCHED_FIFO vs normal scheduling")):
         if a_m in modes and b_m in modes:
             print(f"  {what}: lockstep speed {wall[b_m] / wall[a_m]:.3f} (1 = free), "
                   f"real-time p50 {p50[a_m] / p50[b_m]:.3f}, p99 {p99[a_m] / p99[b_m]:.3f}")

@@ -1080,7 +1080,8 @@ class CloudNode:
             self.node.close()
         out = [f.summary() for f in flights.values()]
         if out:
-            out[0].update(self.node.drops())     # the process's inbox, not one flight's
+            # the process's inbox and scheduling, not one flight's
+            out[0].update(self.node.drops(), scheduling=self.node.scheduling)
         if out and self.trunk is not None:
             out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)

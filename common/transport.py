@@ -154,6 +154,9 @@ class ZenohOptions:
     express: bool = True
     # issue #11: a client started before its router waits this long for it (bounded)
     wait_for_router_s: float = 0.0
+    # issue #13: the node's threads, Zenoh's included, at SCHED_FIFO of this priority (0:
+    # the normal class); see set_rt_priority
+    rt_priority: int = 0
     # issue #9: mutual TLS with the flight's CA; ``tls`` is the certificate this node
     # presents when it connects, ``tls_listen`` the one it listens with (the router's);
     # ``acl`` the router's access control (common/acl.py)
@@ -320,6 +323,33 @@ class StopFlag:
         return self.event.is_set()
 
 
+RT_PRIORITY_MAX = 99
+
+
+def set_rt_priority(priority: int) -> str:
+    """Put the calling thread, and every thread it starts from now on, in SCHED_FIFO at
+    ``priority``; why it could not, or "".
+
+    A lockstep tick is a chain of wake-ups across three processes and their Zenoh
+    threads.  In the normal class a woken thread often waits for a core that another
+    thread holds; in SCHED_FIFO it takes one at once.  Measured here (a 2-core VM):
+    lockstep flights 1.3-1.4x faster (bench_distributed --rt-priority).  Real-time flights
+    measured no better p99 and more missed deadlines, so it is a choice, not a default.
+    The nodes block whenever they wait, and the kernel keeps 5 % of every second for the
+    normal class (sched_rt_runtime_us), so a busy node cannot lock the machine up."""
+    if not 1 <= priority <= RT_PRIORITY_MAX:
+        return f"must be in 1..{RT_PRIORITY_MAX}"
+    if not hasattr(os, "sched_setscheduler"):
+        return "real-time scheduling is Linux's"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return "not permitted (root, CAP_SYS_NICE or an rtprio limit is needed: ulimit -r)"
+    except OSError as exc:
+        return f"refused ({exc.strerror or exc})"
+    return ""
+
+
 @dataclass
 class ZenohNode:
     """One session with its publishers, subscribers, tokens and the inbox they feed."""
@@ -337,6 +367,8 @@ class ZenohNode:
     _keep: list[Any] = field(default_factory=list)
     _queued: dict[str, int] = field(default_factory=dict)   # a fleet's waiting, per UAV
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    # how its threads are scheduled (--rt-priority), for the summaries
+    scheduling: str = "normal"
 
     def wait_for_router(self) -> None:
         """A client started before its router: wait (boundedly, saying for what) until one
@@ -370,6 +402,13 @@ class ZenohNode:
     def open(self) -> ZenohNode:
         self.wait_for_router()
         conf = self.options.config()
+        rt = self.options.rt_priority
+        if rt:                                # before the session: its threads inherit it
+            why = set_rt_priority(rt)
+            self.scheduling = f"normal (--rt-priority {rt}: {why})" if why else f"fifo {rt}"
+            if why:
+                print(f"[{self.name}] --rt-priority {rt}: {why}; normal scheduling",
+                      file=sys.stderr, flush=True)
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
@@ -662,6 +701,10 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
                    help=f"transport lease: a silent link is declared dead after about this "
                    f"(default {LEASE_MS['realtime']} in real time, {LEASE_MS['lockstep']} in "
                    f"lockstep, where a loaded machine must not end a session mid-flight)")
+    g.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run this node's threads, Zenoh's included, in SCHED_FIFO at "
+                   f"priority N (1-{RT_PRIORITY_MAX}; Linux, root or CAP_SYS_NICE): lockstep "
+                   "flights ran 1.3-1.4x faster here; default 0, normal scheduling")
     g.add_argument("--wait-for-router-s", type=float, default=30.0, metavar="S",
                    help="a client started before its router waits this long for it, saying "
                    "so every 5 s (default 30; 0: fail at once)")
@@ -698,10 +741,15 @@ def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles |
         LEASE_MS["lockstep" if getattr(args, "timing", None) == "lockstep" else "realtime"]
     if lease_ms < 100:
         raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {lease_ms}")
+    rt = getattr(args, "rt_priority", 0) or 0
+    if not 0 <= rt <= RT_PRIORITY_MAX:
+        raise ConfigError("command line", "--rt-priority",
+                          f"must be in 0..{RT_PRIORITY_MAX} (0: normal scheduling), got {rt}")
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
                         lease_ms=lease_ms,
                         wait_for_router_s=max(0.0, getattr(args, "wait_for_router_s", 0.0)),
+                        rt_priority=rt,
                         block_puts=getattr(args, "timing", None) == "lockstep",
                         express=not getattr(args, "batch", False),   # fleet --batch
                         tls=tls, tls_listen=tls_listen, acl=acl)

@@ -186,3 +186,56 @@ def test_a_settled_heap_leaves_later_collections_only_what_came_after():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True).stdout.split()
     assert out == ["True", "True"], out
+
+
+def _fifo_permitted() -> bool:
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return hasattr(transport.os, "SCHED_FIFO") and subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+def test_an_rt_priority_out_of_range_is_refused_and_a_refusal_is_said():
+    assert "1..99" in transport.set_rt_priority(0)
+    assert "1..99" in transport.set_rt_priority(100)
+    out = subprocess.run([sys.executable, "-m", "cloudwing.deploy.cli.main", "relay",
+                          "--rt-priority", "100", "--insecure"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "'--rt-priority' must be in 0..99" in out.stderr, out.stderr
+
+
+@pytest.mark.zenoh
+@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted here")
+def test_rt_priority_puts_the_node_and_zenohs_threads_in_sched_fifo():
+    """--rt-priority (issue #13) is set before the session opens, so Zenoh's own threads
+    (rx, tx, ...) inherit it: a woken packet path takes a core at once.  A thread started
+    before the session (stop-on-EOF's) keeps the normal class."""
+    code = """
+import os, threading
+from cloudwing.common.transport import ZenohNode, ZenohOptions
+before = threading.Thread(target=threading.Event().wait, daemon=True); before.start()
+earlier = set(os.listdir("/proc/self/task"))
+node = ZenohNode("t", "uav1", ZenohOptions(mode="peer", rt_priority=7)).open()
+main, zenoh_threads = None, {}
+for tid in os.listdir("/proc/self/task"):
+    name = open(f"/proc/self/task/{tid}/comm").read().strip()
+    policy = os.sched_getscheduler(int(tid))
+    if int(tid) == os.getpid():
+        main = policy
+    elif int(tid) == before.native_id:
+        print("before", policy == os.SCHED_OTHER)
+    elif tid not in earlier:
+        zenoh_threads[name] = policy == os.SCHED_FIFO
+print(node.scheduling, os.sched_getparam(0).sched_priority, main == os.SCHED_FIFO)
+print(len(zenoh_threads), all(zenoh_threads.values()), sorted(zenoh_threads))
+node.close()
+os._exit(0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "before True", lines          # the thread started before the session
+    assert lines[1] == "fifo 7 7 True", lines        # the node's own thread
+    n, all_fifo, names = lines[2].split(" ", 2)
+    assert int(n) >= 2 and all_fifo == "True", lines  # Zenoh's runtime threads

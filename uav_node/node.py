@@ -374,7 +374,8 @@ class UavNode:
             node.close()
         if s.trajectory:
             self.record.save_npz(s.trajectory)
-        summary = {**self.summary(), **node.drops()}   # the process's inbox (fleet: fleet.py)
+        # the process's inbox and scheduling (a fleet's: fleet.py)
+        summary = {**self.summary(), **node.drops(), "scheduling": node.scheduling}
         if self.rec is not None:           # every arrival's bucket, in the recording too
             self.rec.add_metadata("received_uav", {"json": json.dumps(
                 {"control": summary["received_control"]})})

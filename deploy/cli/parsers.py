@@ -326,6 +326,7 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     p.add_argument("--no-record", action="store_true", help="no MCAP recordings")
     _compression_arg(p)
+    _rt_priority_arg(p)
     p.add_argument("--express", action="store_true",
                    help="the fleet processes publish with Zenoh's express flag (default: "
                    "batched, less CPU per packet)")
@@ -340,6 +341,15 @@ def _fleet(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-tls", action="store_true",
                    help="signed packets over plain TCP (no TLS, no access control)")
     p.set_defaults(handler=_lazy("cloudwing.deploy.launch.fleet", "run_fleet"))
+
+
+def _rt_priority_arg(p: argparse.ArgumentParser) -> None:
+    from cloudwing.common.transport import RT_PRIORITY_MAX
+
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run every node process in SCHED_FIFO at priority N (1-"
+                   f"{RT_PRIORITY_MAX}; Linux, root or CAP_SYS_NICE): a lockstep flight ran "
+                   "1.3-1.4x faster here; default 0, normal scheduling")
 
 
 @register
@@ -358,6 +368,7 @@ def _demo(sub: argparse._SubParsersAction) -> None:
                    "certificates in the run directory)")
     p.add_argument("--out", default=None, help="run directory (default runs/<timestamp>)")
     _compression_arg(p)
+    _rt_priority_arg(p)
     p.add_argument("--live-view", default=None, metavar="[HOST:]PORT",
                    help="watch it live in Foxglove: the UAV's channels on PORT, the Cloud's "
                    "on PORT+1 (e.g. 8765; README, 'Watching a flight live')")

@@ -25,6 +25,7 @@ from cloudwing.deploy.launch.stack import (
     Node,
     endpoint,
     free_port,
+    rt_priority_argv,
     scenario_argv,
     spawn,
     wait_port,
@@ -48,6 +49,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)                 # refuse bad input before starting anything
     ids = fleet_ids(args.uavs, "--uavs")
     procs = _check_args(args, ids)
+    rt_argv = rt_priority_argv(args)              # refused before anything is made
     run_dir = Path(args.out) if args.out else default_run_dir()
     keys = run_dir / "keys"
     if (keys / "fleet.toml").exists():
@@ -60,7 +62,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     port = args.port or free_port()
     ep = endpoint("127.0.0.1", port, secure)
     seed0 = sc.network.seed
-    node_argv = ["--timing", args.timing, *_security_argv(args)]
+    node_argv = ["--timing", args.timing, *_security_argv(args), *rt_argv]
     loud = [*scenario_argv(args), *node_argv]
     common = [*loud, "--quiet"]
     emulated = procs < len(ids) or args.emulate

@@ -26,8 +26,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
-from cloudwing.common.errors import CloudwingError
-from cloudwing.common.transport import STOP_ON_EOF
+from cloudwing.common.errors import CloudwingError, ConfigError
+from cloudwing.common.transport import RT_PRIORITY_MAX, STOP_ON_EOF
 
 # below the kernels' ephemeral ranges (Linux 32768-60999, macOS and Windows 49152-65535)
 PORT_RANGE = (20000, 32000)
@@ -289,6 +289,15 @@ def scenario_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def rt_priority_argv(args: argparse.Namespace) -> list[str]:
+    """A launcher's --rt-priority, for each of its nodes (checked before any starts)."""
+    n = getattr(args, "rt_priority", 0) or 0
+    if not 0 <= n <= RT_PRIORITY_MAX:
+        raise ConfigError("command line", "--rt-priority",
+                          f"must be in 0..{RT_PRIORITY_MAX} (0: normal scheduling), got {n}")
+    return ["--rt-priority", str(n)] if n else []
+
+
 def start_stack(sc_argv: list[str], timing: str, port: int, run_dir: Path, *,
                 uav_extra: list[str] | None = None, cloud_extra: list[str] | None = None,
                 relay_extra: list[str] | None = None, start_uav: bool = True,
@@ -350,6 +359,7 @@ def run_demo(args: argparse.Namespace) -> int:
                                               "actuator_loss_rate", "profile")):
         args.loss_rate = 0.3                       # the demo's default network
     sc = scenario_from_args(args)                  # refuse bad input before starting anything
+    rt_argv = rt_priority_argv(args)
     run_dir = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
     port = args.port or free_port()
@@ -357,7 +367,7 @@ def run_demo(args: argparse.Namespace) -> int:
           f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
           f"network '{_network_name(sc)}'; logs in {run_dir}/", flush=True)
     sc_argv = scenario_argv(args) + (["--insecure"] if args.insecure else []) \
-        + compression_argv(args)
+        + compression_argv(args) + rt_argv
     if not args.insecure:
         print(f"  fresh keys and certificates of this flight in {ensure_keys(run_dir)}/: "
               "every packet signed, every link mutual TLS with the router's access control "
