@@ -28,7 +28,14 @@ DEFAULT_MODES = ["tls", "tcp", "insecure"]
 
 
 def one(argv: list[str], timing: str) -> dict:
-    return fly_nodes(argv, timing)["uav"]
+    out = fly_nodes(argv, timing)
+    if "--rt-priority" in argv:       # a refused priority would compare normal with normal
+        want = f"fifo {argv[argv.index('--rt-priority') + 1]}"
+        got = {n: out[n].get("scheduling") for n in ("uav", "cloud", "relay")}
+        if set(got.values()) != {want}:
+            raise SystemExit(f"tls-fifo: the nodes ran {got}, not {want!r} (SCHED_FIFO needs "
+                             "root or CAP_SYS_NICE)")
+    return out["uav"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,10 +5,10 @@ net-*), from ``/proc/PID/task`` over a window.  Linux only.
 Start a flight, then point this at its node processes, e.g. for a lockstep demo::
 
     cloudwing demo --timing lockstep --duration-s 600 --out /tmp/d &
-    python -m bench.thread_cpu --seconds 10 $(pgrep -f "launch.zygote 5")
+    python -m bench.thread_cpu --seconds 10 $(pgrep -f cloudwing.deploy.launch.zygote)
 
 It prints each process's CPU in the window (% of one core) and the share of each thread
-name; a process's threads of one name (rx-0, rx-1) are listed apart.  It never asserts.
+name (threads of one name added up; Zenoh's rx-0 and rx-1 are two names).  It never asserts.
 """
 
 from __future__ import annotations
@@ -21,10 +21,9 @@ import time
 TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
-def snapshot(pid: int) -> dict[str, int]:
-    """Clock ticks of CPU (user + system) so far, by thread name (``name#tid`` if two
-    threads share a name)."""
-    out: dict[str, int] = {}
+def snapshot(pid: int) -> dict[int, tuple[str, int]]:
+    """Each thread's (name, clock ticks of CPU so far: user + system), by thread id."""
+    out: dict[int, tuple[str, int]] = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
             with open(f"/proc/{pid}/task/{tid}/stat") as f:
@@ -33,8 +32,18 @@ def snapshot(pid: int) -> dict[str, int]:
             continue
         name = stat[stat.index("(") + 1:stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2:].split()
-        key = name if name not in out else f"{name}#{tid}"
-        out[key] = int(fields[11]) + int(fields[12])
+        out[int(tid)] = (name, int(fields[11]) + int(fields[12]))
+    return out
+
+
+def by_name(before: dict[int, tuple[str, int]],
+            after: dict[int, tuple[str, int]]) -> dict[str, float]:
+    """Seconds of CPU in the window by thread name (threads of one name added up; a thread
+    started in the window counts from zero)."""
+    out: dict[str, float] = {}
+    for tid, (name, ticks) in after.items():
+        used = ticks - (before[tid][1] if tid in before else 0)
+        out[name] = out.get(name, 0.0) + used / TICKS
     return out
 
 
@@ -69,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     window = time.monotonic() - t0
     total_all = 0.0
     for p, now in after.items():
-        used = {k: (v - before[p].get(k, 0)) / TICKS for k, v in now.items()}
+        used = by_name(before[p], now)
         total = sum(used.values())
         total_all += total
         print(f"{role(p)}: {100 * total / window:.0f} % of a core")

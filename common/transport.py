@@ -333,8 +333,9 @@ def set_rt_priority(priority: int) -> str:
     A lockstep tick is a chain of wake-ups across three processes and their Zenoh
     threads.  In the normal class a woken thread often waits for a core that another
     thread holds; in SCHED_FIFO it takes one at once.  Measured here (a 2-core VM):
-    lockstep flights 1.3-1.4x faster (bench_distributed --rt-priority).  Real-time flights
-    measured no better p99 and more missed deadlines, so it is a choice, not a default.
+    lockstep flights 1.27x faster (bench_distributed --modes tls tls-fifo).  Real-time
+    flights measured a worse p99 and more missed deadlines, so it is a choice, not a
+    default.  Threads started before the session (stop-on-EOF's reader) keep their class.
     The nodes block whenever they wait, and the kernel keeps 5 % of every second for the
     normal class (sched_rt_runtime_us), so a busy node cannot lock the machine up."""
     if not 1 <= priority <= RT_PRIORITY_MAX:
@@ -682,7 +683,9 @@ def tls_failure(config: Callable[[], zenoh.Config]) -> str:
 
 
 def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,
-                   default_connect: str | None = f"tcp/127.0.0.1:{DEFAULT_PORT}") -> None:
+                   default_connect: str | None = f"tcp/127.0.0.1:{DEFAULT_PORT}",
+                   rt_priority: bool = True) -> None:
+    """The Zenoh flags of a command; ``rt_priority``: it flies (a tool does not)."""
     g = p.add_argument_group("Zenoh")
     g.add_argument("--uav-id", default="uav1", help="UAV this node serves (default uav1)")
     g.add_argument("--mode", choices=("peer", "client", "router"), default=default_mode,
@@ -701,10 +704,11 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
                    help=f"transport lease: a silent link is declared dead after about this "
                    f"(default {LEASE_MS['realtime']} in real time, {LEASE_MS['lockstep']} in "
                    f"lockstep, where a loaded machine must not end a session mid-flight)")
-    g.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run this node's threads, Zenoh's included, in SCHED_FIFO at "
-                   f"priority N (1-{RT_PRIORITY_MAX}; Linux, root or CAP_SYS_NICE): lockstep "
-                   "flights ran 1.3-1.4x faster here; default 0, normal scheduling")
+    if rt_priority:
+        g.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                       help="run this node's main thread and Zenoh's threads in SCHED_FIFO at "
+                       f"priority N (1-{RT_PRIORITY_MAX}; Linux, root or CAP_SYS_NICE): lockstep "
+                       "flights ran 1.27x faster here; default 0, normal scheduling")
     g.add_argument("--wait-for-router-s", type=float, default=30.0, metavar="S",
                    help="a client started before its router waits this long for it, saying "
                    "so every 5 s (default 30; 0: fail at once)")

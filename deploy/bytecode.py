@@ -7,7 +7,8 @@ runs this, which imports every cloudwing module and the third-party modules they
 the suite) import lazily, so their bytecode is written once (about 9 s).  It runs with
 bytecode writing on even where the environment turns it off (PYTHONDONTWRITEBYTECODE):
 a node that starts without bytecode for numba and scipy spends seconds compiling them
-again, every time.  A module this misses still imports, compiling on the fly.
+again, every time.  A module this misses still imports, compiling on the fly (and, with
+bytecode writing off, again in every process).
 
 Run: ``python -m cloudwing.deploy.bytecode`` (the Makefile does).
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import importlib
 import os
 import pkgutil
+import py_compile
 import sys
 import time
 
@@ -24,7 +26,10 @@ TOP = ("common", "uav_node", "cloud_node", "netem", "deploy", "scenarios")   # a
 # imported inside functions (reports, views, tests), so not reached by importing modules
 LAZY = ("matplotlib.pyplot", "scipy.linalg", "scipy.optimize", "scipy.signal",
         "jsonschema", "hypothesis", "hypothesis.strategies", "pytest", "xdist", "mcap.reader",
-        "mcap.writer", "foxglove", "websockets", "osqp", "orjson", "msgpack", "zenoh")
+        "mcap.writer", "foxglove", "websockets", "websockets.sync.client", "osqp", "orjson",
+        "msgpack", "zenoh", "cryptography.x509", "cryptography.hazmat.primitives.serialization",
+        "cryptography.hazmat.primitives.asymmetric.ec", "google.protobuf", "dask",
+        "dask.distributed")
 
 
 def cloudwing_modules() -> list[str]:
@@ -48,6 +53,20 @@ def main() -> int:
             importlib.import_module(name)
         except Exception as exc:     # an optional extra not installed: it compiles later
             missed.append(f"{name} ({type(exc).__name__})")
+    # numba's compiler set-up (the fork server's, and every first kernel's) imports ~80 more
+    try:
+        from numba.core.registry import cpu_target
+
+        cpu_target.target_context.refresh()
+    except Exception as exc:
+        missed.append(f"numba's target set-up ({type(exc).__name__})")
+    for module in list(sys.modules.values()):   # those imported before the flag was set
+        cached, source = getattr(module, "__cached__", None), getattr(module, "__file__", "")
+        if cached and source and source.endswith(".py") and not os.path.exists(cached):
+            try:
+                py_compile.compile(source, cfile=cached, doraise=True)
+            except (OSError, py_compile.PyCompileError):
+                pass                    # a read-only install: it compiles when imported
     print(f"byte-compiled what cloudwing imports in {time.monotonic() - t0:.0f} s"
           + (f"; not importable here: {', '.join(missed)}" if missed else ""),
           file=sys.stderr, flush=True)

@@ -71,23 +71,24 @@ def test_lockstep_over_zenoh_is_identical_to_the_in_process_flight(tmp_path, mon
 @pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted here")
 def test_lockstep_in_sched_fifo_is_still_the_sim(tmp_path):
     """--rt-priority (issue #13) puts every node's threads in SCHED_FIFO; the flight is
-    the sim's, bit for bit.  The stack is held to one core for the test, so its real-time
-    class cannot take the core the other test workers' real-time flights need."""
+    the sim's, bit for bit.  The stack is held to one core, and flies 2 s (about half a
+    second of wall time), so its real-time class takes little from the other test
+    workers' real-time flights."""
     import os
 
     cpus = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {max(cpus)})      # the launcher's cores are its nodes'
     try:
         res = fly_distributed(["--profile", "bernoulli30", "--seed", "3", "--duration-s",
-                               "10", "--rt-priority", "10"], "lockstep", tmp_path)
+                               "2", "--rt-priority", "10"], "lockstep", tmp_path)
     finally:
         os.sched_setaffinity(0, cpus)
     assert res["rc"] == 0, explain(res)
     for node in ("uav", "cloud", "relay"):
         summary = res[node][0] if isinstance(res[node], list) else res[node]
         assert summary["scheduling"] == "fifo 10", (node, summary.get("scheduling"))
-    got, ref = res["traj"]["state"], sim_states("bernoulli30", 3, 10.0)
-    assert got.shape == ref.shape == (500, 16)
+    got, ref = res["traj"]["state"], sim_states("bernoulli30", 3, 2.0)
+    assert got.shape == ref.shape == (100, 16)
     assert float(np.max(np.abs(got - ref))) == 0.0
 
 

@@ -189,7 +189,7 @@ def test_a_settled_heap_leaves_later_collections_only_what_came_after():
 
 
 def _fifo_permitted() -> bool:
-    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
     return hasattr(transport.os, "SCHED_FIFO") and subprocess.run(
         [sys.executable, "-c", probe], capture_output=True).returncode == 0
 
@@ -239,3 +239,29 @@ os._exit(0)
     assert lines[1] == "fifo 7 7 True", lines        # the node's own thread
     n, all_fifo, names = lines[2].split(" ", 2)
     assert int(n) >= 2 and all_fifo == "True", lines  # Zenoh's runtime threads
+
+
+def test_a_refused_rt_priority_is_said_and_the_node_flies_normally(monkeypatch, capsys):
+    """Where the kernel refuses SCHED_FIFO (no root, no CAP_SYS_NICE) the node says so and
+    goes on in the normal class; its summary names what it got."""
+    def refuse(*_a: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(transport.os, "sched_setscheduler", refuse)
+    assert "not permitted" in transport.set_rt_priority(10)
+    node = transport.ZenohNode("t", "uav1", transport.ZenohOptions(mode="peer", rt_priority=10))
+    monkeypatch.setattr(transport.zenoh, "open", lambda conf: object())
+    node.open()
+    assert node.scheduling.startswith("normal (--rt-priority 10: not permitted"), node.scheduling
+    assert "[t] --rt-priority 10: not permitted" in capsys.readouterr().err
+    transport._OPEN_INBOXES.remove(node.inbox)
+
+
+def test_the_launchers_refuse_a_bad_rt_priority_before_starting_anything(tmp_path):
+    for cmd in (["demo", "--out", str(tmp_path / "d")],
+                ["fleet", "--uavs", "2", "--out", str(tmp_path / "f")]):
+        out = subprocess.run([sys.executable, "-m", "cloudwing.deploy.cli.main", *cmd,
+                              "--rt-priority", "100"], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+        assert "'--rt-priority' must be in 0..99" in out.stderr, out.stderr
+        assert not (tmp_path / cmd[-1].rsplit("/", 1)[-1]).exists()

@@ -349,7 +349,7 @@ def _rt_priority_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run every node process in SCHED_FIFO at priority N (1-"
                    f"{RT_PRIORITY_MAX}; Linux, root or CAP_SYS_NICE): a lockstep flight ran "
-                   "1.3-1.4x faster here; default 0, normal scheduling")
+                   "1.27x faster here; default 0, normal scheduling")
 
 
 @register
@@ -406,7 +406,7 @@ def _replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="with --rerun-cloud: change the controller, e.g. --set mpc.qy_theta=0.1")
     p.add_argument("--json", action="store_true")
-    add_zenoh_args(p)
+    add_zenoh_args(p, rt_priority=False)
     g = p.add_argument_group("security (republishing)")
     g.add_argument("--keys", default=os.environ.get("CLOUDWING_KEYS"), metavar="DIR",
                    help="the flight's key directory: one TLS session per node replayed, "
