@@ -13,7 +13,8 @@ code of a commit::
         && /tmp/before/.venv/bin/pip install -q -e /tmp/before
     python -m bench.bench_recording --against /tmp/before --repeats 7
 
-Run: ``python -m bench.bench_recording [--repeats 3] [--duration-s 60] [--against DIR]``.
+Run: ``python -m bench.bench_recording [--repeats 3] [--duration-s 60] [--against DIR]
+[--rt-priority N]`` (N: every node in SCHED_FIFO, see ``--rt-priority`` in the README).
 
 ``--writer-rates 4 8 12 16`` instead measures the writer alone: a real-time recorder fed
 4000-byte messages at each rate (MB/s) for ``--writer-s`` seconds, with the messages it
@@ -37,12 +38,14 @@ from bench.common import fly_nodes
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def flight(tree: Path, record: bool, duration_s: float) -> tuple[float, int]:
+def flight(tree: Path, record: bool, duration_s: float, rt_priority: int = 0
+           ) -> tuple[float, int]:
     """(UAV's flight-loop wall s, MCAP bytes) of one flight of ``tree``'s package, flown by
     this checkout's ``bench.common.fly_nodes`` under that checkout's interpreter."""
     py = tree / ".venv" / "bin" / "python" if tree != ROOT else Path(sys.executable)
+    rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
     out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
-                          "1" if record else "0", str(duration_s)],
+                          "1" if record else "0", str(duration_s), *rt],
                          cwd=ROOT, capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         raise SystemExit(f"{tree}: flight failed:\n{out.stderr[-2000:]}")
@@ -50,8 +53,9 @@ def flight(tree: Path, record: bool, duration_s: float) -> tuple[float, int]:
     return wall, size
 
 
-def _one_flight(record: str, duration_s: str) -> None:
-    argv = ["--loss-rate", "0.3", "--duration-s", duration_s]
+def _one_flight(record: str, duration_s: str, rt_priority: int) -> None:
+    argv = ["--loss-rate", "0.3", "--duration-s", duration_s,
+            *(["--rt-priority", str(rt_priority)] if rt_priority else [])]
     res = fly_nodes(argv if record == "1" else [*argv, "--no-record"], "lockstep")
     print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"]]))
 
@@ -95,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--writer-rates", type=float, nargs="+", default=None, metavar="MB_S",
                     help="measure the writer alone at these rates instead of flights")
     ap.add_argument("--writer-s", type=float, default=3.0, help="seconds per writer rate")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="fly the nodes in SCHED_FIFO at priority N (root or CAP_SYS_NICE)")
     ap.add_argument("--one-flight", nargs=2, metavar=("RECORD", "S"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.writer_rates:
@@ -103,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         writer_table(a.writer_rates, a.writer_s, a.repeats)
         return 0
     if a.one_flight:
-        _one_flight(*a.one_flight)
+        _one_flight(*a.one_flight, a.rt_priority)
         return 0
     trees = {"this checkout": ROOT}
     if a.against is not None:
@@ -113,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, dict[str, list]] = {t: {"off": [], "on": [], "size": []} for t in trees}
     for i in range(a.repeats):          # interleaved, so machine drift hits all alike
         for name, tree in trees.items():
-            runs[name]["off"].append(flight(tree, False, a.duration_s)[0])
-            w, s = flight(tree, True, a.duration_s)
+            runs[name]["off"].append(flight(tree, False, a.duration_s, a.rt_priority)[0])
+            w, s = flight(tree, True, a.duration_s, a.rt_priority)
             runs[name]["on"].append(w)
             runs[name]["size"].append(s)
         print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
@@ -122,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in runs.items():
         off, on = statistics.median(r["off"]), statistics.median(r["on"])
         paired = statistics.median(b / a_ for a_, b in zip(r["off"], r["on"], strict=True))
-        print(f"{name}: lockstep {d:g} s flight, 30 % loss, median of {a.repeats}: without "
+        rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
+        print(f"{name}: lockstep {d:g} s flight, 30 % loss{rt}, median of {a.repeats}: without "
               f"recording {off:.2f} s ({d / off:.1f}x), with recording {on:.2f} s "
               f"({d / on:.1f}x); recording costs {100 * (on / off - 1):+.1f} % (medians), "
               f"{100 * (paired - 1):+.1f} % (paired), goal <= 10 %")
