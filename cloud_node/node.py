@@ -1081,7 +1081,7 @@ class CloudNode:
         out = [f.summary() for f in flights.values()]
         if out:
             # the process's inbox and scheduling, not one flight's
-            out[0].update(self.node.drops(), scheduling=self.node.scheduling)
+            out[0].update(self.node.process_summary())
         if out and self.trunk is not None:
             out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)

@@ -48,11 +48,7 @@ class TickInbox:
         if self.packets:            # (almost every tick holds nothing: no scan then)
             for t in [t for t in self.packets if t < k]:
                 self.stale.append(self.packets.pop(t))
-        if self.notices:
-            for t in [t for t in self.notices if t <= k]:
-                del self.notices[t]
-        if k > self.consumed:
-            self.consumed = k
+        self._consume(k)
         return pkt
 
     def take_all(self, k: int) -> list[Any]:
@@ -62,12 +58,16 @@ class TickInbox:
         if self.packets:
             for t in sorted(t for t in self.packets if t <= k):
                 out.append(self.packets.pop(t))
-        if self.notices:
+        self._consume(k)
+        return out
+
+    def _consume(self, k: int) -> None:
+        """Every tick up to k is taken: its notices go, nothing at or before it is new."""
+        if self.notices:            # (almost every tick holds nothing: no scan then)
             for t in [t for t in self.notices if t <= k]:
                 del self.notices[t]
         if k > self.consumed:
             self.consumed = k
-        return out
 
     def skip_to(self, k: int) -> int:
         """Forget every tick before k (a Cloud handed a state to go on from at k); how

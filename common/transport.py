@@ -481,6 +481,11 @@ class ZenohNode:
         with self._lock:
             return {"inbox_full": dict(self.inbox_full), "inbox_too_large": dict(self.too_large)}
 
+    def process_summary(self) -> dict[str, Any]:
+        """What a node's summary says of its process: the inbox's refusals and how its
+        threads were scheduled."""
+        return {**self.drops(), "scheduling": self.scheduling}
+
     def queryable(self, key: str, tag: Any) -> Any:
         def on_query(query: Any) -> None:
             n = 0 if query.payload is None else len(query.payload)
@@ -732,6 +737,16 @@ def default_endpoint(ep: str, secure: bool) -> str:
     return "tls/" + ep.split("/", 1)[1] if secure and ep.startswith("tcp/") else ep
 
 
+def rt_priority_of(args: Any) -> int:
+    """A command line's --rt-priority (0 where it has none), or a ConfigError: a node's
+    and a launcher's one check, before anything starts."""
+    rt = getattr(args, "rt_priority", 0) or 0
+    if not 0 <= rt <= RT_PRIORITY_MAX:
+        raise ConfigError("command line", "--rt-priority",
+                          f"must be in 0..{RT_PRIORITY_MAX} (0: normal scheduling), got {rt}")
+    return rt
+
+
 def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles | None = None,
                   acl: dict[str, Any] | None = None) -> ZenohOptions:
     secure = tls is not None or tls_listen is not None
@@ -745,10 +760,7 @@ def zenoh_options(args: Any, tls: TlsFiles | None = None, tls_listen: TlsFiles |
         LEASE_MS["lockstep" if getattr(args, "timing", None) == "lockstep" else "realtime"]
     if lease_ms < 100:
         raise ConfigError("command line", "--lease-ms", f"must be >= 100, got {lease_ms}")
-    rt = getattr(args, "rt_priority", 0) or 0
-    if not 0 <= rt <= RT_PRIORITY_MAX:
-        raise ConfigError("command line", "--rt-priority",
-                          f"must be in 0..{RT_PRIORITY_MAX} (0: normal scheduling), got {rt}")
+    rt = rt_priority_of(args)
     return ZenohOptions(mode=args.mode, listen=tuple(listen), connect=tuple(connect),
                         config_file=args.zenoh_config, scouting=args.scouting,
                         lease_ms=lease_ms,

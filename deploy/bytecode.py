@@ -53,13 +53,12 @@ def main() -> int:
             importlib.import_module(name)
         except Exception as exc:     # an optional extra not installed: it compiles later
             missed.append(f"{name} ({type(exc).__name__})")
-    # numba's compiler set-up (the fork server's, and every first kernel's) imports ~80 more
-    try:
-        from numba.core.registry import cpu_target
+    try:                 # the nodes' set-up: numba's compiler imports ~80 modules more
+        from cloudwing.deploy.launch.zygote import preload
 
-        cpu_target.target_context.refresh()
+        preload()
     except Exception as exc:
-        missed.append(f"numba's target set-up ({type(exc).__name__})")
+        missed.append(f"the nodes' set-up ({type(exc).__name__})")
     for module in list(sys.modules.values()):   # those imported before the flag was set
         cached, source = getattr(module, "__cached__", None), getattr(module, "__file__", "")
         if cached and source and source.endswith(".py") and not os.path.exists(cached):

@@ -159,7 +159,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     finally:
         node.close()
     out = [lane.summary(s.timing) for lane in lanes.values()]
-    out[0].update(node.drops(), scheduling=node.scheduling)
+    out[0].update(node.process_summary())
     if trunks:
         out[0]["trunk"] = trunk_summary(trunks.values(), dropped)
     out[0]["process_cpu_s"] = time.process_time() - cpu0   # while serving (bench/)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +16,14 @@ import numpy as np
 from cloudwing.deploy.launch.stack import Node, Stack, fly_stack, run_command
 
 FLIGHT_TIMEOUT_S = 180.0
+
+
+@functools.cache
+def fifo_permitted() -> bool:
+    """Whether a process here may enter SCHED_FIFO at the tests' priority (--rt-priority)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
+    return hasattr(os, "SCHED_FIFO") and subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
 def fly_distributed(sc_argv: list[str], timing: str, run_dir: Path, *,

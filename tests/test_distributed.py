@@ -20,11 +20,11 @@ from tests.distributed import (
     cloudwing,
     collect,
     explain,
+    fifo_permitted,
     flight_of,
     fly_distributed,
     wait_for_log,
 )
-from tests.test_transport import _fifo_permitted
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]   # every test flies real processes
 
@@ -68,7 +68,7 @@ def test_lockstep_over_zenoh_is_identical_to_the_in_process_flight(tmp_path, mon
     assert res["uav"]["stalls"] == 0 and res["cloud"]["stalls"] == 0
 
 
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted here")
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted here")
 def test_lockstep_in_sched_fifo_is_still_the_sim(tmp_path):
     """--rt-priority (issue #13) puts every node's threads in SCHED_FIFO; the flight is
     the sim's, bit for bit.  The stack is held to one core, and flies 2 s (about half a

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from cloudwing.common import transport
+from tests.distributed import fifo_permitted
 
 
 class _Session:
@@ -188,12 +189,6 @@ def test_a_settled_heap_leaves_later_collections_only_what_came_after():
     assert out == ["True", "True"], out
 
 
-def _fifo_permitted() -> bool:
-    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
-    return hasattr(transport.os, "SCHED_FIFO") and subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True).returncode == 0
-
-
 def test_an_rt_priority_out_of_range_is_refused_and_a_refusal_is_said():
     assert "1..99" in transport.set_rt_priority(0)
     assert "1..99" in transport.set_rt_priority(100)
@@ -205,7 +200,7 @@ def test_an_rt_priority_out_of_range_is_refused_and_a_refusal_is_said():
 
 
 @pytest.mark.zenoh
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted here")
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted here")
 def test_rt_priority_puts_the_node_and_zenohs_threads_in_sched_fifo():
     """--rt-priority (issue #13) is set before the session opens, so Zenoh's own threads
     (rx, tx, ...) inherit it: a woken packet path takes a core at once.  A thread started

@@ -263,7 +263,7 @@ class UavFleet:
                     {"control": out[-1]["received_control"]})})
         if out:
             out[0]["process_cpu_s"] = cpu
-            out[0].update(self.node.drops(), scheduling=self.node.scheduling)
+            out[0].update(self.node.process_summary())
             if self.trunk is not None:
                 out[0]["trunk"] = trunk_summary([self.trunk], self.trunk_dropped)
         return out

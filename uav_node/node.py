@@ -375,7 +375,7 @@ class UavNode:
         if s.trajectory:
             self.record.save_npz(s.trajectory)
         # the process's inbox and scheduling (a fleet's: fleet.py)
-        summary = {**self.summary(), **node.drops(), "scheduling": node.scheduling}
+        summary = {**self.summary(), **node.process_summary()}
         if self.rec is not None:           # every arrival's bucket, in the recording too
             self.rec.add_metadata("received_uav", {"json": json.dumps(
                 {"control": summary["received_control"]})})

@@ -26,8 +26,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
-from cloudwing.common.errors import CloudwingError, ConfigError
-from cloudwing.common.transport import RT_PRIORITY_MAX, STOP_ON_EOF
+from cloudwing.common.errors import CloudwingError
+from cloudwing.common.transport import STOP_ON_EOF, rt_priority_of
 
 # below the kernels' ephemeral ranges (Linux 32768-60999, macOS and Windows 49152-65535)
 PORT_RANGE = (20000, 32000)
@@ -291,10 +291,7 @@ def scenario_argv(args: argparse.Namespace) -> list[str]:
 
 def rt_priority_argv(args: argparse.Namespace) -> list[str]:
     """A launcher's --rt-priority, for each of its nodes (checked before any starts)."""
-    n = getattr(args, "rt_priority", 0) or 0
-    if not 0 <= n <= RT_PRIORITY_MAX:
-        raise ConfigError("command line", "--rt-priority",
-                          f"must be in 0..{RT_PRIORITY_MAX} (0: normal scheduling), got {n}")
+    n = rt_priority_of(args)
     return ["--rt-priority", str(n)] if n else []
 
 

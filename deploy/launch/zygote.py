@@ -128,15 +128,21 @@ def _become(req: dict[str, Any]) -> int:
     return getattr(mod, func)(req["argv"])
 
 
+def preload() -> None:
+    """What every node imports and sets up before it flies: the server does it once (and
+    ``deploy/bytecode.py`` once at install, for the bytecode)."""
+    for mod in PRELOAD:
+        importlib.import_module(mod)
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()   # numba's own set-up: 0.75 s a process here
+
+
 def _server_main(fd: int) -> int:
     sock = socket.socket(fileno=fd)
     env = import_env(dict(os.environ))      # as the launcher gave it (imports may add)
     try:
-        for mod in PRELOAD:
-            importlib.import_module(mod)
-        from numba.core.registry import cpu_target
-
-        cpu_target.target_context.refresh()   # numba's own set-up: 0.75 s a process here
+        preload()
     except Exception as exc:            # the launcher execs instead
         _send(sock, {"ready": False, "error": f"{type(exc).__name__}: {exc}"})
         return 1
