@@ -1,6 +1,6 @@
 """The Cloud's control stack for one UAV, transport-free (Fig. 1).
 
-One tick, in the order NOTES §11 gives:
+One tick, in the order paper-notes §11 gives:
 ``on_sensor(k, packet or None)``: KFLN correction gated by mu(k) (eq. (11)) -> outer
 PIDs -> inner MPC (eq. (3)-(9)) or LQ -> the input sequence P(k), as a :class:`CloudTick`;
 ``on_ack(k, acked_tick)``: Bc (Algorithm 1) -> u_KF(k) -> KFLN prediction to k+1

@@ -4,7 +4,7 @@ The correction is gated by the arrival indicator mu(k) in {0, 1}: with mu = 0 th
 is pure prediction and P grows as A P A' + Q.  The input of the prediction is u_KF, the
 input the controller buffer Bc says the actuator really applied (Algorithm 1).
 
-Covariances follow the dimensions (NOTES §1): the 4x4 process noise is the paper's
+Covariances follow the dimensions (paper-notes §1): the 4x4 process noise is the paper's
 diag(5e-7, 5e-7, 5e-7, 1e-2), the 3x3 measurement noise diag(5e-7, 5e-7, 1e-2), whatever
 the sentence in the paper calls them.  State is explicit: ``KflnState(x, P)``.
 """
@@ -62,7 +62,7 @@ class Kfln:
             raise ValueError(f"inconsistent shapes A{A.shape} B{B.shape} C{C.shape}")
         if Q.shape != (n, n) or R.shape != (p, p):
             raise ValueError(f"process noise must be {n}x{n} and measurement noise {p}x{p}, "
-                             f"got {Q.shape} and {R.shape} (NOTES §1)")
+                             f"got {Q.shape} and {R.shape} (paper-notes §1)")
         self.A = np.ascontiguousarray(A, dtype=np.float64)
         self.B = np.ascontiguousarray(B, dtype=np.float64)
         self.C = np.ascontiguousarray(C, dtype=np.float64)

@@ -7,7 +7,7 @@ d(k) = y_p(k) - y_hat(k|k-1) (eq. (7)-(8)); cost ||Y_up - Y_ref||^2_Qy + ||dU||^
 under du_min <= dU <= du_max and u_min <= u <= u_max (eq. (9)).
 
 OSQP is set up once; each step updates q, l, u and warm-starts.  With N_c = 1 the QP is
-a box QP in m variables (NOTES §5) and ``solver="auto"`` solves it exactly by active-set
+a box QP in m variables (paper-notes §5) and ``solver="auto"`` solves it exactly by active-set
 enumeration instead (tested against OSQP).  The result is the whole input sequence over
 the horizon: with N_c < N_p the last move is held (u(k+j) = u(k+N_c-1) for j >= N_c).
 """
@@ -158,7 +158,8 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.n
 @njit(cache=True)
 def _solve_box(Hqp: np.ndarray, g: np.ndarray, u_prev: np.ndarray, u_min: np.ndarray,
                u_max: np.ndarray, du_max: np.ndarray, has_du: bool) -> np.ndarray:
-    """N_c = 1: the box QP of NOTES §5, bounds [max(du_min, u_min - u), min(du_max, u_max - u)]."""
+    """N_c = 1: the box QP of paper-notes §5, bounds [max(du_min, u_min - u),
+    min(du_max, u_max - u)]."""
     m = g.shape[0]
     lb = u_min - u_prev
     ub = u_max - u_prev

@@ -3,7 +3,7 @@
 Integral in the MATLAB discrete-PID convention (forward Euler, ``K_I * Ts * sum e``), so
 ``K_I`` is per second; derivative on the measurement (no kick on reference steps);
 output limited, with conditional integration as anti-windup (the integrator is frozen
-while the output is saturated in the direction the error pushes).  NOTES §6 discusses
+while the output is saturated in the direction the error pushes).  paper-notes §6 discusses
 the units of the paper's gains; :mod:`common.scenario` documents the reading used.
 """
 

@@ -1,4 +1,4 @@
-"""The Cloud's tick as two compiled calls over two packed vectors (Fig. 1, NOTES §11).
+"""The Cloud's tick as two compiled calls over two packed vectors (Fig. 1, paper-notes §11).
 
 A fleet Cloud spent most of a UAV-tick in numba's per-argument cost: three kernels with
 14-28 array arguments each, and the Python between them.  Here everything a Cloud

@@ -149,7 +149,9 @@ def markdown() -> str:
              "Generated from `common/channels.py` (`python -m cloudwing.common.channels > "
              "docs/channels.md`). Every node writes `<node>.mcap` in the run directory; "
              "`cloudwing sim --mcap FILE` writes all of them into one file. Log time: integer "
-             "nanoseconds (k·Ts in lockstep and in-process runs, wall clock in real time).",
+             "nanoseconds (in lockstep and in-process runs the run's start, "
+             "`time_origin_ns` of the `run` metadata record, + k·Ts; wall clock in real "
+             "time).",
              "", "## Packets as bytes on the wire (message encoding `msgpack`)", "",
              "Each message is the packet exactly as it travelled: version | flags | "
              "msgpack([kind, uav_id, flight_id, tick, t_ns, ...]) | CRC32 | [link id | "

@@ -5,7 +5,7 @@ hand-typed matrix.  Longitudinal state ``(w, q, theta, z_down)`` with input elev
 lateral ``(v, p, r, phi)`` with inputs ``(aileron, rudder)``; deviations from trim.
 
 ``altitude_form="paper"`` uses ``z_down_dot = -Va*theta`` (the row the paper's eq. (13)
-was built with, NOTES §2); ``"full"`` keeps the exact ``w*cos(theta) - u*sin(theta)``.
+was built with, paper-notes §2); ``"full"`` keeps the exact ``w*cos(theta) - u*sin(theta)``.
 """
 
 from __future__ import annotations

@@ -92,9 +92,9 @@ class SensorSettings:
 @dataclass(frozen=True)
 class KflnSettings:
     process_noise_lon: tuple[float, ...] = setting(
-        [5e-7, 5e-7, 5e-7, 1e-2], "diag of Q_N, 4x4 on (w, q, theta, z) (NOTES §1)")
+        [5e-7, 5e-7, 5e-7, 1e-2], "diag of Q_N, 4x4 on (w, q, theta, z) (paper-notes §1)")
     measurement_noise_lon: tuple[float, ...] = setting(
-        [5e-7, 5e-7, 1e-2], "diag of R_N, 3x3 on (q, theta, h) (NOTES §1)")
+        [5e-7, 5e-7, 1e-2], "diag of R_N, 3x3 on (q, theta, h) (paper-notes §1)")
     process_noise_lat: tuple[float, ...] = setting(
         [5e-7, 5e-7, 5e-7, 5e-7], "diag of the lateral Q_N on (v, p, r, phi); not in the paper")
     measurement_noise_lat: tuple[float, ...] = setting(
@@ -114,7 +114,7 @@ class PidSettings:
     kp: float = setting(0.3, "proportional gain", min=0.0)
     ki: float = setting(0.001, "integral gain, per second (MATLAB discrete PID)", min=0.0)
     kd: float = setting(0.0, "derivative gain (on the measurement)", min=0.0)
-    gain_units: str = setting("rad_per_m", "READING: units of the gains (NOTES §6)",
+    gain_units: str = setting("rad_per_m", "READING: units of the gains (paper-notes §6)",
                               choices=("rad_per_m", "deg_per_m", "rad_per_rad"))
     output_limit_deg: float | None = setting(20.0, "READING: limit on the reference it outputs; "
                                              "none = unlimited", min=0.0, min_exclusive=True,
@@ -244,7 +244,7 @@ class NetworkSettings:
 
 @dataclass(frozen=True)
 class StabilitySettings:
-    """The written definition of ``stable`` (the paper gives none; NOTES §7)."""
+    """The written definition of ``stable`` (the paper gives none; paper-notes §7)."""
     max_altitude_error_m: float = setting(30.0, "|h - h_ref| bound over the whole flight",
                                           min=0.0, min_exclusive=True)
     settle_window_s: float = setting(10.0, "final window in which the error must be small",

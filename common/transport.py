@@ -11,7 +11,7 @@ Key layout (every packet goes through the relay; nobody subscribes to another's 
 
 Subscriber callbacks only put ``(tag, arrival_ns, bytes)`` on one queue; each node's
 main thread does all the work, so the pure cores are never called concurrently.
-Sessions are closed in ``finally`` (NOTES §10: a session left open with a callback
+Sessions are closed in ``finally`` (paper-notes §10: a session left open with a callback
 subscriber hangs the process at exit).
 """
 

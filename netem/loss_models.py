@@ -4,7 +4,7 @@ Every random draw is a pure function ``uniform(seed, channel, tick, stream)`` (a
 SplitMix64 hash, no generator state), so the relay and the in-process loop make the very
 same decision for the same packet whatever order packets arrive in.  Gilbert-Elliott is
 the one model with memory: a per-channel two-state chain advanced tick by tick, its
-transitions drawn from the same hash.  NOTES §9 gives the parameter meanings.
+transitions drawn from the same hash.  paper-notes §9 gives the parameter meanings.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from tests.distributed import cloudwing
 
 # Measured with `cloudwing sim --json` (seed 0, 0 % loss) on the day this bound was set:
 # mpc 3.600 m.  The doublet's 20 m step from 110 to 90 m and the +-20 deg theta_ref limit
-# (NOTES §6) make most of it.  A change that moves it by more than 2 % is a regression.
+# (paper-notes §6) make most of it.  A change that moves it by more than 2 % is a regression.
 RMSE_0_LOSS_MPC_M = 3.600
 
 

@@ -76,5 +76,5 @@ def test_steady_covariance_matches_the_riccati_solution(kf):
 
 def test_shapes_follow_notes_1(models):
     lon, _ = models
-    with pytest.raises(ValueError, match="NOTES"):
+    with pytest.raises(ValueError, match="paper-notes"):
         Kfln(lon.A, lon.B, lon.C, R_N, Q_N)      # the swapped reading is refused

@@ -1,4 +1,4 @@
-"""Issue #4: the netem models against their closed forms (NOTES §9), and the relay core."""
+"""Issue #4: the netem models against their closed forms (paper-notes §9), and the relay core."""
 
 from __future__ import annotations
 

@@ -46,7 +46,7 @@ def _bits(a: object) -> bytes:
 
 def _by_hand(c: Cloud, k: int, y: tuple[float, ...] | None) -> tuple:
     """The sensor half as the Cloud computed it before the fused kernel: each object's own
-    Python entry point, in the order of NOTES §11."""
+    Python entry point, in the order of paper-notes §11."""
     lon, lat = c.s_lon, c.s_lat
     d_lon, d_lat = c.d_lon.copy(), c.d_lat.copy()
     psi = c.psi_hat

@@ -164,7 +164,7 @@ class UavFleet:
             item = self.node.get(0.05)
             if item is not None and (item.tag == "trunk" or item.tag[1] == "control"):
                 early.append(item)
-        time.sleep(0.3)   # let the routes of the peers' subscribers settle (NOTES §10)
+        time.sleep(0.3)   # let the routes of the peers' subscribers settle (paper-notes §10)
         for item in early:
             self.route(item)
 

@@ -1,6 +1,6 @@
 """``cloudwing uav``: the UAV front-end as its own process, over Zenoh.
 
-Per tick, the order of NOTES §11 (the same ``UavFrontEnd`` calls as the in-process loop):
+Per tick, the order of paper-notes §11 (the same ``UavFrontEnd`` calls as the in-process loop):
 ``sense`` and publish the sensor packet -> wait for the control outcome of tick k ->
 ``act`` on every control packet that has arrived, publish the ACK -> ``advance``.
 
@@ -202,7 +202,7 @@ class UavNode:
             item = self.node.get(0.05)
             if item is not None and item.tag != "alive":
                 early.append(item)
-        time.sleep(0.3)   # let the routes of the peers' subscribers settle (NOTES §10)
+        time.sleep(0.3)   # let the routes of the peers' subscribers settle (paper-notes §10)
         for item in early:
             self.pump(item)
 

@@ -385,7 +385,7 @@ def _fig2_lines(f2: Summary | None) -> list[str]:
                   "measured separately here): the same PID and theta_ref limit sit in "
                   "front of both, so neither inner loop is asked for much, and with N_c = 1 "
                   "the MPC's buffer plays hold-input, the very strategy the baseline uses "
-                  "(NOTES §4). The `beyond` table shows what changes with N_c > 1.")]
+                  "(paper-notes §4). The `beyond` table shows what changes with N_c > 1.")]
     if "lqg-servo-hold" in th:
         out.append(
             "- **The servo reading.** Tracking altitude directly, with no theta_ref limit, "
@@ -445,7 +445,7 @@ def _limit_line(t: Mapping[str, Any], camp: VariantCampaign, sc: Scenario) -> li
     return [f"- **The theta_ref limit is not optional.** Without it both the MPC "
             f"({_count(t, mpc.key, 0.0)} unstable at 0 % loss) and the LQG behind the PID "
             f"({_count(t, _key(camp.first('theta_ref_limit', 'lqg-hold', level=None)), 0.0)}) "
-            f"fail with no loss at all (NOTES §6): K_P = {pid.kp:g} {out_u}/{in_u} asks for "
+            f"fail with no loss at all (paper-notes §6): K_P = {pid.kp:g} {out_u}/{in_u} asks for "
             f"{pid.kp * step:g} {out_u} of pitch on a {step:g} {in_u} error. Every comparison "
             "here is therefore between readings that keep it."]
 
@@ -503,7 +503,7 @@ def _channel_line(t: Mapping[str, Any], camp: VariantCampaign, top: float) -> li
             f"only: MPC sensor-only {c('mpc', 'sensor')}, actuator-only "
             f"{c('mpc', 'actuator')}; LQG-hold sensor-only {c('lqg-hold', 'sensor')}, "
             f"actuator-only {c('lqg-hold', 'actuator')}. The KFLN rides out missing "
-            "measurements (NOTES §8: the critical arrival rate is ~7e-4)."]
+            "measurements (paper-notes §8: the critical arrival rate is ~7e-4)."]
 
 
 def _burst_line(t: Mapping[str, Any], camp: VariantCampaign, seeds: int) -> list[str]:

@@ -1,6 +1,6 @@
 """The in-process closed loop: plant -> sensors -> link -> Cloud -> link -> Ba -> plant.
 
-``fly`` runs the tick order of NOTES §11 with an in-memory network
+``fly`` runs the tick order of paper-notes §11 with an in-memory network
 (:class:`~deploy.inprocess.link.MemoryLink`) that applies the same ``netem`` fates the
 relay applies; the distributed nodes make the very same ``UavFrontEnd`` and ``Cloud``
 calls in the same order with Zenoh in place of the link, so one seed gives one flight
