@@ -71,6 +71,9 @@ def test_a_lockstep_fleet_flies_each_uav_exactly_as_its_sim(tmp_path):
     assert [c["uav_id"] for c in cloud] == ["uav1", "uav2", "uav3"]
     assert all(c["ticks"] == 500 and c["published"] > 0 for c in cloud)
     assert "mutual TLS" in (out / "cloud.log").read_text()
+    # each UAV process's last word to the launcher's progress line: the whole flight
+    assert [float((out / u / "uav.progress").read_text()) for u in ("uav1", "uav2", "uav3")] \
+        == [10.0] * 3
     rep = cloudwing("report", str(out), "--json", timeout=120, cwd=ROOT)
     rows = json.loads(rep.stdout)["fleet"]
     assert [r["uav_id"] for r in rows] == ["uav1", "uav2", "uav3"]
@@ -92,6 +95,7 @@ def test_an_emulator_process_of_four_uavs_flies_each_exactly_as_its_sim(tmp_path
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     uavs = json.loads((out / "uavs1.summary.json").read_text())["fleet"]
     assert [u["uav_id"] for u in uavs] == ["uav1", "uav2", "uav3", "uav4"]
+    assert float((out / "uavs1.progress").read_text()) == 12.0
     steps = set()
     for i, u in enumerate(uavs):
         assert u["ticks"] == 600 and u["stalls"] == 0, u

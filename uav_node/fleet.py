@@ -22,6 +22,7 @@ from typing import Any
 from cloudwing.common.errors import PeersTimeout
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec
+from cloudwing.common.progress import ProgressFile
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import Scenario
 from cloudwing.common.transport import (
@@ -241,14 +242,18 @@ class UavFleet:
                 m.t0 = t0
             t_start, cpu0 = time.perf_counter(), time.process_time()
             next_progress = self.s.progress_every_s
+            flown, Ts = ProgressFile(self.s.progress_file), self.sc.flight.Ts_s
+            k = -1
             for k in range(self.sc.ticks):
                 active = [m for m in members if not m.finished]
                 if self.stop.set or not active:
                     break
                 self.tick(k, t0 + k * self.Ts_ns, active)
-                if (k + 1) * self.sc.flight.Ts_s >= next_progress:
+                flown.update((k + 1) * Ts)
+                if (k + 1) * Ts >= next_progress:
                     next_progress += self.s.progress_every_s
                     self.progress(k, active)
+            flown.close((k + 1) * Ts)
             wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu0
         finally:
             self.node.close()
@@ -272,7 +277,8 @@ class UavFleet:
 def _member_settings(s: UavNodeSettings, m: UavMember) -> UavNodeSettings:
     import dataclasses
 
-    return dataclasses.replace(s, uav_id=m.uav_id, trajectory=m.trajectory, quiet=True)
+    return dataclasses.replace(s, uav_id=m.uav_id, trajectory=m.trajectory, quiet=True,
+                               progress_file=None)
 
 
 def run_fleet(sc: Scenario, zopts: ZenohOptions, s: UavNodeSettings, members: list[UavMember],

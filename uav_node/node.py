@@ -37,6 +37,7 @@ from cloudwing.common.packets import (
     DecodeError,
     RelayNotice,
 )
+from cloudwing.common.progress import ProgressFile
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.reference import AltitudeReference
 from cloudwing.common.scenario import Scenario
@@ -70,6 +71,7 @@ class UavNodeSettings:
     trajectory: str | None = None         # .npz of every tick (common.tick_record)
     quiet: bool = False
     trunk: bool = False                   # an emulator of many: trunks (uav_node.fleet)
+    progress_file: str | None = None      # flight seconds flown, for a launcher
 
 
 class UavNode:
@@ -358,6 +360,7 @@ class UavNode:
             self.wait_for_peers()
             self.t0 = time.monotonic_ns()
             next_progress = s.progress_every_s
+            flown = ProgressFile(s.progress_file)
             t_start, cpu_start = time.perf_counter(), time.process_time()
             for k in range(self.sc.ticks):
                 if self.stop.set:
@@ -365,9 +368,11 @@ class UavNode:
                 self.k = k
                 if not self.tick(k, pub_s, pub_a):
                     break
+                flown.update((k + 1) * self.Ts)
                 if (k + 1) * self.Ts >= next_progress:
                     next_progress += s.progress_every_s
                     self.progress(k)
+            flown.close(self.record.n * self.Ts)
             self.counts["wall_s"] = time.perf_counter() - t_start
             self.counts["process_cpu_s"] = time.process_time() - cpu_start   # bench/
         finally:

@@ -85,7 +85,7 @@ def _run_uav(args: argparse.Namespace) -> int:
                         actuation_deadline=args.actuation_deadline,
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, trajectory=args.trajectory,
-                        quiet=args.quiet)
+                        quiet=args.quiet, progress_file=args.progress_file)
     sec = node_security(args, "uav", s.uav_id, sc.network.keys_dir)
     rec = recorder_for(args, "uav", sc, scenario_profile(sc), args.timing, s.uav_id)
 
@@ -210,7 +210,7 @@ def run_uav_fleet(args: argparse.Namespace) -> int:
     s = UavNodeSettings(timing=args.timing, actuation_deadline=args.actuation_deadline,
                         stall_timeout_s=args.stall_timeout_s,
                         wait_for_peers_s=args.wait_for_peers_s, quiet=args.quiet,
-                        trunk=args.trunk)
+                        trunk=args.trunk, progress_file=args.progress_file)
     sec = fleet_security(args, "uav")
     traj = Path(args.trajectory) if args.trajectory else None
     if traj is not None:

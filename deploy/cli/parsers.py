@@ -162,6 +162,10 @@ def _uav(sub: argparse._SubParsersAction) -> None:
                    "saying every 5 s which is missing; 'inf' waits until they come (a UAV "
                    "started before its Cloud on another host). Then real time flies on "
                    "Ba and safe mode, lockstep stops (default 30)")
+    p.add_argument("--progress-file", default=None, metavar="FILE",
+                   help="write the flight seconds flown to FILE about once a second (for "
+                   "a launcher; `fleet` reads them for its progress line, as its UAV "
+                   "processes run --quiet)")
     add_security_args(p)
     _fleet_args(p, "emulate")
     p.set_defaults(handler=_lazy("cloudwing.deploy.cli.nodes", "run_uav"))

@@ -11,6 +11,7 @@ fleet's summary (``fleet.json``, ``fleet.csv``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from cloudwing.common.errors import CloudwingError, ConfigError
+from cloudwing.common.progress import read_progress
 from cloudwing.deploy.launch.stack import (
     Node,
     endpoint,
@@ -36,6 +38,7 @@ COLUMNS = ("uav_id", "seed", "stable", "failure_class", "rmse_altitude_m",
            "actuator_drop_rate", "sensor_drop_rate", "deadline_misses", "late", "stalls",
            "safe_mode_ticks", "handovers", "ticks", "reference_steps")
 MAX_LAUNCHED = 64          # UAV processes one host launches (a UAV process is ~100 MiB)
+FINISH_S = 300.0           # how long the relay and Clouds may take to finish, once flown
 
 
 def _security_argv(args: argparse.Namespace) -> list[str]:
@@ -108,6 +111,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 argv = [*scenario_argv(own), *node_argv, "--quiet", "--uav-id", u,
                         "--connect", ep,
                         "--trajectory", str(d / "uav.npz"),
+                        "--progress-file", str(d / "uav.progress"),
                         *(["--keys", str(keys / u)] if not args.insecure else []),
                         *(["--no-record"] if args.no_record else ["--out", str(d), *compress])]
                 uavs[u] = spawn("uav", argv, d, cpus=cores["edge"])
@@ -115,14 +119,16 @@ def run_fleet(args: argparse.Namespace) -> int:
             for j, part in enumerate(_split(ids, procs)):
                 argv = [*common, "--fleet", str(keys), "--uavs", ",".join(part), "--connect",
                         ep, "--trajectory", str(run_dir / "trajectories"), *rec, *batch,
-                        *trunk]
+                        *trunk, "--progress-file", str(run_dir / f"uavs{j + 1}.progress")]
                 uavs[f"uavs{j + 1}"] = spawn("uav", argv, run_dir, name=f"uavs{j + 1}",
                                              cpus=cores["edge"])
         join = None if args.add_shard_after_s is None else (   # joins the flying fleet
             time.monotonic() + args.add_shard_after_s,
             lambda: nodes.append(_shard(args.shards + 1, args.shards + 1, [*cloud, *rec],
                                         run_dir, cores["cloud"], "--join")))
-        rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join)
+        rcs = _wait(uavs, args.timeout_s, t0, "UAV processes" if emulated else "UAVs", join,
+                    sc.flight.duration_s)
+        _finish(nodes, t0)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
         rcs = {u: 130 for u in uavs}
@@ -249,10 +255,20 @@ def _split(ids: list[str], parts: int) -> list[list[str]]:
     return out
 
 
+def _flown(uavs: dict[str, Node]) -> float | None:
+    """The flight seconds the slowest UAV process has flown (their ``--progress-file``s),
+    None before every one has said."""
+    got = [read_progress(n.log.with_suffix(".progress")) if n.log else None
+           for n in uavs.values()]
+    return None if not got or None in got else min(g for g in got if g is not None)
+
+
 def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str,
-          join: tuple[float, Any] | None = None) -> dict[str, int]:
-    """Until every UAV process has ended, with a progress line every few seconds
-    (``join``: (monotonic s, start): a shard to start then)."""
+          join: tuple[float, Any] | None = None, duration_s: float | None = None
+          ) -> dict[str, int]:
+    """Until every UAV process has ended, with a progress line every few seconds: the
+    flight time the slowest has flown, and how many have ended (``join``: (monotonic s,
+    start): a shard to start then)."""
     rcs: dict[str, int] = {}
     last = 0.0
     end = time.monotonic() + timeout_s
@@ -268,13 +284,40 @@ def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str,
         now = time.monotonic()
         if now - last >= 5.0 or len(rcs) == len(uavs):
             bad = sum(1 for rc in rcs.values() if rc != 0)
-            print(f"[fleet] {now - t0:5.0f} s: {len(rcs)}/{len(uavs)} {what} done"
+            flown = _flown(uavs) if duration_s else None
+            print(f"[fleet] {now - t0:5.0f} s: "
+                  + (f"flown {flown:.1f} of {duration_s:g} s, " if flown is not None else "")
+                  + f"{len(rcs)}/{len(uavs)} {what} done"
                   + (f", {bad} failed" if bad else ""), flush=True)
             last = now
         if now > end:
             raise CloudwingError(f"the fleet did not finish within {timeout_s:g} s")
         time.sleep(0.2)
     return rcs
+
+
+def _finish(nodes: list[Node], t0: float, patience_s: float = FINISH_S) -> None:
+    """The flight is over: every relay and Cloud process is asked to stop at once (EOF on
+    its stdin), so that their recordings finish side by side, not one after another;
+    waited for, with a line every few seconds, up to ``patience_s`` before the signals
+    of :meth:`Node.stop` (a fleet's writers decode every packet once the flight is over:
+    for 50 UAVs, tens of seconds)."""
+    for n in nodes:
+        if n.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                n.proc.stdin.close()
+    end, last = time.monotonic() + patience_s, time.monotonic()
+    said = False
+    while time.monotonic() < end:
+        busy = [n.name for n in nodes if n.proc.poll() is None]
+        if not busy:
+            break
+        if time.monotonic() - last >= 5.0 or not said:
+            print(f"[fleet] {time.monotonic() - t0:5.0f} s: the flight is over; "
+                  f"{', '.join(busy)} finishing {'its' if len(busy) == 1 else 'their'} "
+                  "recordings", flush=True)
+            said, last = True, time.monotonic()
+        time.sleep(0.1)
 
 
 def _by_uav(nodes: list[Node]) -> dict[str, dict[str, Any]]:
