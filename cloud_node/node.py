@@ -171,6 +171,11 @@ class CloudFlight:
         self.counts = {"sensor_received": 0, "sensor_deadline_misses": 0,
                        "ack_deadline_misses": 0, "stalls": 0, "published": 0, "restarts": 0}
         self.mu_log: list[int] = []
+        self.heard = -1                # the newest tick of a sensor or ACK packet taken
+        # real time: the ticks of each deadline miss, for the summary to leave out those
+        # after the UAV's last word if it has gone (:meth:`after_the_uav`)
+        self.missed: dict[str, list[int]] = {"sensor_deadline_misses": [],
+                                             "ack_deadline_misses": []}
         self.one_way_us: list[float] = []
         self.step_us: list[float] = []
         self.base: int | None = None   # monotonic ns of tick 0's expected arrival (min seen)
@@ -272,9 +277,12 @@ class CloudFlight:
             self.count(ch, "notice")
             (self.sensors if ch == "sensor" else self.acks).add_notice(msg.tick, msg.reason)
         elif isinstance(msg, SensorPacket):
+            self.heard = msg.tick if msg.tick > self.heard else self.heard
             self.on_sensor_packet(msg, item)
-        elif self.acks.add_packet(msg.tick, msg) != "pending":
-            self.count(ch, "duplicate")
+        else:
+            self.heard = msg.tick if msg.tick > self.heard else self.heard
+            if self.acks.add_packet(msg.tick, msg) != "pending":
+                self.count(ch, "duplicate")
 
     def event(self, ch: str, data: Any) -> None:
         """Not a packet: a liveliness change, an operator's request, built controllers."""
@@ -328,6 +336,8 @@ class CloudFlight:
             return False
         if now >= self.deadline:
             self.counts["stalls" if self.lockstep else miss_key] += 1
+            if not self.lockstep:
+                self.missed[miss_key].append(self.k)
             return False
         return True
 
@@ -410,7 +420,7 @@ class CloudFlight:
         keys may change in flight (:data:`cloud_node.cloud.IN_FLIGHT`); the new
         controllers are built on a thread, off the control path, and switched in at a
         tick boundary (``at_tick``, or the next one)."""
-        from cloudwing.cloud_node.cloud import in_flight, lateral_key
+        from cloudwing.cloud_node.cloud import lateral_key
         from cloudwing.common.errors import ConfigError
         from cloudwing.common.packets import RelayReply, fresh_request
 
@@ -433,10 +443,9 @@ class CloudFlight:
             if not isinstance(body, dict) or not isinstance(body.get("set"), dict):
                 return reply(False, f"unknown request {req.command!r} (reconfigure)")
             changes, at = body["set"], body.get("at_tick")
-            bad = [k for k in changes if not in_flight(k)]
-            if bad:
-                return reply(False, f"{bad[0]} cannot change in flight (these can: "
-                             "mpc.Nc and the MPC weights, outer.altitude.*, outer.heading.*)")
+            why = self.not_in_flight(changes)
+            if why:
+                return reply(False, why)
             aboard = [k for k in changes if lateral_key(k)]
             if aboard and self.sc.lateral.placement == "onboard":
                 return reply(False, f"{aboard[0]} belongs to the lateral loop, which flies "
@@ -474,13 +483,31 @@ class CloudFlight:
                          (parts, changes, at, reply)))
         threading.Thread(target=build, name=f"reconfigure-{uid}", daemon=True).start()
 
+    def not_in_flight(self, changes: dict[str, Any]) -> str:
+        """Why these changes cannot be made in flight ("" if they can): a key that is not
+        a setting at all is said to be one (a misspelling), not merely a fixed one."""
+        from cloudwing.cloud_node.cloud import in_flight
+        from cloudwing.common.errors import ConfigError
+
+        bad = [k for k in changes if not in_flight(k)]
+        for key in bad:
+            try:
+                self.sc.with_changes({key: changes[key]})
+            except ConfigError as exc:
+                return f"--set {key} {exc.detail}"
+        return (f"{bad[0]} cannot change in flight (these can: mpc.Nc and the MPC weights, "
+                "outer.altitude.*, outer.heading.*)") if bad else ""
+
     def on_built(self, parts: dict[str, Any] | str, changes: dict[str, Any], at: int | None,
                  reply: Any) -> None:
         self.building = False
         if isinstance(parts, str):
             return reply(False, f"the new controllers could not be built: {parts}")
         k = self.k if self.phase == "start" else self.k + 1       # the next tick boundary
-        tick = max(k, at) if at is not None else k
+        if at is not None and at < k:        # a standby switched late would leave its twin
+            return reply(False, f"tick {at} has passed (the next boundary is tick {k}); "
+                         "give a later --at-tick, or none to switch at the next boundary")
+        tick = at if at is not None else k
         ends = self.after_flight(tick)
         if ends:
             return reply(False, ends)
@@ -892,9 +919,29 @@ class CloudFlight:
             out[ch] = {**dict(sorted(b.items())), "total": sum(b.values())}
         return out
 
+    def after_the_uav(self) -> int:
+        """Real time, the UAV gone: how many of this Cloud's last ticks came after the
+        newest one heard from it.  Its clock ran on until the UAV's token went (a UAV
+        stopped early, or flying a shorter --duration-s), and those ticks are not the
+        flight's: counted, they read as sensor drops and deadline misses (16 % of a
+        lossless fleet's sensors, interrupted after 8 s).  A UAV whose last packets were
+        lost before it left loses those ticks from the figures too: from here the two
+        cannot be told apart."""
+        if self.lockstep or self.alive.get("uav", False) or not self.mu_log:
+            return 0
+        newest = self.k if self.phase == "ack" else self.k - 1    # of the last mu entry
+        return max(0, min(len(self.mu_log), newest - self.heard))
+
     def summary(self) -> dict[str, Any]:
+        trail = self.after_the_uav()
+        mu = self.mu_log[:len(self.mu_log) - trail]
+        counts = dict(self.counts)
+        if trail:
+            for key, ticks in self.missed.items():
+                counts[key] -= sum(1 for t in ticks if t > self.heard)
         out: dict[str, Any] = {"node": "cloud", "uav_id": self.uav_id,
-                               "timing": self.s.timing, "ticks": len(self.mu_log),
+                               "timing": self.s.timing, "ticks": len(mu),
+                               "ticks_after_the_uav_left": trail,
                                "standby": self.standby, "epoch": self.epoch,
                                "took_over_at_tick": self.took_over_at,
                                "reconfigurations": self.reconfigs,
@@ -902,13 +949,13 @@ class CloudFlight:
                                "last_published_tick": self.last_published,
                                "commanded_epochs": sorted(self.epochs_published),
                                "control_requests_refused": self.refused,
-                               **self.counts, "received": self.received(),
+                               **counts, "received": self.received(),
                                "late_sensor": self.rx["sensor"].get("late", 0),
                                "decode_errors": {r: n for ch in self.rx.values()
                                                  for r, n in ch.items() if r in DECODE_REASONS}}
-        out.update(drop_metrics("sensor", np.array(self.mu_log)))
-        out["sensor_deadline_miss_rate"] = (self.counts["sensor_deadline_misses"]
-                                            / max(len(self.mu_log), 1))
+        out.update(drop_metrics("sensor", np.array(mu)))
+        out["sensor_deadline_miss_rate"] = (counts["sensor_deadline_misses"]
+                                            / max(len(mu), 1))
         if self.one_way_us:
             out["latency_sensor_one_way_us_p50"] = _pct(self.one_way_us, 50)
             out["latency_sensor_one_way_us_p99"] = _pct(self.one_way_us, 99)

@@ -11,10 +11,12 @@ class ConfigError(CloudwingError, ValueError):
     """A scenario, profile or airframe file holds an unknown key or a bad value."""
 
     def __init__(self, source: str, key: str, message: str) -> None:
+        """``key`` empty: the message is of ``source`` itself (a file that is missing or
+        exists already), said as "SOURCE MESSAGE"."""
         self.source = source
         self.key = key
         self.detail = message
-        super().__init__(f"{source}: '{key}' {message}")
+        super().__init__(f"{source}: '{key}' {message}" if key else f"{source} {message}")
 
 
 class AirframeError(ConfigError):

@@ -64,7 +64,7 @@ class TlsFiles:
         f = TlsFiles.of_paths(directory, role)
         for p in (f.ca, f.cert, f.key):
             if not p.is_file():
-                raise ConfigError(str(p), TLS_DIR, f"is missing (the {role} needs it): make "
+                raise ConfigError(str(p), "", f"is missing (the {role} needs it): make "
                                   "the flight's keys with `cloudwing keys --out DIR`, or fly "
                                   "with --insecure")
         return f

@@ -67,6 +67,23 @@ UNFINISHED_META = "recorder_unfinished"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 
 
+def writable(path: Path, what: str) -> None:
+    """Make ``path``'s folder and check a file can be written there (a RecordingError
+    naming ``what`` if not), before a flight whose output would otherwise be lost at its
+    end.  The probe is a temporary file beside it: nothing is left behind."""
+    import tempfile
+
+    try:
+        if path.is_dir():
+            raise IsADirectoryError(21, "it is a directory")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".cloudwing-probe-"):
+            pass
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot write {what} there "
+                             f"({exc.strerror or exc})") from None
+
+
 class Recorder:
     """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records."""
 
@@ -89,7 +106,7 @@ class Recorder:
         # real start, not at 1970; 0 in real time, where log times are the wall clock
         self.time_origin_ns = time_origin_ns
         self.path = Path(output)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        writable(self.path, "the recording")    # said now, not by the writer after the flight
         r, w = os.pipe()
         try:
             fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 1 << 20)   # 1 MiB of slack (Linux)

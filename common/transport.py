@@ -687,6 +687,12 @@ def tls_failure(config: Callable[[], zenoh.Config]) -> str:
     return "could not be opened: " + re.sub(r"\s+at /\S+", "", last)
 
 
+def _shown(ep: str) -> str:
+    """A default endpoint as a node uses it: TLS unless --insecure."""
+    host = ep.split("/", 1)[-1]
+    return f"tls/{host} (tcp/{host} with --insecure)"
+
+
 def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,
                    default_connect: str | None = f"tcp/127.0.0.1:{DEFAULT_PORT}",
                    rt_priority: bool = True) -> None:
@@ -696,11 +702,11 @@ def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | N
     g.add_argument("--mode", choices=("peer", "client", "router"), default=default_mode,
                    help=f"Zenoh session mode (default {default_mode})")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)"
-                   + (f"; default {default_listen}" if default_listen else ""))
+                   help="endpoint to listen on, e.g. tls/0.0.0.0:7447 (repeatable)"
+                   + (f"; default {_shown(default_listen)}" if default_listen else ""))
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to connect to (repeatable)"
-                   + (f"; default {default_connect}" if default_connect else ""))
+                   + (f"; default {_shown(default_connect)}" if default_connect else ""))
     g.add_argument("--zenoh-config", default=None, metavar="FILE.json5",
                    help="a Zenoh config file; the flags above override its values")
     g.add_argument("--scouting", action="store_true",

@@ -39,14 +39,20 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
     st = start_stack(argv, "lockstep", port, tmp_path, uav_extra=["--trajectory", str(traj)])
     try:
         wait_for_log(st.uav, "t =   5.0 s")
-        r = cloudwing("cloud", "set", "--set", "mpc.Nc=5", "--at-tick", str(SWITCH),
-                      "--keys", str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}")
-        # at --at-tick, or the next tick boundary if the flight (lockstep: as fast as the
-        # machine goes) passed it while the command started; either way, from then on
+        at = SWITCH
+        for _ in range(3):
+            r = cloudwing("cloud", "set", "--set", "mpc.Nc=5", "--at-tick", str(at),
+                          "--keys", str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}")
+            # a tick the flight (lockstep: as fast as the machine goes) passed while the
+            # command started is refused, never moved: ask for a later one
+            passed = re.search(r"the next boundary is tick (\d+)", r.stdout)
+            if passed is None:
+                break
+            at = int(passed[1]) + 300
         m = re.search(r"in force from tick (\d+)", r.stdout)
         assert r.returncode == 0 and m, r.stdout + r.stderr
         switch = int(m[1])
-        assert SWITCH <= switch < 1400, switch
+        assert switch == at and SWITCH <= switch < 1400, (switch, at)
         rc = st.the_uav().proc.wait(240)
     finally:
         time.sleep(0.2)
@@ -70,13 +76,24 @@ def test_changing_nc_in_flight_changes_control_from_the_switch_tick_on(tmp_path)
 
 def test_a_key_that_cannot_change_in_flight_is_refused(tmp_path):
     port = free_port()
-    st = start_stack(["--profile", "lossless", "--duration-s", "10"], "realtime", port,
+    # long enough for every request below on a slow machine; stopped once they are made
+    st = start_stack(["--profile", "lossless", "--duration-s", "40"], "realtime", port,
                      tmp_path)
     try:
         wait_for_log(st.uav, "t =   5.0 s")
         r = cloudwing("cloud", "set", "--set", "mpc.Np=20", "--keys", str(tmp_path / "keys"),
                       "--connect", f"tls/127.0.0.1:{port}")
         assert r.returncode == 2 and "cannot change in flight" in r.stdout, r.stdout + r.stderr
+        # a misspelt key is said to be one, not to be fixed in flight
+        r = cloudwing("cloud", "set", "--set", "mpc.qy_thta=0.2", "--keys",
+                      str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}")
+        assert r.returncode == 2 and "--set mpc.qy_thta is not a known setting" in r.stdout, \
+            r.stdout + r.stderr
+        # a tick already flown is refused, not silently moved (a standby would switch
+        # out of step with its primary)
+        r = cloudwing("cloud", "set", "--set", "mpc.Nc=5", "--at-tick", "1", "--keys",
+                      str(tmp_path / "keys"), "--connect", f"tls/127.0.0.1:{port}")
+        assert r.returncode == 2 and "tick 1 has passed" in r.stdout, r.stdout + r.stderr
         r = cloudwing("cloud", "set", "--set", "mpc.Nc=500", "--keys", str(tmp_path / "keys"),
                       "--connect", f"tls/127.0.0.1:{port}")
         assert r.returncode == 2 and "Nc" in r.stdout, r.stdout + r.stderr

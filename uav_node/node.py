@@ -386,11 +386,18 @@ class UavNode:
                 {"control": summary["received_control"]})})
         return summary
 
+    def why_short(self) -> str:
+        """Why a flight has fewer ticks than planned, for its verdict."""
+        if "left_envelope_at_tick" in self.counts or not self.stop.set:
+            return "left the flight envelope"
+        return "interrupted: the node was asked to stop"
+
     def summary(self) -> dict[str, Any]:
         r, sc = self.record.trimmed(), self.sc
         x = r["state"]
         m = tracking_metrics(-x[:, D], r["h_ref_m"], x[:, THETA], x[:, PHI], r["airspeed_m_s"],
-                             sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability)
+                             sc.flight.airspeed_mps, sc.flight.Ts_s, sc.ticks, sc.stability,
+                             self.why_short())
         m.update(drop_metrics("actuator", r["on_time"]))
         lat = r["latency_us"][np.isfinite(r["latency_us"])]
         m.update({

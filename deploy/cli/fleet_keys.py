@@ -59,7 +59,7 @@ def make_fleet_dir(out: Path, uav_ids: list[str], hosts: tuple[str, ...] = (),
     if len(set(uav_ids)) != len(uav_ids):
         raise ConfigError("command line", "--fleet", "has a UAV id twice")
     if (out / FLEET_FILE).exists() and not force:
-        raise ConfigError(str(out / FLEET_FILE), "keys", "exists already; pass --force")
+        raise ConfigError(str(out / FLEET_FILE), "", "exists already; pass --force")
     write_pki(out, FLEET, hosts, valid_days, roles=SHARED_ROLES,
               ca_name=f"fleet {secrets.token_hex(8)}", keep_ca_key=True)
     for i, u in enumerate(uav_ids):
@@ -82,12 +82,12 @@ def load_fleet(directory: str | Path) -> list[str]:
     """The UAV ids of a fleet directory, in order."""
     p = Path(directory) / FLEET_FILE
     if not p.is_file():
-        raise ConfigError(str(p), FLEET_FILE, "is missing: make a fleet's keys with "
+        raise ConfigError(str(p), "", "is missing: make a fleet's keys with "
                           "`cloudwing keys --fleet N --out DIR`")
     try:
         ids = tomllib.loads(p.read_text()).get("uavs")
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(p), FLEET_FILE, f"is not TOML ({exc})") from None
+        raise ConfigError(str(p), "", f"is not TOML ({exc})") from None
     if not isinstance(ids, list) or not ids or not all(isinstance(u, str) for u in ids):
         raise ConfigError(str(p), "uavs", "must be a non-empty list of UAV ids")
     return [check_uav_id(u, "uavs") for u in ids]

@@ -42,6 +42,13 @@ def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scena
         if v is not None:
             net[key] = v
     if args.profile is not None:
+        rates = [f for f in ("loss_rate", "sensor_loss_rate", "actuator_loss_rate",
+                             "ack_loss_rate") if getattr(args, f, None) is not None]
+        if rates:                      # the profile decides every fate: the rate would be moot
+            raise ConfigError("command line", "--profile", "and --"
+                              + rates[0].replace("_", "-") + " exclude each other: a "
+                              "profile decides every packet's fate (give the rate in the "
+                              "profile, or leave --profile out)")
         net["profile"] = args.profile
     if args.seed is not None:
         if args.seed < 0:

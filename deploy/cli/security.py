@@ -199,7 +199,7 @@ def make_key_dir(out: Path, uav_id: str, hosts: tuple[str, ...] = (),
     ca = load_ca(ca_from) if ca_from is not None else None
     clash = [p for p in (out / "tls", out / "flight.toml") if p.exists()]
     if clash and not force:
-        raise ConfigError(str(clash[0]), "keys", "exists already; pass --force to replace "
+        raise ConfigError(str(clash[0]), "", "exists already; pass --force to replace "
                           "the keys (every node of the flight must then get the new ones)")
     files = write(fk, out, force=True)
     files += write_pki(out, fk.uav_id, hosts, valid_days, ca_name=f"{fk.flight_id:x}", ca=ca,
@@ -230,11 +230,11 @@ def _export(args: argparse.Namespace) -> int:
         raise ConfigError("command line", "--out", "must be another directory than --from")
     missing = [f for f in share(args.for_role) if not (src / f).is_file()]
     if missing:
-        raise ConfigError(str(src / missing[0]), "keys", f"is missing (the {args.for_role} "
+        raise ConfigError(str(src / missing[0]), "", f"is missing (the {args.for_role} "
                           "needs it); is --from a directory made by `cloudwing keys`?")
     clash = [f for f in share(args.for_role) if (out / f).exists()]
     if clash and not args.force:
-        raise ConfigError(str(out / clash[0]), "keys", "exists already; pass --force")
+        raise ConfigError(str(out / clash[0]), "", "exists already; pass --force")
     (out / "tls").mkdir(parents=True, exist_ok=True)
     for f in share(args.for_role):
         shutil.copy2(src / f, out / f)

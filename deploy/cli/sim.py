@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 from cloudwing.deploy.cli.scenario_args import scenario_from_args
 
@@ -21,6 +22,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"flying '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
               f"seed {sc.network.seed} ...", file=sys.stderr)
     rec = None
+    if args.trajectory:                            # said before the flight, not after it
+        from cloudwing.common.recorder import writable
+
+        writable(Path(args.trajectory), "the trajectory (--trajectory)")
     if args.mcap:
         from cloudwing.common.channels import register
         from cloudwing.common.recorder import Recorder
@@ -38,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if rec is not None:
             rec.close()
-    m = flight.metrics
+    # "stable" is of the aircraft, whoever flew it: say how long the onboard hold did
+    m = {**flight.metrics, "safe_mode_ticks": int(sum(flight.record.trimmed()["safe_mode"]))}
     if args.trajectory:
         flight.record.save_npz(args.trajectory)
     if args.json:
@@ -51,11 +57,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"  stable                   {m['stable']}"
           + (f"  ({m['unstable_reason']}; first failure: {m['failure_class']} at t = "
              f"{m['failure_tick'] * sc.flight.Ts_s:.2f} s)" if m["unstable_reason"] else ""))
+    if m["safe_mode_ticks"]:
+        print(f"  safe mode (onboard hold) {m['safe_mode_ticks']} of {m['ticks']} ticks: the "
+              "Cloud's packets stopped coming, so the UAV flew itself")
     print(f"  sensor drops             {m['sensor_drop_rate']:.1%} "
           f"(longest run {m['max_consecutive_drops_sensor']})")
     print(f"  actuator drops           {m['actuator_drop_rate']:.1%} "
           f"(longest run {m['max_consecutive_drops_actuator']})")
     print(f"  ticks                    {m['ticks']} of {m['planned_ticks']}")
-    print(f"  wall time                {m['wall_s']:.3f} s "
-          f"({m['ticks'] * sc.flight.Ts_s / max(m['wall_s'], 1e-9):.0f}x real time)")
+    speed = m["ticks"] * sc.flight.Ts_s / max(m["wall_s"], 1e-9)
+    shown = f"{speed:.0f}" if speed >= 10 else f"{speed:.2g}"   # a cold first run: 0.06x
+    print(f"  wall time                {m['wall_s']:.3f} s ({shown}x real time)")
     return 0

@@ -27,6 +27,7 @@ from cloudwing.deploy.launch.stack import (
     Node,
     endpoint,
     free_port,
+    invoked_as,
     rt_priority_argv,
     scenario_argv,
     spawn,
@@ -56,7 +57,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     run_dir = Path(args.out) if args.out else default_run_dir()
     keys = run_dir / "keys"
     if (keys / "fleet.toml").exists():
-        raise ConfigError(str(run_dir), "--out", "holds a fleet run already; choose another")
+        raise ConfigError(f"--out {run_dir}", "", "holds a fleet run already: choose another")
     make_fleet_dir(keys, ids, keep_ca_key=False)   # issued, then the CA's key forgotten
     from cloudwing.deploy.warm import ensure_warm
 
@@ -84,6 +85,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     uavs: dict[str, Node] = {}
     cores = pinned(args.pin_cores)
     t0 = time.monotonic()
+    interrupted = False
     try:
         relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch,
                               *trunk, *(["--trunk-uavs"] if trunk and emulated else [])],
@@ -132,6 +134,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
         rcs = {u: 130 for u in uavs}
+        interrupted = True
     finally:
         time.sleep(0.3)
         for n in [*uavs.values(), *reversed(nodes)]:   # the standby before the primary
@@ -140,6 +143,10 @@ def run_fleet(args: argparse.Namespace) -> int:
     _write(run_dir, rows, args, time.monotonic() - t0)
     print_fleet(rows)
     files = _plots(run_dir, rows, uavs, nodes[1:], sc.flight.Ts_s, emulated)
+    if interrupted:
+        print(f"\ninterrupted: the table is of the ticks flown until then; run directories "
+              f"{run_dir}/<id>/", file=sys.stderr)
+        return 130
     failed = [u for u, rc in rcs.items() if rc != 0] + [
         n.name for n in nodes if n.proc.returncode not in (0, None, -2, 130)
         and n.result() is None]
@@ -147,7 +154,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         print(f"{len(failed)} UAV process(es) failed: {', '.join(failed[:10])}; see "
               f"{run_dir}/<id>/uav.log", file=sys.stderr)
         return 1
-    print(f"\nper-UAV run directories {run_dir}/<id>/ (cloudwing report {run_dir}/{ids[0]}); "
+    print(f"\nper-UAV run directories {run_dir}/<id>/ ({invoked_as()} report {run_dir}/{ids[0]}); "
           f"fleet.json, fleet.csv; plots: {', '.join(f.name for f in files)}")
     return 0
 

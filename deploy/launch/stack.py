@@ -26,11 +26,16 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
-from cloudwing.common.errors import CloudwingError
+from cloudwing.common.errors import CloudwingError, ConfigError
 from cloudwing.common.transport import STOP_ON_EOF, rt_priority_of
 
 # below the kernels' ephemeral ranges (Linux 32768-60999, macOS and Windows 49152-65535)
 PORT_RANGE = (20000, 32000)
+
+
+# what a run directory of `demo` holds: one of them there means a run is already in it
+RUN_FILES = ("scenario.json", "keys", "uav.mcap", "cloud.mcap", "relay.mcap",
+             "uav.summary.json")
 
 
 def free_port() -> int:
@@ -289,6 +294,21 @@ def scenario_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def invoked_as() -> str:
+    """How the user ran ``cloudwing``, for the next commands a launcher suggests:
+    ``.venv/bin/cloudwing`` after ``make demo`` (the venv is not on PATH), ``cloudwing``
+    when it came from PATH or ``python -m``."""
+    exe = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("cloudwing")
+    if exe.name != "cloudwing" or str(exe.parent) in ("", "."):
+        return "cloudwing"
+    import shutil
+
+    found = shutil.which("cloudwing")
+    if found and Path(found).resolve() == exe.resolve():
+        return "cloudwing"
+    return str(exe)
+
+
 def rt_priority_argv(args: argparse.Namespace) -> list[str]:
     """A launcher's --rt-priority, for each of its nodes (checked before any starts)."""
     n = rt_priority_of(args)
@@ -359,6 +379,10 @@ def run_demo(args: argparse.Namespace) -> int:
     rt_argv = rt_priority_argv(args)
     run_dir = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
+    held = [n for n in RUN_FILES if (run_dir / n).exists()]
+    if held:                        # its keys, scenario and time origin would mix with ours
+        raise ConfigError(f"--out {run_dir}", "", f"holds a run already ({', '.join(held)}): "
+                          "give another directory, or remove this one")
     port = args.port or free_port()
     print(f"cloudwing demo: relay, Cloud and UAV as three processes on 127.0.0.1:{port}, "
           f"{args.timing}, '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
@@ -402,7 +426,8 @@ def run_demo(args: argparse.Namespace) -> int:
           f"profile.json); plots:")
     for f in files:
         print(f"  {f}")
-    print(f"more: cloudwing report {run_dir}   |   cloudwing replay --rerun-cloud {run_dir}")
+    me = invoked_as()
+    print(f"more: {me} report {run_dir}   |   {me} replay --rerun-cloud {run_dir}")
     return 0 if rc == 0 else rc
 
 

@@ -100,9 +100,13 @@ def _serve(sock: socket.socket) -> dict[str, Any] | None:
             pidfd = [os.pidfd_open(pid)]
         except OSError:                # no pidfd here: the launcher signals by pid
             pidfd = []
-        socket.send_fds(sock, [json.dumps({"id": req["id"], "pid": pid}).encode()], pidfd)
-        for fd in pidfd:
-            os.close(fd)
+        try:
+            socket.send_fds(sock, [json.dumps({"id": req["id"], "pid": pid}).encode()], pidfd)
+        except OSError:                # the launcher is gone; the children fly on
+            return None
+        finally:
+            for fd in pidfd:
+                os.close(fd)
 
 
 def _become(req: dict[str, Any]) -> int:
@@ -144,9 +148,13 @@ def _server_main(fd: int) -> int:
     try:
         preload()
     except Exception as exc:            # the launcher execs instead
-        _send(sock, {"ready": False, "error": f"{type(exc).__name__}: {exc}"})
+        with contextlib.suppress(OSError):
+            _send(sock, {"ready": False, "error": f"{type(exc).__name__}: {exc}"})
         return 1
-    _send(sock, {"ready": True, "env": env})
+    try:
+        _send(sock, {"ready": True, "env": env})
+    except OSError:                     # the launcher went while we imported (Ctrl-C at
+        return 0                        # its start): nothing to serve, nothing to say
     req = _serve(sock)
     if req is None:
         return 0

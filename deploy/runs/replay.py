@@ -45,8 +45,12 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
     mpc = log.by_tick("/cloud/mpc")
     bc = log.by_tick("/cloud/bc")
     if not est or not mpc:
-        raise CloudwingError(f"{log.files[0]}: no Cloud channels recorded (/cloud/estimate, "
-                             "/cloud/mpc); give the run directory or the Cloud's file")
+        has_cloud = any(f.name.startswith("cloud") for f in log.files)
+        raise CloudwingError(
+            f"{log.files[0].parent if len(log.files) > 1 else log.files[0]}: no Cloud tick "
+            "recorded (/cloud/estimate, /cloud/mpc): "
+            + ("the Cloud never flew a tick (the flight stopped before it began)" if has_cloud
+               else "give the run directory or the Cloud's file"))
     packets: dict[int, SensorPacket] = {}
     for _, data in log.raw.get("/cloud/rx/sensors", []):
         try:

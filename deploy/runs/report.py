@@ -47,7 +47,10 @@ def compute(log: FlightLog) -> dict[str, Any]:
     if len(ticks) == 0:
         from cloudwing.common.errors import CloudwingError
 
-        raise CloudwingError(f"{log.files[0]}: no per-tick signals recorded")
+        where = log.files[0].parent if len(log.files) > 1 else log.files[0]
+        raise CloudwingError(f"{where}: no tick was recorded: the flight never started (a "
+                             "node stopped, or was stopped, before its first tick); the "
+                             "nodes' logs say why")
     T = "/uav/truth"
     h = log.series(T, "h_m", ticks)
     h_ref = log.series(T, "h_ref_m", ticks)

@@ -1,0 +1,94 @@
+"""What a new user tripped over (a helper's walk through the commands, 2026-12-24), each
+fixed and kept fixed: a verdict that named the wrong cause, figures counted past the
+flight, errors said after the flight or not at all, messages that named the wrong
+thing."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import pytest
+
+from cloudwing.cloud_node.node import CloudFlight
+from cloudwing.common.errors import ConfigError
+from cloudwing.deploy.launch import stack
+from cloudwing.uav_node.node import UavNode
+from tests.distributed import cloudwing
+
+
+def test_an_interrupted_flight_is_said_to_be_interrupted_not_out_of_its_envelope():
+    n = UavNode.__new__(UavNode)
+    n.counts, n.stop = {}, types.SimpleNamespace(set=True)
+    assert n.why_short() == "interrupted: the node was asked to stop"
+    n.counts["left_envelope_at_tick"] = 12          # it left the envelope, then was stopped
+    assert n.why_short() == "left the flight envelope"
+    n.counts, n.stop = {}, types.SimpleNamespace(set=False)
+    assert n.why_short() == "left the flight envelope"
+
+
+def _cloud(**kw: object) -> object:
+    base = {"lockstep": False, "alive": {"uav": False}, "mu_log": [1] * 200, "k": 200,
+            "phase": "start", "heard": 185}
+    return types.SimpleNamespace(**{**base, **kw})
+
+
+def test_a_real_time_cloud_leaves_out_the_ticks_after_its_uav_left():
+    # ticks 0..199 flown, the UAV last heard at 185 and gone: 186..199 are not the flight's
+    assert CloudFlight.after_the_uav(_cloud()) == 14
+    assert CloudFlight.after_the_uav(_cloud(phase="ack")) == 15     # tick 200 half flown
+    assert CloudFlight.after_the_uav(_cloud(alive={"uav": True})) == 0   # still there
+    assert CloudFlight.after_the_uav(_cloud(lockstep=True)) == 0    # ticks are the UAV's
+    assert CloudFlight.after_the_uav(_cloud(heard=-1, mu_log=[0] * 5, k=5)) == 5
+    assert CloudFlight.after_the_uav(_cloud(heard=300)) == 0
+
+
+def test_a_file_error_names_the_file_once_and_a_setting_error_its_key():
+    assert str(ConfigError("K/flight/tls", "", "exists already; pass --force")) == \
+        "K/flight/tls exists already; pass --force"
+    assert str(ConfigError("command line", "--seed", "must be >= 0")) == \
+        "command line: '--seed' must be >= 0"
+
+
+@pytest.mark.parametrize("argv0,on_path,want", [
+    (".venv/bin/cloudwing", None, ".venv/bin/cloudwing"),   # after `make demo`: not on PATH
+    ("/usr/local/bin/cloudwing", "/usr/local/bin/cloudwing", "cloudwing"),
+    ("cloudwing", "/usr/bin/cloudwing", "cloudwing"),
+    ("/x/cloudwing/deploy/cli/main.py", None, "cloudwing"),  # python -m
+])
+def test_the_next_commands_are_suggested_as_the_user_can_type_them(monkeypatch, argv0,
+                                                                   on_path, want):
+    import shutil
+
+    monkeypatch.setattr(sys, "argv", [argv0])
+    monkeypatch.setattr(shutil, "which", lambda _: on_path)
+    assert stack.invoked_as() == want
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_flight(tmp_path):
+    for flag, path in (("--trajectory", "/proc/x.npz"), ("--mcap", "/proc/x.mcap"),
+                       ("--trajectory", str(tmp_path))):
+        r = cloudwing("sim", "--duration-s", "60", flag, path)
+        assert r.returncode == 2 and "cannot write" in r.stderr, (flag, r.stderr)
+        assert "Traceback" not in r.stderr and "altitude RMSE" not in r.stdout, r.stderr
+    deep = tmp_path / "new" / "dir" / "x.npz"              # a missing folder is made
+    assert cloudwing("sim", "--duration-s", "1", "--trajectory", str(deep)).returncode == 0
+    assert deep.is_file()
+
+
+def test_a_profile_and_a_loss_rate_exclude_each_other():
+    r = cloudwing("sim", "--profile", "lossless", "--loss-rate", "0.5", "--duration-s", "1")
+    assert r.returncode == 2 and "--profile' and --loss-rate exclude each other" in r.stderr
+
+
+def test_the_demo_will_not_mix_its_run_into_another(tmp_path):
+    (tmp_path / "scenario.json").write_text("{}")
+    r = cloudwing("demo", "--out", str(tmp_path), "--duration-s", "1")
+    assert r.returncode == 2 and f"--out {tmp_path} holds a run already" in r.stderr, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scenario.json"]   # nothing started
+
+
+def test_the_sim_says_how_long_the_onboard_hold_flew():
+    r = cloudwing("sim", "--loss-rate", "1", "--duration-s", "3")
+    assert r.returncode == 0 and "safe mode (onboard hold)" in r.stdout, r.stdout
+    assert "safe mode" not in cloudwing("sim", "--loss-rate", "0", "--duration-s", "3").stdout
