@@ -92,3 +92,21 @@ def test_the_sim_says_how_long_the_onboard_hold_flew():
     r = cloudwing("sim", "--loss-rate", "1", "--duration-s", "3")
     assert r.returncode == 0 and "safe mode (onboard hold)" in r.stdout, r.stdout
     assert "safe mode" not in cloudwing("sim", "--loss-rate", "0", "--duration-s", "3").stdout
+
+
+def test_a_report_takes_the_uavs_scenario_and_says_when_another_node_flew_another(capsys):
+    from cloudwing.deploy.runs.flightlog import _uav_first
+
+    s30 = {"json": '{"flight": {"duration_s": 30}}'}
+    s60 = {"json": '{"flight": {"duration_s": 60}}'}
+    by_file = {"cloud.mcap": {"scenario": s60, "run": {"node": "cloud"}},
+               "relay.mcap": {"scenario": s60, "run": {"node": "relay"}},
+               "uav.mcap": {"scenario": s30, "run": {"node": "uav"}}}
+    meta = {"scenario": s60, "run": {"node": "cloud"}, "profile": {"json": "{}"}}
+    _uav_first(meta, by_file)
+    assert meta["scenario"] is s30 and meta["run"] == {"node": "uav"} and "profile" in meta
+    err = capsys.readouterr().err
+    assert "cloud.mcap, relay.mcap flew another scenario than uav.mcap" in err
+    same = {n: {**m, "scenario": s30} for n, m in by_file.items()}
+    _uav_first(meta, same)
+    assert capsys.readouterr().err == ""               # one scenario: nothing said

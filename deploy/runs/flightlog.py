@@ -78,6 +78,23 @@ def mcap_files(target: str | Path) -> list[Path]:
     return [p]
 
 
+def _uav_first(meta: dict[str, dict[str, str]],
+               by_file: dict[str, dict[str, dict[str, str]]]) -> None:
+    """The UAV's scenario and run records, where its file is among them: it is the flight's
+    clock, so its duration is the flight's.  Nodes started by hand may have been given
+    different ones (a relay left at 60 s, a UAV at 30): said, not silently mixed."""
+    uav = by_file.get("uav.mcap")
+    if not uav or "scenario" not in uav:
+        return
+    meta.update({k: v for k, v in uav.items() if k in ("scenario", "run")})
+    other = [name for name, m in by_file.items() if name != "uav.mcap"
+             and "scenario" in m and m["scenario"] != uav["scenario"]]
+    if other:
+        print(f"warning: {', '.join(other)} flew another scenario than uav.mcap (different "
+              "flags when the nodes were started?); this report takes the UAV's",
+              file=sys.stderr)
+
+
 def load(target: str | Path) -> FlightLog:
     files = mcap_files(target)
     raw: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
@@ -87,6 +104,7 @@ def load(target: str | Path) -> FlightLog:
     truncated: list[str] = []
     unfinished: list[str] = []
     incomplete: dict[str, int] = {}
+    by_file: dict[str, dict[str, dict[str, str]]] = {}
     for f in files:
         n = 0
         try:
@@ -105,6 +123,7 @@ def load(target: str | Path) -> FlightLog:
         except RecordingError as exc:
             raise CloudwingError(str(exc)) from None
         file_meta = read_metadata(f)
+        by_file[f.name] = file_meta
         for k, v in file_meta.items():
             meta.setdefault(k, v)
         if DROPPED_META in file_meta:
@@ -122,6 +141,7 @@ def load(target: str | Path) -> FlightLog:
             truncated.append(f.name)
             print(f"warning: {f} was cut short (a killed writer?); read {n} messages up to "
                   "its last complete chunk", file=sys.stderr)
+    _uav_first(meta, by_file)
     if "scenario" not in meta:
         raise CloudwingError(f"{files[0]}: not a cloudwing recording (no scenario metadata)")
     sc = build(Scenario, json.loads(meta["scenario"]["json"]), f"{files[0]} (scenario)")
