@@ -94,9 +94,11 @@ def compute(log: FlightLog) -> dict[str, Any]:
         out["control_not_on_time"] = len(late)
         decided = [d for d in log.signals.get("/relay/decisions", [])
                    if d["channel"] == "control"]
-        if decided:   # a deadline miss: the relay delivered it, it still came too late
+        # control_not_on_time is the UAV's deadline_misses (lost or late); of them,
+        # uav_control_late are those the relay delivered, too late
+        if decided:
             lost = {d["tick"] for d in decided if d["outcome"] in ("dropped", "corrupted")}
-            out["uav_deadline_misses"] = len(late - lost)
+            out["uav_control_late"] = len(late - lost)
     lat = log.series("/uav/actuators", "latency_us", ticks)
     lat = lat[np.isfinite(lat)]
     if len(lat):
@@ -152,7 +154,7 @@ def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
         m = compute(load(d))
         rows.append({"uav_id": d.name, **{k: m.get(k) for k in (
             "seed", "rmse_altitude_m", "stable", "failure_class", "actuator_drop_rate",
-            "sensor_drop_rate", "uav_deadline_misses", "ticks")},
+            "sensor_drop_rate", "uav_control_late", "ticks")},
             "reconfigurations": m.get("reconfigurations", [])})
     if args.json:
         print(json.dumps({"fleet": rows}))
@@ -167,7 +169,7 @@ def run_fleet(args: argparse.Namespace, members: list[Path]) -> int:
                        for c in r["reconfigurations"])
         print(f"  {r['uav_id']:<8} {_fmt(r['rmse_altitude_m']):>7} {_fmt(r['stable']):>6} "
               f"{_fmt(r['actuator_drop_rate']):>8} {_fmt(r['sensor_drop_rate']):>8} "
-              f"{_fmt(r['uav_deadline_misses']):>5} {_fmt(r['ticks']):>6}  {rc}")
+              f"{_fmt(r['uav_control_late']):>5} {_fmt(r['ticks']):>6}  {rc}")
     rmse = [r["rmse_altitude_m"] for r in rows if r["rmse_altitude_m"] is not None]
     print(f"  fleet: {sum(1 for r in rows if r['stable'])}/{len(rows)} stable, RMSE median "
           f"{_fmt(float(np.median(rmse)) if rmse else None)} m")
@@ -198,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
               "actuator_drop_rate",
               "max_consecutive_drops_sensor",
               "max_consecutive_drops_actuator", "buffer_length_in_use",
-              "buffer_length_implied", "control_not_on_time", "uav_deadline_misses",
+              "buffer_length_implied", "control_not_on_time", "uav_control_late",
               "latency_sensor_to_actuator_us_p50", "latency_sensor_to_actuator_us_p99",
               "cloud_on_sensor_us_p50", "ticks"):
         if k in m:
