@@ -489,14 +489,16 @@ class CloudFlight:
         from cloudwing.cloud_node.cloud import in_flight
         from cloudwing.common.errors import ConfigError
 
-        bad = [k for k in changes if not in_flight(k)]
-        for key in bad:
-            try:
-                self.sc.with_changes({key: changes[key]})
-            except ConfigError as exc:
-                return f"--set {key} {exc.detail}"
-        return (f"{bad[0]} cannot change in flight (these can: mpc.Nc and the MPC weights, "
-                "outer.altitude.*, outer.heading.*)") if bad else ""
+        bad = {k: v for k, v in changes.items() if not in_flight(k)}
+        if not bad:
+            return ""
+        try:                                 # one scenario built, however many keys
+            self.sc.with_changes(bad)
+        except ConfigError as exc:
+            if exc.detail.startswith("is not a known setting"):
+                return f"--set {exc.key} {exc.detail}"
+        return (f"{next(iter(bad))} cannot change in flight (these can: mpc.Nc and the MPC "
+                "weights, outer.altitude.*, outer.heading.*)")
 
     def on_built(self, parts: dict[str, Any] | str, changes: dict[str, Any], at: int | None,
                  reply: Any) -> None:
@@ -926,8 +928,10 @@ class CloudFlight:
         flight's: counted, they read as sensor drops and deadline misses (16 % of a
         lossless fleet's sensors, interrupted after 8 s).  A UAV whose last packets were
         lost before it left loses those ticks from the figures too: from here the two
-        cannot be told apart."""
-        if self.lockstep or self.alive.get("uav", False) or not self.mu_log:
+        cannot be told apart.  A Cloud that flew to its scenario's end flew only the
+        flight's ticks (it stops there): nothing is left out."""
+        if self.lockstep or self.alive.get("uav", False) or not self.mu_log \
+                or self.k >= self.sc.ticks:
             return 0
         newest = self.k if self.phase == "ack" else self.k - 1    # of the last mu entry
         return max(0, min(len(self.mu_log), newest - self.heard))

@@ -66,7 +66,7 @@ def write(fk: FlightKeys, out: Path, force: bool = False) -> list[Path]:
     files = [out / "flight.toml", *(out / f"{n}.key" for n in fk.keys)]
     clash = [p for p in files if p.exists()]
     if clash and not force:
-        raise ConfigError(str(clash[0]), "keys", "exists already; pass --force to replace "
+        raise ConfigError(str(clash[0]), "", "exists already; pass --force to replace "
                           "the keys (every node of the flight must then get the new ones)")
     files[0].write_text(f'uav_id = "{fk.uav_id}"\nflight_id = {fk.flight_id}\n')
     for name, key in fk.keys.items():
@@ -104,7 +104,7 @@ def load(directory: str | Path, role: str) -> FlightKeys:
     for name in sorted(set(HOLDS[role].values())):
         p = d / f"{name}.key"
         if not p.is_file():
-            raise ConfigError(str(p), name, f"is missing (the {role} needs it)")
+            raise ConfigError(str(p), "", f"is missing (the {role} needs it)")
         try:
             key = bytes.fromhex(p.read_text().strip())
         except ValueError:

@@ -76,6 +76,8 @@ def writable(path: Path, what: str) -> None:
     try:
         if path.is_dir():
             raise IsADirectoryError(21, "it is a directory")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise PermissionError(13, "the file is not writable")
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".cloudwing-probe-"):
             pass

@@ -29,7 +29,7 @@ def test_an_interrupted_flight_is_said_to_be_interrupted_not_out_of_its_envelope
 
 def _cloud(**kw: object) -> object:
     base = {"lockstep": False, "alive": {"uav": False}, "mu_log": [1] * 200, "k": 200,
-            "phase": "start", "heard": 185}
+            "phase": "start", "heard": 185, "sc": types.SimpleNamespace(ticks=1500)}
     return types.SimpleNamespace(**{**base, **kw})
 
 
@@ -41,6 +41,8 @@ def test_a_real_time_cloud_leaves_out_the_ticks_after_its_uav_left():
     assert CloudFlight.after_the_uav(_cloud(lockstep=True)) == 0    # ticks are the UAV's
     assert CloudFlight.after_the_uav(_cloud(heard=-1, mu_log=[0] * 5, k=5)) == 5
     assert CloudFlight.after_the_uav(_cloud(heard=300)) == 0
+    # flown to the scenario's end: every tick was the flight's, its last packets lost or not
+    assert CloudFlight.after_the_uav(_cloud(k=200, sc=types.SimpleNamespace(ticks=200))) == 0
 
 
 def test_a_file_error_names_the_file_once_and_a_setting_error_its_key():
@@ -110,3 +112,68 @@ def test_a_report_takes_the_uavs_scenario_and_says_when_another_node_flew_anothe
     same = {n: {**m, "scenario": s30} for n, m in by_file.items()}
     _uav_first(meta, same)
     assert capsys.readouterr().err == ""               # one scenario: nothing said
+
+
+def test_the_fleet_line_leaves_out_processes_that_have_ended(tmp_path, monkeypatch):
+    """One UAV process that stopped at 3 s must not pin the line at 3 s, and one that died
+    before its first tick must not hide the figure for the rest."""
+    import subprocess
+
+    from cloudwing.deploy.launch import fleet
+
+    lines: list[str] = []
+    monkeypatch.setattr("builtins.print", lambda *a, **k: lines.append(" ".join(map(str, a))))
+    ended = subprocess.Popen(["true"])
+    ended.wait()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    flying = subprocess.Popen(["sleep", "0.5"])
+    nodes = {n: types.SimpleNamespace(log=tmp_path / f"{n}.log", proc=p)
+             for n, p in (("uavs1", ended), ("uavs2", dead), ("uavs3", flying))}
+    (tmp_path / "uavs1.progress").write_text("3.0\n")       # it stopped at 3 s
+    (tmp_path / "uavs3.progress").write_text("12.5\n")      # uavs2 never wrote one
+    fleet._wait(nodes, 30.0, 0.0, "UAV processes", None, 30.0)
+    first = lines[0]
+    assert "flown 12.5 of 30 s" in first and "2/3 UAV processes done" in first, lines
+
+
+def test_a_rerun_of_the_cloud_takes_the_clouds_own_scenario(tmp_path, capsys):
+    """The report's length and verdict are the UAV's; `replay --rerun-cloud` re-runs the
+    Cloud as it was started (here with another controller)."""
+    import json
+
+    from mcap.writer import Writer
+
+    from cloudwing.common.scenario import load_scenario, scenario_table
+    from cloudwing.deploy.runs.flightlog import load
+
+    for node, sc in (("uav", load_scenario("paper", {"flight": {"duration_s": 30.0}})),
+                     ("cloud", load_scenario("paper", {"controller": "lqg-hold"}))):
+        with open(tmp_path / f"{node}.mcap", "wb") as fh:
+            w = Writer(fh)
+            w.start(profile="cloudwing")
+            w.add_metadata("scenario", {"json": json.dumps(scenario_table(sc))})
+            w.add_metadata("run", {"node": node})
+            w.finish()
+    log = load(tmp_path)
+    assert log.scenario.flight.duration_s == 30.0 and log.scenario.controller == "mpc"
+    assert log.cloud_scenario is not None and log.cloud_scenario.controller == "lqg-hold"
+    assert "cloud.mcap flew another scenario than uav.mcap" in capsys.readouterr().err
+
+
+def test_every_beyond_flight_over_zenoh_gives_its_nodes_flags_they_take(tmp_path):
+    """`campaign beyond --over-zenoh`: a burst variant has a profile, which the nodes take
+    alone (beside a loss rate they refuse it); each spec's flags build a scenario."""
+    from cloudwing.common.scenario import load_scenario
+    from cloudwing.deploy.cli.main import build_parser
+    from cloudwing.deploy.cli.scenario_args import scenario_from_args
+    from cloudwing.deploy.experiments.engine import _table, over_zenoh_argv
+    from cloudwing.deploy.experiments.paper import CampaignSettings, specs
+
+    cs = CampaignSettings("beyond", rates=(0.3,))
+    todo = specs(cs, load_scenario("paper"), tmp_path)
+    assert any(s.profile for s in todo) and any(not s.profile for s in todo)
+    for s in todo:
+        args = build_parser().parse_args(["uav", *over_zenoh_argv(s, _table(s))])
+        sc = scenario_from_args(args)
+        assert (sc.network.profile or None) == (s.profile or None), s.key

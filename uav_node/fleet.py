@@ -242,18 +242,18 @@ class UavFleet:
                 m.t0 = t0
             t_start, cpu0 = time.perf_counter(), time.process_time()
             next_progress = self.s.progress_every_s
-            flown, Ts = ProgressFile(self.s.progress_file), self.sc.flight.Ts_s
-            k = -1
+            flown, Ts, n = ProgressFile(self.s.progress_file), self.sc.flight.Ts_s, 0
             for k in range(self.sc.ticks):
                 active = [m for m in members if not m.finished]
                 if self.stop.set or not active:
                     break
                 self.tick(k, t0 + k * self.Ts_ns, active)
-                flown.update((k + 1) * Ts)
-                if (k + 1) * Ts >= next_progress:
+                n = k + 1                     # ticks flown
+                flown.update(n * Ts)
+                if n * Ts >= next_progress:
                     next_progress += self.s.progress_every_s
                     self.progress(k, active)
-            flown.close((k + 1) * Ts)
+            flown.close(n * Ts)
             wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu0
         finally:
             self.node.close()

@@ -139,16 +139,16 @@ def _row(spec: FlightSpec, table: dict[str, Any], m: dict[str, Any], wall: float
     return row
 
 
-def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
-    """The same flight as three real processes in lockstep (``--over-zenoh``)."""
-    from cloudwing.deploy.launch.stack import fly_stack
-
-    table = _table(spec)
+def over_zenoh_argv(spec: FlightSpec, table: dict[str, Any]) -> list[str]:
+    """The node flags of a spec's flight: a profile decides every fate, so it goes alone
+    (the nodes refuse it beside a rate); else the two rates."""
     argv = ["--scenario", spec.scenario, "--controller", spec.controller, "--seed",
-            str(spec.seed), "--sensor-loss-rate", str(spec.sensor_loss),
-            "--actuator-loss-rate", str(spec.actuator_loss)]
+            str(spec.seed)]
     if spec.profile:
         argv += ["--profile", spec.profile]
+    else:
+        argv += ["--sensor-loss-rate", str(spec.sensor_loss),
+                 "--actuator-loss-rate", str(spec.actuator_loss)]
     if spec.duration_s is not None:
         argv += ["--duration-s", str(spec.duration_s)]
     extra = dict(spec.overrides)
@@ -158,6 +158,15 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
             "flight.initial_pitch_offset_rad")})
     for k, v in extra.items():
         argv += ["--set", f"{k}={json.dumps(v)}"]      # TOML: "s", true/false, numbers
+    return argv
+
+
+def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
+    """The same flight as three real processes in lockstep (``--over-zenoh``)."""
+    from cloudwing.deploy.launch.stack import fly_stack
+
+    table = _table(spec)
+    argv = over_zenoh_argv(spec, table)
     run_dir = work / f"zenoh-{hashlib.sha1(spec.key.encode()).hexdigest()[:12]}"
     t0 = time.perf_counter()
     quiet = ["--quiet", "--no-record"]

@@ -86,6 +86,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     cores = pinned(args.pin_cores)
     t0 = time.monotonic()
     interrupted = False
+    rcs: dict[str, int] | None = None
     try:
         relay = spawn("relay", [*common, "--fleet", str(keys), "--listen", ep, *rec, *batch,
                               *trunk, *(["--trunk-uavs"] if trunk and emulated else [])],
@@ -133,8 +134,9 @@ def run_fleet(args: argparse.Namespace) -> int:
         _finish(nodes, t0)
     except KeyboardInterrupt:
         print("interrupted: stopping the fleet", file=sys.stderr)
-        rcs = {u: 130 for u in uavs}
-        interrupted = True
+        if rcs is None:                # during the flight (not while its recordings finish)
+            rcs = {u: 130 for u in uavs}
+            interrupted = True
     finally:
         time.sleep(0.3)
         for n in [*uavs.values(), *reversed(nodes)]:   # the standby before the primary
@@ -263,8 +265,8 @@ def _split(ids: list[str], parts: int) -> list[list[str]]:
 
 
 def _flown(uavs: dict[str, Node]) -> float | None:
-    """The flight seconds the slowest UAV process has flown (their ``--progress-file``s),
-    None before every one has said."""
+    """The flight seconds the slowest of these (running) UAV processes has flown (their
+    ``--progress-file``s), None before every one has said."""
     got = [read_progress(n.log.with_suffix(".progress")) if n.log else None
            for n in uavs.values()]
     return None if not got or None in got else min(g for g in got if g is not None)
@@ -291,7 +293,8 @@ def _wait(uavs: dict[str, Node], timeout_s: float, t0: float, what: str,
         now = time.monotonic()
         if now - last >= 5.0 or len(rcs) == len(uavs):
             bad = sum(1 for rc in rcs.values() if rc != 0)
-            flown = _flown(uavs) if duration_s else None
+            running = {u: n for u, n in uavs.items() if u not in rcs}   # an ended one: done
+            flown = _flown(running) if duration_s and running else None
             print(f"[fleet] {now - t0:5.0f} s: "
                   + (f"flown {flown:.1f} of {duration_s:g} s, " if flown is not None else "")
                   + f"{len(rcs)}/{len(uavs)} {what} done"

@@ -42,6 +42,9 @@ class FlightLog:
     incomplete: dict[str, int] = field(default_factory=dict)   # file -> messages dropped
     unfinished: list[str] = field(default_factory=list)   # files of a node that died
     meta: dict[str, dict[str, str]] = field(default_factory=dict)   # every file's metadata
+    # the Cloud's own scenario where its file holds another than the UAV's (nodes started
+    # by hand with other flags): what `replay --rerun-cloud` must re-run it with
+    cloud_scenario: Scenario | None = None
 
     def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
         return {m["tick"]: m for m in self.signals.get(topic, [])}
@@ -91,8 +94,8 @@ def _uav_first(meta: dict[str, dict[str, str]],
              and "scenario" in m and m["scenario"] != uav["scenario"]]
     if other:
         print(f"warning: {', '.join(other)} flew another scenario than uav.mcap (different "
-              "flags when the nodes were started?); this report takes the UAV's",
-              file=sys.stderr)
+              "flags when the nodes were started?); the flight's length and verdict are "
+              "the UAV's (a re-run of the Cloud takes the Cloud's own)", file=sys.stderr)
 
 
 def load(target: str | Path) -> FlightLog:
@@ -146,10 +149,13 @@ def load(target: str | Path) -> FlightLog:
         raise CloudwingError(f"{files[0]}: not a cloudwing recording (no scenario metadata)")
     sc = build(Scenario, json.loads(meta["scenario"]["json"]), f"{files[0]} (scenario)")
     profile = json.loads(meta.get("profile", {}).get("json", "{}"))
+    own = by_file.get("cloud.mcap", {}).get("scenario")
+    cloud_sc = build(Scenario, json.loads(own["json"]), "cloud.mcap (scenario)") \
+        if own is not None and own != meta["scenario"] else None
     return FlightLog(files=files, scenario=sc, profile=profile, run=meta.get("run", {}),
                      raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated,
                      incomplete=incomplete, unfinished=unfinished,
-                     meta=meta)
+                     meta=meta, cloud_scenario=cloud_sc)
 
 
 def _is_truncated(f: Path) -> bool:
