@@ -494,8 +494,9 @@ class CloudFlight:
             return ""
         try:                                 # one scenario built, however many keys
             self.sc.with_changes(bad)
-        except ConfigError as exc:
-            if exc.detail.startswith("is not a known setting"):
+        except ConfigError as exc:      # not a setting (misspelt, moved, inside a value)
+            if exc.detail.startswith(("is not a known setting", "is no longer a setting")) \
+                    or exc.key not in bad:
                 return f"--set {exc.key} {exc.detail}"
         return (f"{next(iter(bad))} cannot change in flight (these can: mpc.Nc and the MPC "
                 "weights, outer.altitude.*, outer.heading.*)")

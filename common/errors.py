@@ -19,12 +19,17 @@ class ConfigError(CloudwingError, ValueError):
         super().__init__(f"{source}: '{key}' {message}" if key else f"{source} {message}")
 
 
+class StartFailure(ConfigError):
+    """A node could not join the network (no router, a refused TLS link): nothing flew,
+    so what it had set up for the run's recording is removed again."""
+
+
 class AirframeError(ConfigError):
     """An airframe file is missing a value or holds a non-physical one."""
 
 
 class PeersTimeout(CloudwingError):
-    """A UAV's relay or Cloud did not come within ``--wait-for-peers-s``."""
+    """A UAV's relay or Cloud did not come within ``--wait-for-peers-s`` (nothing flew)."""
 
 
 class TrimError(CloudwingError):

@@ -34,7 +34,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 
-from cloudwing.common.errors import ConfigError
+from cloudwing.common.errors import ConfigError, StartFailure
 from cloudwing.common.packets import MAX_PACKET_BYTES
 from cloudwing.common.pki import TlsFiles
 
@@ -391,7 +391,7 @@ class ZenohNode:
             if now >= end:
                 if len(addrs) < len(o.connect):
                     return        # an endpoint this cannot probe (quic, unix): Zenoh's turn
-                raise ConfigError("zenoh", ", ".join(o.connect), f"no router answered within "
+                raise StartFailure("zenoh", ", ".join(o.connect), f"no router answered within "
                                   f"{o.wait_for_router_s:g} s (start the relay, or the "
                                   "router, first; or wait longer with --wait-for-router-s)")
             if now - said >= 5.0:
@@ -416,9 +416,9 @@ class ZenohNode:
             if self.options.secure:
                 o = self.options
                 where = (o.listen if o.mode == "router" or not o.connect else o.connect)
-                raise ConfigError("tls", where[0] if where else "session",
-                                  tls_failure(o.config)) from None
-            raise ConfigError("zenoh", "session", f"could not be opened ({exc})") from None
+                raise StartFailure("tls", where[0] if where else "session",
+                                   tls_failure(o.config)) from None
+            raise StartFailure("zenoh", "session", f"could not be opened ({exc})") from None
         _OPEN_INBOXES.append(self.inbox)
         return self
 

@@ -122,16 +122,20 @@ def test_the_fleet_line_leaves_out_processes_that_have_ended(tmp_path, monkeypat
     from cloudwing.deploy.launch import fleet
 
     lines: list[str] = []
-    monkeypatch.setattr("builtins.print", lambda *a, **k: lines.append(" ".join(map(str, a))))
     ended = subprocess.Popen(["true"])
     ended.wait()
     dead = subprocess.Popen(["true"])
     dead.wait()
-    flying = subprocess.Popen(["sleep", "0.5"])
+    flying = subprocess.Popen(["sleep", "30"])
     nodes = {n: types.SimpleNamespace(log=tmp_path / f"{n}.log", proc=p)
              for n, p in (("uavs1", ended), ("uavs2", dead), ("uavs3", flying))}
     (tmp_path / "uavs1.progress").write_text("3.0\n")       # it stopped at 3 s
     (tmp_path / "uavs3.progress").write_text("12.5\n")      # uavs2 never wrote one
+
+    def said(*a: object, **_: object) -> None:          # the first line, then it ends
+        lines.append(" ".join(map(str, a)))
+        flying.terminate()
+    monkeypatch.setattr("builtins.print", said)
     fleet._wait(nodes, 30.0, 0.0, "UAV processes", None, 30.0)
     first = lines[0]
     assert "flown 12.5 of 30 s" in first and "2/3 UAV processes done" in first, lines
@@ -158,6 +162,7 @@ def test_a_rerun_of_the_cloud_takes_the_clouds_own_scenario(tmp_path, capsys):
     log = load(tmp_path)
     assert log.scenario.flight.duration_s == 30.0 and log.scenario.controller == "mpc"
     assert log.cloud_scenario is not None and log.cloud_scenario.controller == "lqg-hold"
+    assert log.cloud.controller == "lqg-hold"            # what rerun_cloud and report use
     assert "cloud.mcap flew another scenario than uav.mcap" in capsys.readouterr().err
 
 
@@ -177,3 +182,38 @@ def test_every_beyond_flight_over_zenoh_gives_its_nodes_flags_they_take(tmp_path
         args = build_parser().parse_args(["uav", *over_zenoh_argv(s, _table(s))])
         sc = scenario_from_args(args)
         assert (sc.network.profile or None) == (s.profile or None), s.key
+        if not s.profile:
+            assert (sc.network.sensor_loss_rate, sc.network.actuator_loss_rate) == (
+                s.sensor_loss, s.actuator_loss), s.key
+
+
+@pytest.mark.zenoh
+def test_a_node_that_never_flew_leaves_no_run_directory_behind(tmp_path):
+    """No router at the endpoint: the node says so, and what it made for the run's
+    recording goes again (its default runs/<timestamp>/, and its files in a folder the
+    user named, which stays with the user's own files)."""
+    keys = tmp_path / "K"
+    assert cloudwing("keys", "--out", str(keys)).returncode == 0
+    dead = ["--wait-for-router-s", "0", "--connect", "tls/127.0.0.1:1"]
+    r = cloudwing("uav", "--keys", str(keys), *dead, cwd=tmp_path)
+    assert r.returncode == 2 and "nothing is listening there" in r.stderr, r.stderr
+    assert not (tmp_path / "runs").exists()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    r = cloudwing("cloud", "--keys", str(keys), *dead, "--out", str(mine), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+
+
+def test_cloud_set_says_a_misspelt_or_moved_key_is_not_a_setting():
+    from cloudwing.common.scenario import load_scenario
+
+    f = types.SimpleNamespace(sc=load_scenario("paper"))
+    assert CloudFlight.not_in_flight(f, {"mpc.Nc": 5, "mpc.qy_theta": 0.2}) == ""
+    assert CloudFlight.not_in_flight(f, {"mpc.qy_thta": 0.2}).startswith(
+        "--set mpc.qy_thta is not a known setting")
+    assert CloudFlight.not_in_flight(f, {"mpc.u_limit_deg": 20}).startswith(
+        "--set mpc.u_limit_deg is no longer a setting")
+    assert CloudFlight.not_in_flight(f, {"flight.Ts_s": 0.01}).startswith(
+        "flight.Ts_s cannot change in flight")

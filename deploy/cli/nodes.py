@@ -11,11 +11,11 @@ from pathlib import Path
 from typing import Any
 
 from cloudwing.common import transport
-from cloudwing.common.errors import ConfigError
+from cloudwing.common.errors import ConfigError, PeersTimeout, StartFailure
 from cloudwing.common.transport import StopFlag, check_uav_id
 from cloudwing.deploy.cli.scenario_args import scenario_from_args
 from cloudwing.deploy.cli.security import control_endpoint, node_security
-from cloudwing.deploy.runs.rundir import recorder_for
+from cloudwing.deploy.runs.rundir import discard_unflown, recorder_for
 from cloudwing.netem.profile import scenario_profile
 
 
@@ -31,14 +31,20 @@ def _fly(args: argparse.Namespace, recs: Any, flight: Callable[[], dict[str, Any
     """Run the node's loop; its summary is written before its recordings (a recorder, a
     list of them, or None) are finished, so a supervisor that loses patience with a slow
     MCAP writer still gets the summary."""
+    unflown = False
     try:
         return _finish(args, flight())
+    except (StartFailure, PeersTimeout):
+        unflown = True                     # no router, no TLS link, no peers: nothing flew
+        raise
     finally:
         live = [r for r in (recs if isinstance(recs, list) else [recs]) if r is not None]
         for r in live:                     # every writer finishes at once, not in turn
             r.end_input()
         for r in live:
             r.close()
+        if unflown:                        # no run directory left that report cannot read
+            discard_unflown(live)
 
 
 def _node(fn: Any) -> Any:

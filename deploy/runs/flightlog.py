@@ -46,6 +46,12 @@ class FlightLog:
     # by hand with other flags): what `replay --rerun-cloud` must re-run it with
     cloud_scenario: Scenario | None = None
 
+    @property
+    def cloud(self) -> Scenario:
+        """The scenario the Cloud flew: its controller, N_B and design (the UAV's unless
+        the Cloud's file holds another)."""
+        return self.cloud_scenario or self.scenario
+
     def by_tick(self, topic: str) -> dict[int, dict[str, Any]]:
         return {m["tick"]: m for m in self.signals.get(topic, [])}
 

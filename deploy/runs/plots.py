@@ -39,7 +39,7 @@ def plots(log: FlightLog, out_dir: Path, ticks: np.ndarray) -> list[Path]:
     files: list[Path] = []
     save = saver(out_dir, files)
 
-    title = f"{log.scenario.name}, {log.scenario.controller}, seed {log.run.get('seed', '?')}"
+    title = f"{log.scenario.name}, {log.cloud.controller}, seed {log.run.get('seed', '?')}"
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.plot(t, log.series(T, "h_ref_m", ticks), "k--", lw=1, label="h_ref")
     ax.plot(t, log.series(T, "h_m", ticks), label="h")

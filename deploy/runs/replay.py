@@ -35,7 +35,7 @@ SENT = ("/uav/tx/sensors", "/uav/tx/ack", "/cloud/tx/control", "/relay/out/senso
 
 
 def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    sc = log.cloud_scenario or log.scenario      # the Cloud's own, if the UAV flew another
+    sc = log.cloud                      # the Cloud's own, if the UAV flew another
     if overrides:
         from cloudwing.common.scenario import Scenario, scenario_table
         from cloudwing.common.settings import build

@@ -75,7 +75,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     out: dict[str, Any] = dict(m)
     from cloudwing.cloud_node.design import loss_strategy  # numba: only once files are read
 
-    n_b = loss_strategy(sc).N_B          # the Cloud's own choice (cloud_node.design)
+    n_b = loss_strategy(log.cloud).N_B   # the Cloud's own choice (cloud_node.design)
     ncpd: dict[str, Any] = {}
     for name, arr in (("sensor", mu), ("actuator", ack)):
         if np.all(np.isnan(arr)):
@@ -132,7 +132,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
         out["unstable_reason"] = (f"{out.get('unstable_reason')} (the recording is "
                                   "incomplete: its recorder dropped messages)")
     out["scenario"] = sc.name
-    out["controller"] = sc.controller
+    out["controller"] = log.cloud.controller
     out["seed"] = int(log.run.get("seed", sc.network.seed))
     out["timing"] = log.run.get("timing", "")
     return out

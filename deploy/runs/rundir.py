@@ -8,6 +8,7 @@ file as metadata, so a single file is self-describing too).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from datetime import datetime
@@ -34,26 +35,34 @@ def run_metadata(sc: Scenario, profile: Profile, node: str, timing: str, seed: i
                     "started_ns": str(time.time_ns()), "time_origin_ns": str(time_origin_ns)}}
 
 
-def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> None:
+def write_run_files(run_dir: Path, sc: Scenario, profile: Profile) -> list[Path]:
+    """The run's scenario.json and profile.json, unless there; what it made (the folder
+    too, if it was not there)."""
+    made = [d for d in (*reversed(run_dir.parents), run_dir) if not d.is_dir()]
     run_dir.mkdir(parents=True, exist_ok=True)
     for name, table in (("scenario.json", scenario_table(sc)), ("profile.json",
                                                                 profile.to_table())):
         p = run_dir / name
         if not p.exists():
             p.write_text(json.dumps(table, indent=2) + "\n")
+            made.append(p)
+    return made
 
 
 ORIGIN_FILE = "time_origin_ns"
 
 
-def run_time_origin(run_dir: Path) -> int:
+def run_time_origin(run_dir: Path, made: list[Path] | None = None) -> int:
     """The real time (ns) the virtual times of a lockstep run count from: the first node
-    to record in ``run_dir`` writes it, the others read it, so the nodes' logs line up."""
+    to record in ``run_dir`` writes it (and adds it to ``made``), the others read it, so
+    the nodes' logs line up."""
     p = run_dir / ORIGIN_FILE
     now = time.time_ns()
     try:
         with p.open("x") as fh:            # O_EXCL: exactly one node writes it
             fh.write(f"{now}\n")
+        if made is not None:
+            made.append(p)
         return now
     except FileExistsError:
         for _ in range(100):               # its writer may still be writing the line
@@ -100,12 +109,14 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         else:
             run_dir = Path(args.out) if getattr(args, "out", None) else default_run_dir()
             path = run_dir / f"{stem or node}.mcap"
-        write_run_files(run_dir, sc, profile)
-        origin = 0 if timing == "realtime" else run_time_origin(run_dir)
+        made = write_run_files(run_dir, sc, profile)
+        origin = 0 if timing == "realtime" else run_time_origin(run_dir, made)
+        fresh = not path.exists()
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
                        time_origin_ns=origin, lossless=timing != "realtime",
                        compression=compression)
+        rec.made = [*made, *([path] if fresh else [])]   # for discard_unflown
     from cloudwing.common.channels import register
 
     out: Any = rec
@@ -115,6 +126,18 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         out = Tee(rec, LiveView(live_ep, node, origin))
     register(out, node, uav_id)
     return out
+
+
+def discard_unflown(recs: list[Any]) -> None:
+    """A node that stopped before its first tick (no router, no peers): the files and
+    folders its recorders made for this run go again, so a failed start leaves no run
+    directory behind that ``report`` cannot read.  Only what this process made, and a
+    folder only once it is empty (another node's files keep it)."""
+    for r in recs:
+        made = getattr(getattr(r, "rec", r), "made", None) or []
+        for p in reversed(made):            # files first, their folder last
+            with contextlib.suppress(OSError):
+                p.rmdir() if p.is_dir() else p.unlink()
 
 
 def fleet_members(target: str | Path) -> list[Path] | None:
