@@ -217,3 +217,26 @@ def test_cloud_set_says_a_misspelt_or_moved_key_is_not_a_setting():
         "--set mpc.u_limit_deg is no longer a setting")
     assert CloudFlight.not_in_flight(f, {"flight.Ts_s": 0.01}).startswith(
         "flight.Ts_s cannot change in flight")
+
+
+def test_a_rate_beside_a_scenario_files_profile_is_refused_not_ignored(tmp_path):
+    f = tmp_path / "bursty.toml"
+    f.write_text('extends = "paper"\n[network]\nprofile = "ge_bursty"\n')
+    r = cloudwing("sim", "--scenario", str(f), "--loss-rate", "0.2", "--duration-s", "1")
+    assert r.returncode == 2 and "'--loss-rate' would be ignored" in r.stderr, r.stderr
+    r = cloudwing("sim", "--scenario", str(f), "--loss-rate", "0.2", "--duration-s", "1",
+                  "--set", "network.profile=''")             # on rates, as asked
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_demos_default_loss_gives_way_to_a_scenarios_own_profile(tmp_path):
+    """The demo flies Bernoulli 30 % unless told otherwise; a scenario with its own
+    profile is telling it otherwise (its default rate must not be refused beside it).
+    Stopped at the used --out, which comes after the scenario's checks: nothing flies."""
+    f = tmp_path / "bursty.toml"
+    f.write_text('extends = "paper"\n[network]\nprofile = "ge_bursty"\n')
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "scenario.json").write_text("{}")
+    r = cloudwing("demo", "--scenario", str(f), "--out", str(used), "--duration-s", "1")
+    assert r.returncode == 2 and "holds a run already" in r.stderr, r.stderr

@@ -22,6 +22,9 @@ _FLAGS = (("flight.duration_s", "--duration-s", "duration_s"),
           ("network.profile", "--profile", "profile"))
 
 
+_RATE_FLAGS = ("loss_rate", "sensor_loss_rate", "actuator_loss_rate", "ack_loss_rate")
+
+
 def _overlap(key: str, set_key: str) -> bool:
     """``key`` (of an error) is ``set_key`` or a section of it, or lies inside it (a
     sub-key, or an entry of a list)."""
@@ -29,8 +32,8 @@ def _overlap(key: str, set_key: str) -> bool:
         key.startswith((set_key + ".", set_key + "["))
 
 
-def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scenario:
-    over: dict[str, Any] = parse_set(getattr(args, "set", []) or [])
+def _network_flags(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    """The [network] overrides of the rate, profile and seed flags; the rate flags given."""
     net: dict[str, Any] = {}
     lr = _rate("--loss-rate", args.loss_rate)
     if lr is not None:
@@ -41,9 +44,8 @@ def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scena
         v = _rate("--" + flag.replace("_", "-"), getattr(args, flag))
         if v is not None:
             net[key] = v
+    rates = [f for f in _RATE_FLAGS if getattr(args, f, None) is not None]
     if args.profile is not None:
-        rates = [f for f in ("loss_rate", "sensor_loss_rate", "actuator_loss_rate",
-                             "ack_loss_rate") if getattr(args, f, None) is not None]
         if rates:                      # the profile decides every fate: the rate would be moot
             raise ConfigError("command line", "--profile", "and --"
                               + rates[0].replace("_", "-") + " exclude each other: a "
@@ -54,6 +56,12 @@ def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scena
         if args.seed < 0:
             raise ConfigError("command line", "--seed", f"must be >= 0, got {args.seed}")
         net["seed"] = args.seed
+    return net, rates
+
+
+def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scenario:
+    over: dict[str, Any] = parse_set(getattr(args, "set", []) or [])
+    net, rates = _network_flags(args)
     if net:
         over = merge(over, {"network": net})
     if args.controller is not None:
@@ -75,6 +83,11 @@ def scenario_from_args(args: argparse.Namespace, airframe: bool = True) -> Scena
             raise ConfigError(f"{exc.source} with --set {', '.join(near)}", exc.key,
                               exc.detail) from None
         raise
+    if rates and sc.network.profile:   # a scenario file's profile: the same, said as such
+        raise ConfigError("command line", "--" + rates[0].replace("_", "-"),
+                          f"would be ignored: the scenario's network.profile = "
+                          f"{sc.network.profile!r} decides every packet's fate (give "
+                          "--set network.profile='' to fly on rates, or leave the rate out)")
     _check_files(sc, args.scenario, set_keys, airframe)
     return sc
 

@@ -372,10 +372,12 @@ def run_demo(args: argparse.Namespace) -> int:
     from cloudwing.deploy.cli.scenario_args import scenario_from_args
     from cloudwing.deploy.runs.rundir import compression_argv
 
-    if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
-                                              "actuator_loss_rate", "profile")):
-        args.loss_rate = 0.3                       # the demo's default network
     sc = scenario_from_args(args)                  # refuse bad input before starting anything
+    if all(getattr(args, f) is None for f in ("loss_rate", "sensor_loss_rate",
+                                              "actuator_loss_rate", "profile")) \
+            and not sc.network.profile:            # (a scenario's own profile is its network)
+        args.loss_rate = 0.3                       # the demo's default network
+        sc = scenario_from_args(args)
     rt_argv = rt_priority_argv(args)
     run_dir = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         "%Y%m%d-%H%M%S")
