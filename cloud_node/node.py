@@ -276,12 +276,11 @@ class CloudFlight:
         elif isinstance(msg, RelayNotice):
             self.count(ch, "notice")
             (self.sensors if ch == "sensor" else self.acks).add_notice(msg.tick, msg.reason)
-        elif isinstance(msg, SensorPacket):
+        else:                                  # the UAV's own sensor packet or ACK
             self.heard = msg.tick if msg.tick > self.heard else self.heard
-            self.on_sensor_packet(msg, item)
-        else:
-            self.heard = msg.tick if msg.tick > self.heard else self.heard
-            if self.acks.add_packet(msg.tick, msg) != "pending":
+            if isinstance(msg, SensorPacket):
+                self.on_sensor_packet(msg, item)
+            elif self.acks.add_packet(msg.tick, msg) != "pending":
                 self.count(ch, "duplicate")
 
     def event(self, ch: str, data: Any) -> None:
