@@ -86,6 +86,12 @@ def writable(path: Path, what: str) -> None:
                              f"({exc.strerror or exc})") from None
 
 
+def check_trajectory(path: str | None) -> None:
+    """``--trajectory``, checked before the flight (sim and the UAV node)."""
+    if path:
+        writable(Path(path), "the trajectory (--trajectory)")
+
+
 class Recorder:
     """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records."""
 

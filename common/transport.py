@@ -689,8 +689,7 @@ def tls_failure(config: Callable[[], zenoh.Config]) -> str:
 
 def _shown(ep: str) -> str:
     """A default endpoint as a node uses it: TLS unless --insecure."""
-    host = ep.split("/", 1)[-1]
-    return f"tls/{host} (tcp/{host} with --insecure)"
+    return f"{default_endpoint(ep, True)} ({ep} with --insecure)"
 
 
 def add_zenoh_args(p: Any, default_mode: str = "client", default_listen: str | None = None,

@@ -87,10 +87,9 @@ def _run_uav(args: argparse.Namespace) -> int:
 
     sc = scenario_from_args(args)
     _check_fraction("--actuation-deadline", args.actuation_deadline)
-    if args.trajectory:                            # said before the flight, not after it
-        from cloudwing.common.recorder import writable
+    from cloudwing.common.recorder import check_trajectory
 
-        writable(Path(args.trajectory), "the trajectory (--trajectory)")
+    check_trajectory(args.trajectory)              # said before the flight, not after it
     s = UavNodeSettings(uav_id=check_uav_id(args.uav_id), timing=args.timing,
                         actuation_deadline=args.actuation_deadline,
                         stall_timeout_s=args.stall_timeout_s,

@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 from cloudwing.deploy.cli.scenario_args import scenario_from_args
 
@@ -22,10 +21,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"flying '{sc.name}' with {sc.controller}, {sc.flight.duration_s:g} s, "
               f"seed {sc.network.seed} ...", file=sys.stderr)
     rec = None
-    if args.trajectory:                            # said before the flight, not after it
-        from cloudwing.common.recorder import writable
+    from cloudwing.common.recorder import check_trajectory
 
-        writable(Path(args.trajectory), "the trajectory (--trajectory)")
+    check_trajectory(args.trajectory)              # said before the flight, not after it
     if args.mcap:
         from cloudwing.common.channels import register
         from cloudwing.common.recorder import Recorder

@@ -47,6 +47,11 @@ class FlightLog:
     cloud_scenario: Scenario | None = None
 
     @property
+    def source(self) -> Path:
+        """What was read, for a message: the run directory, or the one file."""
+        return self.files[0].parent if len(self.files) > 1 else self.files[0]
+
+    @property
     def cloud(self) -> Scenario:
         """The scenario the Cloud flew: its controller, N_B and design (the UAV's unless
         the Cloud's file holds another)."""

@@ -47,7 +47,7 @@ def rerun_cloud(log: FlightLog, overrides: dict[str, Any] | None = None) -> dict
     if not est or not mpc:
         has_cloud = any(f.name.startswith("cloud") for f in log.files)
         raise CloudwingError(
-            f"{log.files[0].parent if len(log.files) > 1 else log.files[0]}: no Cloud tick "
+            f"{log.source}: no Cloud tick "
             "recorded (/cloud/estimate, /cloud/mpc): "
             + ("the Cloud never flew a tick (the flight stopped before it began)" if has_cloud
                else "give the run directory or the Cloud's file"))

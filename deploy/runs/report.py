@@ -47,8 +47,7 @@ def compute(log: FlightLog) -> dict[str, Any]:
     if len(ticks) == 0:
         from cloudwing.common.errors import CloudwingError
 
-        where = log.files[0].parent if len(log.files) > 1 else log.files[0]
-        raise CloudwingError(f"{where}: no tick was recorded: the flight never started (a "
+        raise CloudwingError(f"{log.source}: no tick was recorded: the flight never started (a "
                              "node stopped, or was stopped, before its first tick); the "
                              "nodes' logs say why")
     T = "/uav/truth"
