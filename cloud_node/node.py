@@ -605,7 +605,7 @@ class CloudFlight:
         self.pending, self.sent = (ct, t_ns, t1 - t0), False
         raw = self.publish() if self.alive["uav"] and not behind and self.commanding else None
         if rec is not None:
-            rec.later(telemetry.write_control, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
+            telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
         self.phase = "ack"
         if (behind and not self.lockstep) or not self.alive["uav"]:
             self.on_ack()
@@ -654,7 +654,7 @@ class CloudFlight:
         bt = cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
         self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
         if self.rec is not None:
-            self.rec.later(telemetry.write_bc, t_ns, bt)
+            self.rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
         self.pending = None
         self.k += 1
         self.ticks_done += 1

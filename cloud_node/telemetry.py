@@ -42,10 +42,6 @@ def bc(bt: BcTick) -> dict[str, Any]:
             "u_kf": dict(zip(INPUTS, bt.u_kf.tolist(), strict=True))}
 
 
-def write_bc(rec: Recorder, t_ns: int, bt: BcTick) -> None:
-    rec.write("/cloud/bc", t_ns, bc(bt))
-
-
 def write_control(rec: Recorder, t_ns: int, ct: CloudTick, controller: str, solve_us: float,
                   raw: bytes | None) -> None:
     """P(k) as sent (``raw``, None when it was not published) and the Cloud's signals."""

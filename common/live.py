@@ -120,10 +120,6 @@ class Tee:
             self.rec.write(topic, log_time_ns, data)
         self.live.write(topic, log_time_ns, data)
 
-    def later(self, fn: Any, *args: Any) -> None:
-        """Now: the live view shows a tick as it is flown."""
-        fn(self, *args)
-
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:
             self.rec.add_metadata(name, data)

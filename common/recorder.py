@@ -19,13 +19,6 @@ received, CRC included); signal channels use ``json`` with a ``jsonschema`` sche
 Foxglove and other MCAP viewers plot.  Log times are integer nanoseconds (virtual time
 k*Ts in lockstep and in-process runs, wall-clock time in real time); every JSON message
 carries its ``tick``.
-
-A node over Zenoh records *deferred*: ``write`` and ``later`` only queue the message (its
-inputs must not change afterwards: the UAV hands over a copy of its state,
-``uav_node.telemetry.UavAt``), and the node serialises a batch when it is about to wait
-(``ZenohNode.get``), stopping as soon as a packet has come.  The control path then does
-not serialise, and a batch runs in one warm loop.  What is still queued (at most
-SETTLE_S, or SETTLE_AT messages) is lost with a SIGKILL, like the unsent buffer.
 """
 
 from __future__ import annotations
@@ -59,14 +52,6 @@ READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if g
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
 LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
-# A deferred recorder (a node over Zenoh) serialises its messages in batches, when its node
-# waits: some SETTLE_AT of them (or the oldest SETTLE_S old) in one warm loop cost a
-# lockstep flight 5-10 points less of recording than one tick's at a time (bench_recording,
-# interleaved), and far less than each where it is written.  LATER_MAX: held at most
-# before they are serialised where they are written (a node that never waits)
-SETTLE_AT = 1024
-SETTLE_S = 0.1
-LATER_MAX = 8192
 # chunks compressed with LZ4 by default: the writers share the nodes' two cores, and a
 # lockstep flight's recording cost +7.6 % of its wall time (medians; +5.0 % paired) with
 # LZ4 against +9.2 % (+9.3 %) with zstd, for files 30 % larger (9.3 against 7.2 MB per
@@ -115,7 +100,7 @@ class Recorder:
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
                  announce: bool = True, time_origin_ns: int = 0,
                  lossless: bool = False, compression: str = COMPRESSION,
-                 lossless_wait_s: float = LOSSLESS_WAIT_S, deferred: bool = False) -> None:
+                 lossless_wait_s: float = LOSSLESS_WAIT_S) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
         self.node = node
@@ -150,11 +135,6 @@ class Recorder:
         self.lost = 0             # written after the writer died
         self.lost_bytes = 0       # unsent frames when it died
         self.error: str | None = None
-        # deferred (a node over Zenoh): write/later only queue the message (its inputs
-        # must not change afterwards); settle_all serialises them when the node waits
-        self._later: list[tuple[Any, tuple[Any, ...]]] | None = [] if deferred else None
-        self._listed = False                 # in UNSETTLED
-        self._since = 0.0                    # when it was listed
         for name, data in (metadata or {}).items():
             self._ctl(K_META, {"name": name, "data": data})
         if announce:
@@ -192,47 +172,9 @@ class Recorder:
                             "encoding": message_encoding})
         return topic
 
-    def later(self, fn: Any, *args: Any) -> None:
-        """``fn(self, *args)``, which writes messages: now, or (deferred) when the node
-        waits, off its control path.  ``args`` must not change after the call."""
-        later = self._later
-        if later is None:
-            fn(self, *args)
-            return
-        if not self._listed:
-            UNSETTLED.append(self)
-            self._listed = True
-            self._since = time.monotonic()
-        later.append((fn, args))
-        if len(later) >= LATER_MAX:
-            self.settle()
-
-    def settle(self, busy: Any = None) -> bool:
-        """Serialise the deferred messages, in the order they were written; with ``busy``
-        (a callable), stop as soon as it is true (a packet is waiting) and keep the rest.
-        True when none is left."""
-        later = self._later
-        if not later:
-            return True
-        self._later = None                   # the writes below go straight to the buffer
-        done = 0
-        try:
-            for fn, args in later:
-                done += 1                    # tried once, even if it raised
-                fn(self, *args)
-                if busy is not None and busy():
-                    break
-        finally:
-            del later[:done]
-            self._later = later
-        return not later
-
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        if self._later is not None:
-            self.later(Recorder.write, topic, log_time_ns, data)
-            return
         if self.error is not None or self._w < 0:   # writer gone or closed: counted only
             self.lost += 1
             return
@@ -302,11 +244,6 @@ class Recorder:
         (metadata ``recorder_dropped``), so a reader knows the file is incomplete."""
         if self._w < 0:
             return
-        self.settle()
-        if self._listed:
-            UNSETTLED.remove(self)
-            self._listed = False
-        self._later = None
         if self.dropped:
             self._ctl(K_META, {"name": DROPPED_META, "data": {"messages": str(self.dropped)}})
         self._ctl(K_END, {})            # the writer knows the node ended, not died
@@ -342,27 +279,6 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# the deferred recorders holding messages: settle_all serialises theirs
-UNSETTLED: list[Recorder] = []
-
-
-def settle_due() -> bool:
-    """Whether the deferred recorders hold a batch worth serialising now."""
-    if not UNSETTLED:
-        return False
-    first = UNSETTLED[0]
-    return len(first._later or ()) >= SETTLE_AT or time.monotonic() - first._since >= SETTLE_S
-
-
-def settle_all(busy: Any = None) -> None:
-    """A node about to wait: every deferred recorder's messages serialised (``busy``: stop
-    once it is true, e.g. a packet has arrived, and go on at the next wait)."""
-    while UNSETTLED:
-        if not UNSETTLED[0].settle(busy):
-            return
-        UNSETTLED.pop(0)._listed = False
 
 
 _UNPACK_MSG = struct.Struct("<HqI").unpack_from
@@ -559,8 +475,8 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
         sink.writer.write_metadata(UNFINISHED_META, {"reason": (
             "the node stopped without ending its recording (killed, or its process died "
             "before its clean-up ran): what "
-            f"it had not yet handed to the writer (about {FLUSH_EVERY_S + SETTLE_S:g} s, or a "
-            "backlog it was dropping from) is missing")})
+            f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a backlog "
+            "it was dropping from) is missing")})
     sink.writer.close()
     return 0
 

@@ -37,7 +37,6 @@ import zenoh
 from cloudwing.common.errors import ConfigError, StartFailure
 from cloudwing.common.packets import MAX_PACKET_BYTES
 from cloudwing.common.pki import TlsFiles
-from cloudwing.common.recorder import UNSETTLED, settle_all, settle_due
 
 ROOT = "cloudwing"
 _TX = {"sensor": "uav/tx/sensors", "control": "cloud/tx/control", "ack": "uav/tx/ack"}
@@ -568,13 +567,6 @@ class ZenohNode:
         return alive
 
     def get(self, timeout_s: float) -> Arrival | None:
-        """The next arrival, waiting up to ``timeout_s``; a wait with nothing queued first
-        serialises a batch of deferred recordings (``common/recorder.py``), until a packet
-        comes."""
-        if timeout_s > 0.0 and UNSETTLED and self.inbox.empty() and settle_due():
-            end = time.monotonic() + timeout_s
-            settle_all(self.inbox.qsize)
-            timeout_s = end - time.monotonic()
         try:
             item = self.inbox.get(timeout=max(0.0, timeout_s))
         except queue.Empty:

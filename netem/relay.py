@@ -217,22 +217,16 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -
         else:
             lane.pubs[e.channel].put(e.data)
             now.append(e)
-    if rec is not None:
+    if rec is not None:           # the file's order stays in, decisions, out
         t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
-        rec.later(_record, ch, t_log, item.data, decisions, now)
+        rec.write(f"/relay/in/{ch}", t_log, item.data)
+        for d in decisions:
+            rec.write("/relay/decisions", t_log, d.as_dict())
+        for e in now:
+            rec.write(f"/relay/out/{e.channel}", t_log, e.data)
     return seq
-
-
-def _record(rec: Any, ch: str, t_log: int, data: bytes, decisions: list[Any],
-            now: list[Any]) -> None:
-    """One packet's records, in the file's order: in, decisions, out."""
-    rec.write(f"/relay/in/{ch}", t_log, data)
-    for d in decisions:
-        rec.write("/relay/decisions", t_log, d.as_dict())
-    for e in now:
-        rec.write(f"/relay/out/{e.channel}", t_log, e.data)
 
 
 def _control(core: RelayCore, query: Any, s: RelayNodeSettings,

@@ -402,49 +402,6 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
 
 
-def test_a_deferred_recorder_writes_when_its_node_waits_in_order_and_bounded(tmp_path):
-    """Deferred (a node over Zenoh): nothing is serialised where it is written; a wait
-    (settle_all, as ZenohNode.get calls it) writes it in order, stopping when a packet has
-    come (``busy``); a node that never waits is bounded by LATER_MAX; the end writes the
-    rest.  The file holds every message in the order it was written."""
-    from cloudwing.common import recorder as r
-
-    rec = r.Recorder(tmp_path / "d.mcap", "t", announce=False, deferred=True)
-    rec.signal("/x", {"type": "object"})
-
-    def two(rec: r.Recorder, k: int) -> None:
-        rec.write("/x", k, {"tick": k, "part": 0})
-        rec.write("/x", k, {"tick": k, "part": 1})
-
-    for k in range(10):
-        rec.write("/x", k, {"tick": k, "part": -1})
-        rec.later(two, k)
-    assert rec.written == 0 and r.UNSETTLED == [rec]
-    rec._since = time.monotonic() + 3600           # a batch is due by its size or its age
-    assert not r.settle_due()
-    rec._since = time.monotonic() - r.SETTLE_S
-    assert r.settle_due()
-    calls = [0]
-
-    def busy() -> bool:                 # a packet comes after the 5th entry
-        calls[0] += 1
-        return calls[0] >= 5
-    r.settle_all(busy)
-    assert rec.written == 7 and r.UNSETTLED == [rec]   # 3 writes + 2 of two(): 7 messages
-    r.settle_all()
-    assert rec.written == 30 and r.UNSETTLED == []
-    for k in range(10, 10 + r.LATER_MAX + 5):      # never a wait: serialised at the cap
-        rec.write("/x", k, {"tick": k, "part": -1})
-    assert rec.written == 30 + r.LATER_MAX
-    rec.close()
-    assert rec.written == 30 + r.LATER_MAX + 5 and r.UNSETTLED == []
-    got = [(m["tick"], m["part"]) for t, _, _, d, _ in iter_file(tmp_path / "d.mcap")
-           if t == "/x" for m in [json.loads(d)]]
-    want = [(k, p) for k in range(10) for p in (-1, 0, 1)] + [
-        (k, -1) for k in range(10, 10 + r.LATER_MAX + 5)]
-    assert got == want
-
-
 def test_the_writer_naps_only_while_its_pipe_is_not_full():
     """The writer naps after a read so the pipe gathers (fewer wake-ups), but not after a
     read as large as the pipe: it then reads again at once, so a fleet's rate (a 50-UAV

@@ -293,9 +293,9 @@ class UavNode:
         pub_a.put(raw)
         h_ref = self.href(k)
         if rec is not None:
-            rec.later(telemetry.write_tick, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
-                      self.Ts, telemetry.UavAt.of(uav), raw, ack.acked_tick, h_ref, on_time,
-                      latency, self.sc.view)
+            telemetry.write_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
+                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
+                                 self.sc.view)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         if self.diverged(k):          # x(k), as the in-process loop checks it

@@ -4,10 +4,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 from cloudwing.common import wellknown
 from cloudwing.common.channels import INPUTS, MEAS, STATE
@@ -20,28 +17,6 @@ from cloudwing.uav_node.frontend import UavFrontEnd
 from cloudwing.uav_node.plant import SERVO0
 
 
-@dataclass(frozen=True, slots=True)
-class BaAt:
-    tick: int
-    index: int
-
-
-@dataclass(frozen=True, slots=True)
-class UavAt:
-    """What ``write_tick`` reads of the front-end, as it was after ``act`` of a tick: a
-    deferred recording (``Recorder.later``) writes it after the plant has moved on."""
-    x: np.ndarray
-    y: np.ndarray
-    u_a: np.ndarray
-    ba: BaAt
-    safe_mode: bool
-
-    @classmethod
-    def of(cls, uav: UavFrontEnd) -> UavAt:
-        return cls(uav.x.copy(), uav.y.copy(), uav.u_a.copy(),
-                   BaAt(int(uav.ba.tick), int(uav.ba.index)), bool(uav.safe_mode))
-
-
 def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time: bool,
                 latency_us: float) -> None:
     x, u, y = uav.x, uav.u_a, uav.y
@@ -50,7 +25,7 @@ def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time
                        x[SERVO0], latency_us))
 
 
-def truth(k: int, Ts: float, uav: UavFrontEnd | UavAt, h_ref: float) -> dict[str, Any]:
+def truth(k: int, Ts: float, uav: UavFrontEnd, h_ref: float) -> dict[str, Any]:
     x = uav.x.tolist()
     return {"tick": k, "t_s": k * Ts, "state": dict(zip(STATE, x, strict=True)),
             "h_m": -x[D], "h_ref_m": h_ref, "airspeed_m_s": float(uav.y[Y_VA])}
@@ -60,7 +35,7 @@ def sensors(k: int, y: Any) -> dict[str, Any]:
     return {"tick": k, "y": dict(zip(MEAS, y.tolist(), strict=True))}
 
 
-def actuators(k: int, uav: UavFrontEnd | UavAt, acked: int, on_time: bool,
+def actuators(k: int, uav: UavFrontEnd, acked: int, on_time: bool,
               latency_us: float) -> dict[str, Any]:
     out = {"tick": k, "u_a": dict(zip(INPUTS, uav.u_a.tolist(), strict=True)),
            "ba_tick": int(uav.ba.tick), "ba_index": int(uav.ba.index), "acked_tick": acked,
@@ -70,8 +45,8 @@ def actuators(k: int, uav: UavFrontEnd | UavAt, acked: int, on_time: bool,
     return out
 
 
-def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd | UavAt,
-               ack_raw: bytes, acked: int, h_ref: float, on_time: bool, latency_us: float,
+def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
+               acked: int, h_ref: float, on_time: bool, latency_us: float,
                view: ViewSettings | None = None) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``); every
     ``view.every_ticks`` ticks the aircraft on the map and in 3D (well-known schemas)."""

@@ -115,7 +115,7 @@ def recorder_for(args: Any, node: str, sc: Scenario, profile: Profile, timing: s
         rec = Recorder(path, node, metadata=run_metadata(sc, profile, node, timing,
                                                          sc.network.seed, uav_id, origin),
                        time_origin_ns=origin, lossless=timing != "realtime",
-                       compression=compression, deferred=True)
+                       compression=compression)
         rec.made = [*made, *([path] if fresh else [])]   # for discard_unflown
     from cloudwing.common.channels import register
 
