@@ -1093,7 +1093,16 @@ class CloudNode:
                 self._finished(f, left)
             while not self.stop.set and left:
                 now = time.monotonic_ns()
-                while wake and wake[0][0] <= now:   # waits that have run out
+                if wake and wake[0][0] <= now:      # waits that have run out, but first
+                    # what has arrived meanwhile: a packet that came while this process
+                    # flew its other UAVs resolves its tick, rather than being judged
+                    # late at a deadline it met
+                    item = self.node.get(0.0)
+                    if quiet_since is not None and item is not None:
+                        quiet_since = self._silent(quiet_since, item, now)
+                    self._take(item, wake, left)
+                    now = time.monotonic_ns()
+                while wake and wake[0][0] <= now:
                     at, uid = heapq.heappop(wake)
                     f = flights[uid]
                     if at == f.scheduled:
@@ -1106,27 +1115,8 @@ class CloudNode:
                 item = self.node.get(timeout)
                 if quiet_since is not None:
                     quiet_since = self._silent(quiet_since, item, now)
-                if item is None:
-                    continue
-                # everything that has arrived, then each flight it touched once: a burst
-                # (a tick of a fleet) is decoded in a row and flown in a row, which keeps
-                # each loop's code and data in the caches
-                touched: dict[str, CloudFlight] = {}
-                taken = 0
-                while item is not None:
-                    if item.tag == "trunk":
-                        taken += self._unpack_trunk(item, touched)
-                    else:
-                        uid, ch = item.tag
-                        f = touched[uid] = flights[uid]
-                        f.pump(ch, item)
-                        taken += 1
-                    item = self.node.get(0.0) if taken < DRAIN else None
-                for f in touched.values():
-                    self._schedule(f, f.advance(time.monotonic_ns()), wake)
-                    self._finished(f, left)
-                if self.trunk is not None:
-                    self.trunk.flush()
+                if item is not None:
+                    self._take(item, wake, left)
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
@@ -1138,6 +1128,27 @@ class CloudNode:
         if out and cpu0 is not None:     # the process's CPU while serving (bench/ per UAV-tick)
             out[0]["process_cpu_s"] = time.process_time() - cpu0
         return out
+
+    def _take(self, item: Arrival | None, wake: list[tuple[int, str]], left: set[str]) -> None:
+        """Everything that has arrived (from ``item`` on, at most DRAIN), then each flight
+        it touched once: a burst (a tick of a fleet) is decoded in a row and flown in a
+        row, which keeps each loop's code and data in the caches."""
+        touched: dict[str, CloudFlight] = {}
+        taken = 0
+        while item is not None:
+            if item.tag == "trunk":
+                taken += self._unpack_trunk(item, touched)
+            else:
+                uid, ch = item.tag
+                f = touched[uid] = self.flights[uid]
+                f.pump(ch, item)
+                taken += 1
+            item = self.node.get(0.0) if taken < DRAIN else None
+        for f in touched.values():
+            self._schedule(f, f.advance(time.monotonic_ns()), wake)
+            self._finished(f, left)
+        if touched and self.trunk is not None:
+            self.trunk.flush()
 
     def _silent(self, since: int, item: Arrival | None, now: int) -> int | None:
         """Until the first packet: once a UAV, its relay and its commanding Cloud have all
