@@ -1101,6 +1101,8 @@ class CloudNode:
                     if quiet_since is not None and item is not None:
                         quiet_since = self._silent(quiet_since, item, now)
                     self._take(item, wake, left)
+                    if self.stop.set or not left:
+                        break
                     now = time.monotonic_ns()
                 while wake and wake[0][0] <= now:
                     at, uid = heapq.heappop(wake)

@@ -68,4 +68,4 @@ def test_a_packet_that_has_arrived_is_taken_before_its_flights_deadline_is_judge
     node.run()
     # before the loop: the flight's first advance (which set the deadline that ran out)
     assert log[0] == ("advance", "uav1")
-    assert log[1:3] == [("pump", "uav1"), ("advance", "uav1")], log
+    assert log[1:] == [("pump", "uav1"), ("advance", "uav1")], log   # and stopped at once
