@@ -1091,20 +1091,23 @@ class CloudNode:
             for f in flights.values():
                 self._schedule(f, f.advance(time.monotonic_ns()), wake)
                 self._finished(f, left)
+            if self.trunk is not None:
+                self.trunk.flush()
             while not self.stop.set and left:
+                # what has arrived first (without waiting once a wait has run out): a packet
+                # that came while this process flew its other UAVs resolves its tick,
+                # rather than being judged late at a deadline it met
                 now = time.monotonic_ns()
-                if wake and wake[0][0] <= now:      # waits that have run out, but first
-                    # what has arrived meanwhile: a packet that came while this process
-                    # flew its other UAVs resolves its tick, rather than being judged
-                    # late at a deadline it met
-                    item = self.node.get(0.0)
-                    if quiet_since is not None and item is not None:
-                        quiet_since = self._silent(quiet_since, item, now)
+                timeout = 0.2 if not wake else max(0.0, min(0.2, (wake[0][0] - now) / 1e9))
+                item = self.node.get(timeout)
+                if quiet_since is not None:
+                    quiet_since = self._silent(quiet_since, item, now)
+                if item is not None:
                     self._take(item, wake, left)
                     if self.stop.set or not left:
                         break
-                    now = time.monotonic_ns()
-                while wake and wake[0][0] <= now:
+                now = time.monotonic_ns()
+                while wake and wake[0][0] <= now:   # then the waits that have run out
                     at, uid = heapq.heappop(wake)
                     f = flights[uid]
                     if at == f.scheduled:
@@ -1113,12 +1116,6 @@ class CloudNode:
                         self._finished(f, left)
                 if self.trunk is not None:
                     self.trunk.flush()
-                timeout = 0.2 if not wake else min(0.2, (wake[0][0] - now) / 1e9)
-                item = self.node.get(timeout)
-                if quiet_since is not None:
-                    quiet_since = self._silent(quiet_since, item, now)
-                if item is not None:
-                    self._take(item, wake, left)
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
