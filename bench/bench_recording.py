@@ -39,9 +39,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def flight(tree: Path, record: bool, duration_s: float, rt_priority: int = 0
-           ) -> tuple[float, int]:
-    """(UAV's flight-loop wall s, MCAP bytes) of one flight of ``tree``'s package, flown by
-    this checkout's ``bench.common.fly_nodes`` under that checkout's interpreter."""
+           ) -> tuple[float, int, float]:
+    """(UAV's flight-loop wall s, MCAP bytes, the whole run's wall s) of one flight of
+    ``tree``'s package, flown by this checkout's ``bench.common.fly_nodes`` under that
+    checkout's interpreter.  The whole run is from the nodes' start to the last one's exit,
+    its recordings finished (a writer's work after the flight, such as the JSON signals
+    it makes from the packed frames, is in it)."""
     py = tree / ".venv" / "bin" / "python" if tree != ROOT else Path(sys.executable)
     rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
     out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
@@ -49,15 +52,16 @@ def flight(tree: Path, record: bool, duration_s: float, rt_priority: int = 0
                          cwd=ROOT, capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         raise SystemExit(f"{tree}: flight failed:\n{out.stderr[-2000:]}")
-    wall, size = json.loads(out.stdout.strip().splitlines()[-1])
-    return wall, size
+    wall, size, run_s = json.loads(out.stdout.strip().splitlines()[-1])
+    return wall, size, run_s
 
 
 def _one_flight(record: str, duration_s: str, rt_priority: int) -> None:
     argv = ["--loss-rate", "0.3", "--duration-s", duration_s,
             *(["--rt-priority", str(rt_priority)] if rt_priority else [])]
+    t0 = time.monotonic()
     res = fly_nodes(argv if record == "1" else [*argv, "--no-record"], "lockstep")
-    print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"]]))
+    print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"], time.monotonic() - t0]))
 
 
 def writer_drops(mb_s: float, seconds: float, out: Path) -> tuple[int, int]:
@@ -116,13 +120,17 @@ def main(argv: list[str] | None = None) -> int:
         if not (a.against / ".venv" / "bin" / "python").exists():
             ap.error(f"--against {a.against}: no .venv/bin/python there (see --help)")
         trees[str(a.against)] = a.against.resolve()
-    runs: dict[str, dict[str, list]] = {t: {"off": [], "on": [], "size": []} for t in trees}
+    runs: dict[str, dict[str, list]] = {t: {"off": [], "on": [], "size": [], "run_off": [],
+                                            "run_on": []} for t in trees}
     for i in range(a.repeats):          # interleaved, so machine drift hits all alike
         for name, tree in trees.items():
-            runs[name]["off"].append(flight(tree, False, a.duration_s, a.rt_priority)[0])
-            w, s = flight(tree, True, a.duration_s, a.rt_priority)
+            w, _, run_s = flight(tree, False, a.duration_s, a.rt_priority)
+            runs[name]["off"].append(w)
+            runs[name]["run_off"].append(run_s)
+            w, s, run_s = flight(tree, True, a.duration_s, a.rt_priority)
             runs[name]["on"].append(w)
             runs[name]["size"].append(s)
+            runs[name]["run_on"].append(run_s)
         print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
     d = a.duration_s
     for name, r in runs.items():
@@ -133,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {off:.2f} s ({d / off:.1f}x), with recording {on:.2f} s "
               f"({d / on:.1f}x); recording costs {100 * (on / off - 1):+.1f} % (medians), "
               f"{100 * (paired - 1):+.1f} % (paired), goal <= 10 %")
+        r_off, r_on = statistics.median(r["run_off"]), statistics.median(r["run_on"])
+        print(f"{name}: the whole run (nodes' start to exit, recordings finished): without "
+              f"recording {r_off:.2f} s, with {r_on:.2f} s ({r_on - r_off:+.2f} s, medians)")
         print(f"{name}: MCAP per flight-minute (uav + cloud + relay): "
               f"{statistics.median(r['size']) / 1e6 * 60 / d:.2f} MB")
     return 0

@@ -654,7 +654,7 @@ class CloudFlight:
         bt = cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
         self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
         if self.rec is not None:
-            self.rec.write("/cloud/bc", t_ns, telemetry.bc(bt))
+            telemetry.write_bc(self.rec, t_ns, bt)
         self.pending = None
         self.k += 1
         self.ticks_done += 1

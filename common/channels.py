@@ -33,6 +33,9 @@ RAW: dict[str, tuple[str, str, str]] = {
        for c, dst in (("sensor", "cloud/rx/sensors"), ("control", "uav/rx/control"),
                       ("ack", "cloud/rx/ack"))},
 }
+# the relay's topics of a channel, by the channel's name (sensor, control, ack)
+RELAY_IN = {c: f"/relay/in/{c}" for c in ("sensor", "control", "ack")}
+RELAY_OUT = {c: f"/relay/out/{c}" for c in ("sensor", "control", "ack")}
 
 
 # Every schema keeps to what Foxglove's JSON Schema reader understands (parseJsonSchema of
@@ -133,6 +136,12 @@ SIGNALS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+# the signals a node hands its recorder packed, whose JSON messages the writer makes when
+# the recording ends (common/signals.py: its kinds make exactly these, tested)
+PACKED = ("/uav/truth", "/uav/sensors", "/uav/actuators", "/cloud/estimate",
+          "/cloud/references", "/cloud/mpc", "/cloud/bc", "/relay/decisions")
+
+
 # topic -> (recorded by, well-known schema, what it carries); protobuf (common/wellknown.py)
 WELL_KNOWN: dict[str, tuple[str, str, str]] = {
     "/uav/location": ("uav", "foxglove.LocationFix", "the aircraft on a map: latitude and "
@@ -203,7 +212,18 @@ def markdown() -> str:
               "| topic | node | schema | carries |", "|---|---|---|---|"]
     for t, (node, schema_name, what) in WELL_KNOWN.items():
         lines.append(f"| `{t}` | {node} | `{schema_name}` | {what} |")
-    lines += ["", "## Signals (message encoding `json`, schema encoding `jsonschema`)", ""]
+    lines += ["", "## Signals (message encoding `json`, schema encoding `jsonschema`)", "",
+              "A node hands its recorder the numbers of "
+              + ", ".join(f"`{t}`" for t in PACKED)
+              + " as one packed frame per step of its tick (`common/signals.py`): its writer "
+              "process files each frame at once on `/cloudwing/packed` (message encoding "
+              "`cloudwing.packed`, no schema: a kind byte, then the layout of "
+              "`common/signals.py`) and makes these JSON messages from the frames when the "
+              "recording ends, at the frames' log times (so in the file they come after "
+              "the flight's packets). A file whose writer was killed holds the frames of its "
+              "complete chunks and none of these messages: `cloudwing report` and `replay` "
+              "(`common.recorder.iter_file`) make them from the frames; Foxglove shows its "
+              "packets, logs, map and 3D but not these plots.", ""]
     for t, (node, schema) in SIGNALS.items():
         lines.append(f"### `{t}` ({node})")
         lines.append("")

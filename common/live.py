@@ -22,6 +22,7 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
+from cloudwing.common.signals import expand
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765
@@ -119,6 +120,21 @@ class Tee:
         if self.rec is not None:
             self.rec.write(topic, log_time_ns, data)
         self.live.write(topic, log_time_ns, data)
+
+    def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
+                   tuple, packed: tuple[int, bytes, int] | None = None) -> None:
+        """As the recorder's; the view gets a packed frame's signals now, made here."""
+        for topic, data in msgs:
+            self.write(topic, log_time_ns, data)
+        if packed:
+            kind, payload, messages = packed
+            self.write_packed(kind, log_time_ns, payload, messages)
+
+    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
+        if self.rec is not None:
+            self.rec.write_packed(kind, log_time_ns, payload, messages)
+        for topic, m in expand(kind, payload):
+            self.live.write(topic, log_time_ns, orjson.dumps(m, option=_ORJ))
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:

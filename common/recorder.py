@@ -14,6 +14,14 @@ is foxglove-sdk's compiled MCAP writer, scheduled SCHED_IDLE and reading its pip
 times a second (issue #13: on two cores every microsecond it runs is taken from a
 lockstep flight's critical path).
 
+A tick's JSON signals go as one packed frame (``write_packed``, or with the tick's packets
+in ``write_many``: the numbers they are made of, :mod:`common.signals`).  The writer files
+each frame at once on ``/cloudwing/packed`` and makes its messages when the recording ends:
+the same bytes at the same log times as if the node had written each, without the node
+building and serialising the dicts on its loop, nor the writer while the flight runs.  A
+file whose writer was killed holds the frames of its complete chunks, and ``iter_file``
+makes their signals.
+
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
 Foxglove and other MCAP viewers plot.  Log times are integer nanoseconds (virtual time
@@ -40,11 +48,12 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 
 from cloudwing.common.errors import CloudwingError
+from cloudwing.common.signals import PACKED_TOPICS, TOPICS, PackedError, expand
 
 PROFILE_KEY = "cloudwing"
-_MSG = struct.Struct("<BHqI")        # kind 3, channel id, log time, length
+_MSG = struct.Struct("<BHqI")        # kind 3 (7), channel id (packed kind), log time, length
 _CTL = struct.Struct("<BI")          # kind 1/2/4, length of a JSON body
-K_RAW, K_JSON, K_MSG, K_META, K_TYPED, K_END = 1, 2, 3, 4, 5, 6
+K_RAW, K_JSON, K_MSG, K_META, K_TYPED, K_END, K_PACKED = 1, 2, 3, 4, 5, 6, 7
 FLUSH_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.2
 NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 MiB of pipe)
@@ -64,7 +73,13 @@ DROPPED_META = "recorder_dropped"     # metadata of a file with messages dropped
 # died (SIGKILL, or its interpreter died before its clean-up: a Python exception still
 # ends the recording), and what it had not yet handed over is missing (its drops too)
 UNFINISHED_META = "recorder_unfinished"
+# metadata the writer adds when it could not read some packed frames (a node's bug): each
+# such frame's signals are left out whole, and the rest of the flight is recorded
+BAD_FRAMES_META = "recorder_bad_frames"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
+_BYTES = (bytes, bytearray)
+_PACK_MSG = _MSG.pack
+_dumps = orjson.dumps
 
 
 def writable(path: Path, what: str) -> None:
@@ -126,10 +141,12 @@ class Recorder:
         os.close(r)
         os.set_blocking(w, False)
         self._w = w
+        self._open = True         # False once the writer is gone or the input has ended
         self._buf = bytearray()
         self._last = time.monotonic()
         self._full = False
         self._ids: dict[str, int] = {}
+        self._packed_ok: set[int] = set()    # packed kinds whose topics are all declared
         self.written = 0
         self.dropped = 0          # refused: the writer could not keep up
         self.lost = 0             # written after the writer died
@@ -175,25 +192,76 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        if self.error is not None or self._w < 0:   # writer gone or closed: counted only
+        if not self._open:                # writer gone or input ended: counted only
             self.lost += 1
             return
-        buf = self._buf
-        if len(buf) >= MAX_PENDING and not (self.lossless and self._catch_up()):
-            if self.error is not None:    # the writer died meanwhile
-                self.lost += 1
-            else:                         # refuse whole messages (never a frame's tail:
-                self.dropped += 1         # the stream stays framed)
+        if len(self._buf) >= MAX_PENDING and self._refuse(1):
             return
-        if not isinstance(data, bytes | bytearray):
-            data = orjson.dumps(data, option=_ORJ)
-        buf += _MSG.pack(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
+        if not isinstance(data, _BYTES):
+            data = _dumps(data, option=_ORJ)
+        buf = self._buf
+        buf += _PACK_MSG(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
         buf += data
         self.written += 1
-        # a full pipe (the writer is napping) is tried again after RETRY_S, not on every
-        # message
+        self._due()
+
+    def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
+                   tuple, packed: tuple[int, bytes, int] | None = None) -> None:
+        """Record several (topic, data) messages of one log time, in their order, and with
+        ``packed`` (kind, payload, messages) a tick's signals (:meth:`write_packed`): what
+        one node records at one step of its tick, in one call (issue #13: each call on a
+        lockstep flight's loop costs several times what it costs in a warm loop)."""
+        n = len(msgs) + (packed[2] if packed else 0)
+        if not self._open:
+            self.lost += n
+            return
+        if len(self._buf) >= MAX_PENDING and self._refuse(n):
+            return
+        buf, ids, t = self._buf, self._ids, log_time_ns + self.time_origin_ns
+        for topic, data in msgs:
+            if not isinstance(data, _BYTES):
+                data = _dumps(data, option=_ORJ)
+            buf += _PACK_MSG(K_MSG, ids[topic], t, len(data))
+            buf += data
+        if packed:
+            kind, payload, _ = packed
+            if kind not in self._packed_ok:
+                self._declared(kind)
+            buf += _PACK_MSG(K_PACKED, kind, t, len(payload))
+            buf += payload
+        self.written += n
+        self._due()
+
+    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
+        """Record a tick's signals as one packed frame (``messages`` of them, all at
+        ``log_time_ns``, :mod:`common.signals`): the writer files the frame, and makes the
+        messages when the recording ends.  As :meth:`write`."""
+        self.write_many(log_time_ns, (), (kind, payload, messages))
+
+    def _declared(self, kind: int) -> None:
+        """The first frame of a kind: every topic it makes must have been declared (a
+        node's bug otherwise, said at once, not by the writer after the flight)."""
+        missing = [t for t in TOPICS[kind] if t not in self._ids]
+        if missing:
+            raise KeyError(f"packed kind {kind} makes undeclared topics {missing}")
+        self._packed_ok.add(kind)
+
+    def _refuse(self, n: int) -> bool:
+        """The backlog is past MAX_PENDING: True when ``n`` new messages are refused
+        (whole: the stream stays framed), False when a lossless recorder caught up."""
+        if self.lossless and self._catch_up():
+            return False
+        if self.error is not None:    # the writer died meanwhile
+            self.lost += n
+        else:
+            self.dropped += n
+        return True
+
+    def _due(self) -> None:
+        """Hand the buffer on when it is large or old enough; a full pipe (the writer is
+        napping) is tried again after RETRY_S, not on every message."""
         since = time.monotonic() - self._last
-        if (len(buf) >= FLUSH_BYTES and (not self._full or since >= RETRY_S)) or \
+        if (len(self._buf) >= FLUSH_BYTES and (not self._full or since >= RETRY_S)) or \
                 since >= FLUSH_EVERY_S:
             self._flush(block=False)
 
@@ -232,6 +300,7 @@ class Recorder:
                     break
         if gone:
             self.error = gone
+            self._open = False
             self.lost_bytes += len(self._buf) - sent
             self._buf.clear()
         else:
@@ -252,6 +321,7 @@ class Recorder:
         finally:
             os.close(self._w)
             self._w = -1
+            self._open = False
             _foreground(self._proc.pid)
 
     def close(self) -> None:
@@ -306,6 +376,14 @@ FIELDS_SCHEMA = {
 # ~1.4 ms of real-time p99 latency (bench.bench_distributed, measured).  Past this much
 # pending, they are decoded at once (a very long flight must not grow the writer).
 FIELDS_PENDING_MAX = 64 * 1024 * 1024
+# The JSON signals of a node's packed frames are made when the recording ends too (issue
+# #13: on two cores a writer that made them while a lockstep flight ran took the same time
+# from it).  The frames themselves are filed at once, so a killed writer's file still holds
+# them (iter_file makes the signals from them).  Past this much pending, they are made at
+# once.
+SIGNALS_PENDING_MAX = 64 * 1024 * 1024
+PACKED_TOPIC = "/cloudwing/packed"
+PACKED_ENCODING = "cloudwing.packed"
 
 
 class _Sink:
@@ -326,6 +404,43 @@ class _Sink:
         self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
                                          writer_options=opts)
         self.ended = False           # the node's end frame came (it did not die)
+        self.topics: dict[str, int] = {}     # topic -> the node's channel id
+        self.ids: dict[int, Any] = {}        # the node's channel id -> its channel
+        self.packed_ch: Any = None           # PACKED_TOPIC, made at its first frame
+        self.signals: list[tuple[int, int, bytes]] = []   # packed frames not yet made
+        self.signals_bytes = 0
+        self.bad_frames = 0          # packed frames it could not read (left out whole)
+        self.bad_first = ""
+
+    def packed(self, kind: int, t_ns: int, payload: bytes) -> None:
+        """A packed frame (common/signals.py): filed at once, as it came, and its
+        messages made when the recording ends (or past SIGNALS_PENDING_MAX)."""
+        if self.packed_ch is None:
+            self.packed_ch = self.channel(PACKED_TOPIC, PACKED_ENCODING, None,
+                                          {"layout": "cloudwing.common.signals, kind byte "
+                                           "first", "made": "when the recording ends"})
+        self.packed_ch.log(bytes((kind,)) + payload, log_time=t_ns)
+        self.signals.append((kind, t_ns, payload))
+        self.signals_bytes += len(payload)
+        if self.signals_bytes > SIGNALS_PENDING_MAX:
+            self.make_signals()
+
+    def make_signals(self) -> None:
+        """The JSON messages of the pending packed frames, each into its channel.  A frame
+        that cannot be read, or that makes a topic the node never declared, is left out
+        whole and counted; the rest of the flight is still recorded."""
+        for kind, t_ns, payload in self.signals:
+            try:
+                out = [(self.ids[self.topics[topic]], _dumps(m, option=_ORJ))
+                       for topic, m in expand(kind, payload)]
+            except (PackedError, KeyError, TypeError) as exc:
+                self.bad_frames += 1
+                self.bad_first = self.bad_first or f"{type(exc).__name__}: {exc}"
+                continue
+            for ch, data in out:
+                ch.log(data, log_time=t_ns)
+        self.signals.clear()
+        self.signals_bytes = 0
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
@@ -357,12 +472,12 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
                   pending: list[tuple[Any, int, bytes]]) -> int:
     """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``ids``: our
     channel id -> its channel; ``fields``: -> its ``/fields`` channel, whose packets are
-    appended to ``pending`` for :func:`_write_fields`.  The node's end frame sets
-    ``sink.ended``."""
+    appended to ``pending`` for :func:`_write_fields`; a packed frame goes to
+    :meth:`_Sink.packed`.  The node's end frame sets ``sink.ended``."""
     pos, n = 0, len(buf)
     while pos < n:
         kind = buf[pos]
-        if kind == K_MSG:
+        if kind == K_MSG or kind == K_PACKED:
             if pos + _MSG.size > n:
                 break
             cid, t_ns, ln = _UNPACK_MSG(buf, pos + 1)
@@ -370,6 +485,10 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
             if end > n:
                 break
             data = buf[pos + _MSG.size:end]
+            if kind == K_PACKED:          # cid: the frame's kind (common/signals.py)
+                sink.packed(cid, t_ns, data)
+                pos = end
+                continue
             ids[cid].log(data, log_time=t_ns)
             fid = fields.get(cid)
             if fid is not None:
@@ -381,25 +500,32 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
         end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
         if end > n:
             break
-        b = json.loads(buf[pos + _CTL.size:end])
-        if kind == K_RAW:
-            ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
-            if b.get("fields", True):
-                fields[b["id"]] = sink.channel(
-                    b["topic"] + FIELDS_SUFFIX, "json",
-                    (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
-        elif kind == K_JSON:
-            ids[b["id"]] = sink.channel(b["topic"], "json", (
-                b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
-        elif kind == K_TYPED:
-            ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
-                b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
-        elif kind == K_META:
-            sink.writer.write_metadata(b["name"], b["data"])
-        elif kind == K_END:
-            sink.ended = True
+        _declare(sink, kind, json.loads(buf[pos + _CTL.size:end]), ids, fields)
         pos = end
     return pos
+
+
+def _declare(sink: _Sink, kind: int, b: dict[str, Any], ids: dict[int, Any],
+             fields: dict[int, Any]) -> None:
+    """A control frame: a channel declared, metadata, or the node's end."""
+    if kind in (K_RAW, K_JSON, K_TYPED):
+        sink.topics[b["topic"]] = b["id"]
+    if kind == K_RAW:
+        ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
+        if b.get("fields", True):
+            fields[b["id"]] = sink.channel(
+                b["topic"] + FIELDS_SUFFIX, "json",
+                (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
+    elif kind == K_JSON:
+        ids[b["id"]] = sink.channel(b["topic"], "json", (
+            b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
+    elif kind == K_TYPED:
+        ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
+            b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
+    elif kind == K_META:
+        sink.writer.write_metadata(b["name"], b["data"])
+    elif kind == K_END:
+        sink.ended = True
 
 
 def _background() -> None:
@@ -443,7 +569,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
     _background()
     sink = _Sink(path, chunk_size, compression)
     sink.writer.write_metadata("recorder", {"node": node})
-    ids: dict[int, Any] = {}
+    ids = sink.ids
     fields: dict[int, Any] = {}
     pending: list[tuple[Any, int, bytes]] = []
     last = time.monotonic()
@@ -470,7 +596,12 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
         if dirty and time.monotonic() - last >= flush_every_s:
             sink.writer.flush()
             dirty, last = False, time.monotonic()
-    _write_fields(pending)                # the flight is over: decode its packets
+    sink.make_signals()                   # the flight is over: its JSON signals,
+    _write_fields(pending)                # and its packets decoded
+    if sink.bad_frames:
+        sink.writer.write_metadata(BAD_FRAMES_META, {
+            "frames": str(sink.bad_frames), "first": sink.bad_first,
+            "reason": "packed frames the writer could not read were left out whole"})
     if not sink.ended:
         sink.writer.write_metadata(UNFINISHED_META, {"reason": (
             "the node stopped without ending its recording (killed, or its process died "
@@ -490,7 +621,9 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
     """(topic, encoding, log_time_ns, data, channel metadata) of every message in a file.
 
     A complete file is read with its index; a truncated one (a killed process) is read
-    record by record up to the last complete chunk.
+    record by record up to the last complete chunk.  The packed frames (PACKED_TOPIC) are
+    not among them: a complete file holds the JSON signals its writer made of them; in a
+    truncated one whose writer was killed before the end, they are made here.
     """
     p = Path(path)
     try:
@@ -512,20 +645,46 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
     if complete:
         with p.open("rb") as fh:
             for _s, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
-                yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
-                    dict(channel.metadata)
+                if channel.topic != PACKED_TOPIC:
+                    yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
+                        dict(channel.metadata)
         return
-    yielded = 0
+    packed = _has_packed(p)   # then the signals come from the frames, whole, not from the
+    yielded = 0               # part the writer may have made before it was killed
     with p.open("rb") as fh:
         reader = NonSeekingReader(fh)
         try:
             for _s, channel, msg in reader.iter_messages(log_time_order=False):
                 yielded += 1
-                yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
-                    dict(channel.metadata)
+                if channel.topic == PACKED_TOPIC:
+                    yield from _made(msg.data, msg.log_time)
+                elif not (packed and channel.topic in PACKED_TOPICS):
+                    yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
+                        dict(channel.metadata)
         except Exception:
             if yielded == 0:
                 raise RecordingError(f"{p}: truncated before its first complete chunk") from None
+
+
+def _has_packed(p: Path) -> bool:
+    """A truncated file holds packed frames (a writer of this version)."""
+    with p.open("rb") as fh:
+        try:
+            for _ in NonSeekingReader(fh).iter_messages(topics=[PACKED_TOPIC]):
+                return True
+        except Exception:
+            pass
+    return False
+
+
+def _made(data: bytes, t_ns: int) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
+    """The JSON signals of one packed frame (none if it cannot be read)."""
+    try:
+        msgs = expand(data[0], data[1:]) if data else []
+    except PackedError:
+        return
+    for topic, m in msgs:
+        yield topic, "json", t_ns, _dumps(m, option=_ORJ), {}
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:

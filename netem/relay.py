@@ -15,10 +15,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from cloudwing.common.channels import RELAY_IN, RELAY_OUT
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
 from cloudwing.common.recorder import Recorder
+from cloudwing.common.signals import DECISIONS, pack_decisions
 from cloudwing.common.transport import (
     Arrival,
     StopFlag,
@@ -188,7 +190,7 @@ def _release(heap: list, lanes: dict[str, Lane]) -> None:
         lane = lanes[uid]
         lane.pubs[ch].put(data)
         if lane.rec is not None:
-            lane.rec.write(f"/relay/out/{ch}", time.time_ns(), data)
+            lane.rec.write(RELAY_OUT[ch], time.time_ns(), data)
 
 
 def _answer(lane: Lane, item: Any, s: RelayNodeSettings) -> None:
@@ -217,15 +219,14 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -
         else:
             lane.pubs[e.channel].put(e.data)
             now.append(e)
-    if rec is not None:           # the file's order stays in, decisions, out
+    if rec is not None:           # in and out; the decisions packed (common/signals.py)
         t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
-        rec.write(f"/relay/in/{ch}", t_log, item.data)
-        for d in decisions:
-            rec.write("/relay/decisions", t_log, d.as_dict())
-        for e in now:
-            rec.write(f"/relay/out/{e.channel}", t_log, e.data)
+        rec.write_many(t_log, [(RELAY_IN[ch], item.data),
+                               *[(RELAY_OUT[e.channel], e.data) for e in now]],
+                       (DECISIONS, pack_decisions(decisions), len(decisions))
+                       if decisions else None)
     return seq
 
 

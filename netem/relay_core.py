@@ -39,16 +39,13 @@ class Emit:
 
 @dataclass(slots=True)
 class Decision:
-    """One relay decision, for the log: which packet, what happened, why."""
+    """One relay decision, for the log (/relay/decisions, common/signals.py): which packet,
+    what happened, why."""
     channel: str
     tick: int
     outcome: str             # delivered, dropped, corrupted, delayed, duplicated, undecodable
     delay_s: float = 0.0
     release_tick: int = -1
-
-    def as_dict(self) -> dict[str, object]:
-        return {"tick": self.tick, "channel": self.channel, "outcome": self.outcome,
-                "delay_s": self.delay_s, "release_tick": self.release_tick}
 
 
 MAX_HELD = 4096          # lockstep: delayed packets held at most (bounded memory) ...

@@ -540,7 +540,7 @@ def test_compression_is_refused_where_nothing_is_recorded_and_offers_what_the_wr
 
 
 def test_replay_reads_a_sequence_as_columns_and_as_the_rows_of_older_recordings():
-    from cloudwing.cloud_node.telemetry import INPUTS
+    from cloudwing.common.channels import INPUTS
     from cloudwing.deploy.runs.replay import _sequence
     seq = np.arange(12.0).reshape(3, 4)
     columns = dict(zip(INPUTS, seq.T.tolist(), strict=True))

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 from cloudwing.cloud_node import telemetry as cloud_telemetry
 from cloudwing.cloud_node.cloud import BcTick, CloudTick
+from cloudwing.common.channels import RELAY_IN, RELAY_OUT
 from cloudwing.common.packets import AckPacket, Codec, ControlPacket, SensorPacket
 from cloudwing.common.recorder import Recorder
 from cloudwing.common.scenario import ViewSettings
+from cloudwing.common.signals import DECISIONS, pack_decisions
 from cloudwing.deploy.inprocess.link import MemoryLink
+from cloudwing.netem.relay_core import Decision
 from cloudwing.uav_node import telemetry as uav_telemetry
 from cloudwing.uav_node.frontend import UavFrontEnd
 
@@ -37,14 +40,12 @@ class RecorderTap:
         before = self._sent.get(channel, 0)
         self._sent[channel] = total
         fate = self.link.last_fate[channel]
-        self.rec.write(f"/relay/in/{channel}", t, raw)
-        self.rec.write("/relay/decisions", t, {"tick": k, "channel": channel,
-                                               "outcome": self.link.last_outcome[channel],
-                                               "delay_s": fate.delay_s, "release_tick": -1})
+        msgs = [(RELAY_IN[channel], raw)]
         if total > before and not fate.lost and not fate.corrupt and fate.delay_s == 0.0:
-            for _ in range(2 if fate.duplicate else 1):
-                self.rec.write(f"/relay/out/{channel}", t, raw)
-                self.rec.write(RX_TOPIC[channel], t, raw)
+            msgs += [(RELAY_OUT[channel], raw), (RX_TOPIC[channel], raw)] * \
+                (2 if fate.duplicate else 1)
+        decision = Decision(channel, k, self.link.last_outcome[channel], fate.delay_s)
+        self.rec.write_many(t, msgs, (DECISIONS, pack_decisions([decision]), 1))
 
     def sensor(self, pkt: SensorPacket) -> None:
         raw = self.encode(pkt)
@@ -65,4 +66,4 @@ class RecorderTap:
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:
-        self.rec.write("/cloud/bc", bt.tick * self.Ts_ns, cloud_telemetry.bc(bt))
+        cloud_telemetry.write_bc(self.rec, bt.tick * self.Ts_ns, bt)

@@ -1,0 +1,256 @@
+"""The packed signals (common/signals.py): what the writer process makes of a node's packed
+tick is exactly what the node recorded itself before it packed them, message for message
+and byte for byte; the real writer files the frames at once and their messages at the
+end, and a file whose writer was killed still gives them (iter_file makes them)."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import orjson
+import pytest
+
+from cloudwing.common import signals
+from cloudwing.common.channels import PACKED, RAW, SIGNALS
+from cloudwing.common.recorder import (
+    BAD_FRAMES_META,
+    PACKED_TOPIC,
+    Recorder,
+    iter_file,
+    read_metadata,
+)
+
+J = orjson.OPT_SERIALIZE_NUMPY
+
+# The messages the nodes wrote before they packed them (the code of b711312, its own
+# telemetry functions, on the inputs of _inputs()).
+GOLDEN = {
+    "truth": b'{"tick":42,"t_s":0.84,"state":{"u_m_s":-0.5,"v_m_s":-0.4,"w_m_s":-0.3,"p_rad_s":-0.0,"q_rad_s":-0.09999999999999998,"r_rad_s":0.0,"phi_rad":0.10000000000000009,"theta_rad":0.20000000000000007,"psi_rad":0.30000000000000004,"north_m":0.4,"east_m":0.5,"down_m":0.6000000000000001,"omega_prop_rad_s":0.7000000000000002,"elevator_rad":0.8,"aileron_rad":0.9000000000000001,"rudder_rad":1.0},"h_m":-0.6000000000000001,"h_ref_m":110.0,"airspeed_m_s":2.4408482142857144}',  # noqa: E501
+    "sensors": b'{"tick":42,"y":{"p_rad_s":0.14285714285714285,"q_rad_s":0.21428571428571427,"r_rad_s":0.32142857142857145,"phi_rad":0.48214285714285715,"theta_rad":0.7232142857142857,"psi_rad":1.0848214285714286,"h_m":1.6272321428571428,"airspeed_m_s":2.4408482142857144,"alpha_rad":3.6612723214285716,"beta_rad":null,"v_m_s":8.237862723214286}}',  # noqa: E501
+    "actuators": b'{"tick":42,"u_a":{"elevator_rad":0.25,"aileron_rad":-0.125,"rudder_rad":1e-300,"throttle_nd":0.5},"ba_tick":41,"ba_index":2,"acked_tick":41,"ack":0,"on_time":1,"safe_mode":true,"latency_us":812.25}',  # noqa: E501
+    "actuators_late": b'{"tick":42,"u_a":{"elevator_rad":0.25,"aileron_rad":-0.125,"rudder_rad":1e-300,"throttle_nd":0.5},"ba_tick":41,"ba_index":2,"acked_tick":-1,"ack":0,"on_time":0,"safe_mode":true}',  # noqa: E501
+    "estimate": b'{"tick":42,"mu":1,"x_lon":{"w_m_s":-3.0,"q_rad_s":-2.875,"theta_rad":-2.75,"z_down_m":-2.625},"x_lat":{"v_m_s":-0.5,"p_rad_s":-0.375,"r_rad_s":-0.25,"phi_rad":-0.125},"P_lon_diag":[-2.5,-1.875,-1.25,-0.625],"P_lat_diag":[0.0,0.625,1.25,1.875],"h_hat_m":99.5,"psi_hat_rad":3.25}',  # noqa: E501
+    "references": b'{"tick":42,"h_ref_m":110.0,"theta_ref_rad":0.0625,"phi_ref_rad":-0.03125}',
+    "mpc": b'{"tick":42,"controller":"mpc","sequence":{"elevator_rad":[0.0,1.3333333333333333,2.6666666666666665],"aileron_rad":[0.3333333333333333,1.6666666666666667,3.0],"rudder_rad":[0.6666666666666666,2.0,3.3333333333333335],"throttle_nd":[1.0,2.3333333333333335,3.6666666666666665]},"status":"solved_closed_form","solve_us":17.5}',  # noqa: E501
+    "bc": b'{"tick":42,"acked_tick":41,"ack":0,"bc_tick":40,"bc_index":2,"u_kf":{"elevator_rad":0.25,"aileron_rad":-0.125,"rudder_rad":1e-300,"throttle_nd":0.5}}',  # noqa: E501
+    "decision": b'{"tick":9,"channel":"control","outcome":"delayed","delay_s":0.045,"release_tick":11}',  # noqa: E501
+}
+
+
+class Capture:
+    """A recorder that keeps what the node hands it (for the node-side calls alone)."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, int, bytes, int]] = []
+        self.plain: list[tuple[str, int, object]] = []
+
+    def write_packed(self, kind: int, t: int, payload: bytes, messages: int) -> None:
+        self.frames.append((kind, t, payload, messages))
+
+    def write_many(self, t: int, msgs, packed=None) -> None:
+        self.plain += [(topic, t, data) for topic, data in msgs]
+        if packed:
+            self.write_packed(packed[0], t, packed[1], packed[2])
+
+
+def _bytes(msgs: list[tuple[str, object]]) -> list[tuple[str, bytes]]:
+    return [(t, m if isinstance(m, bytes) else orjson.dumps(m, option=J)) for t, m in msgs]
+
+
+def _expanded(cap: Capture) -> list[tuple[str, bytes]]:
+    out = []
+    for kind, _, payload, messages in cap.frames:
+        msgs = _bytes(signals.expand(kind, payload))
+        assert len(msgs) == messages          # the node counts what the writer makes
+        out += msgs
+    return out
+
+
+def _uav():
+    x = np.array([0.1 * i - 0.5 for i in range(16)])
+    x[3] = -0.0
+    y = np.array([1.5 ** i / 7 for i in range(11)])
+    y[9] = float("nan")
+    u = np.array([0.25, -0.125, 1e-300, 0.5])
+    return types.SimpleNamespace(x=x, y=y, u_a=u, safe_mode=np.bool_(True),
+                                 ba=types.SimpleNamespace(tick=np.int64(41), index=np.int64(2)))
+
+
+@pytest.mark.parametrize("acked,on_time,latency,want", [
+    (41, True, 812.25, "actuators"), (-1, False, float("nan"), "actuators_late")])
+def test_the_uavs_packed_tick_is_what_it_recorded_before(acked, on_time, latency, want):
+    from cloudwing.uav_node.telemetry import write_tick
+
+    cap = Capture()
+    write_tick(cap, 840_000_000, 42, 0.02, _uav(), b"ack-bytes", acked, 110.0, on_time,
+               latency)
+    assert cap.plain == [("/uav/tx/ack", 840_000_000, b"ack-bytes")]
+    assert _expanded(cap) == [("/uav/truth", GOLDEN["truth"]),
+                              ("/uav/sensors", GOLDEN["sensors"]),
+                              ("/uav/actuators", GOLDEN[want])]
+    assert cap.frames[0][1] == 840_000_000
+
+
+@pytest.mark.parametrize("raw", [b"\x02control", None])
+def test_the_clouds_packed_ticks_are_what_it_recorded_before(raw):
+    from cloudwing.cloud_node.cloud import BcTick, CloudTick
+    from cloudwing.cloud_node.telemetry import write_bc, write_control
+
+    s = np.arange(52, dtype=float) / 8 - 3
+    seq = np.arange(12, dtype=float).reshape(3, 4) / 3
+    ct = CloudTick(42, 1, seq, 110.0, 99.5, 0.0625, -0.03125, 3.25, s, "solved_closed_form")
+    cap = Capture()
+    write_control(cap, 7, ct, "mpc", 17.5, raw)
+    write_bc(cap, 7, BcTick(42, 41, 0, 40, 2, np.array([0.25, -0.125, 1e-300, 0.5]), s))
+    assert cap.plain == ([("/cloud/tx/control", 7, raw)] if raw else [])
+    assert _expanded(cap) == [("/cloud/estimate", GOLDEN["estimate"]),
+                              ("/cloud/references", GOLDEN["references"]),
+                              ("/cloud/mpc", GOLDEN["mpc"]), ("/cloud/bc", GOLDEN["bc"])]
+
+
+def test_the_estimate_packs_the_cloud_ticks_own_views():
+    from cloudwing.cloud_node.cloud import CloudTick
+    from cloudwing.cloud_node.telemetry import _EST
+
+    s = np.random.default_rng(1).normal(size=52)
+    ct = CloudTick(0, 1, np.zeros((1, 4)), 0.0, 0.0, 0.0, 0.0, 0.0, s, "")
+    assert np.array_equal(s[_EST], np.concatenate([ct.x_lon, ct.x_lat, ct.P_lon_diag,
+                                                   ct.P_lat_diag]))
+    assert len(_EST) == signals.N_EST
+
+
+def test_the_relays_packed_decisions_are_what_it_recorded_before():
+    from cloudwing.netem.relay_core import Decision
+
+    b = signals.pack_decisions([Decision("control", 9, "delayed", 0.045, 11),
+                                Decision("ack", -1, "undecodable")])
+    assert _bytes(signals.expand(signals.DECISIONS, b)) == [
+        ("/relay/decisions", GOLDEN["decision"]),
+        ("/relay/decisions", b'{"tick":-1,"channel":"ack","outcome":"undecodable",'
+                             b'"delay_s":0.0,"release_tick":-1}')]
+
+
+def test_packing_refuses_a_wrong_type_or_size_and_expanding_a_bad_frame():
+    from cloudwing.netem.relay_core import Decision
+
+    with pytest.raises(ValueError, match="needs 16 float64 numbers"):
+        signals.pack_uav_tick(0, 0.02, np.zeros(15), np.zeros(11), np.zeros(4), -1, -1, -1,
+                              False, False, 0.0, 0.0)
+    with pytest.raises(ValueError, match="float64"):
+        signals.pack_bc(0, 0, 0, 0, 0, np.zeros(4, dtype=np.int64))
+    good = signals.pack_decisions([Decision("ack", 1, "dropped")])
+    bc = signals.pack_bc(0, 0, 0, 0, 0, np.zeros(4))
+    for kind, payload in ((9, good), (signals.DECISIONS, good[:-3]),
+                          (signals.UAV_TICK, b"x" * 40), (signals.BC, bc + b"\0"),
+                          (signals.DECISIONS, good[:-9] + b"\xff\xff" + good[-7:])):
+        with pytest.raises(signals.PackedError):
+            signals.expand(kind, payload)
+
+
+def test_the_names_agree_with_the_flight_model_and_the_relay():
+    from cloudwing.common.flight_model import D
+    from cloudwing.common.measurement import Y_VA
+    from cloudwing.netem.profile import CHANNEL_NAMES
+
+    assert signals._D == D and signals._VA == Y_VA
+    assert signals.CHANNELS == CHANNEL_NAMES
+    assert signals.PACKED_TOPICS == set(PACKED) and len(PACKED) == len(set(PACKED))
+
+
+def _recorder(path):
+    rec = Recorder(path, "t", announce=False, time_origin_ns=1000)
+    rec.raw("/uav/tx/ack", RAW["/uav/tx/ack"][1], fields=False)
+    for topic in signals.UAV_TOPICS:
+        rec.signal(topic, SIGNALS[topic][1])
+    rec.signal("/plain", {"type": "object"})
+    return rec
+
+
+def _fly(rec, ticks, bad_at=-1):
+    """``ticks`` UAV ticks into ``rec``, each with a plain message; what a reader should
+    get (topic, log time, bytes), in the order the node wrote them."""
+    from cloudwing.uav_node.telemetry import write_tick
+
+    want = []
+    for k in range(ticks):
+        uav = _uav()
+        uav.x[0] = k
+        cap = Capture()
+        write_tick(cap, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
+        write_tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
+        want += [("/uav/tx/ack", k + 1000, bytes([k % 256]))]
+        want += [(t, k + 1000, m) for t, m in _expanded(cap)]
+        rec.write("/plain", k, {"k": k})
+        want.append(("/plain", k + 1000, orjson.dumps({"k": k})))
+        if k == bad_at:
+            rec.write_packed(signals.UAV_TICK, k, b"cut short", 3)
+    return want
+
+
+def _by_topic(rows):
+    out: dict[str, list] = {}
+    for topic, t, data in rows:
+        out.setdefault(topic, []).append((t, data))
+    return out
+
+
+def test_the_writer_files_the_frames_and_their_messages_at_the_end(tmp_path):
+    """A real writer process: each packed frame's messages at the frame's log time, each
+    topic's in the node's order; the frames themselves are not read back; a frame it
+    cannot read is left out whole, the rest recorded, and the file says so."""
+    rec = _recorder(tmp_path / "x.mcap")
+    want = _fly(rec, 300, bad_at=150)
+    rec.close()
+    assert rec.error is None and rec.written == 300 * 5 + 3
+    got = [(topic, t, bytes(data)) for topic, _, t, data, _ in iter_file(tmp_path / "x.mcap")]
+    assert _by_topic(got) == _by_topic(want)
+    bad = read_metadata(tmp_path / "x.mcap")[BAD_FRAMES_META]
+    assert bad["frames"] == "1" and "PackedError" in bad["first"], bad
+    from mcap.reader import make_reader
+
+    with (tmp_path / "x.mcap").open("rb") as fh:
+        frames = [m for _, ch, m in make_reader(fh).iter_messages(topics=[PACKED_TOPIC])]
+    assert len(frames) == 301 and frames[0].data[0] == signals.UAV_TICK
+
+
+def test_a_killed_writers_file_gives_the_signals_of_its_frames(tmp_path):
+    """The writer SIGKILLed before the end: the file is cut short, holds no JSON signals
+    (they are made when the recording ends), and the reader makes them from the frames
+    of every complete chunk."""
+    import os
+    import signal
+    import time
+
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False, time_origin_ns=1000,
+                   flush_every_s=0.05)
+    for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):
+        (rec.raw(topic, fields=False) if topic == "/uav/tx/ack"
+         else rec.signal(topic, {"type": "object"}))
+    want = _by_topic(_fly(rec, 400))
+    rec._flush(block=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:   # until the writer has closed a chunk of frames
+        time.sleep(0.3)
+        try:
+            if any(t == "/uav/truth" for t, *_ in iter_file(tmp_path / "x.mcap")):
+                break
+        except Exception:
+            continue
+    os.kill(rec._proc.pid, signal.SIGKILL)
+    rec._proc.wait()
+    rec.close()
+    got = _by_topic([(t, lt, bytes(d)) for t, _, lt, d, _ in iter_file(tmp_path / "x.mcap")])
+    assert got["/uav/truth"], "no signals made from the frames"
+    for topic in signals.UAV_TOPICS:      # a prefix of what was written, none twice
+        assert got[topic] == want[topic][:len(got[topic])]
+
+
+def test_a_packed_kind_with_an_undeclared_topic_fails_in_the_node(tmp_path):
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    rec.raw("/uav/tx/ack")
+    try:
+        with pytest.raises(KeyError, match="undeclared topics.*'/uav/truth'"):
+            rec.write_packed(signals.UAV_TICK, 0, b"", 3)
+    finally:
+        rec.close()
