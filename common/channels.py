@@ -219,11 +219,13 @@ def markdown() -> str:
               "process files each frame at once on `/cloudwing/packed` (message encoding "
               "`cloudwing.packed`, no schema: a kind byte, then the layout of "
               "`common/signals.py`) and makes these JSON messages from the frames when the "
-              "recording ends, at the frames' log times (so in the file they come after "
-              "the flight's packets). A file whose writer was killed holds the frames of its "
-              "complete chunks and none of these messages: `cloudwing report` and `replay` "
-              "(`common.recorder.iter_file`) make them from the frames; Foxglove shows its "
-              "packets, logs, map and 3D but not these plots.", ""]
+              "recording ends (past 64 MiB of frames pending, the oldest 4 MiB of them at "
+              "once), at the frames' log times: in file order they come after most of the "
+              "flight's packets. A file whose writer was killed holds the frames of its "
+              "complete chunks and at most some of these messages: `cloudwing report` and "
+              "`replay` (`common.recorder.iter_file`) make each tick's once, from the "
+              "frames. Foxglove shows such a file's logs, map and 3D, but not these plots "
+              "(nor the packets' `/fields`, which are also made at the end).", ""]
     for t, (node, schema) in SIGNALS.items():
         lines.append(f"### `{t}` ({node})")
         lines.append("")

@@ -379,9 +379,12 @@ FIELDS_PENDING_MAX = 64 * 1024 * 1024
 # The JSON signals of a node's packed frames are made when the recording ends too (issue
 # #13: on two cores a writer that made them while a lockstep flight ran took the same time
 # from it).  The frames themselves are filed at once, so a killed writer's file still holds
-# them (iter_file makes the signals from them).  Past this much pending, they are made at
-# once.
+# them (iter_file makes the signals from them).  Past this much pending, the oldest
+# SIGNALS_BATCH of them are made at once.
 SIGNALS_PENDING_MAX = 64 * 1024 * 1024
+SIGNALS_BATCH = 4 * 1024 * 1024
+_PENDING = struct.Struct("<BqI")      # a pending frame: kind, log time, payload's length
+_PACK_PENDING, _UNPACK_PENDING = _PENDING.pack, _PENDING.unpack_from
 PACKED_TOPIC = "/cloudwing/packed"
 PACKED_ENCODING = "cloudwing.packed"
 
@@ -407,29 +410,35 @@ class _Sink:
         self.topics: dict[str, int] = {}     # topic -> the node's channel id
         self.ids: dict[int, Any] = {}        # the node's channel id -> its channel
         self.packed_ch: Any = None           # PACKED_TOPIC, made at its first frame
-        self.signals: list[tuple[int, int, bytes]] = []   # packed frames not yet made
-        self.signals_bytes = 0
+        self.signals = bytearray()   # packed frames not yet made (_PENDING, payload)
         self.bad_frames = 0          # packed frames it could not read (left out whole)
         self.bad_first = ""
 
     def packed(self, kind: int, t_ns: int, payload: bytes) -> None:
         """A packed frame (common/signals.py): filed at once, as it came, and its
-        messages made when the recording ends (or past SIGNALS_PENDING_MAX)."""
+        messages made when the recording ends; past SIGNALS_PENDING_MAX pending, the
+        oldest SIGNALS_BATCH of them at once (a pause the node's backlog rides out)."""
         if self.packed_ch is None:
             self.packed_ch = self.channel(PACKED_TOPIC, PACKED_ENCODING, None,
                                           {"layout": "cloudwing.common.signals, kind byte "
                                            "first", "made": "when the recording ends"})
         self.packed_ch.log(bytes((kind,)) + payload, log_time=t_ns)
-        self.signals.append((kind, t_ns, payload))
-        self.signals_bytes += len(payload)
-        if self.signals_bytes > SIGNALS_PENDING_MAX:
-            self.make_signals()
+        self.signals += _PACK_PENDING(kind, t_ns, len(payload))
+        self.signals += payload
+        if len(self.signals) > SIGNALS_PENDING_MAX:
+            self.make_signals(SIGNALS_BATCH)
 
-    def make_signals(self) -> None:
-        """The JSON messages of the pending packed frames, each into its channel.  A frame
-        that cannot be read, or that makes a topic the node never declared, is left out
-        whole and counted; the rest of the flight is still recorded."""
-        for kind, t_ns, payload in self.signals:
+    def make_signals(self, at_least: int | None = None) -> None:
+        """The JSON messages of the pending packed frames (all, or the oldest frames of
+        ``at_least`` bytes), each into its channel.  A frame that cannot be read, or that
+        makes a topic the node never declared, is left out whole and counted; the rest of
+        the flight is still recorded."""
+        buf, pos = self.signals, 0
+        stop = len(buf) if at_least is None else min(len(buf), at_least)
+        while pos < stop:
+            kind, t_ns, n = _UNPACK_PENDING(buf, pos)
+            pos += _PENDING.size
+            payload, pos = bytes(buf[pos:pos + n]), pos + n
             try:
                 out = [(self.ids[self.topics[topic]], _dumps(m, option=_ORJ))
                        for topic, m in expand(kind, payload)]
@@ -439,8 +448,7 @@ class _Sink:
                 continue
             for ch, data in out:
                 ch.log(data, log_time=t_ns)
-        self.signals.clear()
-        self.signals_bytes = 0
+        del buf[:pos]
 
     def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
                 metadata: dict[str, str] | None = None) -> Any:
@@ -649,32 +657,25 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
         return
-    packed = _has_packed(p)   # then the signals come from the frames, whole, not from the
-    yielded = 0               # part the writer may have made before it was killed
+    # the writer files a frame before it makes the frame's JSON messages: once a frame has
+    # been read, a packed topic's JSON messages are ones the writer made (some of them,
+    # before it was killed), and the frames give them whole; before any, the file is of a
+    # writer without frames
+    seen_frames, yielded = False, 0
     with p.open("rb") as fh:
         reader = NonSeekingReader(fh)
         try:
             for _s, channel, msg in reader.iter_messages(log_time_order=False):
                 yielded += 1
                 if channel.topic == PACKED_TOPIC:
+                    seen_frames = True
                     yield from _made(msg.data, msg.log_time)
-                elif not (packed and channel.topic in PACKED_TOPICS):
+                elif not (seen_frames and channel.topic in PACKED_TOPICS):
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
         except Exception:
             if yielded == 0:
                 raise RecordingError(f"{p}: truncated before its first complete chunk") from None
-
-
-def _has_packed(p: Path) -> bool:
-    """A truncated file holds packed frames (a writer of this version)."""
-    with p.open("rb") as fh:
-        try:
-            for _ in NonSeekingReader(fh).iter_messages(topics=[PACKED_TOPIC]):
-                return True
-        except Exception:
-            pass
-    return False
 
 
 def _made(data: bytes, t_ns: int) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:

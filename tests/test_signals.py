@@ -254,3 +254,73 @@ def test_a_packed_kind_with_an_undeclared_topic_fails_in_the_node(tmp_path):
             rec.write_packed(signals.UAV_TICK, 0, b"", 3)
     finally:
         rec.close()
+
+
+def _uav_frames(ticks):
+    """(log time, payload) of ``ticks`` UAV tick frames, and each tick's /uav/truth bytes."""
+    from cloudwing.uav_node.telemetry import write_tick
+
+    frames, truths = [], []
+    for k in range(ticks):
+        uav = _uav()
+        uav.x[0] = k
+        cap = Capture()
+        write_tick(cap, k, k, 0.02, uav, b"", k, 110.0, True, 5.0)
+        frames.append((k, cap.frames[0][2]))
+        truths.append((k, _expanded(cap)[0][1]))
+    return frames, truths
+
+
+def test_past_its_bound_the_writer_makes_the_oldest_frames_and_holds_only_bytes(
+        tmp_path, monkeypatch):
+    """The writer's pending frames are one bytearray (payload and 13 bytes each), bounded:
+    past the bound it makes the oldest batch at once, and every message is made once, in
+    order, with the rest at the end."""
+    from cloudwing.common import recorder
+
+    monkeypatch.setattr(recorder, "SIGNALS_PENDING_MAX", 20_000)
+    monkeypatch.setattr(recorder, "SIGNALS_BATCH", 5_000)
+    sink = recorder._Sink(str(tmp_path / "x.mcap"), 64 * 1024, "lz4")
+    for i, topic in enumerate(signals.UAV_TOPICS):
+        recorder._declare(sink, recorder.K_JSON, {"id": i + 1, "topic": topic,
+                                                   "schema": {"type": "object"}}, sink.ids, {})
+    frames, truths = _uav_frames(400)
+    most = 0
+    for t, payload in frames:
+        sink.packed(signals.UAV_TICK, t, payload)
+        most = max(most, len(sink.signals))
+        assert len(sink.signals) <= 20_000
+    assert most > 15_000 and len(sink.signals) < 20_000
+    sink.make_signals()
+    assert not sink.signals
+    sink.writer.close()
+    got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(tmp_path / "x.mcap")
+           if topic == "/uav/truth"]
+    assert got == truths
+
+
+def test_a_file_cut_short_while_its_writer_made_the_signals_gives_each_once(tmp_path):
+    """A writer killed while it made the JSON messages at the end (or after a batch made in
+    flight): the file holds frames and some of the messages made of them; the reader
+    gives each tick's messages once, from the frames."""
+    from mcap.writer import CompressionType, Writer
+
+    frames, truths = _uav_frames(300)
+    path = tmp_path / "cut.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=4096, compression=CompressionType.NONE)
+        w.start("cloudwing", "test")
+        packed = w.register_channel(PACKED_TOPIC, "cloudwing.packed", 0)
+        sid = w.register_schema("/uav/truth", "jsonschema", b"{}")
+        truth = w.register_channel("/uav/truth", "json", sid)
+        for t, payload in frames:
+            w.add_message(packed, t, bytes((signals.UAV_TICK,)) + payload, t)
+        for t, data in truths[:150]:              # made before the writer was killed
+            w.add_message(truth, t, data, t)
+        fh.flush()                                # no finish(): no summary, no footer
+        cut = fh.tell()
+    with path.open("r+b") as fh:
+        fh.truncate(cut)
+    got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path) if topic == "/uav/truth"]
+    assert len(got) == len({t for t, _ in got}) > 0          # none twice
+    assert got == truths[:len(got)]
