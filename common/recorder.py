@@ -192,18 +192,7 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        if not self._open:                # writer gone or input ended: counted only
-            self.lost += 1
-            return
-        if len(self._buf) >= MAX_PENDING and self._refuse(1):
-            return
-        if not isinstance(data, _BYTES):
-            data = _dumps(data, option=_ORJ)
-        buf = self._buf
-        buf += _PACK_MSG(K_MSG, self._ids[topic], log_time_ns + self.time_origin_ns, len(data))
-        buf += data
-        self.written += 1
-        self._due()
+        self.write_many(log_time_ns, ((topic, data),))
 
     def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
                    tuple, packed: tuple[int, bytes, int] | None = None) -> None:
@@ -212,7 +201,7 @@ class Recorder:
         one node records at one step of its tick, in one call (issue #13: each call on a
         lockstep flight's loop costs several times what it costs in a warm loop)."""
         n = len(msgs) + (packed[2] if packed else 0)
-        if not self._open:
+        if not self._open:                # writer gone or input ended: counted only
             self.lost += n
             return
         if len(self._buf) >= MAX_PENDING and self._refuse(n):
@@ -493,15 +482,14 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
             if end > n:
                 break
             data = buf[pos + _MSG.size:end]
+            pos = end
             if kind == K_PACKED:          # cid: the frame's kind (common/signals.py)
                 sink.packed(cid, t_ns, data)
-                pos = end
                 continue
             ids[cid].log(data, log_time=t_ns)
             fid = fields.get(cid)
             if fid is not None:
                 pending.append((fid, t_ns, data))
-            pos = end
             continue
         if pos + _CTL.size > n:
             break
