@@ -74,18 +74,32 @@ class Node:
     summary: Path
     log: Path | None
     _fh: TextIO | None = None
+    _asked: bool = False          # ask_to_stop sent its SIGINT; stop waits on it
+
+    def ask_to_stop(self) -> None:
+        """EOF on its stdin and SIGINT, without waiting: a stack asks all its nodes at
+        once, so their recordings are finished side by side (:meth:`stop` then waits)."""
+        if self.proc.stdin is not None:        # the first way to ask: EOF on its stdin
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        if self.proc.poll() is None and not self._asked:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(signal.SIGINT)
+            self._asked = True
 
     def stop(self, timeout_s: float = 10.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL: the node closes its session on the first."""
         sent = []
-        if self.proc.stdin is not None:        # the first way to ask: EOF on its stdin
+        asked, self._asked = self._asked, False
+        if self.proc.stdin is not None:
             with contextlib.suppress(OSError):
                 self.proc.stdin.close()
         if self.proc.poll() is None:
             for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
                               (signal.SIGKILL, 3.0)):
-                with contextlib.suppress(ProcessLookupError):
-                    self.proc.send_signal(sig)
+                if not (asked and sig == signal.SIGINT):
+                    with contextlib.suppress(ProcessLookupError):
+                        self.proc.send_signal(sig)
                 sent.append(sig.name)
                 try:
                     self.proc.wait(wait)
@@ -276,9 +290,13 @@ class Stack:
         return self.uav
 
     def stop(self) -> None:
-        for n in (self.uav, self.cloud, *self.extra, self.relay):
-            if n is not None:
-                n.stop()
+        """Every node asked at once, then each waited for (and pressed if it does not
+        stop): their writers finish the recordings side by side, not one after another."""
+        nodes = [n for n in (self.uav, self.cloud, *self.extra, self.relay) if n is not None]
+        for n in nodes:
+            n.ask_to_stop()
+        for n in nodes:
+            n.stop()
 
 
 def scenario_argv(args: argparse.Namespace) -> list[str]:
