@@ -14,7 +14,11 @@ code of a commit::
     python -m bench.bench_recording --against /tmp/before --repeats 7
 
 Run: ``python -m bench.bench_recording [--repeats 3] [--duration-s 60] [--against DIR]
-[--rt-priority N]`` (N: every node in SCHED_FIFO, see ``--rt-priority`` in the README).
+[--cat-writers] [--rt-priority N]`` (N: every node in SCHED_FIFO, see ``--rt-priority`` in
+the README).  It also prints each node's CPU per tick, and the whole run's wall time (start
+to exit, the files finished); ``--cat-writers`` flies a third way, recording with every
+writer process replaced by ``cat``, which tells the nodes' own recording work from their
+writers'.
 
 ``--writer-rates 4 8 12 16`` instead measures the writer alone: a real-time recorder fed
 4000-byte messages at each rate (MB/s) for ``--writer-s`` seconds, with the messages it
@@ -26,34 +30,63 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from bench.common import fly_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def flight(tree: Path, record: bool, duration_s: float, rt_priority: int = 0
-           ) -> tuple[float, int, float]:
-    """(UAV's flight-loop wall s, MCAP bytes, the whole run's wall s) of one flight of
-    ``tree``'s package, flown by this checkout's ``bench.common.fly_nodes`` under that
-    checkout's interpreter.  The whole run is from the nodes' start to the last one's exit,
-    its recordings finished (a writer's work after the flight, such as the JSON signals
-    it makes from the packed frames, is in it)."""
+# --cat-writers: a node's writer process replaced by ``cat`` (reads its pipe, drops it), to
+# tell the nodes' own recording work from what their writers take while the flight runs
+_CAT_SITE = """
+import subprocess
+_Popen = subprocess.Popen
+class _Cat(_Popen):
+    def __init__(self, args, *a, **k):
+        if isinstance(args, list) and "cloudwing.common.recorder" in args:
+            args, k["stdout"] = ["cat"], subprocess.DEVNULL
+        super().__init__(args, *a, **k)
+subprocess.Popen = _Cat
+"""
+NODES = ("uav", "cloud", "relay")
+
+
+def flight(tree: Path, mode: str, duration_s: float, rt_priority: int = 0,
+           exec_nodes: bool = False) -> dict[str, Any]:
+    """One flight of ``tree``'s package (``mode``: off, on, or cat: recording with the
+    writers replaced by ``cat``), flown by this checkout's ``bench.common.fly_nodes`` under
+    that checkout's interpreter: the UAV's flight-loop ``wall`` s, MCAP ``size``, the whole
+    run's wall ``run_s`` (from the nodes' start to the last one's exit, its recordings
+    finished: a writer's work after the flight, such as the JSON signals it makes from the
+    packed frames, is in it) and each node's ``cpu`` s (its process, while it flew).
+    ``exec_nodes``: the nodes exec'd rather than forked by the fork server (as ``cat``
+    needs, so that each reads the site that swaps its writer: every mode alike then)."""
+    from cloudwing.deploy.launch.zygote import SPAWN_ENV
+
     py = tree / ".venv" / "bin" / "python" if tree != ROOT else Path(sys.executable)
     rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
-    out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
-                          "1" if record else "0", str(duration_s), *rt],
-                         cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    with tempfile.TemporaryDirectory() as site:
+        env = dict(os.environ)
+        if exec_nodes:
+            env[SPAWN_ENV] = "exec"
+        if mode == "cat":
+            Path(site, "sitecustomize.py").write_text(_CAT_SITE)
+            env.update(PYTHONPATH=os.pathsep.join(filter(None, [site, env.get("PYTHONPATH")])),
+                       **{SPAWN_ENV: "exec"})
+        out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
+                              "0" if mode == "off" else "1", str(duration_s), *rt],
+                             cwd=ROOT, capture_output=True, text=True, timeout=1800, env=env)
     if out.returncode != 0:
         raise SystemExit(f"{tree}: flight failed:\n{out.stderr[-2000:]}")
-    wall, size, run_s = json.loads(out.stdout.strip().splitlines()[-1])
-    return wall, size, run_s
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _one_flight(record: str, duration_s: str, rt_priority: int) -> None:
@@ -61,7 +94,9 @@ def _one_flight(record: str, duration_s: str, rt_priority: int) -> None:
             *(["--rt-priority", str(rt_priority)] if rt_priority else [])]
     t0 = time.monotonic()
     res = fly_nodes(argv if record == "1" else [*argv, "--no-record"], "lockstep")
-    print(json.dumps([res["uav"]["wall_s"], res["mcap_bytes"], time.monotonic() - t0]))
+    print(json.dumps({"wall": res["uav"]["wall_s"], "size": res["mcap_bytes"],
+                      "run_s": time.monotonic() - t0,
+                      "cpu": {n: res[n].get("process_cpu_s") for n in NODES}}))
 
 
 def writer_drops(mb_s: float, seconds: float, out: Path) -> tuple[int, int]:
@@ -103,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--writer-rates", type=float, nargs="+", default=None, metavar="MB_S",
                     help="measure the writer alone at these rates instead of flights")
     ap.add_argument("--writer-s", type=float, default=3.0, help="seconds per writer rate")
+    ap.add_argument("--cat-writers", action="store_true",
+                    help="also fly with every writer replaced by cat (reads its pipe, keeps "
+                         "nothing): the nodes' own recording work against the writers' (the "
+                         "nodes of every flight exec'd then, not forked)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="fly the nodes in SCHED_FIFO at priority N (root or CAP_SYS_NICE)")
     ap.add_argument("--one-flight", nargs=2, metavar=("RECORD", "S"), help=argparse.SUPPRESS)
@@ -120,32 +159,39 @@ def main(argv: list[str] | None = None) -> int:
         if not (a.against / ".venv" / "bin" / "python").exists():
             ap.error(f"--against {a.against}: no .venv/bin/python there (see --help)")
         trees[str(a.against)] = a.against.resolve()
-    runs: dict[str, dict[str, list]] = {t: {"off": [], "on": [], "size": [], "run_off": [],
-                                            "run_on": []} for t in trees}
+    modes = ("off", "on", "cat") if a.cat_writers else ("off", "on")
+    runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {m: [] for m in modes} for t in trees}
     for i in range(a.repeats):          # interleaved, so machine drift hits all alike
         for name, tree in trees.items():
-            w, _, run_s = flight(tree, False, a.duration_s, a.rt_priority)
-            runs[name]["off"].append(w)
-            runs[name]["run_off"].append(run_s)
-            w, s, run_s = flight(tree, True, a.duration_s, a.rt_priority)
-            runs[name]["on"].append(w)
-            runs[name]["size"].append(s)
-            runs[name]["run_on"].append(run_s)
+            for m in modes:
+                runs[name][m].append(flight(tree, m, a.duration_s, a.rt_priority,
+                                            exec_nodes=a.cat_writers))
         print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
-    d = a.duration_s
+    d, ticks = a.duration_s, a.duration_s / 0.02
+    rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
     for name, r in runs.items():
-        off, on = statistics.median(r["off"]), statistics.median(r["on"])
-        paired = statistics.median(b / a_ for a_, b in zip(r["off"], r["on"], strict=True))
-        rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
+        def med(m: str, key: str, r: dict = r) -> float:
+            return statistics.median(f[key] for f in r[m])
+        off = med("off", "wall")
         print(f"{name}: lockstep {d:g} s flight, 30 % loss{rt}, median of {a.repeats}: without "
-              f"recording {off:.2f} s ({d / off:.1f}x), with recording {on:.2f} s "
-              f"({d / on:.1f}x); recording costs {100 * (on / off - 1):+.1f} % (medians), "
-              f"{100 * (paired - 1):+.1f} % (paired), goal <= 10 %")
-        r_off, r_on = statistics.median(r["run_off"]), statistics.median(r["run_on"])
+              f"recording {off:.2f} s ({d / off:.1f}x)")
+        for m in modes[1:]:
+            on = med(m, "wall")
+            paired = statistics.median(b["wall"] / a_["wall"]
+                                       for a_, b in zip(r["off"], r[m], strict=True))
+            what = "with recording" if m == "on" else "with the writers replaced by cat"
+            print(f"{name}: {what} {on:.2f} s ({d / on:.1f}x): costs "
+                  f"{100 * (on / off - 1):+.1f} % (medians), {100 * (paired - 1):+.1f} % "
+                  "(paired)" + (", goal <= 10 %" if m == "on" else ""))
+        cpu = {m: [statistics.median(f["cpu"][n] for f in r[m]) / ticks * 1e6 for n in NODES]
+               for m in modes}
+        print(f"{name}: nodes' CPU per tick (uav/cloud/relay, medians): " + "; ".join(
+            f"{m} {'/'.join(f'{c:.0f}' for c in cpu[m])} us" for m in modes))
+        r_off, r_on = med("off", "run_s"), med("on", "run_s")
         print(f"{name}: the whole run (nodes' start to exit, recordings finished): without "
               f"recording {r_off:.2f} s, with {r_on:.2f} s ({r_on - r_off:+.2f} s, medians)")
         print(f"{name}: MCAP per flight-minute (uav + cloud + relay): "
-              f"{statistics.median(r['size']) / 1e6 * 60 / d:.2f} MB")
+              f"{med('on', 'size') / 1e6 * 60 / d:.2f} MB")
     return 0
 
 

@@ -289,11 +289,12 @@ class Stack:
             raise CloudwingError("this stack was started without a UAV node")
         return self.uav
 
-    def stop(self) -> None:
+    def stop(self, together: bool = True) -> None:
         """Every node asked at once, then each waited for (and pressed if it does not
-        stop): their writers finish the recordings side by side, not one after another."""
+        stop): their writers finish the recordings side by side, not one after another
+        (``together=False``: in turn, as before; bench/bench_stop.py compares them)."""
         nodes = [n for n in (self.uav, self.cloud, *self.extra, self.relay) if n is not None]
-        for n in nodes:
+        for n in nodes if together else ():
             n.ask_to_stop()
         for n in nodes:
             n.stop()
