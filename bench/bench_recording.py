@@ -75,12 +75,11 @@ def flight(tree: Path, mode: str, duration_s: float, rt_priority: int = 0,
     rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
     with tempfile.TemporaryDirectory() as site:
         env = dict(os.environ)
-        if exec_nodes:
+        if exec_nodes or mode == "cat":
             env[SPAWN_ENV] = "exec"
         if mode == "cat":
             Path(site, "sitecustomize.py").write_text(_CAT_SITE)
-            env.update(PYTHONPATH=os.pathsep.join(filter(None, [site, env.get("PYTHONPATH")])),
-                       **{SPAWN_ENV: "exec"})
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, [site, env.get("PYTHONPATH")]))
         out = subprocess.run([str(py), "-m", "bench.bench_recording", "--one-flight",
                               "0" if mode == "off" else "1", str(duration_s), *rt],
                              cwd=ROOT, capture_output=True, text=True, timeout=1800, env=env)

@@ -22,7 +22,7 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
-from cloudwing.common.signals import expand
+from cloudwing.common.recorder import signal_messages
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765
@@ -133,8 +133,8 @@ class Tee:
     def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
         if self.rec is not None:
             self.rec.write_packed(kind, log_time_ns, payload, messages)
-        for topic, m in expand(kind, payload):
-            self.live.write(topic, log_time_ns, orjson.dumps(m, option=_ORJ))
+        for topic, data in signal_messages(kind, payload):
+            self.live.write(topic, log_time_ns, data)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:

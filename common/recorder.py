@@ -378,6 +378,15 @@ PACKED_TOPIC = "/cloudwing/packed"
 PACKED_ENCODING = "cloudwing.packed"
 
 
+def signal_messages(kind: int, payload: bytes) -> list[tuple[str, bytes]]:
+    """A packed frame's JSON messages (topic, bytes), all of them or a PackedError: what the
+    writer files at the end, a killed writer's reader makes, and a live view shows."""
+    try:
+        return [(topic, _dumps(m, option=_ORJ)) for topic, m in expand(kind, payload)]
+    except (TypeError, orjson.JSONEncodeError) as exc:
+        raise PackedError(f"packed kind {kind}: {exc}") from None
+
+
 class _Sink:
     """The writer process's MCAP file, written by foxglove-sdk's compiled (Rust) MCAP
     writer rather than the pure-Python ``mcap`` writer (issue #13: on two cores the
@@ -429,9 +438,9 @@ class _Sink:
             pos += _PENDING.size
             payload, pos = bytes(buf[pos:pos + n]), pos + n
             try:
-                out = [(self.ids[self.topics[topic]], _dumps(m, option=_ORJ))
-                       for topic, m in expand(kind, payload)]
-            except (PackedError, KeyError, TypeError) as exc:
+                out = [(self.ids[self.topics[topic]], data)
+                       for topic, data in signal_messages(kind, payload)]
+            except (PackedError, KeyError) as exc:
                 self.bad_frames += 1
                 self.bad_first = self.bad_first or f"{type(exc).__name__}: {exc}"
                 continue
@@ -465,13 +474,13 @@ def _write_fields(pending: list[tuple[Any, int, bytes]]) -> None:
     pending.clear()
 
 
-def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int, Any],
+def _write_frames(sink: _Sink, buf: bytes, fields: dict[int, Any],
                   pending: list[tuple[Any, int, bytes]]) -> int:
-    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``ids``: our
-    channel id -> its channel; ``fields``: -> its ``/fields`` channel, whose packets are
+    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``fields``: our
+    channel id -> its ``/fields`` channel (``sink.ids``: -> its channel), whose packets are
     appended to ``pending`` for :func:`_write_fields`; a packed frame goes to
     :meth:`_Sink.packed`.  The node's end frame sets ``sink.ended``."""
-    pos, n = 0, len(buf)
+    ids, pos, n = sink.ids, 0, len(buf)
     while pos < n:
         kind = buf[pos]
         if kind == K_MSG or kind == K_PACKED:
@@ -496,14 +505,14 @@ def _write_frames(sink: _Sink, buf: bytes, ids: dict[int, Any], fields: dict[int
         end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
         if end > n:
             break
-        _declare(sink, kind, json.loads(buf[pos + _CTL.size:end]), ids, fields)
+        _declare(sink, kind, json.loads(buf[pos + _CTL.size:end]), fields)
         pos = end
     return pos
 
 
-def _declare(sink: _Sink, kind: int, b: dict[str, Any], ids: dict[int, Any],
-             fields: dict[int, Any]) -> None:
+def _declare(sink: _Sink, kind: int, b: dict[str, Any], fields: dict[int, Any]) -> None:
     """A control frame: a channel declared, metadata, or the node's end."""
+    ids = sink.ids
     if kind in (K_RAW, K_JSON, K_TYPED):
         sink.topics[b["topic"]] = b["id"]
     if kind == K_RAW:
@@ -565,7 +574,6 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
     _background()
     sink = _Sink(path, chunk_size, compression)
     sink.writer.write_metadata("recorder", {"node": node})
-    ids = sink.ids
     fields: dict[int, Any] = {}
     pending: list[tuple[Any, int, bytes]] = []
     last = time.monotonic()
@@ -584,7 +592,7 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
                 break
             dirty = True
             buf = buf + chunk if buf else chunk
-            buf = buf[_write_frames(sink, buf, ids, fields, pending):]
+            buf = buf[_write_frames(sink, buf, fields, pending):]
             if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
                 _write_fields(pending)
             if nap := nap_after(len(chunk), pipe_bytes):
@@ -667,13 +675,14 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
 
 
 def _made(data: bytes, t_ns: int) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
-    """The JSON signals of one packed frame (none if it cannot be read)."""
+    """The JSON signals of one filed packed frame (kind byte first; none if it cannot be
+    read)."""
     try:
-        msgs = expand(data[0], data[1:]) if data else []
+        msgs = signal_messages(data[0], data[1:]) if data else []
     except PackedError:
         return
     for topic, m in msgs:
-        yield topic, "json", t_ns, _dumps(m, option=_ORJ), {}
+        yield topic, "json", t_ns, m, {}
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:

@@ -283,7 +283,7 @@ def test_past_its_bound_the_writer_makes_the_oldest_frames_and_holds_only_bytes(
     sink = recorder._Sink(str(tmp_path / "x.mcap"), 64 * 1024, "lz4")
     for i, topic in enumerate(signals.UAV_TOPICS):
         recorder._declare(sink, recorder.K_JSON, {"id": i + 1, "topic": topic,
-                                                   "schema": {"type": "object"}}, sink.ids, {})
+                                                   "schema": {"type": "object"}}, {})
     frames, truths = _uav_frames(400)
     most = 0
     for t, payload in frames:

@@ -77,9 +77,10 @@ class Node:
     _asked: bool = False          # ask_to_stop sent its SIGINT; stop waits on it
 
     def ask_to_stop(self) -> None:
-        """EOF on its stdin and SIGINT, without waiting: a stack asks all its nodes at
-        once, so their recordings are finished side by side (:meth:`stop` then waits)."""
-        if self.proc.stdin is not None:        # the first way to ask: EOF on its stdin
+        """EOF on its stdin (the first way to ask) and SIGINT, without waiting: a stack
+        asks all its nodes at once, so their recordings are finished side by side
+        (:meth:`stop` then waits)."""
+        if self.proc.stdin is not None:
             with contextlib.suppress(OSError):
                 self.proc.stdin.close()
         if self.proc.poll() is None and not self._asked:
@@ -88,24 +89,23 @@ class Node:
             self._asked = True
 
     def stop(self, timeout_s: float = 10.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL: the node closes its session on the first."""
-        sent = []
-        asked, self._asked = self._asked, False
-        if self.proc.stdin is not None:
-            with contextlib.suppress(OSError):
-                self.proc.stdin.close()
+        """SIGINT (unless :meth:`ask_to_stop` sent it), then SIGTERM, then SIGKILL: the node
+        closes its session on the first."""
+        self.ask_to_stop()
+        sent = ["SIGINT"] if self._asked else []
+        self._asked = False
         if self.proc.poll() is None:
-            for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0),
+            for sig, wait in ((None, timeout_s), (signal.SIGTERM, 3.0),
                               (signal.SIGKILL, 3.0)):
-                if not (asked and sig == signal.SIGINT):
+                if sig is not None:
                     with contextlib.suppress(ProcessLookupError):
                         self.proc.send_signal(sig)
-                sent.append(sig.name)
+                    sent.append(sig.name)
                 try:
                     self.proc.wait(wait)
                     break
                 except subprocess.TimeoutExpired:
-                    if sig == signal.SIGINT:           # stuck: where? (the node's log)
+                    if sig is None:                    # stuck: where? (the node's log)
                         with contextlib.suppress(ProcessLookupError):
                             self.proc.send_signal(signal.SIGUSR1)
                         time.sleep(1.0)
