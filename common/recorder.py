@@ -8,19 +8,20 @@ encoding, chunking and compression never hold this process's GIL, a full pipe ne
 blocks (frames wait, and past 16 MiB new messages are dropped and counted; a
 ``lossless`` recorder first waits up to LOSSLESS_WAIT_S for its writer), and a node
 killed with SIGKILL leaves a complete file: the writer sees the pipe close and finishes
-it. The writer itself closes a chunk and flushes at least every ``flush_every_s`` (+
-NAP_S), so even a killed writer leaves a file readable up to its last chunk. The writer
-is foxglove-sdk's compiled MCAP writer, scheduled SCHED_IDLE and reading its pipe a few
-times a second (issue #13: on two cores every microsecond it runs is taken from a
-lockstep flight's critical path).
+it.  The writer is scheduled SCHED_IDLE and reads its pipe a few times a second (issue
+#13: on two cores every microsecond it runs is taken from a lockstep flight's critical
+path).
 
-A tick's JSON signals go as one packed frame (``write_packed``, or with the tick's packets
-in ``write_many``: the numbers they are made of, :mod:`common.signals`).  The writer files
-each frame at once on ``/cloudwing/packed`` and makes its messages when the recording ends:
-the same bytes at the same log times as if the node had written each, without the node
-building and serialising the dicts on its loop, nor the writer while the flight runs.  A
-file whose writer was killed holds the frames of its complete chunks, and ``iter_file``
-makes their signals.
+While the flight runs, the writer files what it reads as it came: one message of the
+node's bytes per read, on ``/cloudwing/stream`` (a *stream file*).  It closes a chunk and
+flushes at least every ``flush_every_s`` (+ NAP_S), so a killed writer leaves a file
+readable up to its last chunk (``iter_file`` reads it, ``cloudwing recover`` finishes it).
+When the node's pipe closes, the writer makes the recording's channels from the stream
+(:func:`finish`, with foxglove-sdk's compiled MCAP writer) and renames the finished file
+over the stream file.  A tick's JSON signals come as one packed frame (``write_packed``,
+or with the tick's packets in ``write_many``: the numbers they are made of,
+:mod:`common.signals`); the finished file holds their JSON messages, the same bytes at the
+same log times as if the node had written each.
 
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
@@ -40,7 +41,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +49,7 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.signals import PACKED_TOPICS, TOPICS, PackedError, expand
+from cloudwing.common.signals import TOPICS, PackedError, expand
 
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3 (7), channel id (packed kind), log time, length
@@ -115,7 +116,8 @@ class Recorder:
                  flush_every_s: float = 1.0, chunk_size: int = 256 * 1024,
                  announce: bool = True, time_origin_ns: int = 0,
                  lossless: bool = False, compression: str = COMPRESSION,
-                 lossless_wait_s: float = LOSSLESS_WAIT_S) -> None:
+                 lossless_wait_s: float = LOSSLESS_WAIT_S,
+                 memory_max: int | None = None) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
         self.node = node
@@ -137,7 +139,9 @@ class Recorder:
             pass
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "cloudwing.common.recorder", str(self.path), node,
-             str(flush_every_s), str(chunk_size), compression], stdin=r, close_fds=True)
+             str(flush_every_s), str(chunk_size), compression,
+             *([str(memory_max)] if memory_max is not None else [])],
+            stdin=r, close_fds=True)
         os.close(r)
         os.set_blocking(w, False)
         self._w = w
@@ -148,6 +152,7 @@ class Recorder:
         self._ids: dict[str, int] = {}
         self._packed_ok: set[int] = set()    # packed kinds whose topics are all declared
         self.written = 0
+        self.sent_bytes = 0       # handed to the writer (its end's work grows with it)
         self.dropped = 0          # refused: the writer could not keep up
         self.lost = 0             # written after the writer died
         self.lost_bytes = 0       # unsent frames when it died
@@ -294,6 +299,7 @@ class Recorder:
             self._buf.clear()
         else:
             del self._buf[:sent]
+        self.sent_bytes += sent
 
     def end_input(self) -> None:
         """Send what is left and close the pipe: the writer then finishes the file.  A
@@ -317,8 +323,8 @@ class Recorder:
         try:
             self.end_input()
         finally:
-            try:
-                self._proc.wait(timeout=60)
+            try:     # its end makes the channels of the whole stream (FINISH_BYTES_S)
+                self._proc.wait(timeout=60 + self.sent_bytes / FINISH_BYTES_S)
             except subprocess.TimeoutExpired:
                 self._proc.kill()
         if self._proc.returncode != 0 and self.error is None:
@@ -345,7 +351,7 @@ _UNPACK_LEN = struct.Struct("<I").unpack_from
 
 
 # issue #13: beside every packet channel, its fields as JSON (``<topic>/fields``), decoded
-# here in the writer process, off the node's loop; the raw bytes stay as they travelled
+# by the writer process, off the node's loop; the raw bytes stay as they travelled
 FIELDS_SUFFIX = "/fields"
 FIELDS_SCHEMA = {
     "type": "object", "additionalProperties": True,
@@ -359,178 +365,241 @@ FIELDS_SCHEMA = {
                    "t_ns": {"type": "integer"}},
     "required": ["bytes", "kind"]}
 
-
-# The /fields are decoded when the recording ends, not while the flight runs: decoding
-# every packet as it comes costs a 2-core machine a quarter of its lockstep speed and
-# ~1.4 ms of real-time p99 latency (bench.bench_distributed, measured).  Past this much
-# pending, they are decoded at once (a very long flight must not grow the writer).
-FIELDS_PENDING_MAX = 64 * 1024 * 1024
-# The JSON signals of a node's packed frames are made when the recording ends too (issue
-# #13: on two cores a writer that made them while a lockstep flight ran took the same time
-# from it).  The frames themselves are filed at once, so a killed writer's file still holds
-# them (iter_file makes the signals from them).  Past this much pending, the oldest
-# SIGNALS_BATCH of them are made at once.
-SIGNALS_PENDING_MAX = 64 * 1024 * 1024
-SIGNALS_BATCH = 4 * 1024 * 1024
-_PENDING = struct.Struct("<BqI")      # a pending frame: kind, log time, payload's length
-_PACK_PENDING, _UNPACK_PENDING = _PENDING.pack, _PENDING.unpack_from
-PACKED_TOPIC = "/cloudwing/packed"
-PACKED_ENCODING = "cloudwing.packed"
+# While the flight runs the writer files its node's bytes as they came, each read as one
+# message on STREAM_TOPIC, and makes the recording's channels from them when the recording
+# ends (issue #13: on two cores, a foxglove ``log`` per packet, some 18 a tick, took a tenth
+# of a lockstep flight's wall time from it; one per read is next to nothing).  The finished
+# file replaces the stream file only once it is whole, so at any moment the file at the
+# recording's path is one of the two, readable up to its last chunk (iter_file makes the
+# channels of a stream file, and ``cloudwing recover`` makes a finished file of it).
+STREAM_TOPIC = "/cloudwing/stream"
+STREAM_ENCODING = "cloudwing.stream"
+STREAM_LAYOUT = ("the bytes its node sent its writer (common/recorder.py: frames of kind, "
+                 "channel, log time, length), in file order; iter_file reads them, and "
+                 "`cloudwing recover` makes a finished recording of them")
+# the stream is kept in the writer's memory up to this much (some 40 min of a lockstep
+# node's flight), so the end reads it from there; past it, from the stream file
+STREAM_MEMORY_MAX = 256 * 1024 * 1024
+PART_SUFFIX = ".part"        # the finished file while it is made, beside the stream file
+FINISH_BYTES_S = 2e6         # a node waits for its writer's end at least this fast
+PACKED_TOPIC = "/cloudwing/packed"     # files of 41f5ecd-32f8d38 hold their frames there
 
 
 def signal_messages(kind: int, payload: bytes) -> list[tuple[str, bytes]]:
     """A packed frame's JSON messages (topic, bytes), all of them or a PackedError: what the
-    writer files at the end, a killed writer's reader makes, and a live view shows."""
+    writer files at the end, a reader of a stream file makes, and a live view shows."""
     try:
         return [(topic, _dumps(m, option=_ORJ)) for topic, m in expand(kind, payload)]
     except (TypeError, orjson.JSONEncodeError) as exc:
         raise PackedError(f"packed kind {kind}: {exc}") from None
 
 
+Frame = tuple[int, int, int, Any]     # kind, channel id (packed: its kind), log time, data
+
+
+class Frames:
+    """The frames of a node's stream, fed in pieces cut anywhere (a pipe's reads, a stream
+    file's messages): whole frames out, the rest kept for the next piece.  A control
+    frame's data is its JSON body (channel id and time 0)."""
+
+    def __init__(self) -> None:
+        self.rest = b""
+
+    def feed(self, piece: bytes) -> list[Frame]:
+        buf = self.rest + piece if self.rest else bytes(piece)
+        out: list[Frame] = []
+        pos, n = 0, len(buf)
+        while pos < n:
+            kind = buf[pos]
+            if kind == K_MSG or kind == K_PACKED:
+                if pos + _MSG.size > n:
+                    break
+                cid, t_ns, ln = _UNPACK_MSG(buf, pos + 1)
+                end = pos + _MSG.size + ln
+                if end > n:
+                    break
+                out.append((kind, cid, t_ns, buf[pos + _MSG.size:end]))
+            else:
+                if pos + _CTL.size > n:
+                    break
+                end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
+                if end > n:
+                    break
+                out.append((kind, 0, 0, json.loads(buf[pos + _CTL.size:end])))
+            pos = end
+        self.rest = buf[pos:]
+        return out
+
+
+def _open_mcap(path: str, chunk_size: int, compression: str) -> tuple[Any, Any, Any]:
+    """(foxglove module, context, writer) of a new MCAP file, written by foxglove-sdk's
+    compiled (Rust) MCAP writer rather than the pure-Python ``mcap`` writer (issue #13: on
+    two cores the writers' CPU is taken from the nodes').  Files are read back with
+    ``mcap``.  One thread: compression worker threads would compete for the cores."""
+    import foxglove
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    opts = MCAPWriteOptions(profile=PROFILE_KEY, chunk_size=chunk_size,
+                            compression=getattr(MCAPCompression, compression.capitalize()),
+                            compression_threads=0)
+    ctx = foxglove.Context()
+    return foxglove, ctx, foxglove.open_mcap(path, allow_overwrite=True, context=ctx,
+                                             writer_options=opts)
+
+
+def _raw_channel(ctx: Any, topic: str, encoding: str, metadata: dict[str, str]) -> Any:
+    """A schema-less channel (schema id 0: the bytes as they travelled).  The public Channel
+    refuses a schema-less non-JSON channel; this is the method it calls itself
+    (foxglove-sdk is pinned to the tested minor version)."""
+    return ctx._create_channel(topic, message_encoding=encoding, schema=None,
+                               metadata=metadata)
+
+
+class _Stream:
+    """The writer while the flight runs: each read of the pipe, as it came, one message of
+    STREAM_TOPIC; kept in memory too, up to ``memory_max`` bytes."""
+
+    def __init__(self, path: str, node: str, chunk_size: int, compression: str,
+                 memory_max: int) -> None:
+        self.path = path
+        _fg, self._ctx, self.writer = _open_mcap(path, chunk_size, compression)
+        self.writer.write_metadata("recorder", {"node": node, "stream": STREAM_LAYOUT})
+        self._ch = _raw_channel(self._ctx, STREAM_TOPIC, STREAM_ENCODING,
+                                {"layout": STREAM_LAYOUT})
+        self.kept: list[bytes] | None = []
+        self.kept_bytes, self.memory_max = 0, memory_max
+
+    def add(self, piece: bytes) -> None:
+        self._ch.log(piece, log_time=time.time_ns())
+        if self.kept is not None:
+            self.kept_bytes += len(piece)
+            if self.kept_bytes > self.memory_max:
+                self.kept = None             # the end reads the file instead
+            else:
+                self.kept.append(piece)
+
+    def pieces(self) -> Iterator[bytes]:
+        """The whole stream, once the stream file is closed."""
+        if self.kept is not None:
+            yield from self.kept
+        else:
+            yield from _stream_pieces(Path(self.path))
+
+
 class _Sink:
-    """The writer process's MCAP file, written by foxglove-sdk's compiled (Rust) MCAP
-    writer rather than the pure-Python ``mcap`` writer (issue #13: on two cores the
-    writers' CPU is taken from the nodes').  Files are read back with ``mcap``."""
+    """The finished MCAP file: the node's channels, made from its stream's frames."""
 
     def __init__(self, path: str, chunk_size: int, compression: str) -> None:
-        import foxglove
-        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-
-        self._fg = foxglove
-        # one thread: compression worker threads would compete with the nodes for the cores
-        opts = MCAPWriteOptions(profile=PROFILE_KEY, chunk_size=chunk_size,
-                                compression=getattr(MCAPCompression, compression.capitalize()),
-                                compression_threads=0)
-        self._ctx = foxglove.Context()
-        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx,
-                                         writer_options=opts)
+        self._fg, self._ctx, self.writer = _open_mcap(path, chunk_size, compression)
         self.ended = False           # the node's end frame came (it did not die)
         self.topics: dict[str, int] = {}     # topic -> the node's channel id
         self.ids: dict[int, Any] = {}        # the node's channel id -> its channel
-        self.packed_ch: Any = None           # PACKED_TOPIC, made at its first frame
-        self.signals = bytearray()   # packed frames not yet made (_PENDING, payload)
+        self.fields: dict[int, Any] = {}     # the node's channel id -> its /fields channel
         self.bad_frames = 0          # packed frames it could not read (left out whole)
         self.bad_first = ""
+        self._readable: Any = None
+
+    def frame(self, kind: int, cid: int, t_ns: int, data: Any) -> None:
+        if kind == K_MSG:
+            self.ids[cid].log(data, log_time=t_ns)
+            fch = self.fields.get(cid)
+            if fch is not None:
+                fch.log(self._fields(data), log_time=t_ns)
+        elif kind == K_PACKED:
+            self.packed(cid, t_ns, data)
+        else:
+            self.declare(kind, data)
+
+    def _fields(self, data: bytes) -> bytes:
+        if self._readable is None:   # imported only by a writer whose node records packets
+            from cloudwing.common.packets import readable
+            self._readable = readable
+        try:
+            return orjson.dumps(self._readable(data))
+        except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
+            return orjson.dumps({"bytes": len(data), "kind": "unreadable",
+                                 "error": "not_json"})
 
     def packed(self, kind: int, t_ns: int, payload: bytes) -> None:
-        """A packed frame (common/signals.py): filed at once, as it came, and its
-        messages made when the recording ends; past SIGNALS_PENDING_MAX pending, the
-        oldest SIGNALS_BATCH of them at once (a pause the node's backlog rides out)."""
-        if self.packed_ch is None:
-            self.packed_ch = self.channel(PACKED_TOPIC, PACKED_ENCODING, None,
-                                          {"layout": "cloudwing.common.signals, kind byte "
-                                           "first", "made": "when the recording ends"})
-        self.packed_ch.log(bytes((kind,)) + payload, log_time=t_ns)
-        self.signals += _PACK_PENDING(kind, t_ns, len(payload))
-        self.signals += payload
-        if len(self.signals) > SIGNALS_PENDING_MAX:
-            self.make_signals(SIGNALS_BATCH)
-
-    def make_signals(self, at_least: int | None = None) -> None:
-        """The JSON messages of the pending packed frames (all, or the oldest frames of
-        ``at_least`` bytes), each into its channel.  A frame that cannot be read, or that
-        makes a topic the node never declared, is left out whole and counted; the rest of
-        the flight is still recorded."""
-        buf, pos = self.signals, 0
-        stop = len(buf) if at_least is None else min(len(buf), at_least)
-        while pos < stop:
-            kind, t_ns, n = _UNPACK_PENDING(buf, pos)
-            pos += _PENDING.size
-            payload, pos = bytes(buf[pos:pos + n]), pos + n
-            try:
-                out = [(self.ids[self.topics[topic]], data)
-                       for topic, data in signal_messages(kind, payload)]
-            except (PackedError, KeyError) as exc:
-                self.bad_frames += 1
-                self.bad_first = self.bad_first or f"{type(exc).__name__}: {exc}"
-                continue
-            for ch, data in out:
-                ch.log(data, log_time=t_ns)
-        del buf[:pos]
-
-    def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes] | None,
-                metadata: dict[str, str] | None = None) -> Any:
-        if schema is None:    # the raw packet channels: schema id 0, the bytes as they travelled
-            # (the public Channel refuses a schema-less non-JSON channel; this is the
-            # method it calls itself; foxglove-sdk is pinned to the tested minor version)
-            return self._ctx._create_channel(topic, message_encoding=encoding, schema=None,
-                                             metadata=metadata)
-        return self._fg.Channel(topic, message_encoding=encoding, context=self._ctx,
-                                metadata=metadata, schema=self._fg.Schema(
-                                    name=schema[0], encoding=schema[1], data=schema[2]))
-
-
-def _write_fields(pending: list[tuple[Any, int, bytes]]) -> None:
-    """The /fields messages of the packets in ``pending`` (emptied)."""
-    from cloudwing.common.packets import readable  # imported only by a writer that decodes
-
-    for ch, t_ns, data in pending:
+        """A packed frame's JSON messages, each into its channel.  A frame that cannot be
+        read, or that makes a topic the node never declared, is left out whole and
+        counted; the rest of the flight is still recorded."""
         try:
-            text = orjson.dumps(readable(data))
-        except (TypeError, orjson.JSONEncodeError):   # e.g. msgpack bin in garbage
-            text = orjson.dumps({"bytes": len(data), "kind": "unreadable",
-                                 "error": "not_json"})
-        ch.log(text, log_time=t_ns)
-    pending.clear()
+            out = [(self.ids[self.topics[topic]], data)
+                   for topic, data in signal_messages(kind, payload)]
+        except (PackedError, KeyError) as exc:
+            self.bad_frames += 1
+            self.bad_first = self.bad_first or f"{type(exc).__name__}: {exc}"
+            return
+        for ch, data in out:
+            ch.log(data, log_time=t_ns)
+
+    def declare(self, kind: int, b: dict[str, Any]) -> None:
+        """A control frame: a channel declared, metadata, or the node's end."""
+        if kind in (K_RAW, K_JSON, K_TYPED):
+            self.topics[b["topic"]] = b["id"]
+        if kind == K_RAW:
+            self.ids[b["id"]] = _raw_channel(self._ctx, b["topic"], "msgpack",
+                                             {"zenoh_key": b["key"]})
+            if b.get("fields", True):
+                self.fields[b["id"]] = self.channel(
+                    b["topic"] + FIELDS_SUFFIX, "json",
+                    (b["topic"] + FIELDS_SUFFIX, "jsonschema",
+                     json.dumps(FIELDS_SCHEMA).encode()))
+        elif kind == K_JSON:
+            self.ids[b["id"]] = self.channel(b["topic"], "json", (
+                b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
+        elif kind == K_TYPED:
+            self.ids[b["id"]] = self.channel(b["topic"], b["encoding"], (
+                b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
+        elif kind == K_META:
+            self.writer.write_metadata(b["name"], b["data"])
+        elif kind == K_END:
+            self.ended = True
+
+    def channel(self, topic: str, encoding: str, schema: tuple[str, str, bytes]) -> Any:
+        return self._fg.Channel(topic, message_encoding=encoding, context=self._ctx,
+                                schema=self._fg.Schema(name=schema[0], encoding=schema[1],
+                                                       data=schema[2]))
+
+    def close(self, *, cut_short: bool = False) -> None:
+        """The metadata of what went wrong, then the summary."""
+        if self.bad_frames:
+            self.writer.write_metadata(BAD_FRAMES_META, {
+                "frames": str(self.bad_frames), "first": self.bad_first,
+                "reason": "packed frames the writer could not read were left out whole"})
+        if cut_short:
+            self.writer.write_metadata(CUT_SHORT_META, {"reason": (
+                "made by `cloudwing recover` from the stream file of a writer that did not "
+                "finish it (killed?): the flight up to the stream's last complete chunk")})
+        elif not self.ended:
+            self.writer.write_metadata(UNFINISHED_META, {"reason": (
+                "the node stopped without ending its recording (killed, or its process died "
+                "before its clean-up ran): what "
+                f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a "
+                "backlog it was dropping from) is missing")})
+        self.writer.close()
 
 
-def _write_frames(sink: _Sink, buf: bytes, fields: dict[int, Any],
-                  pending: list[tuple[Any, int, bytes]]) -> int:
-    """Every whole frame of ``buf`` into the MCAP file; the bytes used.  ``fields``: our
-    channel id -> its ``/fields`` channel (``sink.ids``: -> its channel), whose packets are
-    appended to ``pending`` for :func:`_write_fields`; a packed frame goes to
-    :meth:`_Sink.packed`.  The node's end frame sets ``sink.ended``."""
-    ids, pos, n = sink.ids, 0, len(buf)
-    while pos < n:
-        kind = buf[pos]
-        if kind == K_MSG or kind == K_PACKED:
-            if pos + _MSG.size > n:
-                break
-            cid, t_ns, ln = _UNPACK_MSG(buf, pos + 1)
-            end = pos + _MSG.size + ln
-            if end > n:
-                break
-            data = buf[pos + _MSG.size:end]
-            pos = end
-            if kind == K_PACKED:          # cid: the frame's kind (common/signals.py)
-                sink.packed(cid, t_ns, data)
-                continue
-            ids[cid].log(data, log_time=t_ns)
-            fid = fields.get(cid)
-            if fid is not None:
-                pending.append((fid, t_ns, data))
-            continue
-        if pos + _CTL.size > n:
-            break
-        end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
-        if end > n:
-            break
-        _declare(sink, kind, json.loads(buf[pos + _CTL.size:end]), fields)
-        pos = end
-    return pos
+# metadata of a file `cloudwing recover` made of a stream file whose writer did not finish
+CUT_SHORT_META = "recorder_cut_short"
 
 
-def _declare(sink: _Sink, kind: int, b: dict[str, Any], fields: dict[int, Any]) -> None:
-    """A control frame: a channel declared, metadata, or the node's end."""
-    ids = sink.ids
-    if kind in (K_RAW, K_JSON, K_TYPED):
-        sink.topics[b["topic"]] = b["id"]
-    if kind == K_RAW:
-        ids[b["id"]] = sink.channel(b["topic"], "msgpack", None, {"zenoh_key": b["key"]})
-        if b.get("fields", True):
-            fields[b["id"]] = sink.channel(
-                b["topic"] + FIELDS_SUFFIX, "json",
-                (b["topic"] + FIELDS_SUFFIX, "jsonschema", json.dumps(FIELDS_SCHEMA).encode()))
-    elif kind == K_JSON:
-        ids[b["id"]] = sink.channel(b["topic"], "json", (
-            b["topic"], "jsonschema", json.dumps(b["schema"]).encode()))
-    elif kind == K_TYPED:
-        ids[b["id"]] = sink.channel(b["topic"], b["encoding"], (
-            b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
-    elif kind == K_META:
-        sink.writer.write_metadata(b["name"], b["data"])
-    elif kind == K_END:
-        sink.ended = True
+def finish(pieces: Iterable[bytes], out: str | Path, node: str, *,
+           chunk_size: int = 256 * 1024, compression: str = COMPRESSION,
+           cut_short: bool = False) -> None:
+    """The finished recording ``out`` from a node's stream (its pieces in order): every
+    channel, its packets' ``/fields`` and its packed frames' JSON signals, in the order
+    they came.  Written to ``out`` + PART_SUFFIX and renamed over ``out`` once whole."""
+    part = f"{out}{PART_SUFFIX}"
+    sink = _Sink(part, chunk_size, compression)
+    sink.writer.write_metadata("recorder", {"node": node})
+    frames = Frames()
+    for piece in pieces:
+        for f in frames.feed(piece):
+            sink.frame(*f)
+    sink.close(cut_short=cut_short)
+    os.replace(part, out)
 
 
 def _background() -> None:
@@ -547,9 +616,9 @@ def _background() -> None:
 
 
 def _foreground(pid: int) -> None:
-    """The flight is over: the writer's finishing work (the /fields, the summary) gets a
-    normal share of the CPU, so a still-busy machine cannot starve it past close()'s
-    wait and leave a file without its summary."""
+    """The flight is over: the writer's finishing work (the channels, the /fields, the
+    summary) gets a normal share of the CPU, so a still-busy machine cannot starve it past
+    close()'s wait and leave the stream file unfinished."""
     try:
         os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):     # not permitted, or already gone: it still ends
@@ -565,19 +634,16 @@ def nap_after(read_bytes: int, pipe_bytes: int) -> float:
 
 
 def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
-                 compression: str) -> int:
-    """The writer process: frames from stdin to an MCAP file; finishes it on EOF."""
+                 compression: str, memory_max: int = STREAM_MEMORY_MAX) -> int:
+    """The writer process: its stdin to a stream file while the flight runs, then, on EOF,
+    the finished recording in its place."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the node closes the pipe; then we finish
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _background()
-    sink = _Sink(path, chunk_size, compression)
-    sink.writer.write_metadata("recorder", {"node": node})
-    fields: dict[int, Any] = {}
-    pending: list[tuple[Any, int, bytes]] = []
+    stream = _Stream(path, node, chunk_size, compression, memory_max)
     last = time.monotonic()
-    buf = b""
     dirty = False
     try:                      # what the node could set (F_SETPIPE_SZ can be refused)
         pipe_bytes = min(READ_BYTES, fcntl.fcntl(0, fcntl.F_GETPIPE_SZ))
@@ -587,32 +653,18 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
         # an open chunk is closed flush_every_s after the last close, however quiet
         wait = max(0.0, flush_every_s - (time.monotonic() - last)) if dirty else flush_every_s
         if select.select([0], [], [], wait)[0]:
-            chunk = os.read(0, READ_BYTES)    # whatever the node has sent, in one go
-            if not chunk:
+            piece = os.read(0, READ_BYTES)    # whatever the node has sent, in one go
+            if not piece:
                 break
             dirty = True
-            buf = buf + chunk if buf else chunk
-            buf = buf[_write_frames(sink, buf, fields, pending):]
-            if len(pending) * 200 > FIELDS_PENDING_MAX:      # ~200 bytes a packet
-                _write_fields(pending)
-            if nap := nap_after(len(chunk), pipe_bytes):
+            stream.add(piece)
+            if nap := nap_after(len(piece), pipe_bytes):
                 time.sleep(nap)   # after the work, not before a read: EOF is seen at once
         if dirty and time.monotonic() - last >= flush_every_s:
-            sink.writer.flush()
+            stream.writer.flush()
             dirty, last = False, time.monotonic()
-    sink.make_signals()                   # the flight is over: its JSON signals,
-    _write_fields(pending)                # and its packets decoded
-    if sink.bad_frames:
-        sink.writer.write_metadata(BAD_FRAMES_META, {
-            "frames": str(sink.bad_frames), "first": sink.bad_first,
-            "reason": "packed frames the writer could not read were left out whole"})
-    if not sink.ended:
-        sink.writer.write_metadata(UNFINISHED_META, {"reason": (
-            "the node stopped without ending its recording (killed, or its process died "
-            "before its clean-up ran): what "
-            f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a backlog "
-            "it was dropping from) is missing")})
-    sink.writer.close()
+    stream.writer.close()
+    finish(stream.pieces(), path, node, chunk_size=chunk_size, compression=compression)
     return 0
 
 
@@ -621,15 +673,33 @@ class RecordingError(CloudwingError):
     pass
 
 
-def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
-    """(topic, encoding, log_time_ns, data, channel metadata) of every message in a file.
+def _summary(p: Path) -> Any:
+    """A file's MCAP summary, None for one cut short (no footer or summary)."""
+    try:
+        with p.open("rb") as fh:
+            return make_reader(fh).get_summary()
+    except Exception:
+        return None
 
-    A complete file is read with its index; a truncated one (a killed process) is read
-    record by record up to the last complete chunk.  The packed frames (PACKED_TOPIC) are
-    not among them: a complete file holds the JSON signals its writer made of them; in a
-    truncated one whose writer was killed before the end, they are made here.
-    """
-    p = Path(path)
+
+def finished(path: str | Path) -> bool:
+    """A finished recording: its summary written, and its channels, not its stream."""
+    s = _summary(Path(path))
+    return s is not None and all(c.topic != STREAM_TOPIC for c in s.channels.values())
+
+
+def _stream_pieces(p: Path) -> Iterator[bytes]:
+    """The stream of a stream file in order, up to its last complete chunk."""
+    with p.open("rb") as fh:
+        try:
+            for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                if channel.topic == STREAM_TOPIC:
+                    yield msg.data
+        except Exception:     # cut short: what came before is the stream's readable part
+            return
+
+
+def _check(p: Path) -> None:
     try:
         size = p.stat().st_size
     except OSError as exc:
@@ -640,33 +710,35 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
         head = fh.read(8)
     if head[:5] != b"\x89MCAP":
         raise RecordingError(f"{p}: not an MCAP file")
-    complete = False
-    try:
-        with p.open("rb") as fh:
-            complete = make_reader(fh).get_summary() is not None
-    except Exception:          # no footer or summary: a file whose writer was killed
-        complete = False
-    if complete:
+
+
+def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
+    """(topic, encoding, log_time_ns, data, channel metadata) of every message in a file.
+
+    A finished file is read with its index.  A stream file (its writer was killed, or the
+    machine went down, before it finished the file) gives its node's messages and JSON
+    signals up to its last complete chunk, made here (not the packets' ``/fields``); any
+    other file cut short, its messages record by record up to its last complete chunk.
+    """
+    p = Path(path)
+    _check(p)
+    if finished(p):
         with p.open("rb") as fh:
             for _s, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
                 if channel.topic != PACKED_TOPIC:
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
         return
-    # the writer files a frame before it makes the frame's JSON messages: once a frame has
-    # been read, a packed topic's JSON messages are ones the writer made (some of them,
-    # before it was killed), and the frames give them whole; before any, the file is of a
-    # writer without frames
-    seen_frames, yielded = False, 0
+    stream, yielded = _StreamReader(), 0
     with p.open("rb") as fh:
-        reader = NonSeekingReader(fh)
         try:
-            for _s, channel, msg in reader.iter_messages(log_time_order=False):
-                yielded += 1
-                if channel.topic == PACKED_TOPIC:
-                    seen_frames = True
-                    yield from _made(msg.data, msg.log_time)
-                elif not (seen_frames and channel.topic in PACKED_TOPICS):
+            for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                if channel.topic == STREAM_TOPIC:
+                    for item in stream.feed(msg.data):
+                        yielded += 1
+                        yield item
+                else:
+                    yielded += 1
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
         except Exception:
@@ -674,35 +746,82 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
                 raise RecordingError(f"{p}: truncated before its first complete chunk") from None
 
 
-def _made(data: bytes, t_ns: int) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
-    """The JSON signals of one filed packed frame (kind byte first; none if it cannot be
-    read)."""
-    try:
-        msgs = signal_messages(data[0], data[1:]) if data else []
-    except PackedError:
-        return
-    for topic, m in msgs:
-        yield topic, "json", t_ns, m, {}
+class _StreamReader:
+    """What :func:`iter_file` gives of a stream, fed its pieces in order: its messages and
+    its frames' signals (a frame it cannot read is left out, as the writer would)."""
+
+    def __init__(self) -> None:
+        self.frames = Frames()
+        self.chans: dict[int, tuple[str, str, dict[str, str]]] = {}
+
+    def feed(self, piece: bytes) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
+        chans = self.chans
+        for kind, cid, t_ns, data in self.frames.feed(piece):
+            if kind == K_MSG:
+                topic, enc, meta = chans[cid]
+                yield topic, enc, t_ns, data, meta
+            elif kind == K_PACKED:
+                try:
+                    msgs = signal_messages(cid, data)
+                except PackedError:
+                    continue
+                for topic, m in msgs:
+                    yield topic, "json", t_ns, m, {}
+            elif kind == K_RAW:
+                chans[data["id"]] = (data["topic"], "msgpack", {"zenoh_key": data["key"]})
+            elif kind == K_JSON:
+                chans[data["id"]] = (data["topic"], "json", {})
+            elif kind == K_TYPED:
+                chans[data["id"]] = (data["topic"], data["encoding"], {})
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """Metadata records (the scenario and profile a run used), also from a truncated file."""
+    """Metadata records (the scenario and profile a run used), also from a file cut short,
+    and a stream file's from its stream."""
+    p = Path(path)
     out: dict[str, dict[str, str]] = {}
     for reader_cls in (make_reader, NonSeekingReader):
         try:
-            with Path(path).open("rb") as fh:
+            with p.open("rb") as fh:
                 for m in reader_cls(fh).iter_metadata():
                     out[m.name] = dict(m.metadata)
-            return out
+            break
         except Exception:
             continue
+    if "stream" in out.get("recorder", {}):
+        frames = Frames()
+        for piece in _stream_pieces(p):
+            for kind, _c, _t, data in frames.feed(piece):
+                if kind == K_META:
+                    out[data["name"]] = dict(data["data"])
     return out
 
 
+def recover(path: str | Path, out: str | Path) -> int:
+    """The finished recording ``out`` of a stream file ``path`` (a writer that did not
+    finish it); the bytes of stream it read."""
+    p = Path(path)
+    _check(p)
+    if finished(p):
+        raise RecordingError(f"{p}: already a finished recording, nothing to recover")
+    meta = read_metadata(p)
+    if "stream" not in meta.get("recorder", {}):
+        raise RecordingError(f"{p}: not a cloudwing stream file (its writer's metadata "
+                             "is missing)")
+    n = 0
+
+    def counted() -> Iterator[bytes]:
+        nonlocal n
+        for piece in _stream_pieces(p):
+            n += len(piece)
+            yield piece
+    finish(counted(), out, meta["recorder"].get("node", ""), cut_short=True)
+    return n
+
+
 def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
-    """topic -> JSON Schema of every json channel of a complete file."""
-    with Path(path).open("rb") as fh:
-        summary = make_reader(fh).get_summary()
+    """topic -> JSON Schema of every json channel of a finished file."""
+    summary = _summary(Path(path))
     if summary is None:
         raise RecordingError(f"{path}: no summary (truncated file)")
     out = {}
@@ -714,4 +833,4 @@ def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
 
 if __name__ == "__main__":
     sys.exit(_writer_main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4]),
-                          sys.argv[5]))
+                          sys.argv[5], *(int(a) for a in sys.argv[6:7])))

@@ -297,10 +297,18 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
     rec._proc.wait(5)
     rec.close()
     got = [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")]
-    from cloudwing.deploy.runs.flightlog import _is_truncated
+    from cloudwing.common.recorder import finished
 
-    assert _is_truncated(tmp_path / "k.mcap")            # really cut short: no summary
+    assert not finished(tmp_path / "k.mcap")            # really cut short: no summary
     assert got == list(range(k)), (len(got), k)
+    # `cloudwing recover` makes the finished file, in place, with the same messages
+    rec = cloudwing("recover", str(tmp_path))
+    assert rec.returncode == 0 and "recovered" in rec.stderr, rec.stderr
+    assert finished(tmp_path / "k.mcap")
+    assert [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")] == got
+    again = cloudwing("recover", str(tmp_path / "k.mcap"))
+    assert again.returncode != 0 and "already a finished recording" in again.stderr
+    assert "Traceback" not in again.stderr
 
 
 @pytest.mark.parametrize("what", ["empty", "not_mcap", "truncated"])

@@ -1,7 +1,8 @@
-"""The packed signals (common/signals.py): what the writer process makes of a node's packed
-tick is exactly what the node recorded itself before it packed them, message for message
-and byte for byte; the real writer files the frames at once and their messages at the
-end, and a file whose writer was killed still gives them (iter_file makes them)."""
+"""The packed signals (common/signals.py) and the writer's stream: what the writer process
+makes of a node's packed tick is exactly what the node recorded itself before it packed
+them, message for message and byte for byte; the real writer makes them and its finished
+file at the end, and the stream file of a writer killed before still gives them (iter_file
+makes them, recover finishes it)."""
 
 from __future__ import annotations
 
@@ -15,10 +16,15 @@ from cloudwing.common import signals
 from cloudwing.common.channels import PACKED, RAW, SIGNALS
 from cloudwing.common.recorder import (
     BAD_FRAMES_META,
-    PACKED_TOPIC,
+    CUT_SHORT_META,
+    PART_SUFFIX,
+    UNFINISHED_META,
     Recorder,
+    RecordingError,
+    finished,
     iter_file,
     read_metadata,
+    recover,
 )
 
 J = orjson.OPT_SERIALIZE_NUMPY
@@ -158,8 +164,8 @@ def test_the_names_agree_with_the_flight_model_and_the_relay():
     assert signals.PACKED_TOPICS == set(PACKED) and len(PACKED) == len(set(PACKED))
 
 
-def _recorder(path):
-    rec = Recorder(path, "t", announce=False, time_origin_ns=1000)
+def _recorder(path, **kw):
+    rec = Recorder(path, "t", announce=False, time_origin_ns=1000, **kw)
     rec.raw("/uav/tx/ack", RAW["/uav/tx/ack"][1], fields=False)
     for topic in signals.UAV_TOPICS:
         rec.signal(topic, SIGNALS[topic][1])
@@ -195,55 +201,88 @@ def _by_topic(rows):
     return out
 
 
-def test_the_writer_files_the_frames_and_their_messages_at_the_end(tmp_path):
-    """A real writer process: each packed frame's messages at the frame's log time, each
-    topic's in the node's order; the frames themselves are not read back; a frame it
-    cannot read is left out whole, the rest recorded, and the file says so."""
+def test_the_writer_makes_the_messages_at_the_end_in_the_nodes_order(tmp_path):
+    """A real writer process: each packed frame's messages at the frame's log time, in the
+    order the node wrote them, among its other messages; neither the stream nor the frames
+    are left in the finished file; a frame it cannot read is left out whole, the rest
+    recorded, and the file says so."""
     rec = _recorder(tmp_path / "x.mcap")
     want = _fly(rec, 300, bad_at=150)
     rec.close()
     assert rec.error is None and rec.written == 300 * 5 + 3
+    assert finished(tmp_path / "x.mcap")
     got = [(topic, t, bytes(data)) for topic, _, t, data, _ in iter_file(tmp_path / "x.mcap")]
-    assert _by_topic(got) == _by_topic(want)
+    assert got == want
     bad = read_metadata(tmp_path / "x.mcap")[BAD_FRAMES_META]
     assert bad["frames"] == "1" and "PackedError" in bad["first"], bad
     from mcap.reader import make_reader
 
     with (tmp_path / "x.mcap").open("rb") as fh:
-        frames = [m for _, ch, m in make_reader(fh).iter_messages(topics=[PACKED_TOPIC])]
-    assert len(frames) == 301 and frames[0].data[0] == signals.UAV_TICK
+        topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
+    assert topics == {"/uav/tx/ack", "/plain", *signals.UAV_TOPICS}
+    assert not (tmp_path / f"x.mcap{PART_SUFFIX}").exists()
 
 
-def test_a_killed_writers_file_gives_the_signals_of_its_frames(tmp_path):
-    """The writer SIGKILLed before the end: the file is cut short, holds no JSON signals
-    (they are made when the recording ends), and the reader makes them from the frames
-    of every complete chunk."""
+def test_past_its_memory_the_writer_reads_its_stream_back_from_the_file(tmp_path):
+    """A stream larger than the writer keeps in memory (a long real-time flight) is read
+    back from the stream file at the end: the same messages."""
+    rec = _recorder(tmp_path / "y.mcap", memory_max=10_000)
+    want = _fly(rec, 300)
+    rec.close()
+    assert rec.error is None and rec.sent_bytes > 10 * 10_000
+    got = [(topic, t, bytes(data)) for topic, _, t, data, _ in iter_file(tmp_path / "y.mcap")]
+    assert got == want
+
+
+def _kill_writer_mid_flight(path, ticks):
+    """A writer SIGKILLed once its stream file holds a chunk of the node's frames: what
+    the node wrote, by topic."""
     import os
     import signal
     import time
 
-    rec = Recorder(tmp_path / "x.mcap", "t", announce=False, time_origin_ns=1000,
-                   flush_every_s=0.05)
+    rec = Recorder(path, "t", announce=False, time_origin_ns=1000, flush_every_s=0.05)
     for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):
         (rec.raw(topic, fields=False) if topic == "/uav/tx/ack"
          else rec.signal(topic, {"type": "object"}))
-    want = _by_topic(_fly(rec, 400))
+    rec.add_metadata("scenario", {"json": "{}"})
+    want = _by_topic(_fly(rec, ticks))
     rec._flush(block=True)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:   # until the writer has closed a chunk of frames
         time.sleep(0.3)
         try:
-            if any(t == "/uav/truth" for t, *_ in iter_file(tmp_path / "x.mcap")):
+            if any(t == "/uav/truth" for t, *_ in iter_file(path)):
                 break
         except Exception:
             continue
     os.kill(rec._proc.pid, signal.SIGKILL)
     rec._proc.wait()
     rec.close()
-    got = _by_topic([(t, lt, bytes(d)) for t, _, lt, d, _ in iter_file(tmp_path / "x.mcap")])
-    assert got["/uav/truth"], "no signals made from the frames"
-    for topic in signals.UAV_TOPICS:      # a prefix of what was written, none twice
-        assert got[topic] == want[topic][:len(got[topic])]
+    return want
+
+
+def test_a_killed_writers_stream_file_gives_the_signals_and_is_recovered(tmp_path):
+    """The writer SIGKILLed before the end: its file is the stream, cut short; the reader
+    makes every complete chunk's messages and signals, each once, and ``recover`` makes a
+    finished file of the same messages, which says it was cut short."""
+    path = tmp_path / "x.mcap"
+    want = _kill_writer_mid_flight(path, 400)
+    assert not finished(path)
+    got = _by_topic([(t, lt, bytes(d)) for t, _, lt, d, _ in iter_file(path)])
+    assert got["/uav/truth"], "no signals made from the stream"
+    for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):   # a prefix, none twice
+        assert got[topic] == want[topic][:len(got[topic])], topic
+    assert read_metadata(path)["scenario"] == {"json": "{}"}      # from the stream
+    out = tmp_path / "whole.mcap"
+    assert recover(path, out) > 0
+    assert finished(out)
+    assert _by_topic([(t, lt, bytes(d)) for t, _, lt, d, _ in iter_file(out)]) == got
+    meta = read_metadata(out)
+    assert "recover" in meta[CUT_SHORT_META]["reason"] and meta["scenario"] == {"json": "{}"}
+    assert UNFINISHED_META not in meta       # the node's end is unknown, not missing
+    with pytest.raises(RecordingError, match="already a finished recording"):
+        recover(out, tmp_path / "again.mcap")
 
 
 def test_a_packed_kind_with_an_undeclared_topic_fails_in_the_node(tmp_path):
@@ -271,56 +310,52 @@ def _uav_frames(ticks):
     return frames, truths
 
 
-def test_past_its_bound_the_writer_makes_the_oldest_frames_and_holds_only_bytes(
-        tmp_path, monkeypatch):
-    """The writer's pending frames are one bytearray (payload and 13 bytes each), bounded:
-    past the bound it makes the oldest batch at once, and every message is made once, in
-    order, with the rest at the end."""
+def test_frames_come_out_whole_however_the_stream_is_cut():
+    """The writer's reads and a stream file's messages cut the stream anywhere: every cut
+    gives the same frames."""
+    import random
+
     from cloudwing.common import recorder
 
-    monkeypatch.setattr(recorder, "SIGNALS_PENDING_MAX", 20_000)
-    monkeypatch.setattr(recorder, "SIGNALS_BATCH", 5_000)
-    sink = recorder._Sink(str(tmp_path / "x.mcap"), 64 * 1024, "lz4")
-    for i, topic in enumerate(signals.UAV_TOPICS):
-        recorder._declare(sink, recorder.K_JSON, {"id": i + 1, "topic": topic,
-                                                   "schema": {"type": "object"}}, {})
-    frames, truths = _uav_frames(400)
-    most = 0
+    frames, _ = _uav_frames(20)
+    stream = bytearray(recorder._CTL.pack(recorder.K_JSON, 2) + b"{}")
     for t, payload in frames:
-        sink.packed(signals.UAV_TICK, t, payload)
-        most = max(most, len(sink.signals))
-        assert len(sink.signals) <= 20_000
-    assert most > 15_000 and len(sink.signals) < 20_000
-    sink.make_signals()
-    assert not sink.signals
-    sink.writer.close()
-    got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(tmp_path / "x.mcap")
-           if topic == "/uav/truth"]
-    assert got == truths
+        stream += recorder._MSG.pack(recorder.K_PACKED, signals.UAV_TICK, t, len(payload))
+        stream += payload
+        stream += recorder._MSG.pack(recorder.K_MSG, 3, t, 1) + b"x"
+    want = recorder.Frames().feed(bytes(stream))
+    assert len(want) == 41 and want[0] == (recorder.K_JSON, 0, 0, {})
+    rnd = random.Random(13)
+    for _ in range(50):
+        cuts = sorted(rnd.sample(range(1, len(stream)), rnd.randint(1, 40)))
+        fr, got = recorder.Frames(), []
+        for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True):
+            got += fr.feed(bytes(stream[a:b]))
+        assert got == want and fr.rest == b""
 
 
-def test_a_file_cut_short_while_its_writer_made_the_signals_gives_each_once(tmp_path):
-    """A writer killed while it made the JSON messages at the end (or after a batch made in
-    flight): the file holds frames and some of the messages made of them; the reader
-    gives each tick's messages once, from the frames."""
-    from mcap.writer import CompressionType, Writer
+def test_a_writer_killed_while_it_finished_leaves_its_whole_stream(tmp_path):
+    """Killed while it made the finished file: the stream file is whole (closed before),
+    the half-made finished file lies beside it, and the reader gives every message."""
+    from cloudwing.common import recorder
 
     frames, truths = _uav_frames(300)
     path = tmp_path / "cut.mcap"
-    with path.open("wb") as fh:
-        w = Writer(fh, chunk_size=4096, compression=CompressionType.NONE)
-        w.start("cloudwing", "test")
-        packed = w.register_channel(PACKED_TOPIC, "cloudwing.packed", 0)
-        sid = w.register_schema("/uav/truth", "jsonschema", b"{}")
-        truth = w.register_channel("/uav/truth", "json", sid)
-        for t, payload in frames:
-            w.add_message(packed, t, bytes((signals.UAV_TICK,)) + payload, t)
-        for t, data in truths[:150]:              # made before the writer was killed
-            w.add_message(truth, t, data, t)
-        fh.flush()                                # no finish(): no summary, no footer
-        cut = fh.tell()
-    with path.open("r+b") as fh:
-        fh.truncate(cut)
+    st = recorder._Stream(str(path), "t", 4096, "lz4", 1 << 20)
+    body = {"id": 1, "topic": "/uav/truth", "schema": {"type": "object"}}
+    stream = bytearray()
+    for kind, b in ((recorder.K_JSON, body), (recorder.K_JSON, {**body, "id": 2,
+                    "topic": "/uav/sensors"}), (recorder.K_JSON, {**body, "id": 3,
+                                                                  "topic": "/uav/actuators"})):
+        data = orjson.dumps(b)
+        stream += recorder._CTL.pack(kind, len(data)) + data
+    for t, payload in frames:
+        stream += recorder._MSG.pack(recorder.K_PACKED, signals.UAV_TICK, t, len(payload))
+        stream += payload
+    for i in range(0, len(stream), 777):
+        st.add(bytes(stream[i:i + 777]))
+    st.writer.close()
+    (tmp_path / f"cut.mcap{PART_SUFFIX}").write_bytes(b"\x89MCAP0\r\n half made")
+    assert not finished(path)
     got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path) if topic == "/uav/truth"]
-    assert len(got) == len({t for t, _ in got}) > 0          # none twice
-    assert got == truths[:len(got)]
+    assert got == truths

@@ -422,6 +422,22 @@ def _replay(sub: argparse._SubParsersAction) -> None:
 
 
 @register
+def _recover(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("recover", help="finish the recording of a writer that was killed",
+                       description="While a flight runs, each node's writer files its node's "
+                       "bytes as they came (a stream file) and makes the recording's "
+                       "channels when the flight ends. A stream file left by a writer that "
+                       "did not get there (killed, or the machine went down) is read by "
+                       "`report` and `replay` as it is; this makes the finished file of it, "
+                       "up to its last complete chunk, for Foxglove and other viewers.")
+    p.add_argument("target", metavar="RUN_OR_FILE",
+                   help="a stream file, or a run directory (every unfinished .mcap in it)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="write the finished file here (default: in place of the stream file)")
+    p.set_defaults(handler=_lazy("cloudwing.deploy.runs.recover"))
+
+
+@register
 def _campaign(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("campaign", help="the paper's figures and more, as flight campaigns",
                        description="Run a campaign of flights in parallel (resumable) and write "

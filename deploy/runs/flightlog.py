@@ -22,6 +22,7 @@ from cloudwing.common.recorder import (
     FIELDS_SUFFIX,
     UNFINISHED_META,
     RecordingError,
+    finished,
     iter_file,
     read_metadata,
 )
@@ -151,10 +152,11 @@ def load(target: str | Path) -> FlightLog:
             print(f"warning: {f} is unfinished: "
                   f"{file_meta[UNFINISHED_META].get('reason', 'its node died')}",
                   file=sys.stderr)
-        if _is_truncated(f):
+        if not finished(f):
             truncated.append(f.name)
-            print(f"warning: {f} was cut short (a killed writer?); read {n} messages up to "
-                  "its last complete chunk", file=sys.stderr)
+            print(f"warning: {f} was cut short (its writer did not finish it: killed?); read "
+                  f"{n} messages up to its last complete chunk (`cloudwing recover {f}` "
+                  "makes a finished file of it)", file=sys.stderr)
     _uav_first(meta, by_file)
     if "scenario" not in meta:
         raise CloudwingError(f"{files[0]}: not a cloudwing recording (no scenario metadata)")
@@ -167,13 +169,3 @@ def load(target: str | Path) -> FlightLog:
                      raw=dict(raw), signals=dict(signals), keys=keys, truncated=truncated,
                      incomplete=incomplete, unfinished=unfinished,
                      meta=meta, cloud_scenario=cloud_sc)
-
-
-def _is_truncated(f: Path) -> bool:
-    from mcap.reader import make_reader
-
-    try:
-        with f.open("rb") as fh:
-            return make_reader(fh).get_summary() is None
-    except Exception:
-        return True
