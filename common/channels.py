@@ -172,7 +172,8 @@ def markdown() -> str:
              "recorder's writer process writes `<topic>/fields` (message encoding `json`; "
              "the relay's in/out copies are the same packets, and `/relay/decisions` says "
              "what became of each; written when the recording ends, so decoding never "
-             "competes with the flight, and a killed writer leaves the packets without them): "
+             "competes with the flight; `cloudwing recover` makes them for a killed writer's "
+             "file): "
              "the same packet's fields, "
              "CRC checked but its signature not verified (a recording is read without "
              "keys): `kind` (SensorPacket, ControlPacket, AckPacket, RelayNotice, ...), "
@@ -215,17 +216,16 @@ def markdown() -> str:
     lines += ["", "## Signals (message encoding `json`, schema encoding `jsonschema`)", "",
               "A node hands its recorder the numbers of "
               + ", ".join(f"`{t}`" for t in PACKED)
-              + " as one packed frame per step of its tick (`common/signals.py`): its writer "
-              "process files each frame at once on `/cloudwing/packed` (message encoding "
-              "`cloudwing.packed`, no schema: a kind byte, then the layout of "
-              "`common/signals.py`) and makes these JSON messages from the frames when the "
-              "recording ends (past 64 MiB of frames pending, the oldest 4 MiB of them at "
-              "once), at the frames' log times: in file order they come after most of the "
-              "flight's packets. A file whose writer was killed holds the frames of its "
-              "complete chunks and at most some of these messages: `cloudwing report` and "
-              "`replay` (`common.recorder.iter_file`) make each tick's once, from the "
-              "frames. Foxglove shows such a file's logs, map and 3D, but not these plots "
-              "(nor the packets' `/fields`, which are also made at the end).", ""]
+              + " as one packed frame per step of its tick (`common/signals.py`), and its "
+              "writer process makes these JSON messages from the frames when the recording "
+              "ends, at the frames' log times and in the node's order among its other "
+              "messages. While the flight runs the writer keeps only the node's bytes as "
+              "they came (a stream file: channel `/cloudwing/stream`, message encoding "
+              "`cloudwing.stream`, the frames of `common/recorder.py`), and renames the "
+              "finished file over it at the end. A stream file left by a killed writer is "
+              "read by `cloudwing report` and `replay` (`common.recorder.iter_file` makes "
+              "its messages and these signals, up to its last complete chunk); "
+              "`cloudwing recover` makes the finished file of it for Foxglove.", ""]
     for t, (node, schema) in SIGNALS.items():
         lines.append(f"### `{t}` ({node})")
         lines.append("")
