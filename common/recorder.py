@@ -49,7 +49,7 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.signals import TOPICS, PackedError, expand
+from cloudwing.common.signals import PACKED_TOPICS, TOPICS, PackedError, expand
 
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3 (7), channel id (packed kind), log time, length
@@ -228,7 +228,7 @@ class Recorder:
 
     def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
         """Record a tick's signals as one packed frame (``messages`` of them, all at
-        ``log_time_ns``, :mod:`common.signals`): the writer files the frame, and makes the
+        ``log_time_ns``, :mod:`common.signals`): the writer makes their JSON
         messages when the recording ends.  As :meth:`write`."""
         self.write_many(log_time_ns, (), (kind, payload, messages))
 
@@ -323,10 +323,16 @@ class Recorder:
         try:
             self.end_input()
         finally:
+            limit = 60 + self.sent_bytes / FINISH_BYTES_S
             try:     # its end makes the channels of the whole stream (FINISH_BYTES_S)
-                self._proc.wait(timeout=60 + self.sent_bytes / FINISH_BYTES_S)
+                self._proc.wait(timeout=limit)
             except subprocess.TimeoutExpired:
                 self._proc.kill()
+                self._proc.wait()
+                Path(f"{self.path}{PART_SUFFIX}").unlink(missing_ok=True)
+                self.error = (f"the writer did not finish within {limit:.0f} s and was "
+                              f"stopped: {self.path} is its stream file (`cloudwing recover "
+                              f"{self.path}` finishes it)")
         if self._proc.returncode != 0 and self.error is None:
             self.error = f"writer exited with {self._proc.returncode}"
         if self.dropped or self.error:
@@ -462,7 +468,13 @@ class _Stream:
     def __init__(self, path: str, node: str, chunk_size: int, compression: str,
                  memory_max: int) -> None:
         self.path = path
+        Path(f"{path}{PART_SUFFIX}").unlink(missing_ok=True)   # a writer's before it, killed
         _fg, self._ctx, self.writer = _open_mcap(path, chunk_size, compression)
+        # the stream file itself, held (and locked, so `cloudwing recover` leaves it alone)
+        # until this process ends: the end reads it back through this, whatever the path
+        # has become meanwhile
+        self.fd = os.open(path, os.O_RDONLY)
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
         self.writer.write_metadata("recorder", {"node": node, "stream": STREAM_LAYOUT})
         self._ch = _raw_channel(self._ctx, STREAM_TOPIC, STREAM_ENCODING,
                                 {"layout": STREAM_LAYOUT})
@@ -479,11 +491,15 @@ class _Stream:
                 self.kept.append(piece)
 
     def pieces(self) -> Iterator[bytes]:
-        """The whole stream, once the stream file is closed."""
+        """The whole stream, once the stream file is closed (read back: every error said)."""
         if self.kept is not None:
             yield from self.kept
-        else:
-            yield from _stream_pieces(Path(self.path))
+            return
+        with os.fdopen(os.dup(self.fd), "rb") as fh:
+            fh.seek(0)
+            for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                if channel.topic == STREAM_TOPIC:
+                    yield msg.data
 
 
 class _Sink:
@@ -562,16 +578,17 @@ class _Sink:
                                 schema=self._fg.Schema(name=schema[0], encoding=schema[1],
                                                        data=schema[2]))
 
-    def close(self, *, cut_short: bool = False) -> None:
+    def close(self, *, recovered: bool = False) -> None:
         """The metadata of what went wrong, then the summary."""
         if self.bad_frames:
             self.writer.write_metadata(BAD_FRAMES_META, {
                 "frames": str(self.bad_frames), "first": self.bad_first,
                 "reason": "packed frames the writer could not read were left out whole"})
-        if cut_short:
+        if recovered and not self.ended:     # a stream with the node's end is whole
             self.writer.write_metadata(CUT_SHORT_META, {"reason": (
-                "made by `cloudwing recover` from the stream file of a writer that did not "
-                "finish it (killed?): the flight up to the stream's last complete chunk")})
+                "made by `cloudwing recover` from a stream file that ends before its node's "
+                "end (its writer was killed): the flight up to the stream's last complete "
+                "chunk, the rest is missing")})
         elif not self.ended:
             self.writer.write_metadata(UNFINISHED_META, {"reason": (
                 "the node stopped without ending its recording (killed, or its process died "
@@ -587,18 +604,23 @@ CUT_SHORT_META = "recorder_cut_short"
 
 def finish(pieces: Iterable[bytes], out: str | Path, node: str, *,
            chunk_size: int = 256 * 1024, compression: str = COMPRESSION,
-           cut_short: bool = False) -> None:
+           recovered: bool = False) -> None:
     """The finished recording ``out`` from a node's stream (its pieces in order): every
     channel, its packets' ``/fields`` and its packed frames' JSON signals, in the order
-    they came.  Written to ``out`` + PART_SUFFIX and renamed over ``out`` once whole."""
+    they came.  Written to ``out`` + PART_SUFFIX (removed if it fails) and renamed over
+    ``out`` once whole."""
     part = f"{out}{PART_SUFFIX}"
-    sink = _Sink(part, chunk_size, compression)
-    sink.writer.write_metadata("recorder", {"node": node})
-    frames = Frames()
-    for piece in pieces:
-        for f in frames.feed(piece):
-            sink.frame(*f)
-    sink.close(cut_short=cut_short)
+    try:
+        sink = _Sink(part, chunk_size, compression)
+        sink.writer.write_metadata("recorder", {"node": node})
+        frames = Frames()
+        for piece in pieces:
+            for f in frames.feed(piece):
+                sink.frame(*f)
+        sink.close(recovered=recovered)
+    except BaseException:
+        Path(part).unlink(missing_ok=True)
+        raise
     os.replace(part, out)
 
 
@@ -664,7 +686,13 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
             stream.writer.flush()
             dirty, last = False, time.monotonic()
     stream.writer.close()
-    finish(stream.pieces(), path, node, chunk_size=chunk_size, compression=compression)
+    try:
+        finish(stream.pieces(), path, node, chunk_size=chunk_size, compression=compression)
+    except Exception as exc:       # e.g. the disk full: the stream file is still whole
+        print(f"[{node}] recorder: could not finish {path} ({type(exc).__name__}: {exc}); "
+              f"its stream file is kept, and `cloudwing recover {path}` finishes it",
+              file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
@@ -729,7 +757,9 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
         return
-    stream, yielded = _StreamReader(), 0
+    # a file of 41f5ecd-32f8d38 whose writer was killed: its frames (PACKED_TOPIC) give the
+    # signals whole, the JSON it made of some of them before it died are left out
+    stream, yielded, frames_seen = _StreamReader(), 0, False
     with p.open("rb") as fh:
         try:
             for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
@@ -737,7 +767,13 @@ def iter_file(path: str | Path) -> Iterator[tuple[str, str, int, bytes, dict[str
                     for item in stream.feed(msg.data):
                         yielded += 1
                         yield item
-                else:
+                elif channel.topic == PACKED_TOPIC:
+                    frames_seen = True
+                    for item in (stream.packed(msg.data[0], msg.log_time, msg.data[1:])
+                                 if msg.data else ()):
+                        yielded += 1
+                        yield item
+                elif not (frames_seen and channel.topic in PACKED_TOPICS):
                     yielded += 1
                     yield channel.topic, channel.message_encoding, msg.log_time, msg.data, \
                         dict(channel.metadata)
@@ -761,18 +797,23 @@ class _StreamReader:
                 topic, enc, meta = chans[cid]
                 yield topic, enc, t_ns, data, meta
             elif kind == K_PACKED:
-                try:
-                    msgs = signal_messages(cid, data)
-                except PackedError:
-                    continue
-                for topic, m in msgs:
-                    yield topic, "json", t_ns, m, {}
+                yield from self.packed(cid, t_ns, data)
             elif kind == K_RAW:
                 chans[data["id"]] = (data["topic"], "msgpack", {"zenoh_key": data["key"]})
             elif kind == K_JSON:
                 chans[data["id"]] = (data["topic"], "json", {})
             elif kind == K_TYPED:
                 chans[data["id"]] = (data["topic"], data["encoding"], {})
+
+    @staticmethod
+    def packed(kind: int, t_ns: int, payload: bytes) -> Iterator[tuple[str, str, int, bytes,
+                                                                       dict[str, str]]]:
+        try:
+            msgs = signal_messages(kind, payload)
+        except PackedError:
+            return
+        for topic, m in msgs:
+            yield topic, "json", t_ns, m, {}
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
@@ -799,23 +840,32 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
 
 def recover(path: str | Path, out: str | Path) -> int:
     """The finished recording ``out`` of a stream file ``path`` (a writer that did not
-    finish it); the bytes of stream it read."""
+    finish it); the bytes of stream it read.  A stream file still being written (its
+    writer holds a lock on it) is refused."""
     p = Path(path)
     _check(p)
     if finished(p):
         raise RecordingError(f"{p}: already a finished recording, nothing to recover")
     meta = read_metadata(p)
     if "stream" not in meta.get("recorder", {}):
-        raise RecordingError(f"{p}: not a cloudwing stream file (its writer's metadata "
-                             "is missing)")
-    n = 0
+        raise RecordingError(f"{p}: cut short, but not a stream file (recorded before "
+                             "2026-12-24, or not by cloudwing): nothing to recover; "
+                             "`cloudwing report` reads it as it is")
+    writable(Path(out), "the recovered recording")
+    with p.open("rb") as held:
+        try:
+            fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RecordingError(f"{p}: still being written by its node's writer (its "
+                                 "flight is on, or finishing): nothing to recover") from None
+        n = 0
 
-    def counted() -> Iterator[bytes]:
-        nonlocal n
-        for piece in _stream_pieces(p):
-            n += len(piece)
-            yield piece
-    finish(counted(), out, meta["recorder"].get("node", ""), cut_short=True)
+        def counted() -> Iterator[bytes]:
+            nonlocal n
+            for piece in _stream_pieces(p):
+                n += len(piece)
+                yield piece
+        finish(counted(), out, meta["recorder"].get("node", ""), recovered=True)
     return n
 
 

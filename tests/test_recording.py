@@ -301,9 +301,12 @@ def test_a_killed_writer_leaves_a_file_readable_to_its_last_chunk(tmp_path):
 
     assert not finished(tmp_path / "k.mcap")            # really cut short: no summary
     assert got == list(range(k)), (len(got), k)
-    # `cloudwing recover` makes the finished file, in place, with the same messages
+    # `cloudwing recover` makes the finished file, in place, with the same messages; a
+    # file of the run it cannot recover is said, and the others are still recovered
+    (tmp_path / "empty.mcap").write_bytes(b"")
     rec = cloudwing("recover", str(tmp_path))
-    assert rec.returncode == 0 and "recovered" in rec.stderr, rec.stderr
+    assert rec.returncode == 1 and "k.mcap: recovered" in rec.stderr, rec.stderr
+    assert "empty.mcap: empty file" in rec.stderr and "Traceback" not in rec.stderr
     assert finished(tmp_path / "k.mcap")
     assert [json.loads(d)["tick"] for _, _, _, d, _ in iter_file(tmp_path / "k.mcap")] == got
     again = cloudwing("recover", str(tmp_path / "k.mcap"))

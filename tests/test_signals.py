@@ -6,6 +6,7 @@ makes them, recover finishes it)."""
 
 from __future__ import annotations
 
+import time
 import types
 
 import numpy as np
@@ -17,6 +18,7 @@ from cloudwing.common.channels import PACKED, RAW, SIGNALS
 from cloudwing.common.recorder import (
     BAD_FRAMES_META,
     CUT_SHORT_META,
+    PACKED_TOPIC,
     PART_SUFFIX,
     UNFINISHED_META,
     Recorder,
@@ -239,7 +241,6 @@ def _kill_writer_mid_flight(path, ticks):
     the node wrote, by topic."""
     import os
     import signal
-    import time
 
     rec = Recorder(path, "t", announce=False, time_origin_ns=1000, flush_every_s=0.05)
     for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):
@@ -281,6 +282,9 @@ def test_a_killed_writers_stream_file_gives_the_signals_and_is_recovered(tmp_pat
     meta = read_metadata(out)
     assert "recover" in meta[CUT_SHORT_META]["reason"] and meta["scenario"] == {"json": "{}"}
     assert UNFINISHED_META not in meta       # the node's end is unknown, not missing
+    from cloudwing.deploy.runs.flightlog import load
+
+    assert load(out).truncated == ["whole.mcap"]     # report warns and lists it
     with pytest.raises(RecordingError, match="already a finished recording"):
         recover(out, tmp_path / "again.mcap")
 
@@ -310,52 +314,163 @@ def _uav_frames(ticks):
     return frames, truths
 
 
+def _stream_of(frames):
+    """A node's stream of three JSON channels and ``frames`` UAV frames, and the frames a
+    reader of it must give (built here, not by the code under test)."""
+    from cloudwing.common import recorder
+
+    stream, want = bytearray(), []
+    for i, topic in enumerate(signals.UAV_TOPICS):
+        body = {"id": i + 1, "topic": topic, "schema": {"type": "object"}}
+        data = orjson.dumps(body)
+        stream += recorder._CTL.pack(recorder.K_JSON, len(data)) + data
+        want.append((recorder.K_JSON, 0, 0, body))
+    for t, payload in frames:
+        stream += recorder._MSG.pack(recorder.K_PACKED, signals.UAV_TICK, t, len(payload))
+        stream += payload
+        want.append((recorder.K_PACKED, signals.UAV_TICK, t, payload))
+    return bytes(stream), want
+
+
 def test_frames_come_out_whole_however_the_stream_is_cut():
     """The writer's reads and a stream file's messages cut the stream anywhere: every cut
-    gives the same frames."""
+    gives the frames the node sent; a stream cut short, its whole frames."""
     import random
 
     from cloudwing.common import recorder
 
-    frames, _ = _uav_frames(20)
-    stream = bytearray(recorder._CTL.pack(recorder.K_JSON, 2) + b"{}")
-    for t, payload in frames:
-        stream += recorder._MSG.pack(recorder.K_PACKED, signals.UAV_TICK, t, len(payload))
-        stream += payload
-        stream += recorder._MSG.pack(recorder.K_MSG, 3, t, 1) + b"x"
-    want = recorder.Frames().feed(bytes(stream))
-    assert len(want) == 41 and want[0] == (recorder.K_JSON, 0, 0, {})
+    stream, want = _stream_of(_uav_frames(20)[0])
     rnd = random.Random(13)
     for _ in range(50):
         cuts = sorted(rnd.sample(range(1, len(stream)), rnd.randint(1, 40)))
         fr, got = recorder.Frames(), []
         for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True):
-            got += fr.feed(bytes(stream[a:b]))
+            got += fr.feed(stream[a:b])
         assert got == want and fr.rest == b""
+    fr = recorder.Frames()
+    last = recorder._MSG.size + len(want[-1][3])
+    assert fr.feed(stream[:-3]) == want[:-1] and len(fr.rest) == last - 3
+
+
+def test_past_its_memory_the_stream_is_read_back_from_its_file(tmp_path):
+    """The writer's stream past its memory (a long real-time flight): read back from the
+    stream file it holds open, even once the path holds another file."""
+    from cloudwing.common import recorder
+
+    stream, _ = _stream_of(_uav_frames(100)[0])
+    path = tmp_path / "s.mcap"
+    st = recorder._Stream(str(path), "t", 4096, "lz4", memory_max=5_000)
+    pieces = [stream[i:i + 999] for i in range(0, len(stream), 999)]
+    for piece in pieces:
+        st.add(piece)
+    st.writer.close()
+    assert st.kept is None and len(stream) > 5_000
+    path.rename(tmp_path / "moved.mcap")
+    path.write_bytes(b"another file")
+    assert list(st.pieces()) == pieces
 
 
 def test_a_writer_killed_while_it_finished_leaves_its_whole_stream(tmp_path):
-    """Killed while it made the finished file: the stream file is whole (closed before),
-    the half-made finished file lies beside it, and the reader gives every message."""
+    """A real writer process killed while it made the finished file: the stream file is
+    whole (closed before), the half-made finished file lies beside it, the reader gives
+    every message, and ``recover`` then makes the finished file and removes the half."""
+    import subprocess
+    import sys
+
+    frames, truths = _uav_frames(300)
+    stream, _ = _stream_of(frames)
+    path = tmp_path / "cut.mcap"
+    (tmp_path / "stream.bin").write_bytes(stream)
+    script = f"""
+import sys, time
+from cloudwing.common import recorder
+data = open({str(tmp_path / "stream.bin")!r}, "rb").read()
+st = recorder._Stream({str(path)!r}, "t", 4096, "lz4", 1 << 20)
+for i in range(0, len(data), 777):
+    st.add(data[i:i + 777])
+st.writer.close()
+def pieces():
+    yield from st.pieces()
+    print("finishing", flush=True)
+    time.sleep(60)
+recorder.finish(pieces(), {str(path)!r}, "t")
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "finishing"
+    finally:
+        proc.kill()
+        proc.wait()
+    part = tmp_path / f"cut.mcap{PART_SUFFIX}"
+    assert part.exists() and not finished(path)
+    got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path) if topic == "/uav/truth"]
+    assert got == truths
+    assert recover(path, path) == len(stream)
+    assert finished(path) and not part.exists()
+    assert [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path)
+            if topic == "/uav/truth"] == truths
+
+
+def test_a_finish_that_fails_leaves_no_half_file(tmp_path):
     from cloudwing.common import recorder
+
+    def pieces():
+        yield _stream_of(_uav_frames(3)[0])[0]
+        raise OSError(28, "No space left on device")
+    with pytest.raises(OSError, match="No space"):
+        recorder.finish(pieces(), tmp_path / "x.mcap", "t")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _quietly(read, path):
+    """What ``read`` gives of a file its writer has not yet begun (nothing)."""
+    try:
+        return list(read(path))
+    except Exception:
+        return []
+
+
+def test_recover_leaves_a_stream_that_is_still_being_written_alone(tmp_path):
+    """A writer in flight holds its stream file: recover refuses it, and the flight's
+    recording is whole at its end."""
+    rec = _recorder(tmp_path / "x.mcap", flush_every_s=0.05)
+    want = _fly(rec, 50)
+    rec._flush(block=True)
+    deadline = time.monotonic() + 30
+    while not any(t == "/uav/truth" for t, *_ in _quietly(iter_file, tmp_path / "x.mcap")):
+        assert time.monotonic() < deadline, "the writer never filed its stream"
+        time.sleep(0.1)
+    try:
+        with pytest.raises(RecordingError, match="still being written"):
+            recover(tmp_path / "x.mcap", tmp_path / "x.mcap")
+    finally:
+        rec.close()
+    got = [(topic, t, bytes(data)) for topic, _, t, data, _ in iter_file(tmp_path / "x.mcap")]
+    assert got == want
+
+
+def test_a_killed_writers_file_of_the_frames_before_the_stream_gives_each_tick_once(tmp_path):
+    """A file of 41f5ecd-32f8d38 (frames filed on /cloudwing/packed) whose writer was killed
+    while it made their JSON messages: the reader gives each tick's messages once, from
+    the frames."""
+    from mcap.writer import CompressionType, Writer
 
     frames, truths = _uav_frames(300)
     path = tmp_path / "cut.mcap"
-    st = recorder._Stream(str(path), "t", 4096, "lz4", 1 << 20)
-    body = {"id": 1, "topic": "/uav/truth", "schema": {"type": "object"}}
-    stream = bytearray()
-    for kind, b in ((recorder.K_JSON, body), (recorder.K_JSON, {**body, "id": 2,
-                    "topic": "/uav/sensors"}), (recorder.K_JSON, {**body, "id": 3,
-                                                                  "topic": "/uav/actuators"})):
-        data = orjson.dumps(b)
-        stream += recorder._CTL.pack(kind, len(data)) + data
-    for t, payload in frames:
-        stream += recorder._MSG.pack(recorder.K_PACKED, signals.UAV_TICK, t, len(payload))
-        stream += payload
-    for i in range(0, len(stream), 777):
-        st.add(bytes(stream[i:i + 777]))
-    st.writer.close()
-    (tmp_path / f"cut.mcap{PART_SUFFIX}").write_bytes(b"\x89MCAP0\r\n half made")
-    assert not finished(path)
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=4096, compression=CompressionType.NONE)
+        w.start("cloudwing", "test")
+        packed = w.register_channel(PACKED_TOPIC, "cloudwing.packed", 0)
+        sid = w.register_schema("/uav/truth", "jsonschema", b"{}")
+        truth = w.register_channel("/uav/truth", "json", sid)
+        for t, payload in frames:
+            w.add_message(packed, t, bytes((signals.UAV_TICK,)) + payload, t)
+        for t, data in truths[:150]:              # made before the writer was killed
+            w.add_message(truth, t, data, t)
+        fh.flush()                                # no finish(): no summary, no footer
+        cut = fh.tell()
+    with path.open("r+b") as fh:
+        fh.truncate(cut)
     got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path) if topic == "/uav/truth"]
-    assert got == truths
+    assert len(got) == len({t for t, _ in got}) > 0          # none twice
+    assert got == truths[:len(got)]

@@ -18,6 +18,7 @@ import numpy as np
 
 from cloudwing.common.errors import CloudwingError
 from cloudwing.common.recorder import (
+    CUT_SHORT_META,
     DROPPED_META,
     FIELDS_SUFFIX,
     UNFINISHED_META,
@@ -152,7 +153,12 @@ def load(target: str | Path) -> FlightLog:
             print(f"warning: {f} is unfinished: "
                   f"{file_meta[UNFINISHED_META].get('reason', 'its node died')}",
                   file=sys.stderr)
-        if not finished(f):
+        if CUT_SHORT_META in file_meta:
+            truncated.append(f.name)
+            print(f"warning: {f} was cut short: "
+                  f"{file_meta[CUT_SHORT_META].get('reason', 'its writer was killed')}",
+                  file=sys.stderr)
+        elif not finished(f):
             truncated.append(f.name)
             print(f"warning: {f} was cut short (its writer did not finish it: killed?); read "
                   f"{n} messages up to its last complete chunk (`cloudwing recover {f}` "
