@@ -383,9 +383,10 @@ STREAM_ENCODING = "cloudwing.stream"
 STREAM_LAYOUT = ("the bytes its node sent its writer (common/recorder.py: frames of kind, "
                  "channel, log time, length), in file order; iter_file reads them, and "
                  "`cloudwing recover` makes a finished recording of them")
-# the stream is kept in the writer's memory up to this much (some 40 min of a lockstep
-# node's flight), so the end reads it from there; past it, from the stream file
-STREAM_MEMORY_MAX = 256 * 1024 * 1024
+# the stream is kept in the writer's memory up to this much (6-10 min of a node's flight:
+# 3-5 MB a flight-minute), so the end need not read it back; past it, the end reads it
+# from the stream file (LZ4: cheap), so a long flight does not grow the writer
+STREAM_MEMORY_MAX = 32 * 1024 * 1024
 PART_SUFFIX = ".part"        # the finished file while it is made, beside the stream file
 FINISH_BYTES_S = 2e6         # a node waits for its writer's end at least this fast
 PACKED_TOPIC = "/cloudwing/packed"     # files of 41f5ecd-32f8d38 hold their frames there
