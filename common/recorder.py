@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import itertools
 import json
 import os
 import select
@@ -469,13 +470,17 @@ class _Stream:
     def __init__(self, path: str, node: str, chunk_size: int, compression: str,
                  memory_max: int) -> None:
         self.path = path
+        # the stream file itself, held and locked until this process ends (so `cloudwing
+        # recover` leaves it alone): the end reads it back through this, whatever the path
+        # has become meanwhile.  Locked before it is written (foxglove truncates in place)
+        self.fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RecordingError(f"{path}: `cloudwing recover` is finishing this file; "
+                                 "record elsewhere, or when it is done") from None
         Path(f"{path}{PART_SUFFIX}").unlink(missing_ok=True)   # a writer's before it, killed
         _fg, self._ctx, self.writer = _open_mcap(path, chunk_size, compression)
-        # the stream file itself, held (and locked, so `cloudwing recover` leaves it alone)
-        # until this process ends: the end reads it back through this, whatever the path
-        # has become meanwhile
-        self.fd = os.open(path, os.O_RDONLY)
-        fcntl.flock(self.fd, fcntl.LOCK_EX)
         self.writer.write_metadata("recorder", {"node": node, "stream": STREAM_LAYOUT})
         self._ch = _raw_channel(self._ctx, STREAM_TOPIC, STREAM_ENCODING,
                                 {"layout": STREAM_LAYOUT})
@@ -497,10 +502,7 @@ class _Stream:
             yield from self.kept
             return
         with os.fdopen(os.dup(self.fd), "rb") as fh:
-            fh.seek(0)
-            for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
-                if channel.topic == STREAM_TOPIC:
-                    yield msg.data
+            yield from _pieces_of(fh, strict=True)
 
 
 class _Sink:
@@ -579,13 +581,13 @@ class _Sink:
                                 schema=self._fg.Schema(name=schema[0], encoding=schema[1],
                                                        data=schema[2]))
 
-    def close(self, *, recovered: bool = False) -> None:
+    def close(self, *, cut_short: bool = False) -> None:
         """The metadata of what went wrong, then the summary."""
         if self.bad_frames:
             self.writer.write_metadata(BAD_FRAMES_META, {
                 "frames": str(self.bad_frames), "first": self.bad_first,
                 "reason": "packed frames the writer could not read were left out whole"})
-        if recovered and not self.ended:     # a stream with the node's end is whole
+        if cut_short and not self.ended:     # a stream with the node's end is whole
             self.writer.write_metadata(CUT_SHORT_META, {"reason": (
                 "made by `cloudwing recover` from a stream file that ends before its node's "
                 "end (its writer was killed): the flight up to the stream's last complete "
@@ -605,7 +607,7 @@ CUT_SHORT_META = "recorder_cut_short"
 
 def finish(pieces: Iterable[bytes], out: str | Path, node: str, *,
            chunk_size: int = 256 * 1024, compression: str = COMPRESSION,
-           recovered: bool = False) -> None:
+           cut_short: bool = False) -> None:
     """The finished recording ``out`` from a node's stream (its pieces in order): every
     channel, its packets' ``/fields`` and its packed frames' JSON signals, in the order
     they came.  Written to ``out`` + PART_SUFFIX (removed if it fails) and renamed over
@@ -618,7 +620,7 @@ def finish(pieces: Iterable[bytes], out: str | Path, node: str, *,
         for piece in pieces:
             for f in frames.feed(piece):
                 sink.frame(*f)
-        sink.close(recovered=recovered)
+        sink.close(cut_short=cut_short)
     except BaseException:
         Path(part).unlink(missing_ok=True)
         raise
@@ -665,9 +667,14 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the node closes the pipe; then we finish
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _background()
-    stream = _Stream(path, node, chunk_size, compression, memory_max)
+    try:
+        stream = _Stream(path, node, chunk_size, compression, memory_max)
+    except RecordingError as exc:
+        print(f"[{node}] recorder: {exc}", file=sys.stderr, flush=True)
+        return 1
     last = time.monotonic()
     dirty = False
+    broken: Exception | None = None     # the stream file could not be written (disk full)
     try:                      # what the node could set (F_SETPIPE_SZ can be refused)
         pipe_bytes = min(READ_BYTES, fcntl.fcntl(0, fcntl.F_GETPIPE_SZ))
     except (AttributeError, OSError):
@@ -679,20 +686,34 @@ def _writer_main(path: str, node: str, flush_every_s: float, chunk_size: int,
             piece = os.read(0, READ_BYTES)    # whatever the node has sent, in one go
             if not piece:
                 break
+            if broken is not None:
+                continue          # still read, so that the node never waits for us
             dirty = True
             stream.add(piece)
             if nap := nap_after(len(piece), pipe_bytes):
                 time.sleep(nap)   # after the work, not before a read: EOF is seen at once
         if dirty and time.monotonic() - last >= flush_every_s:
-            stream.writer.flush()
             dirty, last = False, time.monotonic()
-    stream.writer.close()
+            try:
+                stream.writer.flush()
+            except Exception as exc:     # foxglove says so at the flush after a failed log
+                broken = exc
+                print(f"[{node}] recorder: cannot write {path} ({exc}); the rest of the "
+                      f"flight is not recorded: `cloudwing recover {path}` keeps what is "
+                      "up to its last chunk", file=sys.stderr, flush=True)
+    if broken is not None:
+        try:
+            stream.writer.close()
+        except Exception:      # the same failure, said once above
+            pass
+        return 1
     try:
+        stream.writer.close()
         finish(stream.pieces(), path, node, chunk_size=chunk_size, compression=compression)
-    except Exception as exc:       # e.g. the disk full: the stream file is still whole
+    except Exception as exc:       # e.g. the disk full: the stream file is kept
         print(f"[{node}] recorder: could not finish {path} ({type(exc).__name__}: {exc}); "
-              f"its stream file is kept, and `cloudwing recover {path}` finishes it",
-              file=sys.stderr, flush=True)
+              f"its stream file is kept, and `cloudwing recover {path}` finishes it up to "
+              "its last complete chunk", file=sys.stderr, flush=True)
         return 1
     return 0
 
@@ -720,12 +741,20 @@ def finished(path: str | Path) -> bool:
 def _stream_pieces(p: Path) -> Iterator[bytes]:
     """The stream of a stream file in order, up to its last complete chunk."""
     with p.open("rb") as fh:
-        try:
-            for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
-                if channel.topic == STREAM_TOPIC:
-                    yield msg.data
-        except Exception:     # cut short: what came before is the stream's readable part
-            return
+        yield from _pieces_of(fh)
+
+
+def _pieces_of(fh: Any, strict: bool = False) -> Iterator[bytes]:
+    """The stream of an open stream file, from its start; ``strict``: a read error is
+    raised, not taken for the file's end (the writer's own, closed, file)."""
+    fh.seek(0)
+    try:
+        for _s, channel, msg in NonSeekingReader(fh).iter_messages(log_time_order=False):
+            if channel.topic == STREAM_TOPIC:
+                yield msg.data
+    except Exception:     # cut short: what came before is the stream's readable part
+        if strict:
+            raise
 
 
 def _check(p: Path) -> None:
@@ -842,31 +871,54 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
 def recover(path: str | Path, out: str | Path) -> int:
     """The finished recording ``out`` of a stream file ``path`` (a writer that did not
     finish it); the bytes of stream it read.  A stream file still being written (its
-    writer holds a lock on it) is refused."""
+    writer holds a lock on it) is refused; the file is read through the descriptor this
+    locks, so a writer that finishes meanwhile cannot change what it reads."""
     p = Path(path)
     _check(p)
-    if finished(p):
-        raise RecordingError(f"{p}: already a finished recording, nothing to recover")
-    meta = read_metadata(p)
-    if "stream" not in meta.get("recorder", {}):
-        raise RecordingError(f"{p}: cut short, but not a stream file (recorded before "
-                             "2026-12-24, or not by cloudwing): nothing to recover; "
-                             "`cloudwing report` reads it as it is")
-    writable(Path(out), "the recovered recording")
     with p.open("rb") as held:
         try:
             fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise RecordingError(f"{p}: still being written by its node's writer (its "
                                  "flight is on, or finishing): nothing to recover") from None
+        if os.fstat(held.fileno()).st_ino != p.stat().st_ino:   # finished meanwhile
+            raise RecordingError(f"{p}: already a finished recording, nothing to recover")
+        try:
+            summary = make_reader(held).get_summary()
+        except Exception:
+            summary = None
+        if summary is not None and all(c.topic != STREAM_TOPIC
+                                       for c in summary.channels.values()):
+            raise RecordingError(f"{p}: already a finished recording, nothing to recover")
+        node = None
+        held.seek(0)
+        try:
+            for m in NonSeekingReader(held).iter_metadata():
+                if m.name == "recorder" and "stream" in m.metadata:
+                    node = m.metadata.get("node", "")
+                    break
+        except Exception:
+            pass
+        if node is None:
+            raise RecordingError(f"{p}: cut short, but not a stream file (recorded before "
+                                 "2026-12-24, or not by cloudwing): nothing to recover; "
+                                 "`cloudwing report` reads it as it is")
+        writable(Path(out), "the recovered recording")
+        pieces = _pieces_of(held)
+        first = next(pieces, None)
+        if first is None:
+            raise RecordingError(f"{p}: its stream holds nothing readable yet (cut short "
+                                 "before its first complete chunk)")
         n = 0
 
         def counted() -> Iterator[bytes]:
             nonlocal n
-            for piece in _stream_pieces(p):
+            for piece in itertools.chain((first,), pieces):
                 n += len(piece)
                 yield piece
-        finish(counted(), out, meta["recorder"].get("node", ""), recovered=True)
+        # a stream file with its summary was closed by its writer, which saw the node's
+        # pipe close: whole, whatever became of the finish; one without was cut short
+        finish(counted(), out, node, cut_short=summary is None)
     return n
 
 

@@ -407,6 +407,10 @@ recorder.finish(pieces(), {str(path)!r}, "t")
     assert got == truths
     assert recover(path, path) == len(stream)
     assert finished(path) and not part.exists()
+    # its writer had closed the stream (the node's pipe closed): whole, so not cut short;
+    # but the stream holds no end of its node, so the node died
+    meta = read_metadata(path)
+    assert UNFINISHED_META in meta and CUT_SHORT_META not in meta, meta
     assert [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path)
             if topic == "/uav/truth"] == truths
 
@@ -474,3 +478,37 @@ def test_a_killed_writers_file_of_the_frames_before_the_stream_gives_each_tick_o
     got = [(t, bytes(d)) for topic, _, t, d, _ in iter_file(path) if topic == "/uav/truth"]
     assert len(got) == len({t for t, _ in got}) > 0          # none twice
     assert got == truths[:len(got)]
+
+
+def test_a_full_disk_stops_the_recording_not_the_node(tmp_path):
+    """The writer's file cannot grow (a file-size limit: the disk full): it says so once,
+    points at recover, still reads all its node sends (the node never waits on it) and
+    exits 1 without a traceback."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (30_000, 30_000))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)     # EFBIG, as a full disk's ENOSPC
+
+    stream, _ = _stream_of(_uav_frames(2000)[0])
+    path = tmp_path / "full.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "cloudwing.common.recorder", str(path),
+                             "t", "0.05", "4096", "lz4"], stdin=subprocess.PIPE,
+                            stderr=subprocess.PIPE, preexec_fn=limited)
+    try:
+        for i in range(0, len(stream), 20_000):
+            proc.stdin.write(stream[i:i + 20_000])
+            proc.stdin.flush()
+            time.sleep(0.02)
+        proc.stdin.close()            # all of it was taken: the writer kept reading
+        err = proc.stderr.read().decode()
+        assert proc.wait(30) == 1
+    finally:
+        proc.kill()
+    assert "cannot write" in err or "could not finish" in err, err
+    assert f"cloudwing recover {path}" in err, err
+    assert "Traceback" not in err and "panicked" not in err, err
+    assert not (tmp_path / f"full.mcap{PART_SUFFIX}").exists()

@@ -25,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             raise CloudwingError("--out takes one file: give the .mcap file, not its run "
                                  "directory")
-        files = sorted(target.glob("*.mcap"))      # a run's nodes, its standby among them
+        # a run's nodes, its standby among them, and a fleet run's per-UAV directories
+        files = sorted(target.rglob("*.mcap"))
         if not files:
             raise CloudwingError(f"{target}: no .mcap files in this run directory")
         todo = [f for f in files if not finished(f)]
