@@ -403,6 +403,7 @@ def signal_messages(kind: int, payload: bytes) -> list[tuple[str, bytes]]:
 
 
 Frame = tuple[int, int, int, Any]     # kind, channel id (packed: its kind), log time, data
+_CTL_KINDS = frozenset((K_RAW, K_JSON, K_META, K_TYPED, K_END))
 
 
 class Frames:
@@ -428,6 +429,9 @@ class Frames:
                     break
                 out.append((kind, cid, t_ns, buf[pos + _MSG.size:end]))
             else:
+                if kind not in _CTL_KINDS:
+                    raise ValueError(f"frame kind {kind} at byte {pos} of a piece is none "
+                                     "a node sends")
                 if pos + _CTL.size > n:
                     break
                 end = pos + _CTL.size + _UNPACK_LEN(buf, pos + 1)[0]
@@ -918,7 +922,12 @@ def recover(path: str | Path, out: str | Path) -> int:
                 yield piece
         # a stream file with its summary was closed by its writer, which saw the node's
         # pipe close: whole, whatever became of the finish; one without was cut short
-        finish(counted(), out, node, cut_short=summary is None)
+        try:
+            finish(counted(), out, node, cut_short=summary is None)
+        except (ValueError, KeyError, struct.error) as exc:     # not frames a node sends
+            raise RecordingError(f"{p}: its stream is damaged after {n} bytes "
+                                 f"({type(exc).__name__}: {exc}); `cloudwing report` reads "
+                                 "it up to there") from None
     return n
 
 

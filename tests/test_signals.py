@@ -6,6 +6,7 @@ makes them, recover finishes it)."""
 
 from __future__ import annotations
 
+import os
 import time
 import types
 
@@ -239,7 +240,6 @@ def test_past_its_memory_the_writer_reads_its_stream_back_from_the_file(tmp_path
 def _kill_writer_mid_flight(path, ticks):
     """A writer SIGKILLed once its stream file holds a chunk of the node's frames: what
     the node wrote, by topic."""
-    import os
     import signal
 
     rec = Recorder(path, "t", announce=False, time_origin_ns=1000, flush_every_s=0.05)
@@ -512,3 +512,21 @@ def test_a_full_disk_stops_the_recording_not_the_node(tmp_path):
     assert f"cloudwing recover {path}" in err, err
     assert "Traceback" not in err and "panicked" not in err, err
     assert not (tmp_path / f"full.mcap{PART_SUFFIX}").exists()
+
+
+def test_recover_says_a_damaged_stream_in_one_line(tmp_path):
+    """Bytes that are not a node's frames (a node's bug, a damaged disk) in a stream file:
+    recover names the file and leaves it as it was, no half file beside it."""
+    from cloudwing.common import recorder
+
+    stream, _ = _stream_of(_uav_frames(5)[0])
+    path = tmp_path / "bad.mcap"
+    st = recorder._Stream(str(path), "t", 4096, "lz4", 1 << 20)
+    st.add(stream)
+    st.add(b"\x09 not a frame at all")
+    st.writer.close()
+    os.close(st.fd)          # its writer gone: the lock with it
+    before = path.read_bytes()
+    with pytest.raises(RecordingError, match="bad.mcap: its stream is damaged after"):
+        recover(path, path)
+    assert path.read_bytes() == before and not (tmp_path / f"bad.mcap{PART_SUFFIX}").exists()
