@@ -115,26 +115,24 @@ class Tee:
                           message_encoding)
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        if not isinstance(data, bytes | bytearray):
-            data = orjson.dumps(data, option=_ORJ)       # serialised once for both
-        if self.rec is not None:
-            self.rec.write(topic, log_time_ns, data)
-        self.live.write(topic, log_time_ns, data)
+        self.write_many(log_time_ns, ((topic, data),))
 
     def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
                    tuple, packed: tuple[int, bytes, int] | None = None) -> None:
-        """As the recorder's; the view gets a packed frame's signals now, made here."""
+        """As the recorder's, in one call to it (each message serialised once for both);
+        the view gets a packed frame's signals now, made here."""
+        msgs = [(topic, data if isinstance(data, bytes | bytearray)
+                 else orjson.dumps(data, option=_ORJ)) for topic, data in msgs]
+        if self.rec is not None:
+            self.rec.write_many(log_time_ns, msgs, packed)
         for topic, data in msgs:
-            self.write(topic, log_time_ns, data)
+            self.live.write(topic, log_time_ns, data)
         if packed:
-            kind, payload, messages = packed
-            self.write_packed(kind, log_time_ns, payload, messages)
+            for topic, data in signal_messages(packed[0], packed[1]):
+                self.live.write(topic, log_time_ns, data)
 
     def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
-        if self.rec is not None:
-            self.rec.write_packed(kind, log_time_ns, payload, messages)
-        for topic, data in signal_messages(kind, payload):
-            self.live.write(topic, log_time_ns, data)
+        self.write_many(log_time_ns, (), (kind, payload, messages))
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:

@@ -727,19 +727,24 @@ class RecordingError(CloudwingError):
     pass
 
 
-def _summary(p: Path) -> Any:
-    """A file's MCAP summary, None for one cut short (no footer or summary)."""
+def _summary(fh: Any) -> Any:
+    """An open file's MCAP summary, None for one cut short (no footer or summary)."""
     try:
-        with p.open("rb") as fh:
-            return make_reader(fh).get_summary()
+        fh.seek(0)
+        return make_reader(fh).get_summary()
     except Exception:
         return None
 
 
+def _whole(summary: Any) -> bool:
+    """A finished recording's summary: written, and of its channels, not its stream."""
+    return summary is not None and all(c.topic != STREAM_TOPIC
+                                       for c in summary.channels.values())
+
+
 def finished(path: str | Path) -> bool:
-    """A finished recording: its summary written, and its channels, not its stream."""
-    s = _summary(Path(path))
-    return s is not None and all(c.topic != STREAM_TOPIC for c in s.channels.values())
+    with Path(path).open("rb") as fh:
+        return _whole(_summary(fh))
 
 
 def _stream_pieces(p: Path) -> Iterator[bytes]:
@@ -887,12 +892,8 @@ def recover(path: str | Path, out: str | Path) -> int:
                                  "flight is on, or finishing): nothing to recover") from None
         if os.fstat(held.fileno()).st_ino != p.stat().st_ino:   # finished meanwhile
             raise RecordingError(f"{p}: already a finished recording, nothing to recover")
-        try:
-            summary = make_reader(held).get_summary()
-        except Exception:
-            summary = None
-        if summary is not None and all(c.topic != STREAM_TOPIC
-                                       for c in summary.channels.values()):
+        summary = _summary(held)
+        if _whole(summary):
             raise RecordingError(f"{p}: already a finished recording, nothing to recover")
         node = None
         held.seek(0)
@@ -933,7 +934,8 @@ def recover(path: str | Path, out: str | Path) -> int:
 
 def channel_schemas(path: str | Path) -> dict[str, dict[str, Any]]:
     """topic -> JSON Schema of every json channel of a finished file."""
-    summary = _summary(Path(path))
+    with Path(path).open("rb") as fh:
+        summary = _summary(fh)
     if summary is None:
         raise RecordingError(f"{path}: no summary (truncated file)")
     out = {}
