@@ -6,8 +6,10 @@ costs <= 10 %.
 ``DIR/.venv``), alternating checkout and recording on/off flight by flight, so a machine
 whose speed drifts (here by 30 % within minutes) slows both alike; the cost is reported
 per checkout as the ratio of medians and as the median of the paired ratios (each
-recorded flight against the unrecorded one flown just before it).  To compare with the
-code of a commit::
+recorded flight against the unrecorded one flown just before it), and the two checkouts'
+flights of each mode side by side (this checkout's wall over the other's, paired by round:
+the same code without recording is the control, about 1).  To compare with the code of a
+commit::
 
     git worktree add /tmp/before REV && python -m venv /tmp/before/.venv \\
         && /tmp/before/.venv/bin/pip install -q -e /tmp/before
@@ -191,6 +193,13 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {r_off:.2f} s, with {r_on:.2f} s ({r_on - r_off:+.2f} s, medians)")
         print(f"{name}: MCAP per flight-minute (uav + cloud + relay): "
               f"{med('on', 'size') / 1e6 * 60 / d:.2f} MB")
+    if a.against is not None:       # the two checkouts' flights of one round, side by side
+        this, other = runs["this checkout"], runs[str(a.against)]
+        for m in modes:
+            ratios = [x["wall"] / y["wall"] for x, y in zip(this[m], other[m], strict=True)]
+            print(f"this checkout against {a.against}, {m}: wall {statistics.median(ratios):.3f}"
+                  f" (median of {len(ratios)} paired ratios; faster in "
+                  f"{sum(r < 1 for r in ratios)})")
     return 0
 
 

@@ -48,7 +48,7 @@ CALLS = {
         ("cloudwing.common.packets", "Codec", "decode"),
         ("cloudwing.common.packets", "Codec", "encode"),
         ("cloudwing.common.recorder", "Recorder", "write"),
-        ("cloudwing.common.recorder", "Recorder", "write_many"),
+        ("cloudwing.common.recorder", "Recorder", "write_all"),
         ("cloudwing.common.transport", "ZenohNode", "get")],
     "cloud": [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
               ("advance", "pump", "publish")] + [
@@ -57,12 +57,12 @@ CALLS = {
         ("cloudwing.common.packets", "Codec", "decode"),
         ("cloudwing.common.packets", "Codec", "encode"),
         ("cloudwing.common.recorder", "Recorder", "write"),
-        ("cloudwing.common.recorder", "Recorder", "write_many"),
+        ("cloudwing.common.recorder", "Recorder", "write_all"),
         ("cloudwing.common.transport", "ZenohNode", "get")],
     "relay": [("cloudwing.netem.relay_core", "RelayCore", "process"),
               ("cloudwing.common.packets", "Codec", "decode_hop"),
               ("cloudwing.common.recorder", "Recorder", "write"),
-              ("cloudwing.common.recorder", "Recorder", "write_many"),
+              ("cloudwing.common.recorder", "Recorder", "write_all"),
               ("cloudwing.common.transport", "ZenohNode", "get")]}
 
 def calls(argv: list[str]) -> None:

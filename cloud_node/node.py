@@ -247,9 +247,9 @@ class CloudFlight:
             elif ch == "built":
                 item.data[3](False, "this Cloud no longer serves the UAV (a shard joined)")
             return
-        if self.rec is not None and ch in ("sensor", "ack"):
-            self.rec.write("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
-                           self.t_log if self.lockstep else item.t_wall_ns, item.data)
+        if self.rec is not None and ch in ("sensor", "ack"):   # handed after advance()
+            self.rec.hold("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
+                          self.t_log if self.lockstep else item.t_wall_ns, item.data)
         if ch not in ("sensor", "ack"):
             self.event(ch, item.data)
             return
@@ -352,6 +352,8 @@ class CloudFlight:
                     del self.timers[name]
                     getattr(self, f"on_{name}")()
         at = self.fly(now)
+        if self.rec is not None:             # this step's records, its answer out (#13)
+            self.rec.hand()
         if not self.timers:                  # the usual tick: no timer set
             return at
         return min([*self.timers.values(), *([] if at is None else [at])], default=None)
@@ -605,7 +607,7 @@ class CloudFlight:
         self.pending, self.sent = (ct, t_ns, t1 - t0), False
         raw = self.publish() if self.alive["uav"] and not behind and self.commanding else None
         if rec is not None:
-            telemetry.write_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
+            telemetry.hold_control(rec, t_ns, ct, cloud.kind, (t1 - t0) * 1e6, raw)
         self.phase = "ack"
         if (behind and not self.lockstep) or not self.alive["uav"]:
             self.on_ack()
@@ -654,7 +656,7 @@ class CloudFlight:
         bt = cloud.on_ack(k, ack.acked_tick if ack is not None else -1)
         self.step_us.append((sensor_s + time.perf_counter() - t2) * 1e6)
         if self.rec is not None:
-            telemetry.write_bc(self.rec, t_ns, bt)
+            telemetry.hold_bc(self.rec, t_ns, bt)
         self.pending = None
         self.k += 1
         self.ticks_done += 1

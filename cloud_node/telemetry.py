@@ -23,18 +23,19 @@ def record_tick(rec: TickRecord, ct: CloudTick, bt: BcTick, step_us: float) -> N
                   bt.x_lon_prior, bt.x_lat_prior, bt.P_lon_prior_diag)
 
 
-def write_control(rec: Recorder, t_ns: int, ct: CloudTick, controller: str, solve_us: float,
-                  raw: bytes | None) -> None:
+def hold_control(rec: Recorder, t_ns: int, ct: CloudTick, controller: str, solve_us: float,
+                 raw: bytes | None) -> None:
     """P(k) as sent (``raw``, None when it was not published) and the Cloud's signals
-    (estimate, references, mpc, packed: :mod:`common.signals`)."""
-    rec.write_many(t_ns, () if raw is None else (("/cloud/tx/control", raw),), (
-        signals.CLOUD_TICK, signals.pack_cloud_tick(
-            ct.tick, ct.mu, ct.s[_EST], ct.seq, ct.h_ref_m, ct.h_hat_m, ct.theta_ref_rad,
-            ct.phi_ref_rad, ct.psi_hat_rad, controller, ct.solver_status, solve_us),
+    (estimate, references, mpc, packed: :mod:`common.signals`), held for ``rec.hand()``."""
+    if raw is not None:
+        rec.held.append(("/cloud/tx/control", t_ns, raw))
+    rec.held_packed.append((signals.CLOUD_TICK, t_ns, signals.pack_cloud_tick(
+        ct.tick, ct.mu, ct.s[_EST], ct.seq, ct.h_ref_m, ct.h_hat_m, ct.theta_ref_rad,
+        ct.phi_ref_rad, ct.psi_hat_rad, controller, ct.solver_status, solve_us),
         len(signals.CLOUD_TOPICS)))
 
 
-def write_bc(rec: Recorder, t_ns: int, bt: BcTick) -> None:
-    """Bc's state after the ACK half of tick k (/cloud/bc, packed)."""
-    rec.write_packed(signals.BC, t_ns, signals.pack_bc(bt.tick, bt.acked_tick, bt.ack,
-                                                       bt.bc_tick, bt.bc_index, bt.u_kf), 1)
+def hold_bc(rec: Recorder, t_ns: int, bt: BcTick) -> None:
+    """Bc's state after the ACK half of tick k (/cloud/bc, packed), held as above."""
+    rec.held_packed.append((signals.BC, t_ns, signals.pack_bc(
+        bt.tick, bt.acked_tick, bt.ack, bt.bc_tick, bt.bc_index, bt.u_kf), 1))

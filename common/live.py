@@ -22,7 +22,7 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
-from cloudwing.common.recorder import signal_messages
+from cloudwing.common.recorder import HOLD_MAX, Message, Packed, signal_messages
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765
@@ -97,6 +97,8 @@ class Tee:
     def __init__(self, rec: Any, live: LiveView) -> None:
         self.rec, self.live = rec, live
         self.time_origin_ns = live.time_origin_ns
+        self.held: list[Message] = []
+        self.held_packed: list[Packed] = []
 
     def _both(self, name: str, *args: Any) -> str:
         if self.rec is not None:
@@ -115,24 +117,34 @@ class Tee:
                           message_encoding)
 
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        self.write_many(log_time_ns, ((topic, data),))
+        self.write_all(((topic, log_time_ns, data),))
 
-    def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
-                   tuple, packed: tuple[int, bytes, int] | None = None) -> None:
+    def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
         """As the recorder's, in one call to it (each message serialised once for both);
         the view gets a packed frame's signals now, made here."""
-        msgs = [(topic, data if isinstance(data, bytes | bytearray)
-                 else orjson.dumps(data, option=_ORJ)) for topic, data in msgs]
+        msgs = [(topic, t, data if isinstance(data, bytes | bytearray)
+                 else orjson.dumps(data, option=_ORJ)) for topic, t, data in msgs]
         if self.rec is not None:
-            self.rec.write_many(log_time_ns, msgs, packed)
-        for topic, data in msgs:
-            self.live.write(topic, log_time_ns, data)
-        if packed:
-            for topic, data in signal_messages(packed[0], packed[1]):
-                self.live.write(topic, log_time_ns, data)
+            self.rec.write_all(msgs, packed)
+        live = self.live
+        for topic, t, data in msgs:
+            live.write(topic, t, data)
+        for kind, t, payload, _ in packed:
+            for topic, data in signal_messages(kind, payload):
+                live.write(topic, t, data)
 
-    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
-        self.write_many(log_time_ns, (), (kind, payload, messages))
+    def hold(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
+        """As the recorder's."""
+        self.held.append((topic, log_time_ns, data))
+        if len(self.held) >= HOLD_MAX:
+            self.hand()
+
+    def hand(self) -> None:
+        """As the recorder's: what the node held, to the file and the view."""
+        if self.held or self.held_packed:
+            self.write_all(self.held, self.held_packed)
+            self.held.clear()
+            self.held_packed.clear()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if self.rec is not None:
@@ -141,11 +153,13 @@ class Tee:
     def end_input(self) -> None:
         """The recorder's end (its writer then finishes the file, not marked unfinished);
         the live view has nothing to end."""
+        self.hand()
         if self.rec is not None:
             self.rec.end_input()
 
     def close(self) -> None:
         try:
+            self.hand()
             if self.rec is not None:
                 self.rec.close()
         finally:

@@ -18,10 +18,10 @@ flushes at least every ``flush_every_s`` (+ NAP_S), so a killed writer leaves a 
 readable up to its last chunk (``iter_file`` reads it, ``cloudwing recover`` finishes it).
 When the node's pipe closes, the writer makes the recording's channels from the stream
 (:func:`finish`, with foxglove-sdk's compiled MCAP writer) and renames the finished file
-over the stream file.  A tick's JSON signals come as one packed frame (``write_packed``,
-or with the tick's packets in ``write_many``: the numbers they are made of,
-:mod:`common.signals`); the finished file holds their JSON messages, the same bytes at the
-same log times as if the node had written each.
+over the stream file.  A tick's JSON signals come as one packed frame (in ``write_all``,
+with the tick's packets: the numbers they are made of, :mod:`common.signals`); the
+finished file holds their JSON messages, the same bytes at the same log times as if the
+node had written each.
 
 Raw packet channels use message encoding ``msgpack`` (the bytes exactly as sent or
 received, CRC included); signal channels use ``json`` with a ``jsonschema`` schema, which
@@ -62,6 +62,7 @@ NAP_S = 0.25          # the writer waits this long after its pipe wakes it (1 Mi
 READ_BYTES = 1 << 20  # the most the writer reads at once (the pipe's size, if granted)
 RETRY_S = 0.01        # a node whose pipe was full tries again after this
 MAX_PENDING = 16 * 1024 * 1024
+HOLD_MAX = 64           # messages a node holds before a hand(): a few ticks' arrivals
 LOSSLESS_WAIT_S = 1.0   # a lossless recorder waits this long for its writer, then drops
 # chunks compressed with LZ4 by default: the writers share the nodes' two cores, and a
 # lockstep flight's recording cost +7.6 % of its wall time (medians; +5.0 % paired) with
@@ -79,6 +80,8 @@ UNFINISHED_META = "recorder_unfinished"
 # such frame's signals are left out whole, and the rest of the flight is recorded
 BAD_FRAMES_META = "recorder_bad_frames"
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
+Message = tuple[str, int, Any]              # topic, log time (ns), bytes or a JSON dict
+Packed = tuple[int, int, bytes, int]         # kind, log time, payload, messages it makes
 _BYTES = (bytes, bytearray)
 _PACK_MSG = _MSG.pack
 _dumps = orjson.dumps
@@ -152,6 +155,8 @@ class Recorder:
         self._full = False
         self._ids: dict[str, int] = {}
         self._packed_ok: set[int] = set()    # packed kinds whose topics are all declared
+        self.held: list[Message] = []         # what the node holds for its next hand()
+        self.held_packed: list[Packed] = []
         self.written = 0
         self.sent_bytes = 0       # handed to the writer (its end's work grows with it)
         self.dropped = 0          # refused: the writer could not keep up
@@ -198,40 +203,53 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        self.write_many(log_time_ns, ((topic, data),))
+        self.write_all(((topic, log_time_ns, data),))
 
-    def write_many(self, log_time_ns: int, msgs: list[tuple[str, bytes | dict[str, Any]]] |
-                   tuple, packed: tuple[int, bytes, int] | None = None) -> None:
-        """Record several (topic, data) messages of one log time, in their order, and with
-        ``packed`` (kind, payload, messages) a tick's signals (:meth:`write_packed`): what
-        one node records at one step of its tick, in one call (issue #13: each call on a
-        lockstep flight's loop costs several times what it costs in a warm loop)."""
-        n = len(msgs) + (packed[2] if packed else 0)
+    def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
+        """Record messages (topic, log time, data) in their order, then packed frames
+        (kind, log time, payload, messages): a tick's signals as the numbers they are made
+        of (:mod:`common.signals`), whose JSON messages the writer makes when the recording
+        ends.  What a node holds of one step (``held``, :meth:`hand`) comes in one call:
+        issue #13, each call on a lockstep flight's loop costs 5-8 us.  As :meth:`write`."""
+        n = len(msgs)
+        for p in packed:
+            n += p[3]
         if not self._open:                # writer gone or input ended: counted only
             self.lost += n
             return
         if len(self._buf) >= MAX_PENDING and self._refuse(n):
             return
-        buf, ids, t = self._buf, self._ids, log_time_ns + self.time_origin_ns
-        for topic, data in msgs:
+        buf, ids, origin = self._buf, self._ids, self.time_origin_ns
+        for topic, t, data in msgs:
             if not isinstance(data, _BYTES):
                 data = _dumps(data, option=_ORJ)
-            buf += _PACK_MSG(K_MSG, ids[topic], t, len(data))
+            buf += _PACK_MSG(K_MSG, ids[topic], t + origin, len(data))
             buf += data
-        if packed:
-            kind, payload, _ = packed
+        for kind, t, payload, _ in packed:
             if kind not in self._packed_ok:
                 self._declared(kind)
-            buf += _PACK_MSG(K_PACKED, kind, t, len(payload))
+            buf += _PACK_MSG(K_PACKED, kind, t + origin, len(payload))
             buf += payload
         self.written += n
         self._due()
 
-    def write_packed(self, kind: int, log_time_ns: int, payload: bytes, messages: int) -> None:
-        """Record a tick's signals as one packed frame (``messages`` of them, all at
-        ``log_time_ns``, :mod:`common.signals`): the writer makes their JSON
-        messages when the recording ends.  As :meth:`write`."""
-        self.write_many(log_time_ns, (), (kind, payload, messages))
+    def hold(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
+        """Keep a message for the next :meth:`hand` (an arrival, recorded once the node has
+        answered it); past HOLD_MAX held, handed now, so what strangers send can hold no
+        more than that."""
+        held = self.held
+        held.append((topic, log_time_ns, data))
+        if len(held) >= HOLD_MAX:
+            self.hand()
+
+    def hand(self) -> None:
+        """Record what the node has held (``held``, ``held_packed``) since the last hand:
+        a node holds its records of a step and hands them in one call once its answer is
+        out (the Cloud after P(k), the UAV after its ACK), not on the way to it."""
+        if self.held or self.held_packed:
+            self.write_all(self.held, self.held_packed)
+            self.held.clear()
+            self.held_packed.clear()
 
     def _declared(self, kind: int) -> None:
         """The first frame of a kind: every topic it makes must have been declared (a
@@ -309,6 +327,7 @@ class Recorder:
         (metadata ``recorder_dropped``), so a reader knows the file is incomplete."""
         if self._w < 0:
             return
+        self.hand()                     # what the node still held (its last step)
         if self.dropped:
             self._ctl(K_META, {"name": DROPPED_META, "data": {"messages": str(self.dropped)}})
         self._ctl(K_END, {})            # the writer knows the node ended, not died

@@ -2,7 +2,7 @@
 
 A node does not build its tick's signal dicts nor serialise them on its loop: it packs
 the numbers they are made of (a struct and a few arrays' bytes) into one frame
-(:meth:`common.recorder.Recorder.write_packed`).  Its writer process makes the JSON
+(:meth:`common.recorder.Recorder.write_all`).  Its writer process makes the JSON
 messages from it with the functions here when the recording ends: the same messages, byte
 for byte, at the same log times (tests/test_signals.py).  Issue #13: building and
 serialising some ten dicts a tick was most of what recording cost a lockstep flight, and

@@ -71,6 +71,11 @@ def test_every_hop_is_recorded_and_nothing_is_lost(lockstep_run):
     assert len(relay["/relay/in/sensor"]) == sent
     c = [d["outcome"] for d in decisions if d["channel"] == "control"]
     assert len(cloud["/cloud/tx/control"]) == c.count("delivered") + c.count("dropped")
+    # what the relay put out is what its receivers recorded as come, to the last tick (the
+    # Cloud and the UAV hold their arrivals' records until they have answered: #13)
+    for ch, rx in (("sensor", cloud["/cloud/rx/sensors"]), ("ack", cloud["/cloud/rx/ack"]),
+                   ("control", uav["/uav/rx/control"])):
+        assert rx == relay[f"/relay/out/{ch}"], ch
     for topic, (owner, _, _) in RAW.items():
         rec = {"uav": uav, "cloud": cloud, "relay": relay}[owner]
         assert topic in rec, f"{topic} missing from {owner}.mcap"
@@ -411,6 +416,31 @@ def test_recorder_writes_every_message_numpy_and_nan_included(tmp_path):
     rec.close()
     assert rec.written == 20000 and rec.error is None
     assert sum(1 for _ in iter_file(tmp_path / "x.mcap")) == 20000
+
+
+def test_held_records_are_bounded_and_handed_in_order(tmp_path):
+    """A node holds its arrivals' records until it has answered (``hold``, ``hand``): a
+    flood of arrivals is handed every HOLD_MAX, and what is held at the end is recorded."""
+    from cloudwing.common.recorder import HOLD_MAX
+
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    rec.raw("/rx", fields=False)
+    rec.signal("/x", {"type": "object"})
+    most = 0
+    for k in range(10 * HOLD_MAX + 3):
+        rec.hold("/rx", k, bytes([k % 256]) * 8)
+        most = max(most, len(rec.held))
+        if k == 5:
+            rec.hand()
+            assert not rec.held
+            rec.write("/x", k, {"tick": k})
+    rec.close()
+    assert most == HOLD_MAX - 1 and rec.error is None
+    got = [(topic, t) for topic, _, t, _, _ in iter_file(tmp_path / "x.mcap")]
+    n = 10 * HOLD_MAX + 3
+    assert sorted(got, key=lambda r: r[1]) == sorted([("/rx", k) for k in range(n)]
+                                                     + [("/x", 5)], key=lambda r: r[1])
+    assert got.index(("/x", 5)) == 6      # after the six handed, before the rest
 
 
 def test_the_writer_naps_only_while_its_pipe_is_not_full():

@@ -53,14 +53,16 @@ class Capture:
     def __init__(self) -> None:
         self.frames: list[tuple[int, int, bytes, int]] = []
         self.plain: list[tuple[str, int, object]] = []
+        self.held: list[tuple[str, int, object]] = []
+        self.held_packed: list[tuple[int, int, bytes, int]] = []
 
-    def write_packed(self, kind: int, t: int, payload: bytes, messages: int) -> None:
-        self.frames.append((kind, t, payload, messages))
+    def write_all(self, msgs, packed=()) -> None:
+        self.plain += msgs
+        self.frames += packed
 
-    def write_many(self, t: int, msgs, packed=None) -> None:
-        self.plain += [(topic, t, data) for topic, data in msgs]
-        if packed:
-            self.write_packed(packed[0], t, packed[1], packed[2])
+    def hand(self) -> None:
+        self.write_all(self.held, self.held_packed)
+        self.held, self.held_packed = [], []
 
 
 def _bytes(msgs: list[tuple[str, object]]) -> list[tuple[str, bytes]]:
@@ -104,14 +106,16 @@ def test_the_uavs_packed_tick_is_what_it_recorded_before(acked, on_time, latency
 @pytest.mark.parametrize("raw", [b"\x02control", None])
 def test_the_clouds_packed_ticks_are_what_it_recorded_before(raw):
     from cloudwing.cloud_node.cloud import BcTick, CloudTick
-    from cloudwing.cloud_node.telemetry import write_bc, write_control
+    from cloudwing.cloud_node.telemetry import hold_bc, hold_control
 
     s = np.arange(52, dtype=float) / 8 - 3
     seq = np.arange(12, dtype=float).reshape(3, 4) / 3
     ct = CloudTick(42, 1, seq, 110.0, 99.5, 0.0625, -0.03125, 3.25, s, "solved_closed_form")
     cap = Capture()
-    write_control(cap, 7, ct, "mpc", 17.5, raw)
-    write_bc(cap, 7, BcTick(42, 41, 0, 40, 2, np.array([0.25, -0.125, 1e-300, 0.5]), s))
+    hold_control(cap, 7, ct, "mpc", 17.5, raw)
+    hold_bc(cap, 7, BcTick(42, 41, 0, 40, 2, np.array([0.25, -0.125, 1e-300, 0.5]), s))
+    assert not cap.plain and not cap.frames       # held: nothing recorded before hand()
+    cap.hand()
     assert cap.plain == ([("/cloud/tx/control", 7, raw)] if raw else [])
     assert _expanded(cap) == [("/cloud/estimate", GOLDEN["estimate"]),
                               ("/cloud/references", GOLDEN["references"]),
@@ -193,7 +197,7 @@ def _fly(rec, ticks, bad_at=-1):
         rec.write("/plain", k, {"k": k})
         want.append(("/plain", k + 1000, orjson.dumps({"k": k})))
         if k == bad_at:
-            rec.write_packed(signals.UAV_TICK, k, b"cut short", 3)
+            rec.write_all((), ((signals.UAV_TICK, k, b"cut short", 3),))
     return want
 
 
@@ -294,7 +298,7 @@ def test_a_packed_kind_with_an_undeclared_topic_fails_in_the_node(tmp_path):
     rec.raw("/uav/tx/ack")
     try:
         with pytest.raises(KeyError, match="undeclared topics.*'/uav/truth'"):
-            rec.write_packed(signals.UAV_TICK, 0, b"", 3)
+            rec.write_all((), ((signals.UAV_TICK, 0, b"", 3),))
     finally:
         rec.close()
 

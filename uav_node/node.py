@@ -128,9 +128,9 @@ class UavNode:
         UAV's own clock, are kept: nothing else can move its time or its buffer."""
         if item.tag == "alive":
             return
-        if self.rec is not None:
-            self.rec.write("/uav/rx/control", self.t_log if self.lockstep else item.t_wall_ns,
-                           item.data)
+        if self.rec is not None:       # handed with the tick's records (telemetry.write_tick)
+            self.rec.hold("/uav/rx/control", self.t_log if self.lockstep else item.t_wall_ns,
+                          item.data)
         try:
             msg = self.codec.decode(item.data)
         except DecodeError as exc:
@@ -272,7 +272,7 @@ class UavNode:
         raw = self.codec.encode(self.uav.sense(k, t_ns))
         pub_s.put(raw)
         if self.rec is not None:
-            self.rec.write("/uav/tx/sensors", t_ns, raw)
+            self.rec.held.append(("/uav/tx/sensors", t_ns, raw))
         return time.monotonic_ns()
 
     def finish(self, k: int, sent: int, pub_a: Any) -> bool:

@@ -26,14 +26,17 @@ def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ac
                view: ViewSettings | None = None) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``: truth, sensors and
     actuators, packed, :mod:`common.signals`); every ``view.every_ticks`` ticks the
-    aircraft on the map and in 3D (well-known schemas)."""
-    msgs = [("/uav/tx/ack", ack_raw)]
+    aircraft on the map and in 3D (well-known schemas).  Handed to ``rec`` with what the
+    UAV held of the tick (its sensor packet, the control packets that came)."""
+    held = rec.held
+    held.append(("/uav/tx/ack", t_ns, ack_raw))
     if view is not None and k % view.every_ticks == 0:
         t_abs = t_ns + getattr(rec, "time_origin_ns", 0)
         origin = (view.origin_lat_deg, view.origin_lon_deg, view.origin_alt_m)
-        msgs += (("/uav/location", wellknown.location_fix(t_abs, uav.x, origin)),
-                 ("/uav/pose", wellknown.frame_transform(t_abs, uav.x)))
+        held += (("/uav/location", t_ns, wellknown.location_fix(t_abs, uav.x, origin)),
+                 ("/uav/pose", t_ns, wellknown.frame_transform(t_abs, uav.x)))
     ba = uav.ba
-    rec.write_many(t_ns, msgs, (signals.UAV_TICK, signals.pack_uav_tick(
+    rec.held_packed.append((signals.UAV_TICK, t_ns, signals.pack_uav_tick(
         k, Ts, uav.x, uav.y, uav.u_a, int(ba.tick), int(ba.index), acked, on_time,
         bool(uav.safe_mode), h_ref, latency_us), len(signals.UAV_TOPICS)))
+    rec.hand()

@@ -40,12 +40,12 @@ class RecorderTap:
         before = self._sent.get(channel, 0)
         self._sent[channel] = total
         fate = self.link.last_fate[channel]
-        msgs = [(RELAY_IN[channel], raw)]
+        msgs = [(RELAY_IN[channel], t, raw)]
         if total > before and not fate.lost and not fate.corrupt and fate.delay_s == 0.0:
-            msgs += [(RELAY_OUT[channel], raw), (RX_TOPIC[channel], raw)] * \
+            msgs += [(RELAY_OUT[channel], t, raw), (RX_TOPIC[channel], t, raw)] * \
                 (2 if fate.duplicate else 1)
         decision = Decision(channel, k, self.link.last_outcome[channel], fate.delay_s)
-        self.rec.write_many(t, msgs, (DECISIONS, pack_decisions([decision]), 1))
+        self.rec.write_all(msgs, ((DECISIONS, t, pack_decisions([decision]), 1),))
 
     def sensor(self, pkt: SensorPacket) -> None:
         raw = self.encode(pkt)
@@ -55,7 +55,8 @@ class RecorderTap:
     def control(self, ct: CloudTick, pkt: ControlPacket, controller: str,
                 solve_us: float) -> None:
         raw = self.encode(pkt)
-        cloud_telemetry.write_control(self.rec, pkt.t_ns, ct, controller, solve_us, raw)
+        cloud_telemetry.hold_control(self.rec, pkt.t_ns, ct, controller, solve_us, raw)
+        self.rec.hand()
         self.relay("control", pkt.tick, raw)
 
     def ack(self, uav: UavFrontEnd, pkt: AckPacket, h_ref: float, on_time: bool) -> None:
@@ -66,4 +67,5 @@ class RecorderTap:
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:
-        cloud_telemetry.write_bc(self.rec, bt.tick * self.Ts_ns, bt)
+        cloud_telemetry.hold_bc(self.rec, bt.tick * self.Ts_ns, bt)
+        self.rec.hand()
