@@ -209,7 +209,10 @@ def markdown() -> str:
               "above exactly as if it had come on its key, byte for byte."]
     lines += ["", "## Well-known schemas (message encoding `protobuf`, Foxglove's own)", "",
               "What a map, a 3D view or a log panel needs, in the schemas Foxglove ships "
-              "(`common/wellknown.py`, encoded with the `foxglove-sdk` package).", "",
+              "(`common/wellknown.py`, encoded with the `foxglove-sdk` package). The UAV "
+              "records its ticks' state (packed, below) and the map's origin (metadata "
+              "`cloudwing_view`); its writer, a reader of its stream file and the live view "
+              "make `/uav/location` and `/uav/pose` from them.", "",
               "| topic | node | schema | carries |", "|---|---|---|---|"]
     for t, (node, schema_name, what) in WELL_KNOWN.items():
         lines.append(f"| `{t}` | {node} | `{schema_name}` | {what} |")

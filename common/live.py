@@ -22,7 +22,8 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
-from cloudwing.common.recorder import HOLD_MAX, Message, Packed, signal_messages
+from cloudwing.common.recorder import HOLD_MAX, Message, Packed, signal_messages, view_of
+from cloudwing.common.signals import VIEW_META
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
 DEFAULT_PORT = 8765
@@ -99,6 +100,7 @@ class Tee:
         self.time_origin_ns = live.time_origin_ns
         self.held: list[Message] = []
         self.held_packed: list[Packed] = []
+        self.view: Any = None        # the aircraft's messages (add_metadata's VIEW_META)
 
     def _both(self, name: str, *args: Any) -> str:
         if self.rec is not None:
@@ -130,7 +132,8 @@ class Tee:
         for topic, t, data in msgs:
             live.write(topic, t, data)
         for kind, t, payload, _ in packed:
-            for topic, data in signal_messages(kind, payload):
+            for topic, data in signal_messages(kind, payload, t + self.time_origin_ns,
+                                               self.view):
                 live.write(topic, t, data)
 
     def hold(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
@@ -147,6 +150,8 @@ class Tee:
             self.held_packed.clear()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        if name == VIEW_META:
+            self.view = view_of(data)
         if self.rec is not None:
             self.rec.add_metadata(name, data)
 

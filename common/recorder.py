@@ -10,7 +10,8 @@ blocks (frames wait, and past 16 MiB new messages are dropped and counted; a
 killed with SIGKILL leaves a complete file: the writer sees the pipe close and finishes
 it.  The writer is scheduled SCHED_IDLE and reads its pipe a few times a second (issue
 #13: on two cores every microsecond it runs is taken from a lockstep flight's critical
-path).
+path).  For the same reason a node holds a step's records (``hold``, ``held``) and hands
+them over in one call (``hand``) once its answer is out.
 
 While the flight runs, the writer files what it reads as it came: one message of the
 node's bytes per read, on ``/cloudwing/stream`` (a *stream file*).  It closes a chunk and
@@ -50,7 +51,15 @@ import orjson
 from mcap.reader import NonSeekingReader, make_reader
 
 from cloudwing.common.errors import CloudwingError
-from cloudwing.common.signals import PACKED_TOPICS, TOPICS, PackedError, expand
+from cloudwing.common.signals import (
+    PACKED_TOPICS,
+    TOPICS,
+    UAV_TICK,
+    VIEW_META,
+    PackedError,
+    expand,
+    uav_tick_state,
+)
 
 PROFILE_KEY = "cloudwing"
 _MSG = struct.Struct("<BHqI")        # kind 3 (7), channel id (packed kind), log time, length
@@ -412,13 +421,31 @@ FINISH_BYTES_S = 2e6         # a node waits for its writer's end at least this f
 PACKED_TOPIC = "/cloudwing/packed"     # files of 41f5ecd-32f8d38 hold their frames there
 
 
-def signal_messages(kind: int, payload: bytes) -> list[tuple[str, bytes]]:
-    """A packed frame's JSON messages (topic, bytes), all of them or a PackedError: what the
-    writer files at the end, a reader of a stream file makes, and a live view shows."""
+def signal_messages(kind: int, payload: bytes, t_ns: int = 0,
+                    view: Any = None) -> list[tuple[str, bytes]]:
+    """A packed frame's messages (topic, bytes), all of them or a PackedError: what the
+    writer files at the end, a reader of a stream file makes, and a live view shows.  Its
+    JSON signals, and with ``view`` (:class:`common.wellknown.View`, the recording's
+    VIEW_META) a UAV tick's aircraft on the map and in 3D, at log time ``t_ns``."""
     try:
-        return [(topic, _dumps(m, option=_ORJ)) for topic, m in expand(kind, payload)]
+        out = [(topic, _dumps(m, option=_ORJ)) for topic, m in expand(kind, payload)]
     except (TypeError, orjson.JSONEncodeError) as exc:
         raise PackedError(f"packed kind {kind}: {exc}") from None
+    if view is not None and kind == UAV_TICK:
+        k, x = uav_tick_state(payload)
+        return view.messages(k, t_ns, x) + out
+    return out
+
+
+def view_of(meta: dict[str, str]) -> Any:
+    """The View of a recording's VIEW_META (None if it cannot be read: the recording then
+    goes on without the aircraft's well-known messages)."""
+    from cloudwing.common.wellknown import View
+
+    try:
+        return View(meta)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 Frame = tuple[int, int, int, Any]     # kind, channel id (packed: its kind), log time, data
@@ -540,6 +567,7 @@ class _Sink:
         self.bad_frames = 0          # packed frames it could not read (left out whole)
         self.bad_first = ""
         self._readable: Any = None
+        self.view: Any = None        # the aircraft's messages, once VIEW_META has come
 
     def frame(self, kind: int, cid: int, t_ns: int, data: Any) -> None:
         if kind == K_MSG:
@@ -568,7 +596,7 @@ class _Sink:
         counted; the rest of the flight is still recorded."""
         try:
             out = [(self.ids[self.topics[topic]], data)
-                   for topic, data in signal_messages(kind, payload)]
+                   for topic, data in signal_messages(kind, payload, t_ns, self.view)]
         except (PackedError, KeyError) as exc:
             self.bad_frames += 1
             self.bad_first = self.bad_first or f"{type(exc).__name__}: {exc}"
@@ -596,6 +624,8 @@ class _Sink:
                 b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
         elif kind == K_META:
             self.writer.write_metadata(b["name"], b["data"])
+            if b["name"] == VIEW_META:
+                self.view = view_of(b["data"])
         elif kind == K_END:
             self.ended = True
 
@@ -847,6 +877,8 @@ class _StreamReader:
     def __init__(self) -> None:
         self.frames = Frames()
         self.chans: dict[int, tuple[str, str, dict[str, str]]] = {}
+        self.encodings: dict[str, str] = {}      # typed topic -> its message encoding
+        self.view: Any = None
 
     def feed(self, piece: bytes) -> Iterator[tuple[str, str, int, bytes, dict[str, str]]]:
         chans = self.chans
@@ -862,16 +894,18 @@ class _StreamReader:
                 chans[data["id"]] = (data["topic"], "json", {})
             elif kind == K_TYPED:
                 chans[data["id"]] = (data["topic"], data["encoding"], {})
+                self.encodings[data["topic"]] = data["encoding"]
+            elif kind == K_META and data["name"] == VIEW_META:
+                self.view = view_of(data["data"])
 
-    @staticmethod
-    def packed(kind: int, t_ns: int, payload: bytes) -> Iterator[tuple[str, str, int, bytes,
-                                                                       dict[str, str]]]:
+    def packed(self, kind: int, t_ns: int, payload: bytes) -> Iterator[
+            tuple[str, str, int, bytes, dict[str, str]]]:
         try:
-            msgs = signal_messages(kind, payload)
+            msgs = signal_messages(kind, payload, t_ns, self.view)
         except PackedError:
             return
         for topic, m in msgs:
-            yield topic, "json", t_ns, m, {}
+            yield topic, self.encodings.get(topic, "json"), t_ns, m, {}
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:

@@ -25,6 +25,8 @@ from cloudwing.common.channels import INPUTS, LAT, LON, MEAS, STATE
 _D = STATE.index("down_m")          # flight_model.D (tested)
 _VA = MEAS.index("airspeed_m_s")    # measurement.Y_VA (tested)
 Message = tuple[str, dict[str, Any]]
+VIEW_META = "cloudwing_view"  # a UAV recording's map origin: its writer makes /uav/location
+
 CHANNELS = ("sensor", "control", "ack")     # the relay's packet channels, by index
 
 
@@ -61,6 +63,11 @@ def pack_uav_tick(k: int, Ts: float, x: Any, y: Any, u_a: Any, ba_tick: int, ba_
     return b"".join((_UAV.pack(k, acked, ba_tick, ba_index, bool(on_time) | bool(safe_mode) << 1,
                                Ts, h_ref, latency_us),
                      _f64(x, _N_X), _f64(y, _N_Y), _f64(u_a, _N_U)))
+
+
+def uav_tick_state(b: bytes) -> tuple[int, list[float]]:
+    """(k, x) of a UAV tick's frame: what the aircraft's well-known messages are made of."""
+    return _UAV.unpack_from(b)[0], _floats(b, _UAV.size, _N_X)[0]
 
 
 def expand_uav_tick(b: bytes) -> Iterator[Message]:

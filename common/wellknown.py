@@ -15,7 +15,10 @@ from typing import Any
 
 from foxglove import messages as fm
 
-from cloudwing.common.flight_model import PHI, PSI, THETA, D, E, N
+# flight_model's state indices (tested): the writer process and readers of a stream file
+# make the aircraft's messages too, and import neither numpy nor numba
+PHI, THETA, PSI, N, E, D = 6, 7, 8, 9, 10, 11
+VIEW_TOPICS = ("/uav/location", "/uav/pose")
 
 WGS84_A = 6378137.0                  # semi-major axis [m]
 WGS84_E2 = 6.69437999014e-3          # first eccentricity squared
@@ -70,6 +73,37 @@ def frame_transform(t_ns: int, x: Any) -> bytes:
         timestamp=_stamp(t_ns), parent_frame_id="world", child_frame_id="uav",
         translation=fm.Vector3(x=float(x[E]), y=float(x[N]), z=-float(x[D])),
         rotation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw)).encode()
+
+
+def view_metadata(view: Any) -> dict[str, str]:
+    """A recording's ``signals.VIEW_META`` from a scenario's ViewSettings: the UAV records
+    its ticks' state (packed), and the writer makes /uav/location and /uav/pose from it
+    (issue #13: two protobuf messages every few ticks were the heaviest of the UAV's
+    records)."""
+    return {"origin_lat_deg": repr(float(view.origin_lat_deg)),
+            "origin_lon_deg": repr(float(view.origin_lon_deg)),
+            "origin_alt_m": repr(float(view.origin_alt_m)),
+            "every_ticks": str(int(view.every_ticks))}
+
+
+class View:
+    """The aircraft's messages of a UAV tick, as a recording's VIEW_META says (a bad value:
+    ValueError)."""
+
+    def __init__(self, meta: dict[str, str]) -> None:
+        self.origin = (float(meta["origin_lat_deg"]), float(meta["origin_lon_deg"]),
+                       float(meta["origin_alt_m"]))
+        self.every = int(meta["every_ticks"])
+        if self.every < 1:
+            raise ValueError(f"every_ticks must be >= 1, got {self.every}")
+
+    def messages(self, k: int, t_ns: int, x: Any) -> list[tuple[str, bytes]]:
+        """(topic, protobuf) of tick k at log time ``t_ns`` (the recording's own, its time
+        origin included), state ``x``; none between every ``every``-th tick."""
+        if k % self.every:
+            return []
+        location, pose = VIEW_TOPICS
+        return [(location, location_fix(t_ns, x, self.origin)), (pose, frame_transform(t_ns, x))]
 
 
 def log(t_ns: int, node: str, text: str, level: str = "info") -> bytes:

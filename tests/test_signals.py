@@ -167,17 +167,48 @@ def test_the_names_agree_with_the_flight_model_and_the_relay():
     from cloudwing.netem.profile import CHANNEL_NAMES
 
     assert signals._D == D and signals._VA == Y_VA
+    from cloudwing.common import flight_model as fm
+    from cloudwing.common import wellknown
+
+    assert (wellknown.PHI, wellknown.THETA, wellknown.PSI, wellknown.N, wellknown.E,
+            wellknown.D) == (fm.PHI, fm.THETA, fm.PSI, fm.N, fm.E, fm.D)
     assert signals.CHANNELS == CHANNEL_NAMES
     assert signals.PACKED_TOPICS == set(PACKED) and len(PACKED) == len(set(PACKED))
 
 
+VIEW = types.SimpleNamespace(origin_lat_deg=44.974, origin_lon_deg=-93.2277,
+                             origin_alt_m=256.0, every_ticks=5)
+
+
 def _recorder(path, **kw):
+    """A UAV's recorder: its ACK, its packed signals and, made from them by the writer
+    (``VIEW_META``), the aircraft on the map and in 3D every VIEW.every_ticks ticks."""
+    from cloudwing.common import wellknown
+    from cloudwing.uav_node.telemetry import declare_view
+
     rec = Recorder(path, "t", announce=False, time_origin_ns=1000, **kw)
     rec.raw("/uav/tx/ack", RAW["/uav/tx/ack"][1], fields=False)
     for topic in signals.UAV_TOPICS:
         rec.signal(topic, SIGNALS[topic][1])
+    for topic, name in zip(wellknown.VIEW_TOPICS, ("foxglove.LocationFix",
+                                                    "foxglove.FrameTransform"), strict=True):
+        schema = wellknown.SCHEMAS[name]
+        rec.typed(topic, name, schema.encoding, schema.data, schema.encoding)
+    declare_view(rec, VIEW)
     rec.signal("/plain", {"type": "object"})
     return rec
+
+
+def _aircraft(k, t, x):
+    """What the UAV recorded itself of the aircraft at tick k before the writer made it
+    (the code of 4c07b72: wellknown's functions on its state, at the same log time)."""
+    from cloudwing.common import wellknown
+
+    if k % VIEW.every_ticks:
+        return []
+    origin = (VIEW.origin_lat_deg, VIEW.origin_lon_deg, VIEW.origin_alt_m)
+    return [("/uav/location", t, wellknown.location_fix(t, x, origin)),
+            ("/uav/pose", t, wellknown.frame_transform(t, x))]
 
 
 def _fly(rec, ticks, bad_at=-1):
@@ -193,6 +224,7 @@ def _fly(rec, ticks, bad_at=-1):
         write_tick(cap, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
         write_tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
         want += [("/uav/tx/ack", k + 1000, bytes([k % 256]))]
+        want += _aircraft(k, k + 1000, uav.x)
         want += [(t, k + 1000, m) for t, m in _expanded(cap)]
         rec.write("/plain", k, {"k": k})
         want.append(("/plain", k + 1000, orjson.dumps({"k": k})))
@@ -226,7 +258,8 @@ def test_the_writer_makes_the_messages_at_the_end_in_the_nodes_order(tmp_path):
 
     with (tmp_path / "x.mcap").open("rb") as fh:
         topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
-    assert topics == {"/uav/tx/ack", "/plain", *signals.UAV_TOPICS}
+    assert topics == {"/uav/tx/ack", "/plain", *signals.UAV_TOPICS, "/uav/location",
+                      "/uav/pose"}
     assert not (tmp_path / f"x.mcap{PART_SUFFIX}").exists()
 
 
@@ -246,10 +279,7 @@ def _kill_writer_mid_flight(path, ticks):
     the node wrote, by topic."""
     import signal
 
-    rec = Recorder(path, "t", announce=False, time_origin_ns=1000, flush_every_s=0.05)
-    for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):
-        (rec.raw(topic, fields=False) if topic == "/uav/tx/ack"
-         else rec.signal(topic, {"type": "object"}))
+    rec = _recorder(path, flush_every_s=0.05)
     rec.add_metadata("scenario", {"json": "{}"})
     want = _by_topic(_fly(rec, ticks))
     rec._flush(block=True)
@@ -276,7 +306,9 @@ def test_a_killed_writers_stream_file_gives_the_signals_and_is_recovered(tmp_pat
     assert not finished(path)
     got = _by_topic([(t, lt, bytes(d)) for t, _, lt, d, _ in iter_file(path)])
     assert got["/uav/truth"], "no signals made from the stream"
-    for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS):   # a prefix, none twice
+    assert got["/uav/location"] and got["/uav/pose"]
+    for topic in ("/uav/tx/ack", "/plain", *signals.UAV_TOPICS, "/uav/location", "/uav/pose"):
+        # a prefix, none twice
         assert got[topic] == want[topic][:len(got[topic])], topic
     assert read_metadata(path)["scenario"] == {"json": "{}"}      # from the stream
     out = tmp_path / "whole.mcap"

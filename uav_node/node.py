@@ -81,6 +81,8 @@ class UavNode:
                  codec: Codec, stop: StopFlag | None = None, rec: Recorder | None = None,
                  lateral: LateralFactory | None = None) -> None:
         self.sc, self.seed, self.s, self.rec, self.codec = sc, seed, s, rec, codec
+        if rec is not None:
+            telemetry.declare_view(rec, sc.view)
         self.stop = stop or StopFlag()
         af = load_named_airframe(sc.flight.airframe)
         self.uav = UavFrontEnd(af, sc, seed, s.uav_id, lateral)
@@ -294,8 +296,7 @@ class UavNode:
         h_ref = self.href(k)
         if rec is not None:
             telemetry.write_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
-                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
-                                 self.sc.view)
+                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         if self.diverged(k):          # x(k), as the in-process loop checks it

@@ -21,20 +21,20 @@ def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time
                        x[SERVO0], latency_us))
 
 
+def declare_view(rec: Recorder, view: ViewSettings) -> None:
+    """The map's origin and how often the aircraft shows (metadata ``VIEW_META``): the
+    writer makes /uav/location and /uav/pose from the ticks' state (write_tick), the live
+    view too, rather than the UAV on its loop."""
+    rec.add_metadata(signals.VIEW_META, wellknown.view_metadata(view))
+
+
 def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
-               acked: int, h_ref: float, on_time: bool, latency_us: float,
-               view: ViewSettings | None = None) -> None:
+               acked: int, h_ref: float, on_time: bool, latency_us: float) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``: truth, sensors and
-    actuators, packed, :mod:`common.signals`); every ``view.every_ticks`` ticks the
-    aircraft on the map and in 3D (well-known schemas).  Handed to ``rec`` with what the
-    UAV held of the tick (its sensor packet, the control packets that came)."""
-    held = rec.held
-    held.append(("/uav/tx/ack", t_ns, ack_raw))
-    if view is not None and k % view.every_ticks == 0:
-        t_abs = t_ns + getattr(rec, "time_origin_ns", 0)
-        origin = (view.origin_lat_deg, view.origin_lon_deg, view.origin_alt_m)
-        held += (("/uav/location", t_ns, wellknown.location_fix(t_abs, uav.x, origin)),
-                 ("/uav/pose", t_ns, wellknown.frame_transform(t_abs, uav.x)))
+    actuators, packed, :mod:`common.signals`; the aircraft on the map and in 3D are made
+    from them, declare_view), handed to ``rec`` with what the UAV held of the tick (its
+    sensor packet, the control packets that came)."""
+    rec.held.append(("/uav/tx/ack", t_ns, ack_raw))
     ba = uav.ba
     rec.held_packed.append((signals.UAV_TICK, t_ns, signals.pack_uav_tick(
         k, Ts, uav.x, uav.y, uav.u_a, int(ba.tick), int(ba.index), acked, on_time,
