@@ -344,6 +344,8 @@ class CloudFlight:
         """Fly as far as the arrivals allow; the monotonic ns to be woken at (None: when
         something arrives)."""
         if self.left_at is not None:
+            if self.rec is not None:         # what came before it left (#13: held)
+                self.rec.hand()
             return None
         if self.timers:
             for name in TIMERS:              # in this order when several are due

@@ -136,7 +136,7 @@ class Tee:
                                                self.view):
                 live.write(topic, t, data)
 
-    def hold(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
+    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """As the recorder's."""
         self.held.append((topic, log_time_ns, data))
         if len(self.held) >= HOLD_MAX:
@@ -145,9 +145,8 @@ class Tee:
     def hand(self) -> None:
         """As the recorder's: what the node held, to the file and the view."""
         if self.held or self.held_packed:
-            self.write_all(self.held, self.held_packed)
-            self.held.clear()
-            self.held_packed.clear()
+            held, packed, self.held, self.held_packed = self.held, self.held_packed, [], []
+            self.write_all(held, packed)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if name == VIEW_META:

@@ -56,6 +56,7 @@ from cloudwing.common.signals import (
     TOPICS,
     UAV_TICK,
     VIEW_META,
+    VIEW_TOPICS,
     PackedError,
     expand,
     uav_tick_state,
@@ -242,10 +243,10 @@ class Recorder:
         self.written += n
         self._due()
 
-    def hold(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        """Keep a message for the next :meth:`hand` (an arrival, recorded once the node has
-        answered it); past HOLD_MAX held, handed now, so what strangers send can hold no
-        more than that."""
+    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Keep a message (bytes, which cannot change meanwhile) for the next :meth:`hand`:
+        an arrival, recorded once the node has answered it; past HOLD_MAX held, handed now,
+        so what strangers send can hold no more than that."""
         held = self.held
         held.append((topic, log_time_ns, data))
         if len(held) >= HOLD_MAX:
@@ -256,9 +257,8 @@ class Recorder:
         a node holds its records of a step and hands them in one call once its answer is
         out (the Cloud after P(k), the UAV after its ACK), not on the way to it."""
         if self.held or self.held_packed:
-            self.write_all(self.held, self.held_packed)
-            self.held.clear()
-            self.held_packed.clear()
+            held, packed, self.held, self.held_packed = self.held, self.held_packed, [], []
+            self.write_all(held, packed)
 
     def _declared(self, kind: int) -> None:
         """The first frame of a kind: every topic it makes must have been declared (a
@@ -336,7 +336,11 @@ class Recorder:
         (metadata ``recorder_dropped``), so a reader knows the file is incomplete."""
         if self._w < 0:
             return
-        self.hand()                     # what the node still held (its last step)
+        try:
+            self.hand()                 # what the node still held (its last step)
+        except Exception as exc:        # never stops the end: said, and the file is ended
+            print(f"[{self.node}] recorder: could not record what was held ({exc})",
+                  file=sys.stderr, flush=True)
         if self.dropped:
             self._ctl(K_META, {"name": DROPPED_META, "data": {"messages": str(self.dropped)}})
         self._ctl(K_END, {})            # the writer knows the node ended, not died
@@ -624,8 +628,8 @@ class _Sink:
                 b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
         elif kind == K_META:
             self.writer.write_metadata(b["name"], b["data"])
-            if b["name"] == VIEW_META:
-                self.view = view_of(b["data"])
+            if b["name"] == VIEW_META and all(t in self.topics for t in VIEW_TOPICS):
+                self.view = view_of(b["data"])     # (undeclared: no aircraft, not no tick)
         elif kind == K_END:
             self.ended = True
 
@@ -649,8 +653,9 @@ class _Sink:
             self.writer.write_metadata(UNFINISHED_META, {"reason": (
                 "the node stopped without ending its recording (killed, or its process died "
                 "before its clean-up ran): what "
-                f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s, or a "
-                "backlog it was dropping from) is missing")})
+                f"it had not yet handed to the writer (about {FLUSH_EVERY_S:g} s and the "
+                "records it held of its last step, or a backlog it was dropping from) is "
+                "missing")})
         self.writer.close()
 
 
@@ -895,7 +900,8 @@ class _StreamReader:
             elif kind == K_TYPED:
                 chans[data["id"]] = (data["topic"], data["encoding"], {})
                 self.encodings[data["topic"]] = data["encoding"]
-            elif kind == K_META and data["name"] == VIEW_META:
+            elif kind == K_META and data["name"] == VIEW_META and \
+                    all(t in self.encodings for t in VIEW_TOPICS):
                 self.view = view_of(data["data"])
 
     def packed(self, kind: int, t_ns: int, payload: bytes) -> Iterator[

@@ -26,6 +26,7 @@ _D = STATE.index("down_m")          # flight_model.D (tested)
 _VA = MEAS.index("airspeed_m_s")    # measurement.Y_VA (tested)
 Message = tuple[str, dict[str, Any]]
 VIEW_META = "cloudwing_view"  # a UAV recording's map origin: its writer makes /uav/location
+VIEW_TOPICS = ("/uav/location", "/uav/pose")   # and /uav/pose (common/wellknown.py)
 
 CHANNELS = ("sensor", "control", "ack")     # the relay's packet channels, by index
 

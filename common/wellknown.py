@@ -18,7 +18,6 @@ from foxglove import messages as fm
 # flight_model's state indices (tested): the writer process and readers of a stream file
 # make the aircraft's messages too, and import neither numpy nor numba
 PHI, THETA, PSI, N, E, D = 6, 7, 8, 9, 10, 11
-VIEW_TOPICS = ("/uav/location", "/uav/pose")
 
 WGS84_A = 6378137.0                  # semi-major axis [m]
 WGS84_E2 = 6.69437999014e-3          # first eccentricity squared
@@ -102,8 +101,8 @@ class View:
         origin included), state ``x``; none between every ``every``-th tick."""
         if k % self.every:
             return []
-        location, pose = VIEW_TOPICS
-        return [(location, location_fix(t_ns, x, self.origin)), (pose, frame_transform(t_ns, x))]
+        return [("/uav/location", location_fix(t_ns, x, self.origin)),   # signals.VIEW_TOPICS
+                ("/uav/pose", frame_transform(t_ns, x))]
 
 
 def log(t_ns: int, node: str, text: str, level: str = "info") -> bytes:

@@ -19,7 +19,7 @@ from cloudwing.common.channels import RELAY_IN, RELAY_OUT
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
-from cloudwing.common.recorder import HOLD_MAX, Recorder
+from cloudwing.common.recorder import FLUSH_EVERY_S, HOLD_MAX, Recorder
 from cloudwing.common.signals import DECISIONS, pack_decisions
 from cloudwing.common.transport import (
     Arrival,
@@ -115,7 +115,7 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     node = ZenohNode("relay", first.uav_id, zopts, first.codec.flight_id).open()
     heap: list[tuple[int, int, str, str, bytes]] = []
     seq = 0
-    holding: set[Recorder] = set()        # the lanes' recorders that hold records
+    holding: dict[Recorder, int] = {}   # the lanes' recorders that hold records: since when
     cpu0 = time.process_time()
     # side -> the trunk to it: each side's packets in one message per burst each way
     trunks: dict[str, TrunkWriter] = {}
@@ -173,18 +173,22 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     return out
 
 
-def _hand_if_idle(holding: set[Recorder], node: ZenohNode) -> None:
+HOLD_NS = int(FLUSH_EVERY_S * 1e9)   # the longest the relay holds a record (nothing idle)
+
+
+def _hand_if_idle(holding: dict[Recorder, int], node: ZenohNode) -> None:
     """The held records, once no packet waits: recorded off the way of the next hop (#13:
     a lockstep tick's ACK and next sensor packet come together, and the relay recorded the
-    one between forwarding the two)."""
-    if node.idle():
+    one between forwarding the two); or once the oldest has been held HOLD_NS, so a relay
+    that is never idle still records a quiet lane's packets within the writer's flush."""
+    if node.idle() or time.monotonic_ns() - next(iter(holding.values())) > HOLD_NS:
         for r in holding:
             r.hand()
         holding.clear()
 
 
 def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, heap: list,
-                seq: int, dropped: dict[str, int], holding: set[Recorder]) -> int:
+                seq: int, dropped: dict[str, int], holding: dict[Recorder, int]) -> int:
     """A trunk from a process of ``side``: each packet through its UAV's lane, as if it
     had come on the UAV's own key (the delayed packets that fall due meanwhile go out
     every RELEASE_EVERY entries, so a long trunk does not hold them)."""
@@ -205,6 +209,7 @@ def _release(heap: list, lanes: dict[str, Lane]) -> None:
         lane = lanes[uid]
         lane.pubs[ch].put(data)
         if lane.rec is not None:
+            lane.rec.hand()     # what it held first: each out channel in the order it went
             lane.rec.write(RELAY_OUT[ch], time.time_ns(), data)
 
 
@@ -223,7 +228,7 @@ def _answer(lane: Lane, item: Any, s: RelayNodeSettings) -> None:
 
 
 def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int,
-             holding: set[Recorder]) -> int:
+             holding: dict[Recorder, int]) -> int:
     """One packet from a tx key through the loss profile; returns the heap's sequence.
     Its records are held (``holding``: the recorders that hold some) until nothing waits."""
     core, rec = lane.core, lane.rec
@@ -249,7 +254,7 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int,
                                     len(decisions)))
         if len(held) >= HOLD_MAX:   # a flood never leaves the inbox empty: bounded anyway
             rec.hand()
-        holding.add(rec)
+        holding.setdefault(rec, item.t_mono_ns)
     return seq
 
 

@@ -190,7 +190,7 @@ def _recorder(path, **kw):
     rec.raw("/uav/tx/ack", RAW["/uav/tx/ack"][1], fields=False)
     for topic in signals.UAV_TOPICS:
         rec.signal(topic, SIGNALS[topic][1])
-    for topic, name in zip(wellknown.VIEW_TOPICS, ("foxglove.LocationFix",
+    for topic, name in zip(signals.VIEW_TOPICS, ("foxglove.LocationFix",
                                                     "foxglove.FrameTransform"), strict=True):
         schema = wellknown.SCHEMAS[name]
         rec.typed(topic, name, schema.encoding, schema.data, schema.encoding)
@@ -222,7 +222,7 @@ def _fly(rec, ticks, bad_at=-1):
         uav.x[0] = k
         cap = Capture()
         write_tick(cap, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
-        write_tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
+        write_tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0, VIEW)
         want += [("/uav/tx/ack", k + 1000, bytes([k % 256]))]
         want += _aircraft(k, k + 1000, uav.x)
         want += [(t, k + 1000, m) for t, m in _expanded(cap)]
@@ -248,7 +248,8 @@ def test_the_writer_makes_the_messages_at_the_end_in_the_nodes_order(tmp_path):
     rec = _recorder(tmp_path / "x.mcap")
     want = _fly(rec, 300, bad_at=150)
     rec.close()
-    assert rec.error is None and rec.written == 300 * 5 + 3
+    # the node counts what the writer makes of its frames, the aircraft every 5 ticks too
+    assert rec.error is None and rec.written == 300 * 5 + 2 * 300 // 5 + 3
     assert finished(tmp_path / "x.mcap")
     got = [(topic, t, bytes(data)) for topic, _, t, data, _ in iter_file(tmp_path / "x.mcap")]
     assert got == want
@@ -261,6 +262,28 @@ def test_the_writer_makes_the_messages_at_the_end_in_the_nodes_order(tmp_path):
     assert topics == {"/uav/tx/ack", "/plain", *signals.UAV_TOPICS, "/uav/location",
                       "/uav/pose"}
     assert not (tmp_path / f"x.mcap{PART_SUFFIX}").exists()
+
+
+def test_the_aircraft_is_made_only_where_its_channels_are_declared(tmp_path):
+    """View's topics are the declared ones; a recording with the map's origin but not the
+    aircraft's channels keeps every tick's signals (no aircraft), not a bad frame each."""
+    from cloudwing.common import wellknown
+    from cloudwing.uav_node.telemetry import declare_view, write_tick
+
+    view = wellknown.View(wellknown.view_metadata(VIEW))
+    assert [t for t, _ in view.messages(0, 0, _uav().x)] == list(signals.VIEW_TOPICS)
+    assert view.messages(1, 0, _uav().x) == []
+    rec = Recorder(tmp_path / "x.mcap", "t", announce=False)
+    for topic in signals.UAV_TOPICS:
+        rec.signal(topic, SIGNALS[topic][1])
+    rec.raw("/uav/tx/ack", fields=False)
+    declare_view(rec, VIEW)
+    for k in range(20):
+        write_tick(rec, k, k, 0.02, _uav(), b"a", k, 110.0, True, 5.0)
+    rec.close()
+    got = _by_topic([(t, lt, d) for t, _, lt, d, _ in iter_file(tmp_path / "x.mcap")])
+    assert len(got["/uav/truth"]) == 20 and "/uav/location" not in got
+    assert BAD_FRAMES_META not in read_metadata(tmp_path / "x.mcap")
 
 
 def test_past_its_memory_the_writer_reads_its_stream_back_from_the_file(tmp_path):

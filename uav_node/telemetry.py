@@ -29,14 +29,19 @@ def declare_view(rec: Recorder, view: ViewSettings) -> None:
 
 
 def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
-               acked: int, h_ref: float, on_time: bool, latency_us: float) -> None:
+               acked: int, h_ref: float, on_time: bool, latency_us: float,
+               view: ViewSettings | None = None) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``: truth, sensors and
-    actuators, packed, :mod:`common.signals`; the aircraft on the map and in 3D are made
-    from them, declare_view), handed to ``rec`` with what the UAV held of the tick (its
-    sensor packet, the control packets that came)."""
+    actuators, packed, :mod:`common.signals`; with ``view``, declared, the aircraft on the
+    map and in 3D every ``view.every_ticks`` ticks are made from them too), handed to
+    ``rec`` with what the UAV held of the tick (its sensor packet, the control packets
+    that came)."""
     rec.held.append(("/uav/tx/ack", t_ns, ack_raw))
     ba = uav.ba
+    n = len(signals.UAV_TOPICS)       # the messages the frame makes, as counted by rec
+    if view is not None and k % view.every_ticks == 0:
+        n += len(signals.VIEW_TOPICS)
     rec.held_packed.append((signals.UAV_TICK, t_ns, signals.pack_uav_tick(
         k, Ts, uav.x, uav.y, uav.u_a, int(ba.tick), int(ba.index), acked, on_time,
-        bool(uav.safe_mode), h_ref, latency_us), len(signals.UAV_TOPICS)))
+        bool(uav.safe_mode), h_ref, latency_us), n))
     rec.hand()

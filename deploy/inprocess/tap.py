@@ -28,6 +28,7 @@ class RecorderTap:
     def __init__(self, rec: Recorder, link: MemoryLink, Ts: float, codec: Codec,
                  view: ViewSettings | None = None) -> None:
         self.rec, self.link, self.Ts, self.encode = rec, link, Ts, codec.encode
+        self.view = view
         if view is not None:
             uav_telemetry.declare_view(rec, view)
         self.Ts_ns = int(round(Ts * 1e9))
@@ -64,7 +65,7 @@ class RecorderTap:
         raw = self.encode(pkt)
         k = pkt.tick
         uav_telemetry.write_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
-                                 pkt.acked_tick, h_ref, on_time, float("nan"))
+                                 pkt.acked_tick, h_ref, on_time, float("nan"), self.view)
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:
