@@ -56,9 +56,10 @@ ROLE = next((r for r in CALLS if f"cli.main {r} " in " ".join(sys.orig_argv) + "
 if ROLE:
     acc = {}
     def wrap(mod, cls, name):
-        c = getattr(importlib.import_module(mod), cls)
+        m = importlib.import_module(mod)
+        c = getattr(m, cls) if cls else m          # no class: a module's function
         f = getattr(c, name)
-        label = f"{cls}.{name}"
+        label = f"{cls or mod.rsplit('.', 1)[1]}.{name}"
         def timed(*args, **kw):
             t = time.thread_time_ns()
             try:
@@ -89,7 +90,8 @@ def timed_methods(calls: dict[str, list[tuple[str, str, str]]]
                   ) -> Iterator[Callable[[str], dict[str, list[int]]]]:
     """Nodes started meanwhile (from this process's environment, which it sets and then
     restores) time the methods ``calls`` names for their role (uav, cloud, relay:
-    (module, class, method)); yields the reader of a role's timings, label -> [main-thread
+    (module, class, method), or (module, "", function) for a function its callers find
+    on the module); yields the reader of a role's timings, label -> [main-thread
     ns, calls], with "main thread" the main thread's whole CPU."""
     from cloudwing.deploy.launch.zygote import SPAWN_ENV
 

@@ -19,7 +19,8 @@ travels off it.  This flies the stack in lockstep and prints, as medians over
   has no timeout, so a lost packet would hang that floor);
 - with ``--calls``, one more flight whose nodes time their main methods (CPU per call,
   against the same call in a warm loop: what the cold caches of a tick that wakes three
-  processes in turn cost).
+  processes in turn cost; a figure includes the timed calls nested in it: the
+  recorder's ``hand`` its ``write_all``, the UAV's ``write_tick`` its ``hand``).
 
 Run: ``python -m bench.profile_lockstep [--duration-s 60] [--repeats 3] [--no-record]
 [--no-tls|--insecure] [--floor-handlers callback queue fifo] [--calls]``.  It prints; it
@@ -49,6 +50,8 @@ CALLS = {
         ("cloudwing.common.packets", "Codec", "encode"),
         ("cloudwing.common.recorder", "Recorder", "write"),
         ("cloudwing.common.recorder", "Recorder", "write_all"),
+        ("cloudwing.common.recorder", "Recorder", "hand"),
+        ("cloudwing.uav_node.telemetry", "", "write_tick"),
         ("cloudwing.common.transport", "ZenohNode", "get")],
     "cloud": [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
               ("advance", "pump", "publish")] + [
@@ -58,11 +61,15 @@ CALLS = {
         ("cloudwing.common.packets", "Codec", "encode"),
         ("cloudwing.common.recorder", "Recorder", "write"),
         ("cloudwing.common.recorder", "Recorder", "write_all"),
+        ("cloudwing.common.recorder", "Recorder", "hand"),
+        ("cloudwing.cloud_node.telemetry", "", "hold_control"),
+        ("cloudwing.cloud_node.telemetry", "", "hold_bc"),
         ("cloudwing.common.transport", "ZenohNode", "get")],
     "relay": [("cloudwing.netem.relay_core", "RelayCore", "process"),
               ("cloudwing.common.packets", "Codec", "decode_hop"),
               ("cloudwing.common.recorder", "Recorder", "write"),
               ("cloudwing.common.recorder", "Recorder", "write_all"),
+              ("cloudwing.common.recorder", "Recorder", "hand"),
               ("cloudwing.common.transport", "ZenohNode", "get")]}
 
 def calls(argv: list[str]) -> None:

@@ -213,14 +213,37 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
         """Record one message; never raises in the caller's loop, and never blocks unless
         lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        self.write_all(((topic, log_time_ns, data),))
+        self.held.append((topic, log_time_ns, data))
+        self.hand()
 
     def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
         """Record messages (topic, log time, data) in their order, then packed frames
         (kind, log time, payload, messages): a tick's signals as the numbers they are made
         of (:mod:`common.signals`), whose JSON messages the writer makes when the recording
-        ends.  What a node holds of one step (``held``, :meth:`hand`) comes in one call:
-        issue #13, each call on a lockstep flight's loop costs 5-8 us.  As :meth:`write`."""
+        ends.  After what the node holds, in one :meth:`hand`.  As :meth:`write`."""
+        self.held += msgs
+        self.held_packed += packed
+        self.hand()
+
+    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Keep a message (bytes, which cannot change meanwhile) for the next :meth:`hand`:
+        an arrival, recorded once the node has answered it; past HOLD_MAX held, handed now,
+        so what strangers send can hold no more than that."""
+        held = self.held
+        held.append((topic, log_time_ns, data))
+        if len(held) >= HOLD_MAX:
+            self.hand()
+
+    def hand(self) -> None:
+        """Record what the node has held (``held``: messages, ``held_packed``: packed
+        frames) since the last hand, in one call: a node holds its records of a step and
+        hands them once its answer is out (the Cloud after P(k), the UAV after its ACK),
+        not on the way to it (issue #13: each call on a lockstep flight's loop costs
+        5-8 us, and the Cloud made three of its four a tick before its answer)."""
+        msgs, packed = self.held, self.held_packed
+        if not msgs and not packed:
+            return
+        self.held, self.held_packed = [], []
         n = len(msgs)
         for p in packed:
             n += p[3]
@@ -242,23 +265,6 @@ class Recorder:
             buf += payload
         self.written += n
         self._due()
-
-    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Keep a message (bytes, which cannot change meanwhile) for the next :meth:`hand`:
-        an arrival, recorded once the node has answered it; past HOLD_MAX held, handed now,
-        so what strangers send can hold no more than that."""
-        held = self.held
-        held.append((topic, log_time_ns, data))
-        if len(held) >= HOLD_MAX:
-            self.hand()
-
-    def hand(self) -> None:
-        """Record what the node has held (``held``, ``held_packed``) since the last hand:
-        a node holds its records of a step and hands them in one call once its answer is
-        out (the Cloud after P(k), the UAV after its ACK), not on the way to it."""
-        if self.held or self.held_packed:
-            held, packed, self.held, self.held_packed = self.held, self.held_packed, [], []
-            self.write_all(held, packed)
 
     def _declared(self, kind: int) -> None:
         """The first frame of a kind: every topic it makes must have been declared (a

@@ -566,10 +566,6 @@ class ZenohNode:
                       else flight_id), _direct(on_sample), history=True))
         return alive
 
-    def idle(self) -> bool:
-        """Nothing has arrived that get() would return now."""
-        return self.inbox.empty()
-
     def get(self, timeout_s: float) -> Arrival | None:
         try:
             item = self.inbox.get(timeout=max(0.0, timeout_s))

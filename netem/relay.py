@@ -19,7 +19,7 @@ from cloudwing.common.channels import RELAY_IN, RELAY_OUT
 from cloudwing.common.errors import ConfigError
 from cloudwing.common.heap import settle_heap
 from cloudwing.common.packets import Codec, DecodeError, RelayControl, RelayReply, fresh_request
-from cloudwing.common.recorder import FLUSH_EVERY_S, HOLD_MAX, Recorder
+from cloudwing.common.recorder import Recorder
 from cloudwing.common.signals import DECISIONS, pack_decisions
 from cloudwing.common.transport import (
     Arrival,
@@ -115,7 +115,6 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     node = ZenohNode("relay", first.uav_id, zopts, first.codec.flight_id).open()
     heap: list[tuple[int, int, str, str, bytes]] = []
     seq = 0
-    holding: dict[Recorder, int] = {}   # the lanes' recorders that hold records: since when
     cpu0 = time.process_time()
     # side -> the trunk to it: each side's packets in one message per burst each way
     trunks: dict[str, TrunkWriter] = {}
@@ -143,21 +142,17 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
             _release(heap, lanes)
             for w in trunks.values():
                 w.flush()
-            if holding:
-                _hand_if_idle(holding, node)
             timeout = 0.1 if not heap else max(0.0, (heap[0][0] - time.monotonic_ns()) / 1e9)
             item = node.get(min(timeout, 0.1))
             taken = 0
             while item is not None:     # all that has come, then one trunk out
                 taken += 1
                 if isinstance(item.tag, str):          # trunk:<side>
-                    seq = _from_trunk(lanes, item, item.tag[6:], Ts_ns, heap, seq, dropped,
-                                      holding)
+                    seq = _from_trunk(lanes, item, item.tag[6:], Ts_ns, heap, seq, dropped)
                 elif item.tag[1] == "control_query":
                     _answer(lanes[item.tag[0]], item, s)
                 else:
-                    seq = _forward(lanes[item.tag[0]], item.tag[1], item, Ts_ns, heap, seq,
-                                   holding)
+                    seq = _forward(lanes[item.tag[0]], item.tag[1], item, Ts_ns, heap, seq)
                 if heap:
                     _release(heap, lanes)              # delays stay as the profile says
                 item = node.get(0.0) if trunks and taken < DRAIN else None
@@ -173,22 +168,8 @@ def run_fleet(profile: Profile, Ts_s: float, zopts: ZenohOptions, s: RelayNodeSe
     return out
 
 
-HOLD_NS = int(FLUSH_EVERY_S * 1e9)   # the longest the relay holds a record (nothing idle)
-
-
-def _hand_if_idle(holding: dict[Recorder, int], node: ZenohNode) -> None:
-    """The held records, once no packet waits: recorded off the way of the next hop (#13:
-    a lockstep tick's ACK and next sensor packet come together, and the relay recorded the
-    one between forwarding the two); or once the oldest has been held HOLD_NS, so a relay
-    that is never idle still records a quiet lane's packets within the writer's flush."""
-    if node.idle() or time.monotonic_ns() - next(iter(holding.values())) > HOLD_NS:
-        for r in holding:
-            r.hand()
-        holding.clear()
-
-
 def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, heap: list,
-                seq: int, dropped: dict[str, int], holding: dict[Recorder, int]) -> int:
+                seq: int, dropped: dict[str, int]) -> int:
     """A trunk from a process of ``side``: each packet through its UAV's lane, as if it
     had come on the UAV's own key (the delayed packets that fall due meanwhile go out
     every RELEASE_EVERY entries, so a long trunk does not hold them)."""
@@ -197,7 +178,7 @@ def _from_trunk(lanes: dict[str, Lane], item: Arrival, side: str, Ts_ns: int, he
         if heap and i % RELEASE_EVERY == 0:
             _release(heap, lanes)
         uid, ch = a.tag
-        seq = _forward(lanes[uid], ch, a, Ts_ns, heap, seq, holding)
+        seq = _forward(lanes[uid], ch, a, Ts_ns, heap, seq)
     return seq
 
 
@@ -209,7 +190,6 @@ def _release(heap: list, lanes: dict[str, Lane]) -> None:
         lane = lanes[uid]
         lane.pubs[ch].put(data)
         if lane.rec is not None:
-            lane.rec.hand()     # what it held first: each out channel in the order it went
             lane.rec.write(RELAY_OUT[ch], time.time_ns(), data)
 
 
@@ -227,10 +207,8 @@ def _answer(lane: Lane, item: Any, s: RelayNodeSettings) -> None:
         item.data.drop()
 
 
-def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int,
-             holding: dict[Recorder, int]) -> int:
-    """One packet from a tx key through the loss profile; returns the heap's sequence.
-    Its records are held (``holding``: the recorders that hold some) until nothing waits."""
+def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int) -> int:
+    """One packet from a tx key through the loss profile; returns the heap's sequence."""
     core, rec = lane.core, lane.rec
     emits, decisions = core.process(ch, item.data, item.t_mono_ns)
     now = []
@@ -245,16 +223,16 @@ def _forward(lane: Lane, ch: str, item: Any, Ts_ns: int, heap: list, seq: int,
         t_log = item.t_wall_ns
         if core.lockstep and decisions and decisions[-1].tick >= 0:
             t_log = decisions[-1].tick * Ts_ns
-        held = rec.held           # handed once no packet waits (_hand_if_idle)
+        # handed at once, in one call: holding them until no packet waited made the relay
+        # hand 2.6 times a tick for its 3 packets, each hand dearer (profile_lockstep --calls)
+        held = rec.held
         held.append((RELAY_IN[ch], t_log, item.data))
         for e in now:
             held.append((RELAY_OUT[e.channel], t_log, e.data))
         if decisions:
             rec.held_packed.append((DECISIONS, t_log, pack_decisions(decisions),
                                     len(decisions)))
-        if len(held) >= HOLD_MAX:   # a flood never leaves the inbox empty: bounded anyway
-            rec.hand()
-        holding.setdefault(rec, item.t_mono_ns)
+        rec.hand()
     return seq
 
 
