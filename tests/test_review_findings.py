@@ -114,3 +114,27 @@ def test_relay_notices_count_only_in_lockstep(mode):
     want = "notice" if mode == "lockstep" else "notice_not_lockstep"
     assert uav.received() == {want: 1, "total": 1}
     assert uav.control.resolved(0) == (mode == "lockstep")
+
+
+def test_a_cloud_that_has_left_its_uav_records_what_came_before(tmp_path):
+    """Issue #13: the Cloud holds its arrivals' records until its step is done; one that
+    has left its UAV (a shard took it over) hands them at its next step, not at its end."""
+    from cloudwing.cloud_node.node import CloudFlight, CloudNodeSettings, Member
+    from cloudwing.common.recorder import Recorder, iter_file
+
+    sc = load_scenario("paper", {"flight": {"duration_s": 1.0}})
+    rec = Recorder(tmp_path / "cloud.mcap", "cloud", announce=False)
+    rec.raw("/cloud/rx/sensors", fields=False)
+    node = CloudFlight(None, sc, CloudNodeSettings(quiet=True), Member("uav1", UAV, rec),
+                       None, {"uav": True, "relay": True})
+    node.flying = 5
+    try:
+        node.pump("sensor", Arrival(("uav1", "sensor"), time.monotonic_ns(), time.time_ns(),
+                                    sensor(5)))
+        assert len(rec.held) == 1                 # held: the step is not done
+        node.left_at = 5                          # as leave() does
+        node.advance(time.monotonic_ns())
+        assert not rec.held and rec.written == 1
+    finally:
+        rec.close()
+    assert [t for t, *_ in iter_file(tmp_path / "cloud.mcap")] == ["/cloud/rx/sensors"]
