@@ -22,7 +22,7 @@ from typing import Any
 import orjson
 
 from cloudwing.common.errors import ConfigError
-from cloudwing.common.recorder import HOLD_MAX, Message, Packed, signal_messages, view_of
+from cloudwing.common.recorder import Holding, Message, Packed, signal_messages, view_of
 from cloudwing.common.signals import VIEW_META
 
 _ORJ = orjson.OPT_SERIALIZE_NUMPY
@@ -92,14 +92,13 @@ class LiveView:
         self.server.stop()
 
 
-class Tee:
+class Tee(Holding):
     """A recorder (or none) and a live view behind one recorder interface."""
 
     def __init__(self, rec: Any, live: LiveView) -> None:
+        super().__init__()
         self.rec, self.live = rec, live
         self.time_origin_ns = live.time_origin_ns
-        self.held: list[Message] = []
-        self.held_packed: list[Packed] = []
         self.view: Any = None        # the aircraft's messages (add_metadata's VIEW_META)
 
     def _both(self, name: str, *args: Any) -> str:
@@ -118,12 +117,15 @@ class Tee:
         return self._both("typed", topic, schema_name, schema_encoding, schema,
                           message_encoding)
 
-    def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        self.write_all(((topic, log_time_ns, data),))
+    def hand(self) -> None:
+        """As the recorder's: what the node held, to the file and the view."""
+        if self.held or self.held_packed:
+            held, packed, self.held, self.held_packed = self.held, self.held_packed, [], []
+            self._record(held, packed)
 
-    def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
-        """As the recorder's, in one call to it (each message serialised once for both);
-        the view gets a packed frame's signals now, made here."""
+    def _record(self, msgs: list[Message], packed: list[Packed]) -> None:
+        """To the recorder in one call (each message serialised once for both); the view
+        gets a packed frame's signals now, made here."""
         msgs = [(topic, t, data if isinstance(data, bytes | bytearray)
                  else orjson.dumps(data, option=_ORJ)) for topic, t, data in msgs]
         if self.rec is not None:
@@ -135,18 +137,6 @@ class Tee:
             for topic, data in signal_messages(kind, payload, t + self.time_origin_ns,
                                                self.view):
                 live.write(topic, t, data)
-
-    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """As the recorder's."""
-        self.held.append((topic, log_time_ns, data))
-        if len(self.held) >= HOLD_MAX:
-            self.hand()
-
-    def hand(self) -> None:
-        """As the recorder's: what the node held, to the file and the view."""
-        if self.held or self.held_packed:
-            held, packed, self.held, self.held_packed = self.held, self.held_packed, [], []
-            self.write_all(held, packed)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if name == VIEW_META:

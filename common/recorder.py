@@ -122,7 +122,45 @@ def check_trajectory(path: str | None) -> None:
         writable(Path(path), "the trajectory (--trajectory)")
 
 
-class Recorder:
+class Holding:
+    """What a node records through (a :class:`Recorder`, or a live view's ``Tee``): it holds
+    a step's records (``held``: messages, ``held_packed``: packed frames) and hands them
+    over in one call (``hand``, each class's own) once its answer is out."""
+
+    def __init__(self) -> None:
+        self.held: list[Message] = []         # what the node holds for its next hand()
+        self.held_packed: list[Packed] = []
+
+    def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
+        """Record one message; never raises in the caller's loop, and never blocks unless
+        lossless (then at most lossless_wait_s, once: see _catch_up)."""
+        self.held.append((topic, log_time_ns, data))
+        self.hand()
+
+    def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
+        """Record messages (topic, log time, data) in their order, then packed frames
+        (kind, log time, payload, messages): a tick's signals as the numbers they are made
+        of (:mod:`common.signals`), whose JSON messages the writer makes when the recording
+        ends.  After what the node holds, in one :meth:`hand`.  As :meth:`write`."""
+        self.held += msgs
+        self.held_packed += packed
+        self.hand()
+
+    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Keep a message (bytes, which cannot change meanwhile) for the next :meth:`hand`:
+        an arrival, recorded once the node has answered it; past HOLD_MAX held, handed now,
+        so what strangers send can hold no more than that."""
+        held = self.held
+        held.append((topic, log_time_ns, data))
+        if len(held) >= HOLD_MAX:
+            self.hand()
+
+    def hand(self) -> None:
+        """Record what is held, in one call."""
+        raise NotImplementedError
+
+
+class Recorder(Holding):
     """One MCAP file of one process.  ``raw``/``signal`` register, ``write`` records."""
 
     def __init__(self, output: str | Path, node: str, *,
@@ -165,8 +203,7 @@ class Recorder:
         self._full = False
         self._ids: dict[str, int] = {}
         self._packed_ok: set[int] = set()    # packed kinds whose topics are all declared
-        self.held: list[Message] = []         # what the node holds for its next hand()
-        self.held_packed: list[Packed] = []
+        super().__init__()
         self.written = 0
         self.sent_bytes = 0       # handed to the writer (its end's work grows with it)
         self.dropped = 0          # refused: the writer could not keep up
@@ -209,30 +246,6 @@ class Recorder:
                             "schema_encoding": schema_encoding, "schema": schema.hex(),
                             "encoding": message_encoding})
         return topic
-
-    def write(self, topic: str, log_time_ns: int, data: bytes | dict[str, Any]) -> None:
-        """Record one message; never raises in the caller's loop, and never blocks unless
-        lossless (then at most lossless_wait_s, once: see _catch_up)."""
-        self.held.append((topic, log_time_ns, data))
-        self.hand()
-
-    def write_all(self, msgs: list[Message] | tuple, packed: list[Packed] | tuple = ()) -> None:
-        """Record messages (topic, log time, data) in their order, then packed frames
-        (kind, log time, payload, messages): a tick's signals as the numbers they are made
-        of (:mod:`common.signals`), whose JSON messages the writer makes when the recording
-        ends.  After what the node holds, in one :meth:`hand`.  As :meth:`write`."""
-        self.held += msgs
-        self.held_packed += packed
-        self.hand()
-
-    def hold(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Keep a message (bytes, which cannot change meanwhile) for the next :meth:`hand`:
-        an arrival, recorded once the node has answered it; past HOLD_MAX held, handed now,
-        so what strangers send can hold no more than that."""
-        held = self.held
-        held.append((topic, log_time_ns, data))
-        if len(held) >= HOLD_MAX:
-            self.hand()
 
     def hand(self) -> None:
         """Record what the node has held (``held``: messages, ``held_packed``: packed
