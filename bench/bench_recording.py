@@ -6,10 +6,13 @@ costs <= 10 %.
 ``DIR/.venv``), alternating checkout and recording on/off flight by flight, so a machine
 whose speed drifts (here by 30 % within minutes) slows both alike; the cost is reported
 per checkout as the ratio of medians and as the median of the paired ratios (each
-recorded flight against the unrecorded one flown just before it), and the two checkouts'
-flights of each mode side by side (this checkout's wall over the other's, paired by round:
-the same code without recording is the control, about 1).  To compare with the code of a
-commit::
+recorded flight against the unrecorded one flown beside it, the order turned every other
+round), and the two checkouts' flights of each mode side by side (this checkout's wall over
+the other's, paired by round: the same code without recording is the control, about 1).
+Each paired median comes with its 95 % distribution-free interval (the sign test's order
+statistics): the goal is called met only when the whole interval is at or under 10 %.
+
+To compare with the code of a commit::
 
     git worktree add /tmp/before REV && python -m venv /tmp/before/.venv \\
         && /tmp/before/.venv/bin/pip install -q -e /tmp/before
@@ -41,7 +44,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import fly_nodes
+from bench.common import fly_nodes, median_ci
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -129,6 +132,12 @@ def writer_table(rates: list[float], seconds: float, repeats: int) -> None:
                   f"messages (median {med:g})", flush=True)
 
 
+def _verdict(hi: float) -> str:
+    """The goal as the interval of the paired cost tells it, not one noisy median."""
+    return ("met (the whole interval)" if hi <= 1.10 else
+            "not shown (the interval reaches past it: more --repeats, or a quieter hour)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -162,11 +171,11 @@ def main(argv: list[str] | None = None) -> int:
         trees[str(a.against)] = a.against.resolve()
     modes = ("off", "on", "cat") if a.cat_writers else ("off", "on")
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {m: [] for m in modes} for t in trees}
-    for i in range(a.repeats):          # interleaved, so machine drift hits all alike
-        for name, tree in trees.items():
-            for m in modes:
-                runs[name][m].append(flight(tree, m, a.duration_s, a.rt_priority,
-                                            exec_nodes=a.cat_writers))
+    order = [(name, tree, m) for name, tree in trees.items() for m in modes]
+    for i in range(a.repeats):          # interleaved, so machine drift hits all alike;
+        for name, tree, m in order if i % 2 == 0 else order[::-1]:   # ABBA: no place bias
+            runs[name][m].append(flight(tree, m, a.duration_s, a.rt_priority,
+                                        exec_nodes=a.cat_writers))
         print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
     d, ticks = a.duration_s, a.duration_s / 0.02
     rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
@@ -178,12 +187,13 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {off:.2f} s ({d / off:.1f}x)")
         for m in modes[1:]:
             on = med(m, "wall")
-            paired = statistics.median(b["wall"] / a_["wall"]
-                                       for a_, b in zip(r["off"], r[m], strict=True))
+            paired, lo, hi = median_ci([b["wall"] / a_["wall"]
+                                        for a_, b in zip(r["off"], r[m], strict=True)])
             what = "with recording" if m == "on" else "with the writers replaced by cat"
             print(f"{name}: {what} {on:.2f} s ({d / on:.1f}x): costs "
                   f"{100 * (on / off - 1):+.1f} % (medians), {100 * (paired - 1):+.1f} % "
-                  "(paired)" + (", goal <= 10 %" if m == "on" else ""))
+                  f"(paired; 95 % interval {100 * (lo - 1):+.1f} to {100 * (hi - 1):+.1f} %)"
+                  + (f", goal <= 10 %: {_verdict(hi)}" if m == "on" else ""))
         cpu = {m: [statistics.median(f["cpu"][n] for f in r[m]) / ticks * 1e6 for n in NODES]
                for m in modes}
         print(f"{name}: nodes' CPU per tick (uav/cloud/relay, medians): " + "; ".join(
@@ -197,9 +207,10 @@ def main(argv: list[str] | None = None) -> int:
         this, other = runs["this checkout"], runs[str(a.against)]
         for m in modes:
             ratios = [x["wall"] / y["wall"] for x, y in zip(this[m], other[m], strict=True)]
-            print(f"this checkout against {a.against}, {m}: wall {statistics.median(ratios):.3f}"
-                  f" (median of {len(ratios)} paired ratios; faster in "
-                  f"{sum(r < 1 for r in ratios)})")
+            mid, lo, hi = median_ci(ratios)
+            print(f"this checkout against {a.against}, {m}: wall {mid:.3f} (median of "
+                  f"{len(ratios)} paired ratios, 95 % interval {lo:.3f} to {hi:.3f}; faster "
+                  f"in {sum(r < 1 for r in ratios)})")
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import statistics
 import tempfile
@@ -27,6 +28,23 @@ def percentile(values: list[float], q: float) -> float:
     s = sorted(values)
     k = min(len(s) - 1, max(0, int(round(q / 100.0 * (len(s) - 1)))))
     return s[k]
+
+
+def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, float]:
+    """The median of ``values`` and a distribution-free confidence interval for it (the
+    order statistics the sign test gives: no assumption on the machine's noise), at least
+    ``level``; with too few values for that level, the whole range."""
+    s, n = sorted(values), len(values)
+    if n == 0:
+        raise ValueError("no values")
+    cdf, j = 0.0, 0           # j: the largest with P(Binomial(n, 1/2) < j) <= (1-level)/2
+    for i in range(n):
+        cdf += math.comb(n, i) / 2 ** n
+        if cdf > (1 - level) / 2:
+            break
+        j = i + 1
+    lo, hi = (s[j - 1], s[n - j]) if j >= 1 else (s[0], s[-1])
+    return statistics.median(s), lo, hi
 
 
 def fly_nodes(argv: list[str], timing: str) -> dict[str, Any]:
