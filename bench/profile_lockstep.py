@@ -20,7 +20,7 @@ travels off it.  This flies the stack in lockstep and prints, as medians over
 - with ``--calls``, one more flight whose nodes time their main methods (CPU per call,
   against the same call in a warm loop: what the cold caches of a tick that wakes three
   processes in turn cost; a figure includes the timed calls nested in it: the
-  recorder's ``hand`` its ``write_all``, the UAV's ``write_tick`` its ``hand``).
+  recorder's ``hand`` its ``write_all``).
 
 Run: ``python -m bench.profile_lockstep [--duration-s 60] [--repeats 3] [--no-record]
 [--no-tls|--insecure] [--floor-handlers callback queue fifo] [--calls]``.  It prints; it
@@ -51,7 +51,7 @@ CALLS = {
         ("cloudwing.common.recorder", "Recorder", "write"),
         ("cloudwing.common.recorder", "Recorder", "write_all"),
         ("cloudwing.common.recorder", "Recorder", "hand"),
-        ("cloudwing.uav_node.telemetry", "", "write_tick"),
+        ("cloudwing.uav_node.telemetry", "", "hold_tick"),
         ("cloudwing.common.transport", "ZenohNode", "get")],
     "cloud": [("cloudwing.cloud_node.node", "CloudFlight", m) for m in
               ("advance", "pump", "publish")] + [

@@ -17,6 +17,7 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -340,12 +341,13 @@ class CloudFlight:
             return False
         return True
 
-    def advance(self, now: int) -> int | None:
+    def advance(self, now: int, hand: bool = True) -> int | None:
         """Fly as far as the arrivals allow; the monotonic ns to be woken at (None: when
-        something arrives)."""
+        something arrives).  ``hand``: the step's records handed too (:meth:`hand`), else
+        the caller hands them once every answer of its burst is out (#13)."""
         if self.left_at is not None:
-            if self.rec is not None:         # what came before it left (#13: held)
-                self.rec.hand()
+            if hand:                         # what came before it left (#13: held)
+                self.hand()
             return None
         if self.timers:
             for name in TIMERS:              # in this order when several are due
@@ -354,11 +356,16 @@ class CloudFlight:
                     del self.timers[name]
                     getattr(self, f"on_{name}")()
         at = self.fly(now)
-        if self.rec is not None:             # this step's records, its answer out (#13)
-            self.rec.hand()
+        if hand:                             # this step's records, its answer out (#13)
+            self.hand()
         if not self.timers:                  # the usual tick: no timer set
             return at
         return min([*self.timers.values(), *([] if at is None else [at])], default=None)
+
+    def hand(self) -> None:
+        """What this flight recorded since its last hand (:meth:`Recorder.hand`)."""
+        if self.rec is not None:
+            self.rec.hand()
 
     def set_timer(self, name: str, after_ns: int | None) -> None:
         """Timer ``name`` (TIMERS) due ``after_ns`` from now; None: cancelled."""
@@ -1092,11 +1099,7 @@ class CloudNode:
             cpu0 = time.process_time()
             left = set(flights)               # the flights still to finish: O(1) a wake
             quiet_since: int | None = time.monotonic_ns()   # until the first packet
-            for f in flights.values():
-                self._schedule(f, f.advance(time.monotonic_ns()), wake)
-                self._finished(f, left)
-            if self.trunk is not None:
-                self.trunk.flush()
+            self._burst(flights.values(), wake, left)
             while not self.stop.set and left:
                 # what has arrived first (without waiting once a wait has run out): a packet
                 # that came while this process flew its other UAVs resolves its tick,
@@ -1111,15 +1114,19 @@ class CloudNode:
                     if self.stop.set or not left:
                         break
                 now = time.monotonic_ns()
+                due: dict[str, CloudFlight] = {}
                 while wake and wake[0][0] <= now:   # then the waits that have run out
                     at, uid = heapq.heappop(wake)
                     f = flights[uid]
                     if at == f.scheduled:
                         f.scheduled = None
-                        self._schedule(f, f.advance(now), wake)
+                        self._schedule(f, f.advance(now, hand=False), wake)
                         self._finished(f, left)
+                        due[uid] = f
                 if self.trunk is not None:
                     self.trunk.flush()
+                for f in due.values():           # their answers out (#13: _burst)
+                    f.hand()
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
@@ -1147,11 +1154,22 @@ class CloudNode:
                 f.pump(ch, item)
                 taken += 1
             item = self.node.get(0.0) if taken < DRAIN else None
-        for f in touched.values():
-            self._schedule(f, f.advance(time.monotonic_ns()), wake)
+        self._burst(touched.values(), wake, left)
+
+    def _burst(self, fs: Collection[CloudFlight], wake: list[tuple[int, str]],
+               left: set[str]) -> None:
+        """Each of ``fs`` flown once, their answers sent (the trunk flushed), and only then
+        their records handed: a member's recording never holds up the next member's answer
+        (#13)."""
+        if not fs:
+            return
+        for f in fs:
+            self._schedule(f, f.advance(time.monotonic_ns(), hand=False), wake)
             self._finished(f, left)
-        if touched and self.trunk is not None:
+        if self.trunk is not None:
             self.trunk.flush()
+        for f in fs:
+            f.hand()
 
     def _silent(self, since: int, item: Arrival | None, now: int) -> int | None:
         """Until the first packet: once a UAV, its relay and its commanding Cloud have all

@@ -138,3 +138,69 @@ def test_a_cloud_that_has_left_its_uav_records_what_came_before(tmp_path):
     finally:
         rec.close()
     assert [t for t, *_ in iter_file(tmp_path / "cloud.mcap")] == ["/cloud/rx/sensors"]
+
+
+class _Events:
+    """What a burst did, in its order (the fakes of a fleet's members below append to it)."""
+
+    def __init__(self) -> None:
+        self.log: list[tuple[str, str]] = []
+
+    def rec(self, who: str) -> object:
+        import types
+
+        return types.SimpleNamespace(hand=lambda: self.log.append(("hand", who)))
+
+
+def _answers_then_hands(log: list[tuple[str, str]], members: list[str]) -> None:
+    """Every member's answer, then the trunk flushed, then every member's records."""
+    flushed = log.index(("flush", "trunk"))
+    assert sorted(w for e, w in log[:flushed] if e == "answer") == sorted(members)
+    assert not [e for e in log[:flushed] if e[0] == "hand"]
+    assert sorted(w for e, w in log[flushed:] if e == "hand") == sorted(members)
+
+
+def test_a_fleet_cloud_hands_its_burst_s_records_once_every_answer_is_out():
+    """Issue #13: in a fleet's burst no member's recording holds up another's answer: the
+    Cloud flies every member, sends the trunk, and only then hands their records."""
+    import types
+
+    from cloudwing.cloud_node.node import CloudFlight, CloudNode
+
+    ev = _Events()
+
+    def flight(uid: str) -> CloudFlight:
+        f = CloudFlight.__new__(CloudFlight)
+        f.uav_id, f.rec, f.left_at, f.timers, f.scheduled = uid, ev.rec(uid), None, {}, None
+        f.fly = lambda now: ev.log.append(("answer", uid))
+        return f
+
+    node = types.SimpleNamespace(
+        trunk=types.SimpleNamespace(flush=lambda: ev.log.append(("flush", "trunk"))),
+        _schedule=lambda f, at, wake: None, _finished=lambda f, left: None)
+    CloudNode._burst(node, [flight("uav1"), flight("uav2"), flight("uav3")], [], set())
+    _answers_then_hands(ev.log, ["uav1", "uav2", "uav3"])
+
+
+def test_a_fleet_emulator_hands_its_tick_s_records_once_every_ack_is_out():
+    """Issue #13, the UAVs' side: the emulator sends every member's ACK (its trunk), then
+    hands the members' records of the tick."""
+    import types
+
+    from cloudwing.uav_node.fleet import UavFleet
+
+    ev = _Events()
+
+    def member(uid: str) -> object:
+        return types.SimpleNamespace(
+            s=types.SimpleNamespace(uav_id=uid), rec=ev.rec(uid), finished=False,
+            look_for_cloud=lambda k: None, begin=lambda k, pub: 0,
+            finish=lambda k, sent, pub: ev.log.append(("answer", uid)) or True)
+
+    active = [member("uav1"), member("uav2")]
+    fleet = types.SimpleNamespace(
+        pubs={m.s.uav_id: (None, None) for m in active}, pace=lambda t_k, a: None,
+        await_all=lambda k, t_k, a: None, flush=lambda: ev.log.append(("flush", "trunk")))
+    UavFleet.tick(fleet, 3, 0, active)
+    log = ev.log[ev.log.index(("answer", "uav1")):]    # after the sensors' flush
+    _answers_then_hands(log, ["uav1", "uav2"])

@@ -65,6 +65,14 @@ class Capture:
         self.held, self.held_packed = [], []
 
 
+def _tick(rec, *args) -> None:
+    """A UAV tick's records, held and handed, as the UAV node does once its ACK is out."""
+    from cloudwing.uav_node.telemetry import hold_tick
+
+    hold_tick(rec, *args)
+    rec.hand()
+
+
 def _bytes(msgs: list[tuple[str, object]]) -> list[tuple[str, bytes]]:
     return [(t, m if isinstance(m, bytes) else orjson.dumps(m, option=J)) for t, m in msgs]
 
@@ -91,10 +99,8 @@ def _uav():
 @pytest.mark.parametrize("acked,on_time,latency,want", [
     (41, True, 812.25, "actuators"), (-1, False, float("nan"), "actuators_late")])
 def test_the_uavs_packed_tick_is_what_it_recorded_before(acked, on_time, latency, want):
-    from cloudwing.uav_node.telemetry import write_tick
-
     cap = Capture()
-    write_tick(cap, 840_000_000, 42, 0.02, _uav(), b"ack-bytes", acked, 110.0, on_time,
+    _tick(cap, 840_000_000, 42, 0.02, _uav(), b"ack-bytes", acked, 110.0, on_time,
                latency)
     assert cap.plain == [("/uav/tx/ack", 840_000_000, b"ack-bytes")]
     assert _expanded(cap) == [("/uav/truth", GOLDEN["truth"]),
@@ -214,15 +220,13 @@ def _aircraft(k, t, x):
 def _fly(rec, ticks, bad_at=-1):
     """``ticks`` UAV ticks into ``rec``, each with a plain message; what a reader should
     get (topic, log time, bytes), in the order the node wrote them."""
-    from cloudwing.uav_node.telemetry import write_tick
-
     want = []
     for k in range(ticks):
         uav = _uav()
         uav.x[0] = k
         cap = Capture()
-        write_tick(cap, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
-        write_tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0, VIEW)
+        _tick(cap, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0)
+        _tick(rec, k, k, 0.02, uav, bytes([k % 256]), k, 110.0, True, 5.0, VIEW)
         want += [("/uav/tx/ack", k + 1000, bytes([k % 256]))]
         want += _aircraft(k, k + 1000, uav.x)
         want += [(t, k + 1000, m) for t, m in _expanded(cap)]
@@ -268,7 +272,7 @@ def test_the_aircraft_is_made_only_where_its_channels_are_declared(tmp_path):
     """View's topics are the declared ones; a recording with the map's origin but not the
     aircraft's channels keeps every tick's signals (no aircraft), not a bad frame each."""
     from cloudwing.common import wellknown
-    from cloudwing.uav_node.telemetry import declare_view, write_tick
+    from cloudwing.uav_node.telemetry import declare_view
 
     view = wellknown.View(wellknown.view_metadata(VIEW))
     assert [t for t, _ in view.messages(0, 0, _uav().x)] == list(signals.VIEW_TOPICS)
@@ -279,7 +283,7 @@ def test_the_aircraft_is_made_only_where_its_channels_are_declared(tmp_path):
     rec.raw("/uav/tx/ack", fields=False)
     declare_view(rec, VIEW)
     for k in range(20):
-        write_tick(rec, k, k, 0.02, _uav(), b"a", k, 110.0, True, 5.0)
+        _tick(rec, k, k, 0.02, _uav(), b"a", k, 110.0, True, 5.0)
     rec.close()
     got = _by_topic([(t, lt, d) for t, _, lt, d, _ in iter_file(tmp_path / "x.mcap")])
     assert len(got["/uav/truth"]) == 20 and "/uav/location" not in got
@@ -360,14 +364,12 @@ def test_a_packed_kind_with_an_undeclared_topic_fails_in_the_node(tmp_path):
 
 def _uav_frames(ticks):
     """(log time, payload) of ``ticks`` UAV tick frames, and each tick's /uav/truth bytes."""
-    from cloudwing.uav_node.telemetry import write_tick
-
     frames, truths = [], []
     for k in range(ticks):
         uav = _uav()
         uav.x[0] = k
         cap = Capture()
-        write_tick(cap, k, k, 0.02, uav, b"", k, 110.0, True, 5.0)
+        _tick(cap, k, k, 0.02, uav, b"", k, 110.0, True, 5.0)
         frames.append((k, cap.frames[0][2]))
         truths.append((k, _expanded(cap)[0][1]))
     return frames, truths

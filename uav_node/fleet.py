@@ -223,6 +223,9 @@ class UavFleet:
             if not m.finish(k, t_sent, self.pubs[m.s.uav_id][1]):
                 m.finished = True
         self.flush()
+        for m in active:           # the records once every ACK of the burst is out (#13)
+            if m.rec is not None:
+                m.rec.hand()
 
     def progress(self, k: int, active: list[UavNode]) -> None:
         members = self.members.values()

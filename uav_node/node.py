@@ -130,7 +130,7 @@ class UavNode:
         UAV's own clock, are kept: nothing else can move its time or its buffer."""
         if item.tag == "alive":
             return
-        if self.rec is not None:       # handed with the tick's records (telemetry.write_tick)
+        if self.rec is not None:       # handed with the tick's records (telemetry.hold_tick)
             self.rec.hold("/uav/rx/control", self.t_log if self.lockstep else item.t_wall_ns,
                           item.data)
         try:
@@ -258,7 +258,10 @@ class UavNode:
         t_k = self.pace(k)
         sent = self.begin(k, pub_s)
         self.await_control(k, t_k)
-        return self.finish(k, sent, pub_a)
+        flying = self.finish(k, sent, pub_a)
+        if self.rec is not None:       # the tick's records, its ACK out (#13)
+            self.rec.hand()
+        return flying
 
     def look_for_cloud(self, k: int) -> None:
         uav = self.uav
@@ -279,7 +282,8 @@ class UavNode:
 
     def finish(self, k: int, sent: int, pub_a: Any) -> bool:
         """Tick k's actuation: every control packet that came into Ba, the ACK out, the
-        records; False when the flight must stop (it left the envelope)."""
+        records held (for the caller's ``rec.hand()``, once its ACKs are out); False when
+        the flight must stop (it left the envelope)."""
         uav, rec = self.uav, self.rec
         arrived = self.control.take_all(k)
         latency = float("nan")
@@ -295,7 +299,7 @@ class UavNode:
         pub_a.put(raw)
         h_ref = self.href(k)
         if rec is not None:
-            telemetry.write_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
+            telemetry.hold_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
                                  self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
                                  self.sc.view)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)

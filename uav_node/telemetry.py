@@ -23,19 +23,19 @@ def record_tick(rec: TickRecord, k: int, uav: UavFrontEnd, h_ref: float, on_time
 
 def declare_view(rec: Recorder, view: ViewSettings) -> None:
     """The map's origin and how often the aircraft shows (metadata ``VIEW_META``): the
-    writer makes /uav/location and /uav/pose from the ticks' state (write_tick), the live
+    writer makes /uav/location and /uav/pose from the ticks' state (hold_tick), the live
     view too, rather than the UAV on its loop."""
     rec.add_metadata(signals.VIEW_META, wellknown.view_metadata(view))
 
 
-def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
-               acked: int, h_ref: float, on_time: bool, latency_us: float,
-               view: ViewSettings | None = None) -> None:
+def hold_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ack_raw: bytes,
+              acked: int, h_ref: float, on_time: bool, latency_us: float,
+              view: ViewSettings | None = None) -> None:
     """The ACK as sent and the UAV's signals of tick k (after ``act``: truth, sensors and
     actuators, packed, :mod:`common.signals`; with ``view``, declared, the aircraft on the
-    map and in 3D every ``view.every_ticks`` ticks are made from them too), handed to
-    ``rec`` with what the UAV held of the tick (its sensor packet, the control packets
-    that came)."""
+    map and in 3D every ``view.every_ticks`` ticks are made from them too), held with what
+    the UAV held of the tick (its sensor packet, the control packets that came) for
+    ``rec.hand()``, once every ACK of the step is out (a fleet's burst, #13)."""
     rec.held.append(("/uav/tx/ack", t_ns, ack_raw))
     ba = uav.ba
     n = len(signals.UAV_TOPICS)       # the messages the frame makes, as counted by rec
@@ -44,4 +44,3 @@ def write_tick(rec: Recorder, t_ns: int, k: int, Ts: float, uav: UavFrontEnd, ac
     rec.held_packed.append((signals.UAV_TICK, t_ns, signals.pack_uav_tick(
         k, Ts, uav.x, uav.y, uav.u_a, int(ba.tick), int(ba.index), acked, on_time,
         bool(uav.safe_mode), h_ref, latency_us), n))
-    rec.hand()

@@ -64,8 +64,9 @@ class RecorderTap:
     def ack(self, uav: UavFrontEnd, pkt: AckPacket, h_ref: float, on_time: bool) -> None:
         raw = self.encode(pkt)
         k = pkt.tick
-        uav_telemetry.write_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
-                                 pkt.acked_tick, h_ref, on_time, float("nan"), self.view)
+        uav_telemetry.hold_tick(self.rec, k * self.Ts_ns, k, self.Ts, uav, raw,
+                                pkt.acked_tick, h_ref, on_time, float("nan"), self.view)
+        self.rec.hand()
         self.relay("ack", k, raw)
 
     def bc(self, bt: BcTick) -> None:
