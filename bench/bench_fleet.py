@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="record every member (as fleet does by default), not --no-record")
     ap.add_argument("--against", type=Path, default=None, metavar="DIR",
                     help="instead, fly each --sizes lockstep fleet alternately with another "
-                         "checkout's package (DIR/.venv) and print the paired ratios")
+                         "checkout's package (DIR/.venv) and print the paired ratios (the "
+                         "first --links only; no real-time fleets, no plot)")
     a = ap.parse_args(argv)
     if a.against is not None:
         py = a.against / ".venv" / "bin" / "python"
@@ -147,6 +148,10 @@ def against(a: argparse.Namespace, other: str) -> int:
             for what, get in keys:
                 ratios = [get(x) / get(y) for x, y in zip(runs["this"], runs["other"],
                                                           strict=True)]
+                ratios = [r for r in ratios if r == r]     # a fleet with no latency: NaN
+                if not ratios:
+                    print(f"  {what:>24}: none measured")
+                    continue
                 mid, lo, hi = median_ci(ratios)
                 print(f"  {what:>24}: {mid:.3f} ({lo:.3f} to {hi:.3f}; lower in "
                       f"{sum(r < 1 for r in ratios)})", flush=True)

@@ -35,8 +35,8 @@ def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, f
     order statistics the sign test gives: no assumption on the machine's noise), at least
     ``level``; with too few values for that level, the whole range."""
     s, n = sorted(values), len(values)
-    if n == 0:
-        raise ValueError("no values")
+    if n == 0 or any(v != v for v in s):
+        raise ValueError("no values, or a NaN among them (its order is undefined)")
     cdf, j = 0.0, 0           # j: the largest with P(Binomial(n, 1/2) < j) <= (1-level)/2
     for i in range(n):
         cdf += math.comb(n, i) / 2 ** n

@@ -20,7 +20,9 @@ travels off it.  This flies the stack in lockstep and prints, as medians over
 - with ``--calls``, one more flight whose nodes time their main methods (CPU per call,
   against the same call in a warm loop: what the cold caches of a tick that wakes three
   processes in turn cost; a figure includes the timed calls nested in it: the
-  recorder's ``hand`` its ``write_all``).
+  recorder's ``write_all`` its ``hand``.  Since ed9babb the nodes hand their records
+  after their answers, outside ``CloudFlight.advance`` and the UAV's ``hold_tick``, so
+  those two no longer include ``Recorder.hand`` as they did before it).
 
 Run: ``python -m bench.profile_lockstep [--duration-s 60] [--repeats 3] [--no-record]
 [--no-tls|--insecure] [--floor-handlers callback queue fifo] [--calls]``.  It prints; it

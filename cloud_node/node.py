@@ -248,7 +248,7 @@ class CloudFlight:
             elif ch == "built":
                 item.data[3](False, "this Cloud no longer serves the UAV (a shard joined)")
             return
-        if self.rec is not None and ch in ("sensor", "ack"):   # handed after advance()
+        if self.rec is not None and ch in ("sensor", "ack"):   # handed after the answers
             self.rec.hold("/cloud/rx/sensors" if ch == "sensor" else "/cloud/rx/ack",
                           self.t_log if self.lockstep else item.t_wall_ns, item.data)
         if ch not in ("sensor", "ack"):
@@ -1120,13 +1120,9 @@ class CloudNode:
                     f = flights[uid]
                     if at == f.scheduled:
                         f.scheduled = None
-                        self._schedule(f, f.advance(now, hand=False), wake)
-                        self._finished(f, left)
+                        self._fly(f, now, wake, left)
                         due[uid] = f
-                if self.trunk is not None:
-                    self.trunk.flush()
-                for f in due.values():           # their answers out (#13: _burst)
-                    f.hand()
+                self._answered(due.values())
         finally:
             self.node.close()
         out = [f.summary() for f in flights.values()]
@@ -1158,14 +1154,24 @@ class CloudNode:
 
     def _burst(self, fs: Collection[CloudFlight], wake: list[tuple[int, str]],
                left: set[str]) -> None:
-        """Each of ``fs`` flown once, their answers sent (the trunk flushed), and only then
-        their records handed: a member's recording never holds up the next member's answer
-        (#13)."""
+        """Each of ``fs`` flown once, then :meth:`_answered`."""
         if not fs:
             return
         for f in fs:
-            self._schedule(f, f.advance(time.monotonic_ns(), hand=False), wake)
-            self._finished(f, left)
+            self._fly(f, time.monotonic_ns(), wake, left)
+        self._answered(fs)
+
+    def _fly(self, f: CloudFlight, now: int, wake: list[tuple[int, str]],
+             left: set[str]) -> None:
+        """One flight advanced at ``now``, its records held for :meth:`_answered`."""
+        self._schedule(f, f.advance(now, hand=False), wake)
+        self._finished(f, left)
+
+    def _answered(self, fs: Collection[CloudFlight]) -> None:
+        """The answers of the flights just flown sent (the trunk flushed), and only then
+        their records handed: a member's recording never holds up another's answer (#13;
+        a flight flown twice in one burst hands both steps' records at once, their log
+        times unchanged)."""
         if self.trunk is not None:
             self.trunk.flush()
         for f in fs:

@@ -20,8 +20,9 @@ def test_the_interval_is_the_sign_test_s_order_statistics(n, lo, hi):
 
 def test_too_few_values_give_the_whole_range_and_none_is_refused():
     assert median_ci([2.0, 1.0, 3.0]) == (2.0, 1.0, 3.0)
-    with pytest.raises(ValueError):
-        median_ci([])
+    for bad in ([], [1.0, float("nan"), 2.0]):
+        with pytest.raises(ValueError):
+            median_ci(bad)
 
 
 def test_the_interval_covers_the_true_median_at_least_as_often_as_it_says():

@@ -178,6 +178,8 @@ def test_a_fleet_cloud_hands_its_burst_s_records_once_every_answer_is_out():
     node = types.SimpleNamespace(
         trunk=types.SimpleNamespace(flush=lambda: ev.log.append(("flush", "trunk"))),
         _schedule=lambda f, at, wake: None, _finished=lambda f, left: None)
+    node._fly = types.MethodType(CloudNode._fly, node)      # the real ones, as run() uses
+    node._answered = types.MethodType(CloudNode._answered, node)
     CloudNode._burst(node, [flight("uav1"), flight("uav2"), flight("uav3")], [], set())
     _answers_then_hands(ev.log, ["uav1", "uav2", "uav3"])
 
@@ -204,3 +206,19 @@ def test_a_fleet_emulator_hands_its_tick_s_records_once_every_ack_is_out():
     UavFleet.tick(fleet, 3, 0, active)
     log = ev.log[ev.log.index(("answer", "uav1")):]    # after the sensors' flush
     _answers_then_hands(log, ["uav1", "uav2"])
+
+
+def test_a_lone_uav_hands_its_tick_s_records_after_its_ack():
+    """Issue #13: the lone UAV node holds its tick's records (``hold_tick`` in ``finish``,
+    which a fleet's emulator shares) and hands them once its ACK is out."""
+    import types
+
+    from cloudwing.uav_node.node import UavNode
+
+    ev = _Events()
+    uav = types.SimpleNamespace(
+        rec=ev.rec("uav1"), look_for_cloud=lambda k: None, pace=lambda k: 0,
+        begin=lambda k, pub: 0, await_control=lambda k, t_k: None,
+        finish=lambda k, sent, pub: ev.log.append(("answer", "uav1")) or True)
+    assert UavNode.tick(uav, 3, None, None) is True
+    assert ev.log == [("answer", "uav1"), ("hand", "uav1")]

@@ -96,12 +96,22 @@ def _uav():
                                  ba=types.SimpleNamespace(tick=np.int64(41), index=np.int64(2)))
 
 
+def test_the_uav_holds_its_tick_for_the_hand_after_its_ack():
+    """hold_tick only holds (#13): the node hands once its ACK is out, a fleet's emulator
+    once all its ACKs are."""
+    from cloudwing.uav_node.telemetry import hold_tick
+
+    cap = Capture()
+    hold_tick(cap, 0, 0, 0.02, _uav(), b"ack", 0, 110.0, True, 5.0)
+    assert cap.plain == [] and cap.frames == []
+    assert cap.held == [("/uav/tx/ack", 0, b"ack")] and len(cap.held_packed) == 1
+
+
 @pytest.mark.parametrize("acked,on_time,latency,want", [
     (41, True, 812.25, "actuators"), (-1, False, float("nan"), "actuators_late")])
 def test_the_uavs_packed_tick_is_what_it_recorded_before(acked, on_time, latency, want):
     cap = Capture()
-    _tick(cap, 840_000_000, 42, 0.02, _uav(), b"ack-bytes", acked, 110.0, on_time,
-               latency)
+    _tick(cap, 840_000_000, 42, 0.02, _uav(), b"ack-bytes", acked, 110.0, on_time, latency)
     assert cap.plain == [("/uav/tx/ack", 840_000_000, b"ack-bytes")]
     assert _expanded(cap) == [("/uav/truth", GOLDEN["truth"]),
                               ("/uav/sensors", GOLDEN["sensors"]),

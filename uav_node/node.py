@@ -300,8 +300,8 @@ class UavNode:
         h_ref = self.href(k)
         if rec is not None:
             telemetry.hold_tick(rec, k * self.Ts_ns if self.lockstep else ack.t_ns, k,
-                                 self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
-                                 self.sc.view)
+                                self.Ts, uav, raw, ack.acked_tick, h_ref, on_time, latency,
+                                self.sc.view)
         self.counts["safe_mode_ticks"] += int(uav.safe_mode)
         telemetry.record_tick(self.record, k, uav, h_ref, on_time, latency)
         if self.diverged(k):          # x(k), as the in-process loop checks it
