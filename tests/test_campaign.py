@@ -144,15 +144,17 @@ def test_threshold_and_interval():
     assert lo == 0.0 and 0.13 < hi < 0.18
 
 
-def test_bad_campaign_input_is_one_line():
+def test_bad_campaign_input_is_one_line(tmp_path):
+    never = tmp_path / "never"
     for args in (["fig2", "--rates", "0:1:0"], ["fig2", "--rates", "0.5,1.5"],
-                 ["fig2", "--seeds", "0"], ["fig4", "--controllers", "pid"]):
-        r = cloudwing("campaign", *args, "--out", "/tmp/cw-never")
+                 ["fig2", "--seeds", "0"], ["fig4", "--controllers", "pid"],
+                 ["fig2", "--rates", "0.3:0.1:0.1"]):
+        r = cloudwing("campaign", *args, "--out", str(never))
         assert r.returncode == 2 and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not never.exists(), args        # no empty OUT/fig2/ left behind
     assert parse_rates("0:0.8:0.05")[-1] == 0.8 and len(parse_rates("0:0.8:0.05")) == 17
-    empty = cloudwing("campaign", "fig2", "--rates", "0.3:0.1:0.1", "--out",
-                      "/tmp/cw-never")
+    empty = cloudwing("campaign", "fig2", "--rates", "0.3:0.1:0.1", "--out", str(never))
     assert empty.returncode == 2 and "the range is empty" in empty.stderr, empty.stderr
     with pytest.raises(CloudwingError, match="the step must be > 0, got -0.1"):
         parse_rates("0:0.5:-0.1")

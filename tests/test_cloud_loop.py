@@ -45,12 +45,16 @@ class _Flight:
     def pump(self, ch: str, item: Arrival) -> None:
         self.log.append(("pump", self.uav_id))
 
-    def advance(self, now: int) -> int | None:
-        self.log.append(("advance", self.uav_id))
+    def advance(self, now: int, hand: bool = True) -> int | None:
+        # the loop hands a flight's records itself, after its burst's answers (#13)
+        self.log.append(("advance" if not hand else "advance and hand", self.uav_id))
         if len(self.log) > 1:
             self.stop.trip()
         # the first call (before the loop): a deadline that has run out by the first turn
         return time.monotonic_ns() - 1 if len(self.log) == 1 else None
+
+    def hand(self) -> None:
+        self.log.append(("hand", self.uav_id))
 
     def summary(self) -> dict:
         return {}
@@ -67,5 +71,20 @@ def test_a_packet_that_has_arrived_is_taken_before_its_flights_deadline_is_judge
     node.open = types.MethodType(lambda self: None, node)
     node.run()
     # before the loop: the flight's first advance (which set the deadline that ran out)
-    assert log[0] == ("advance", "uav1")
-    assert log[1:] == [("pump", "uav1"), ("advance", "uav1")], log   # and stopped at once
+    assert log[:2] == [("advance", "uav1"), ("hand", "uav1")]
+    assert log[2:] == [("pump", "uav1"), ("advance", "uav1"), ("hand", "uav1")], log
+
+
+def test_a_flight_woken_at_its_deadline_hands_its_records_after_its_answer():
+    """The other way into a flight: its wait ran out with nothing arrived (#13: the wake
+    loop hands too, after advancing it, not inside it)."""
+    log: list[tuple[str, str]] = []
+    node = CloudNode.__new__(CloudNode)
+    node.s = CloudNodeSettings(timing="realtime")
+    node.stop = StopFlag()
+    node.flights = {"uav1": _Flight("uav1", log, node.stop)}
+    node.node = _Inbox([])
+    node.trunk = None
+    node.open = types.MethodType(lambda self: None, node)
+    node.run()
+    assert log == [("advance", "uav1"), ("hand", "uav1")] * 2, log
