@@ -152,12 +152,13 @@ class _Events:
         return types.SimpleNamespace(hand=lambda: self.log.append(("hand", who)))
 
 
-def _answers_then_hands(log: list[tuple[str, str]], members: list[str]) -> None:
-    """Every member's answer, then the trunk flushed, then every member's records."""
+def _phases(log: list[tuple[str, str]]) -> tuple[list[str], list[str], list[str]]:
+    """The members that answered before the trunk was flushed, those handed before it,
+    and those handed after it."""
     flushed = log.index(("flush", "trunk"))
-    assert sorted(w for e, w in log[:flushed] if e == "answer") == sorted(members)
-    assert not [e for e in log[:flushed] if e[0] == "hand"]
-    assert sorted(w for e, w in log[flushed:] if e == "hand") == sorted(members)
+    return (sorted(w for e, w in log[:flushed] if e == "answer"),
+            sorted(w for e, w in log[:flushed] if e == "hand"),
+            sorted(w for e, w in log[flushed:] if e == "hand"))
 
 
 def test_a_fleet_cloud_hands_its_burst_s_records_once_every_answer_is_out():
@@ -181,7 +182,8 @@ def test_a_fleet_cloud_hands_its_burst_s_records_once_every_answer_is_out():
     node._fly = types.MethodType(CloudNode._fly, node)      # the real ones, as run() uses
     node._answered = types.MethodType(CloudNode._answered, node)
     CloudNode._burst(node, [flight("uav1"), flight("uav2"), flight("uav3")], [], set())
-    _answers_then_hands(ev.log, ["uav1", "uav2", "uav3"])
+    members = ["uav1", "uav2", "uav3"]
+    assert _phases(ev.log) == (members, [], members), ev.log
 
 
 def test_a_fleet_emulator_hands_its_tick_s_records_once_every_ack_is_out():
@@ -205,7 +207,7 @@ def test_a_fleet_emulator_hands_its_tick_s_records_once_every_ack_is_out():
         await_all=lambda k, t_k, a: None, flush=lambda: ev.log.append(("flush", "trunk")))
     UavFleet.tick(fleet, 3, 0, active)
     log = ev.log[ev.log.index(("answer", "uav1")):]    # after the sensors' flush
-    _answers_then_hands(log, ["uav1", "uav2"])
+    assert _phases(log) == (["uav1", "uav2"], [], ["uav1", "uav2"]), ev.log
 
 
 def test_a_lone_uav_hands_its_tick_s_records_after_its_ack():
