@@ -118,6 +118,31 @@ def test_dask_local_cluster_equals_the_local_executor(tmp_path):
             assert a[k] == b[k], (a["key"], k)
 
 
+def test_a_store_of_other_code_is_flown_again_not_resumed(tmp_path, capsys):
+    """A campaign directory resumes only the flights of the same sources (code_digest):
+    after an edit of the flight code its numbers would be stale, so those are flown again,
+    and the rows as they were are kept in flights.jsonl.old."""
+    from cloudwing.deploy.experiments.engine import code_digest
+
+    specs = [FlightSpec("t", "mpc", "mpc", 0.3, 0.3, s, duration_s=2.0) for s in (0, 1)]
+    store = tmp_path / "flights.jsonl"
+    first = Runner(workers=1).execute("t", specs, store)
+    assert [r["code"] for r in first] == [code_digest()] * 2
+    before = store.read_bytes()
+    Runner(workers=1).execute("t", specs, store)
+    assert store.read_bytes() == before                 # the same code: nothing flown
+    rows = [json.loads(line) for line in before.decode().splitlines()]
+    rows[0].update(code="0ther", rmse_altitude_m=-1.0)  # as if flown by other code
+    stale = "".join(json.dumps(r) + "\n" for r in rows)
+    store.write_text(stale)
+    capsys.readouterr()
+    again = Runner(workers=1).execute("t", specs, store)
+    assert "1 flights of other code (sources 0ther" in capsys.readouterr().err
+    assert [r["rmse_altitude_m"] for r in again] == [r["rmse_altitude_m"] for r in first]
+    assert (tmp_path / "flights.jsonl.old").read_text() == stale
+    assert load_rows(store) == {r["key"]: r for r in again}
+
+
 def test_monte_carlo_draws_are_seeded_and_in_range():
     a, b = monte_carlo_draws(3, 100.0, 0.055), monte_carlo_draws(3, 100.0, 0.055)
     assert a == b and a != monte_carlo_draws(4, 100.0, 0.055)

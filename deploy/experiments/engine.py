@@ -5,8 +5,10 @@ in-process loop, identical to a distributed lockstep flight by issue #4's test) 
 processes (default), on a Dask cluster (``--dask tcp://HOST:8786``), or as real
 distributed lockstep flights over Zenoh (``--over-zenoh``).  Every finished flight is
 appended to ``flights.jsonl`` at once, so an interrupted campaign resumes where it
-stopped and recomputes nothing.  Nothing here knows the paper's campaigns
-(:mod:`deploy.experiments.paper`).
+stopped and recomputes nothing.  Each row carries the digest of the sources a flight
+depends on (:func:`code_digest`): a campaign directory flown by other code is flown
+again, not resumed, its old rows kept beside it.  Nothing here knows the paper's
+campaigns (:mod:`deploy.experiments.paper`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ import numpy as np
 
 from cloudwing.common.errors import CloudwingError
 
+# what a flight's numbers depend on, under the package's root: the flight code, the
+# in-process loop, the campaigns' specs, and the scenarios, airframes and profiles (TOML)
+FLIGHT_SOURCES = ("common", "cloud_node", "uav_node", "netem", "deploy/inprocess",
+                  "deploy/experiments", "scenarios")
 TRAJ_EVERY = 5          # ticks between the samples of a kept altitude trajectory
 MC_SCALE_SPREAD = 0.15  # Fig. 4: mass and inertia uniform within +- this fraction of nominal
 MC_INITIAL_SPREAD = 0.05  # Fig. 4: initial altitude and pitch within +- this fraction of trim
@@ -183,6 +189,20 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
 
 
 @functools.lru_cache(maxsize=256)
+@functools.cache
+def code_digest(root: Path | None = None) -> str:
+    """Hash of every source and TOML file under FLIGHT_SOURCES (paths and contents): a
+    row of a campaign store is reused only by the same code (an edit of the recorder
+    counts too: a flight flown again costs minutes, stale numbers cost a wrong figure)."""
+    root = root or Path(__file__).resolve().parents[2]
+    h = hashlib.sha1()
+    for d in FLIGHT_SOURCES:
+        for f in sorted((root / d).rglob("*")):
+            if f.suffix in (".py", ".toml") and "__pycache__" not in f.parts:
+                h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def _sample_time_s(scenario: str, duration_s: float | None,
                    overrides: tuple[tuple[str, Any], ...]) -> float:
     from cloudwing.common.scenario import Scenario
@@ -259,8 +279,10 @@ class Runner:
     work_dir: Path = Path("campaigns")
 
     def execute(self, label: str, specs: list[FlightSpec], store: Path) -> list[dict[str, Any]]:
-        """Flies what ``store`` (JSONL) does not hold yet; returns every row of ``specs``."""
-        done = load_rows(store)
+        """Flies what ``store`` (JSONL) does not hold yet from this code; returns every
+        row of ``specs``."""
+        code = code_digest()
+        done = self._current(label, store, code)
         todo = [s for s in specs if s.key not in done]
         prog = Progress(label, len(specs), len(specs) - len(todo))
         t0 = time.perf_counter()
@@ -272,6 +294,7 @@ class Runner:
                 if torn:                 # an interrupted write: start a fresh line
                     fh.write("\n")
                 for row in self._map(todo):
+                    row["code"] = code
                     fh.write(json.dumps(row) + "\n")
                     fh.flush()
                     done[row["key"]] = row
@@ -285,6 +308,26 @@ class Runner:
                                                         else self.workers)
             meta_path(store).write_text(json.dumps(meta) + "\n")
         return [done[s.key] for s in specs]
+
+    @staticmethod
+    def _current(label: str, store: Path, code: str) -> dict[str, dict[str, Any]]:
+        """The rows of ``store`` flown by this code.  Rows of other code (or of a cloudwing
+        before the digest) are said and flown again: the store as it was goes to
+        ``<store>.old`` (replacing an older one), its meta (that code's cost) is dropped."""
+        rows = load_rows(store)
+        done = {k: r for k, r in rows.items() if r.get("code") == code}
+        stale = len(rows) - len(done)
+        if stale:
+            old = store.with_name(store.name + ".old")
+            print(f"[{label}] {store}: {stale} flights of other code (sources "
+                  f"{_codes(rows, code)}, now {code}): flying them again; the old rows are "
+                  f"in {old}", file=sys.stderr, flush=True)
+            store.replace(old)
+            meta_path(store).unlink(missing_ok=True)
+            with store.open("w") as fh:
+                for r in done.values():
+                    fh.write(json.dumps(r) + "\n")
+        return done
 
     def _map(self, specs: list[FlightSpec]) -> Iterable[dict[str, Any]]:
         if self.over_zenoh:
@@ -314,6 +357,11 @@ class Runner:
                 for f in futures:
                     f.cancel()
                 raise
+
+
+def _codes(rows: dict[str, dict[str, Any]], current: str) -> str:
+    codes = sorted({str(r.get("code") or "unknown") for r in rows.values()} - {current})
+    return ", ".join(codes)
 
 
 def meta_path(store: Path) -> Path:
