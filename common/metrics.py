@@ -129,32 +129,34 @@ def peaks(h_err: np.ndarray, theta: np.ndarray, phi: np.ndarray, airspeed: np.nd
           Ts: float, s: StabilitySettings, last_step_tick: int = 0) -> dict[str, float]:
     """The extremes every bound of a stability definition is judged on, so a campaign's
     rows can be judged again under another definition (:func:`judge`) without flying
-    again; NaN when a value went non-finite."""
+    again; NaN when a value went non-finite; ``final_window_error_m`` None when the
+    final-window rule was skipped (the flight ended too soon after a reference step)."""
     win = final_window(len(h_err), Ts, s, last_step_tick)
     tail = h_err[win] if win is not None else h_err[:0]
     return {"peak_abs_theta_deg": math.degrees(_peak(np.abs(theta), np.max)),
             "peak_abs_phi_deg": math.degrees(_peak(np.abs(phi), np.max)),
             "min_airspeed_m_s": _peak(airspeed, np.min),
             "max_airspeed_m_s": _peak(airspeed, np.max),
-            "final_window_error_m": _peak(np.abs(tail), np.max) if len(tail) else 0.0}
+            "final_window_error_m": _peak(np.abs(tail), np.max) if len(tail) else None}
 
 
 def judge(row: dict[str, Any], max_attitude_deg: float, airspeed_m_s: tuple[float, float],
           max_altitude_error_m: float, settle_error_m: float | None) -> bool:
     """Stable under another definition, from a flight's :func:`peaks` (``settle_error_m``
-    None: no final-window rule).  A flight stopped early is unstable under any definition
-    inside the stop envelope."""
+    None: no final-window rule; a row's None: the rule was skipped in its flight).  A
+    flight stopped early is unstable under any definition inside the stop envelope."""
     vals = [row.get(k) for k in ("peak_abs_theta_deg", "peak_abs_phi_deg", "min_airspeed_m_s",
-                                 "max_airspeed_m_s", "max_abs_altitude_error_m",
-                                 "final_window_error_m")]
+                                 "max_airspeed_m_s", "max_abs_altitude_error_m")]
+    tail = row.get("final_window_error_m")
     if row.get("ticks", 0) < row.get("planned_ticks", 0) or any(
-            v is None or not math.isfinite(v) for v in vals):
+            v is None or not math.isfinite(v) for v in vals) or (
+            tail is not None and not math.isfinite(tail)):
         return False
-    th, ph, va_lo, va_hi, h_err, tail = vals
+    th, ph, va_lo, va_hi, h_err = vals
     return bool(th <= max_attitude_deg and ph <= max_attitude_deg
                 and airspeed_m_s[0] <= va_lo and va_hi <= airspeed_m_s[1]
                 and h_err <= max_altitude_error_m
-                and (settle_error_m is None or tail <= settle_error_m))
+                and (settle_error_m is None or tail is None or tail <= settle_error_m))
 
 
 def last_step(h_ref: np.ndarray) -> int:

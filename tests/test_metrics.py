@@ -127,3 +127,20 @@ def test_the_note_explains_only_an_rmse_of_zero():
     assert rmse_note({"reference_steps": 0, "stable": False, "rmse_altitude_m": 0.0}) == ""
     assert rmse_note({"reference_steps": 0, "stable": True,
                       "rmse_altitude_m": float("nan")}) == ""
+
+
+def test_a_skipped_final_window_reads_none_and_judges_as_skipped():
+    """A flight that ends too soon after its last reference step has no final window:
+    its final_window_error_m is None (not a measured 0 m), and judge() skips the rule
+    rather than failing the flight on a value it never had."""
+    from cloudwing.common.metrics import judge, peaks
+
+    n = int(S.settle_window_s / 0.02)
+    calm = np.zeros(n)
+    p = peaks(calm, calm, calm, np.full(n, 17.0), 0.02, S, last_step_tick=n - 1)
+    assert p["final_window_error_m"] is None
+    row = {**p, "max_abs_altitude_error_m": 0.0, "ticks": n, "planned_ticks": n}
+    assert judge(row, 60.0, (8.0, 30.0), 30.0, 5.0)
+    assert not judge({**row, "final_window_error_m": 6.0}, 60.0, (8.0, 30.0), 30.0, 5.0)
+    assert not judge({**row, "final_window_error_m": float("nan")}, 60.0, (8.0, 30.0), 30.0,
+                     5.0)
