@@ -188,7 +188,6 @@ def run_spec_over_zenoh(spec: FlightSpec, work: Path) -> dict[str, Any]:
     return _row(spec, table, m, time.perf_counter() - t0)
 
 
-@functools.lru_cache(maxsize=256)
 @functools.cache
 def code_digest(root: Path | None = None) -> str:
     """Hash of every source and TOML file under FLIGHT_SOURCES (paths and contents): a
@@ -203,6 +202,7 @@ def code_digest(root: Path | None = None) -> str:
     return h.hexdigest()[:12]
 
 
+@functools.lru_cache(maxsize=256)
 def _sample_time_s(scenario: str, duration_s: float | None,
                    overrides: tuple[tuple[str, Any], ...]) -> float:
     from cloudwing.common.scenario import Scenario
