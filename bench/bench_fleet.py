@@ -127,15 +127,14 @@ def against(a: argparse.Namespace, other: str) -> int:
     ``other``'s interpreter, alternately (the order turned every other round): this one's
     over the other's, paired by round, for the wall per tick, the UAVs' sensor -> actuator
     p50 and each process's CPU, with the median's 95 % interval (bench.common.median_ci)."""
-    from bench.common import median_ci
+    from bench.common import abba, paired
 
     rec = "recording on" if a.record else "no recording"
     for nc in a.nc:
         for n in a.sizes:
             runs: dict[str, list[dict]] = {"this": [], "other": []}
             for i in range(a.repeats):
-                order = [("this", sys.executable), ("other", other)]
-                for name, py in order if i % 2 == 0 else order[::-1]:
+                for name, py in abba([("this", sys.executable), ("other", other)], i):
                     runs[name].append(fly(n, "lockstep", a.duration_s, nc, links=a.links[0],
                                           record=a.record, python=py))
                 print(f"  {n} UAVs, round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
@@ -145,16 +144,14 @@ def against(a: argparse.Namespace, other: str) -> int:
             keys = [("wall per tick", lambda r: r["wall"]), ("sensor -> actuator p50",
                                                             lambda r: r["p50"])]
             keys += [(f"{k} CPU", lambda r, k=k: r["cpu"][k]) for k in ("cloud", "relay", "uav")]
-            for what, get in keys:
-                ratios = [get(x) / get(y) for x, y in zip(runs["this"], runs["other"],
-                                                          strict=True)]
-                ratios = [r for r in ratios if r == r]     # a fleet with no latency: NaN
-                if not ratios:
+            for what, get in keys:       # a fleet with no latency (NaN) is left out
+                p = paired([get(r) for r in runs["this"]], [get(r) for r in runs["other"]])
+                if p is None:
                     print(f"  {what:>24}: none measured")
                     continue
-                mid, lo, hi = median_ci(ratios)
-                print(f"  {what:>24}: {mid:.3f} ({lo:.3f} to {hi:.3f}; lower in "
-                      f"{sum(r < 1 for r in ratios)})", flush=True)
+                mid, lo, hi, lower, _ = p
+                print(f"  {what:>24}: {mid:.3f} ({lo:.3f} to {hi:.3f}; lower in {lower})",
+                      flush=True)
     return 0
 
 

@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import fly_nodes, median_ci
+from bench.common import abba, fly_nodes, paired
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {m: [] for m in modes} for t in trees}
     order = [(name, tree, m) for name, tree in trees.items() for m in modes]
     for i in range(a.repeats):          # interleaved, so machine drift hits all alike;
-        for name, tree, m in order if i % 2 == 0 else order[::-1]:   # ABBA: no place bias
+        for name, tree, m in abba(order, i):
             runs[name][m].append(flight(tree, m, a.duration_s, a.rt_priority,
                                         exec_nodes=a.cat_writers))
         print(f"  round {i + 1}/{a.repeats}", file=sys.stderr, flush=True)
@@ -187,11 +187,10 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {off:.2f} s ({d / off:.1f}x)")
         for m in modes[1:]:
             on = med(m, "wall")
-            paired, lo, hi = median_ci([b["wall"] / a_["wall"]
-                                        for a_, b in zip(r["off"], r[m], strict=True)])
+            mid, lo, hi, _, _ = paired([f["wall"] for f in r[m]], [f["wall"] for f in r["off"]])
             what = "with recording" if m == "on" else "with the writers replaced by cat"
             print(f"{name}: {what} {on:.2f} s ({d / on:.1f}x): costs "
-                  f"{100 * (on / off - 1):+.1f} % (medians), {100 * (paired - 1):+.1f} % "
+                  f"{100 * (on / off - 1):+.1f} % (medians), {100 * (mid - 1):+.1f} % "
                   f"(paired; 95 % interval {100 * (lo - 1):+.1f} to {100 * (hi - 1):+.1f} %)"
                   + (f", goal <= 10 %: {_verdict(hi)}" if m == "on" else ""))
         cpu = {m: [statistics.median(f["cpu"][n] for f in r[m]) / ticks * 1e6 for n in NODES]
@@ -206,11 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.against is not None:       # the two checkouts' flights of one round, side by side
         this, other = runs["this checkout"], runs[str(a.against)]
         for m in modes:
-            ratios = [x["wall"] / y["wall"] for x, y in zip(this[m], other[m], strict=True)]
-            mid, lo, hi = median_ci(ratios)
+            mid, lo, hi, lower, n = paired([f["wall"] for f in this[m]],
+                                           [f["wall"] for f in other[m]])
             print(f"this checkout against {a.against}, {m}: wall {mid:.3f} (median of "
-                  f"{len(ratios)} paired ratios, 95 % interval {lo:.3f} to {hi:.3f}; faster "
-                  f"in {sum(r < 1 for r in ratios)})")
+                  f"{n} paired ratios, 95 % interval {lo:.3f} to {hi:.3f}; faster in {lower})")
     return 0
 
 

@@ -47,6 +47,24 @@ def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, f
     return statistics.median(s), lo, hi
 
 
+def abba(items: list[Any], i: int) -> list[Any]:
+    """Round ``i``'s order of interleaved runs: as given, reversed every other round, so no
+    run always comes first (the machine's drift within a round hits each alike)."""
+    return items if i % 2 == 0 else items[::-1]
+
+
+def paired(xs: list[float], ys: list[float]) -> tuple[float, float, float, int, int] | None:
+    """The ratios x/y of runs paired by round (NaN pairs left out): their median, its 95 %
+    interval (:func:`median_ci`), how many were below 1 and how many there were; None if
+    none."""
+    ratios = [x / y for x, y in zip(xs, ys, strict=True)]
+    ratios = [r for r in ratios if r == r]
+    if not ratios:
+        return None
+    mid, lo, hi = median_ci(ratios)
+    return mid, lo, hi, sum(r < 1 for r in ratios), len(ratios)
+
+
 def fly_nodes(argv: list[str], timing: str) -> dict[str, Any]:
     """One flight of the three-node stack in a throw-away run directory: the summaries of
     the UAV, the Cloud and the relay (the relay's first lane), and ``mcap_bytes``, the

@@ -140,7 +140,7 @@ class Tee(Holding):
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         if name == VIEW_META:
-            self.view = view_of(data)
+            self.view = view_of(data, self.live.channels)
         if self.rec is not None:
             self.rec.add_metadata(name, data)
 

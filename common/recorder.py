@@ -43,7 +43,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Container, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -460,11 +460,15 @@ def signal_messages(kind: int, payload: bytes, t_ns: int = 0,
     return out
 
 
-def view_of(meta: dict[str, str]) -> Any:
-    """The View of a recording's VIEW_META (None if it cannot be read: the recording then
-    goes on without the aircraft's well-known messages)."""
+def view_of(meta: dict[str, str], declared: Container[str]) -> Any:
+    """The View of a recording's VIEW_META, for a reader whose channels are ``declared``:
+    None unless every VIEW_TOPICS channel is (then the ticks keep their signals, without
+    the aircraft, rather than each frame dropped as bad), or if the metadata cannot be read
+    (the recording then goes on without the aircraft's well-known messages)."""
     from cloudwing.common.wellknown import View
 
+    if not all(t in declared for t in VIEW_TOPICS):
+        return None
     try:
         return View(meta)
     except (KeyError, TypeError, ValueError):
@@ -647,8 +651,8 @@ class _Sink:
                 b["name"], b["schema_encoding"], bytes.fromhex(b["schema"])))
         elif kind == K_META:
             self.writer.write_metadata(b["name"], b["data"])
-            if b["name"] == VIEW_META and all(t in self.topics for t in VIEW_TOPICS):
-                self.view = view_of(b["data"])     # (undeclared: no aircraft, not no tick)
+            if b["name"] == VIEW_META:
+                self.view = view_of(b["data"], self.topics)
         elif kind == K_END:
             self.ended = True
 
@@ -919,9 +923,8 @@ class _StreamReader:
             elif kind == K_TYPED:
                 chans[data["id"]] = (data["topic"], data["encoding"], {})
                 self.encodings[data["topic"]] = data["encoding"]
-            elif kind == K_META and data["name"] == VIEW_META and \
-                    all(t in self.encodings for t in VIEW_TOPICS):
-                self.view = view_of(data["data"])
+            elif kind == K_META and data["name"] == VIEW_META:
+                self.view = view_of(data["data"], self.encodings)
 
     def packed(self, kind: int, t_ns: int, payload: bytes) -> Iterator[
             tuple[str, str, int, bytes, dict[str, str]]]:
