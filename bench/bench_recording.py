@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import abba, fly_nodes, paired
+from bench.common import CI_MIN_VALUES, abba, fly_nodes, paired
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,8 +132,11 @@ def writer_table(rates: list[float], seconds: float, repeats: int) -> None:
                   f"messages (median {med:g})", flush=True)
 
 
-def _verdict(hi: float) -> str:
-    """The goal as the interval of the paired cost tells it, not one noisy median."""
+def _verdict(hi: float, n: int) -> str:
+    """The goal as the interval of the paired cost tells it, not one noisy median (below
+    CI_MIN_VALUES rounds the 'interval' is only the range: no verdict)."""
+    if n < CI_MIN_VALUES:
+        return f"not shown (too few rounds for a 95 % interval: --repeats {CI_MIN_VALUES} or more)"
     return ("met (the whole interval)" if hi <= 1.10 else
             "not shown (the interval reaches past it: more --repeats, or a quieter hour)")
 
@@ -187,12 +190,12 @@ def main(argv: list[str] | None = None) -> int:
               f"recording {off:.2f} s ({d / off:.1f}x)")
         for m in modes[1:]:
             on = med(m, "wall")
-            mid, lo, hi, _, _ = paired([f["wall"] for f in r[m]], [f["wall"] for f in r["off"]])
+            mid, lo, hi, _, n = paired([f["wall"] for f in r[m]], [f["wall"] for f in r["off"]])
             what = "with recording" if m == "on" else "with the writers replaced by cat"
             print(f"{name}: {what} {on:.2f} s ({d / on:.1f}x): costs "
                   f"{100 * (on / off - 1):+.1f} % (medians), {100 * (mid - 1):+.1f} % "
                   f"(paired; 95 % interval {100 * (lo - 1):+.1f} to {100 * (hi - 1):+.1f} %)"
-                  + (f", goal <= 10 %: {_verdict(hi)}" if m == "on" else ""))
+                  + (f", goal <= 10 %: {_verdict(hi, n)}" if m == "on" else ""))
         cpu = {m: [statistics.median(f["cpu"][n] for f in r[m]) / ticks * 1e6 for n in NODES]
                for m in modes}
         print(f"{name}: nodes' CPU per tick (uav/cloud/relay, medians): " + "; ".join(

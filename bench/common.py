@@ -47,6 +47,9 @@ def median_ci(values: list[float], level: float = 0.95) -> tuple[float, float, f
     return statistics.median(s), lo, hi
 
 
+CI_MIN_VALUES = 6    # the fewest values whose median has a 95 % interval (1 - 2/64)
+
+
 def abba(items: list[Any], i: int) -> list[Any]:
     """Round ``i``'s order of interleaved runs: as given, reversed every other round, so no
     run always comes first (the machine's drift within a round hits each alike)."""

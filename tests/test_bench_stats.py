@@ -8,7 +8,7 @@ import random
 
 import pytest
 
-from bench.common import median_ci
+from bench.common import CI_MIN_VALUES, median_ci
 
 
 @pytest.mark.parametrize("n,lo,hi", [(14, 3, 12), (30, 10, 21), (40, 14, 27)])
@@ -34,3 +34,10 @@ def test_the_interval_covers_the_true_median_at_least_as_often_as_it_says():
         _, lo, hi = median_ci([rng.expovariate(1.0) for _ in range(30)])
         inside += lo <= math.log(2) <= hi
     assert inside / 2000 >= 0.93
+
+
+def test_the_fewest_values_with_a_95_percent_interval():
+    """Below CI_MIN_VALUES the interval is the whole range and covers the median less
+    often than 95 % (bench_recording then gives no verdict on the goal)."""
+    assert median_ci([float(i) for i in range(CI_MIN_VALUES)])[1:] == (0.0, CI_MIN_VALUES - 1)
+    assert 1 - 2 / 2 ** CI_MIN_VALUES >= 0.95 > 1 - 2 / 2 ** (CI_MIN_VALUES - 1)
